@@ -1,0 +1,9 @@
+# Render-ready triangles sharing one material (one draw call).
+# Material id (gml:id of the X3DMaterial, or a generated default id).
+string material_id
+# Diffuse colour and opacity, each in [0, 1].
+float32[4] diffuse_rgba
+# Vertex positions in the local map frame (metres), x0 y0 z0 x1 y1 z1 ...; three per triangle.
+float32[] vertices_map_m
+# For each triangle, the index into SelectScene.Response.object_ids of the CityGML object it belongs to.
+uint32[] triangle_object_index

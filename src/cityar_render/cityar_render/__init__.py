@@ -1,0 +1,1 @@
+"""Offscreen overlay renderer, picking and rerun logging."""

@@ -1,0 +1,1 @@
+"""The city database: selection, queries, object info, opening corners, terrain height."""
