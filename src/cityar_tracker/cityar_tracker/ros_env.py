@@ -1,0 +1,48 @@
+"""The process environment every CityAR ROS 2 process runs with.
+
+Kept in one place so the launcher, the tests and the CLI start nodes alike: FastDDS with the
+large shared-memory segment, and the ros wheels' bootstrap re-run in each child.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from importlib.resources import files
+from pathlib import Path
+
+FASTDDS_PROFILE = Path(str(files("cityar_tracker") / "config" / "fastdds_profile.xml"))
+
+
+def node_env(
+    base: dict[str, str] | None = None,
+    domain_id: int | None = None,
+    localhost_only: bool | None = None,
+) -> dict[str, str]:
+    """Environment for a child ROS 2 process.
+
+    ``domain_id`` and ``localhost_only`` override ``ROS_DOMAIN_ID`` and
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (tests isolate themselves with them).
+    """
+    env = dict(os.environ if base is None else base)
+    # A child started with the guard set skips the venv's LD_LIBRARY_PATH setup (PLATFORM.md).
+    env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    env.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env["PYTHONUNBUFFERED"] = "1"
+    bindir = str(Path(sys.executable).parent)
+    if not env.get("PATH", "").startswith(bindir):
+        env["PATH"] = f"{bindir}{os.pathsep}{env.get('PATH', '')}"
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    if localhost_only is not None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if localhost_only else "SUBNET"
+    return env
+
+
+def apply_to_current_process() -> None:
+    """Set the FastDDS profile for this process before rclpy.init (no-op when already set)."""
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+    os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))

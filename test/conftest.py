@@ -1,0 +1,33 @@
+"""Shared test fixtures."""
+
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data" / "citygml"
+
+# Each test run gets its own block of ROS domain ids (derived from the pid) so concurrent runs on
+# one machine never see each other's graphs; tests in one run take the next id of the block.
+_DOMAIN_BASE = 10 + (os.getpid() % 9) * 10  # ids 10..99: FastDDS's safe port range
+_domain_ids = itertools.count()
+
+
+@pytest.fixture(scope="session")
+def shared_citygml() -> Path:
+    """The folder of sample CityGML files beside the repository (../shared/data/citygml)."""
+    if not SHARED_DATA.is_dir():
+        pytest.fail(f"sample data missing: {SHARED_DATA} (the project expects ../shared beside it)")
+    return SHARED_DATA
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """Environment for the ROS 2 processes a test starts: its own domain id, localhost only."""
+    from cityar_tracker.ros_env import node_env
+
+    return node_env(domain_id=_DOMAIN_BASE + next(_domain_ids) % 10, localhost_only=True)
