@@ -1,0 +1,130 @@
+"""The thesis's selection decision (Fig 4.5) over any source of bounding boxes.
+
+Semantic hierarchy first, geometric tests last: the position picks the city models whose box
+holds it, their buildings near the position, the building whose box holds it, that building's
+rooms, the room whose box holds it. Only then is a building's footprint tested (a box is coarse
+for L-shaped buildings). The source behind :class:`SelectionSource` answers from indices; this
+module holds the decision, so it reads like the activity diagram and is tested on plain data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from cityar_store.errors import StoreError
+
+# A standing or walking user may be a little below a building's lowest modelled point (terrain
+# slope, floor slab); below this many metres under its box the position is not in the building.
+BELOW_BUILDING_TOLERANCE_M = 1.0
+
+OUTSIDE = "outside"
+IN_BUILDING = "in_building"
+IN_ROOM = "in_room"
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box in one frame (m): (xmin, ymin, zmin, xmax, ymax, zmax)."""
+
+    xmin: float
+    ymin: float
+    zmin: float
+    xmax: float
+    ymax: float
+    zmax: float
+
+    def holds_xy(self, x: float, y: float) -> bool:
+        return self.xmin <= x <= self.xmax and self.ymin <= y <= self.ymax
+
+    def holds(self, x: float, y: float, z: float, below_m: float = 0.0) -> bool:
+        return self.holds_xy(x, y) and self.zmin - below_m <= z <= self.zmax
+
+    def distance_xy(self, x: float, y: float) -> float:
+        """Horizontal distance from (x, y) to the box (0 inside), m."""
+        dx = max(self.xmin - x, 0.0, x - self.xmax)
+        dy = max(self.ymin - y, 0.0, y - self.ymax)
+        return (dx * dx + dy * dy) ** 0.5
+
+    @property
+    def volume(self) -> float:
+        return (self.xmax - self.xmin) * (self.ymax - self.ymin) * max(self.zmax - self.zmin, 1e-9)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """An object a selection step considers: its gml:id and bounding box."""
+
+    gml_id: str
+    box: Box
+
+
+class SelectionSource(Protocol):
+    """What the decision asks of a city database (all in one frame, metres)."""
+
+    def city_models_at(self, x: float, y: float) -> Sequence[Candidate]:
+        """City models whose box holds (x, y)."""
+        ...
+
+    def buildings_near(
+        self, city_model_ids: Sequence[str], x: float, y: float, radius_m: float
+    ) -> Sequence[Candidate]:
+        """Top-level buildings of these city models whose box is within ``radius_m`` of (x, y)."""
+        ...
+
+    def rooms_of(self, building_id: str) -> Sequence[Candidate]:
+        """Rooms of a building (its parts' rooms included)."""
+        ...
+
+    def footprint_holds(self, building_id: str, x: float, y: float) -> bool | None:
+        """Whether the building's footprint holds (x, y); None when it has no footprint."""
+        ...
+
+
+@dataclass(frozen=True)
+class SelectionDecision:
+    """Where a position is: the case, and the ids that decided it (empty string: none)."""
+
+    case: str
+    city_model_ids: tuple[str, ...]
+    building_id: str = ""
+    room_id: str = ""
+    buildings_in_radius: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def city_model_id(self) -> str:
+        return self.city_model_ids[0] if self.city_model_ids else ""
+
+
+def decide(
+    source: SelectionSource, x: float, y: float, z: float, radius_m: float
+) -> SelectionDecision:
+    """Fig 4.5: which case a position (x, y, z) is in, within ``radius_m``."""
+    models = sorted(source.city_models_at(x, y), key=lambda c: _area(c.box))
+    if not models:
+        raise StoreError(
+            f"position ({x:.3f}, {y:.3f}, {z:.3f}) is in no city model of the database"
+        )
+    model_ids = tuple(m.gml_id for m in models)
+    near = list(source.buildings_near(model_ids, x, y, radius_m))
+    near_ids = tuple(b.gml_id for b in near)
+    holding = sorted(
+        (b for b in near if b.box.holds(x, y, z, below_m=BELOW_BUILDING_TOLERANCE_M)),
+        key=lambda b: b.box.volume,
+    )
+    for building in holding:
+        if source.footprint_holds(building.gml_id, x, y) is False:
+            continue
+        rooms = sorted(
+            (r for r in source.rooms_of(building.gml_id) if r.box.holds(x, y, z)),
+            key=lambda r: r.box.volume,
+        )
+        if rooms:
+            return SelectionDecision(IN_ROOM, model_ids, building.gml_id, rooms[0].gml_id, near_ids)
+        return SelectionDecision(IN_BUILDING, model_ids, building.gml_id, "", near_ids)
+    return SelectionDecision(OUTSIDE, model_ids, "", "", near_ids)
+
+
+def _area(box: Box) -> float:
+    return (box.xmax - box.xmin) * (box.ymax - box.ymin)

@@ -1,0 +1,101 @@
+"""The Fig 4.5 decision on plain data: an in-memory SelectionSource over lists of boxes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import pytest
+from cityar_store.errors import StoreError
+from cityar_store.selection import (
+    IN_BUILDING,
+    IN_ROOM,
+    OUTSIDE,
+    Box,
+    Candidate,
+    decide,
+)
+from shapely.geometry import Point, Polygon
+
+
+@dataclass
+class ListSource:
+    models: list[Candidate]
+    buildings: dict[str, list[Candidate]]
+    rooms: dict[str, list[Candidate]] = field(default_factory=dict)
+    footprints: dict[str, Polygon] = field(default_factory=dict)
+
+    def city_models_at(self, x: float, y: float) -> Sequence[Candidate]:
+        return [m for m in self.models if m.box.holds_xy(x, y)]
+
+    def buildings_near(
+        self, city_model_ids: Sequence[str], x: float, y: float, radius_m: float
+    ) -> Sequence[Candidate]:
+        return [
+            b
+            for mid in city_model_ids
+            for b in self.buildings.get(mid, [])
+            if b.box.distance_xy(x, y) <= radius_m
+        ]
+
+    def rooms_of(self, building_id: str) -> Sequence[Candidate]:
+        return self.rooms.get(building_id, [])
+
+    def footprint_holds(self, building_id: str, x: float, y: float) -> bool | None:
+        fp = self.footprints.get(building_id)
+        return None if fp is None else fp.covers(Point(x, y))
+
+
+def _source() -> ListSource:
+    return ListSource(
+        models=[Candidate("city", Box(0, 0, 0, 1000, 1000, 100))],
+        buildings={
+            "city": [
+                Candidate("lod4", Box(100, 100, 0, 110, 105, 5)),
+                Candidate("lod2", Box(200, 100, 0, 220, 120, 12)),
+                Candidate("L", Box(300, 100, 0, 320, 120, 10)),
+                Candidate("far", Box(900, 900, 0, 910, 910, 10)),
+            ]
+        },
+        rooms={"lod4": [Candidate("room", Box(100.2, 100.2, 0.2, 109.8, 104.8, 4.9))]},
+        # The L-shaped building's courtyard (x > 310, y > 110) is inside its box, not in it.
+        footprints={
+            "L": Polygon([(300, 100), (320, 100), (320, 110), (310, 110), (310, 120), (300, 120)])
+        },
+    )
+
+
+def test_in_room() -> None:
+    d = decide(_source(), 105, 102, 1.6, 100)
+    assert (d.case, d.building_id, d.room_id, d.city_model_id) == (IN_ROOM, "lod4", "room", "city")
+    assert set(d.buildings_in_radius) == {"lod4", "lod2"}
+
+
+def test_in_building_without_rooms() -> None:
+    d = decide(_source(), 210, 110, 1.6, 100)
+    assert (d.case, d.building_id, d.room_id) == (IN_BUILDING, "lod2", "")
+
+
+def test_in_building_box_but_not_in_a_room_of_it() -> None:
+    d = decide(_source(), 100.1, 102, 1.6, 100)
+    assert (d.case, d.building_id, d.room_id) == (IN_BUILDING, "lod4", "")
+
+
+def test_outside_among_buildings() -> None:
+    d = decide(_source(), 150, 150, 1.6, 100)
+    assert d.case == OUTSIDE and d.building_id == ""
+    assert set(d.buildings_in_radius) == {"lod4", "lod2"}
+
+
+def test_courtyard_of_an_l_shaped_building_is_outside() -> None:
+    assert decide(_source(), 315, 115, 1.6, 100).case == OUTSIDE
+    assert decide(_source(), 305, 115, 1.6, 100).building_id == "L"
+
+
+def test_above_the_roof_is_outside() -> None:
+    assert decide(_source(), 210, 110, 30.0, 100).case == OUTSIDE
+
+
+def test_far_away_is_an_error() -> None:
+    with pytest.raises(StoreError, match="in no city model"):
+        decide(_source(), 5000, 5000, 0, 100)
