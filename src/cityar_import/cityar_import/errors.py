@@ -1,0 +1,11 @@
+"""The one error type of cityar_import: its message says what failed and where."""
+
+from __future__ import annotations
+
+
+class CityImportError(Exception):
+    """An import or database error a user can act on (bad file, bad CRS, unreadable DB)."""
+
+
+class CityGMLSyntaxError(CityImportError):
+    """Malformed or hostile XML; the message reads ``file:line:col: reason``."""

@@ -1,0 +1,344 @@
+"""The city database schema: thesis Table 4.1 in snake case, plus render-ready triangles.
+
+Layout, units and frames of every table and column are documented in docs/DATABASE.md; this module
+is the one place the DDL lives. Object ids (``id``) are unique across *all* object tables (one
+counter, registered in ``objects``) so a triangle's object id resolves to its table and gml:id with
+one lookup. Coordinates are in the model CRS (SRID in ``metadata``) except columns and BLOBs whose
+name says ``map``: those are the model CRS minus the per-database origin (float64 in ``metadata``).
+
+History: version 1 — first schema (CityGML 1.0/2.0 buildings, appearance, relief, terrain).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+
+SCHEMA_VERSION = 1
+
+# CityGML class name -> object table. The class column of each row keeps the exact CityGML name.
+TABLE_OF_CLASS: dict[str, str] = {
+    "CityModel": "city_models",
+    "Building": "buildings",
+    "BuildingPart": "building_parts",
+    "BuildingInstallation": "building_installations",
+    "IntBuildingInstallation": "building_installations",
+    "BuildingFurniture": "building_furniture",
+    "Room": "rooms",
+    "RoofSurface": "boundary_surfaces",
+    "WallSurface": "boundary_surfaces",
+    "GroundSurface": "boundary_surfaces",
+    "ClosureSurface": "boundary_surfaces",
+    "CeilingSurface": "boundary_surfaces",
+    "InteriorWallSurface": "boundary_surfaces",
+    "FloorSurface": "boundary_surfaces",
+    "OuterCeilingSurface": "boundary_surfaces",
+    "OuterFloorSurface": "boundary_surfaces",
+    "Door": "openings",
+    "Window": "openings",
+    "Address": "addresses",
+    "ReliefFeature": "relief_features",
+    "TINRelief": "relief_features",
+}
+
+OBJECT_TABLES: tuple[str, ...] = tuple(dict.fromkeys(TABLE_OF_CLASS.values()))
+
+# Columns every object table has, in this order (see docs/DATABASE.md).
+COMMON_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("id", "INTEGER PRIMARY KEY"),
+    ("gml_id", "TEXT NOT NULL"),
+    ("class", "TEXT NOT NULL"),
+    ("parent_id", "INTEGER"),
+    ("parent_gml_id", "TEXT"),
+    ("city_model_id", "INTEGER"),
+    ("building_id", "INTEGER"),
+    ("building_part_id", "INTEGER"),
+    ("room_id", "INTEGER"),
+    ("lod", "INTEGER"),
+    ("min_x", "REAL"),
+    ("min_y", "REAL"),
+    ("min_z", "REAL"),
+    ("max_x", "REAL"),
+    ("max_y", "REAL"),
+    ("max_z", "REAL"),
+    ("bbox_source", "TEXT"),
+    ("name", "TEXT"),
+    ("description", "TEXT"),
+    ("attributes", "TEXT NOT NULL DEFAULT '{}'"),
+    ("generic_attributes", "TEXT NOT NULL DEFAULT '{}'"),
+    ("source_file_id", "INTEGER"),
+)
+
+_BUILDING_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("class_code", "TEXT"),
+    ("function", "TEXT"),
+    ("usage", "TEXT"),
+    ("year_of_construction", "INTEGER"),
+    ("year_of_demolition", "INTEGER"),
+    ("roof_type", "TEXT"),
+    ("measured_height_m", "REAL"),
+    ("storeys_above_ground", "INTEGER"),
+    ("storeys_below_ground", "INTEGER"),
+    ("storey_heights_above_ground_m", "TEXT"),
+    ("storey_heights_below_ground_m", "TEXT"),
+)
+_CODED_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("class_code", "TEXT"),
+    ("function", "TEXT"),
+    ("usage", "TEXT"),
+)
+
+# Table -> its columns beyond COMMON_COLUMNS.
+EXTRA_COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
+    "city_models": (),
+    "buildings": _BUILDING_COLUMNS,
+    "building_parts": _BUILDING_COLUMNS,
+    "building_installations": _CODED_COLUMNS,
+    "building_furniture": _CODED_COLUMNS,
+    "rooms": _CODED_COLUMNS,
+    "boundary_surfaces": (),
+    "openings": (),
+    "addresses": (
+        ("country", "TEXT"),
+        ("locality", "TEXT"),
+        ("thoroughfare", "TEXT"),
+        ("house_number", "TEXT"),
+        ("postal_code", "TEXT"),
+        ("formatted", "TEXT"),
+    ),
+    "relief_features": (),
+}
+
+
+def object_columns(table: str) -> tuple[str, ...]:
+    """Column names of an object table, in DDL order."""
+    return tuple(name for name, _ in COMMON_COLUMNS + EXTRA_COLUMNS[table])
+
+
+def _object_table_ddl(table: str) -> str:
+    cols = ",\n  ".join(f"{name} {kind}" for name, kind in COMMON_COLUMNS + EXTRA_COLUMNS[table])
+    return f"CREATE TABLE IF NOT EXISTS {table} (\n  {cols}\n)"
+
+
+_PLAIN_DDL: tuple[str, ...] = (
+    """CREATE TABLE IF NOT EXISTS metadata (
+  key TEXT PRIMARY KEY,
+  value TEXT NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS source_files (
+  id INTEGER PRIMARY KEY,
+  path TEXT NOT NULL,
+  size_bytes INTEGER NOT NULL,
+  sha256 TEXT NOT NULL,
+  kind TEXT NOT NULL,
+  citygml_version TEXT,
+  srs_name TEXT,
+  imported_at TEXT NOT NULL,
+  summary TEXT NOT NULL DEFAULT '{}'
+)""",
+    """CREATE TABLE IF NOT EXISTS objects (
+  id INTEGER PRIMARY KEY,
+  gml_id TEXT NOT NULL,
+  class TEXT NOT NULL,
+  table_name TEXT NOT NULL
+)""",
+    """CREATE VIRTUAL TABLE IF NOT EXISTS object_bbox_rtree USING rtree(
+  id, min_x, max_x, min_y, max_y, min_z, max_z
+)""",
+    """CREATE TABLE IF NOT EXISTS geometries (
+  id INTEGER PRIMARY KEY,
+  gml_id TEXT,
+  object_id INTEGER NOT NULL,
+  object_gml_id TEXT NOT NULL,
+  object_class TEXT NOT NULL,
+  city_model_id INTEGER,
+  building_id INTEGER,
+  building_part_id INTEGER,
+  room_id INTEGER,
+  lod INTEGER,
+  property TEXT NOT NULL,
+  geometry_type TEXT NOT NULL,
+  reversed INTEGER NOT NULL DEFAULT 0,
+  n_rings INTEGER NOT NULL,
+  n_points INTEGER NOT NULL,
+  area_m2 REAL,
+  valid INTEGER NOT NULL,
+  invalid_reason TEXT,
+  n_triangles INTEGER NOT NULL DEFAULT 0,
+  triangulated_area_m2 REAL NOT NULL DEFAULT 0,
+  material_id INTEGER,
+  texture_id INTEGER,
+  source_file_id INTEGER
+)""",
+    """CREATE TABLE IF NOT EXISTS geometry_members (
+  aggregate_gml_id TEXT NOT NULL,
+  geometry_id INTEGER NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS geometry_refs (
+  id INTEGER PRIMARY KEY,
+  object_id INTEGER NOT NULL,
+  lod INTEGER,
+  property TEXT NOT NULL,
+  target_gml_id TEXT NOT NULL,
+  n_polygons INTEGER
+)""",
+    """CREATE TABLE IF NOT EXISTS render_triangles (
+  geometry_id INTEGER PRIMARY KEY,
+  object_id INTEGER NOT NULL,
+  object_class TEXT NOT NULL,
+  city_model_id INTEGER,
+  building_id INTEGER,
+  building_part_id INTEGER,
+  room_id INTEGER,
+  lod INTEGER,
+  material_id INTEGER,
+  texture_id INTEGER,
+  n_triangles INTEGER NOT NULL,
+  vertices_map BLOB NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS appearances (
+  id INTEGER PRIMARY KEY,
+  gml_id TEXT NOT NULL,
+  class TEXT NOT NULL,
+  theme TEXT,
+  owner_id INTEGER,
+  is_front INTEGER,
+  ambient_intensity REAL,
+  diffuse_r REAL, diffuse_g REAL, diffuse_b REAL,
+  emissive_r REAL, emissive_g REAL, emissive_b REAL,
+  specular_r REAL, specular_g REAL, specular_b REAL,
+  shininess REAL,
+  transparency REAL,
+  is_smooth INTEGER,
+  image_uri TEXT,
+  mime_type TEXT,
+  texture_type TEXT,
+  wrap_mode TEXT,
+  border_color TEXT,
+  source_file_id INTEGER
+)""",
+    """CREATE TABLE IF NOT EXISTS appearance_targets (
+  appearance_id INTEGER NOT NULL,
+  target_gml_id TEXT NOT NULL,
+  ring_gml_id TEXT,
+  tex_coords BLOB
+)""",
+    """CREATE TABLE IF NOT EXISTS terrain_points (
+  id INTEGER PRIMARY KEY,
+  source_file_id INTEGER,
+  x_map_m REAL NOT NULL,
+  y_map_m REAL NOT NULL,
+  z_map_m REAL NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS terrain_triangles (
+  id INTEGER PRIMARY KEY,
+  relief_id INTEGER,
+  source_file_id INTEGER,
+  x0_map_m REAL NOT NULL, y0_map_m REAL NOT NULL, z0_map_m REAL NOT NULL,
+  x1_map_m REAL NOT NULL, y1_map_m REAL NOT NULL, z1_map_m REAL NOT NULL,
+  x2_map_m REAL NOT NULL, y2_map_m REAL NOT NULL, z2_map_m REAL NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS import_messages (
+  source_file_id INTEGER,
+  kind TEXT NOT NULL,
+  count INTEGER NOT NULL,
+  example TEXT
+)""",
+)
+
+# (table, geometry column, SpatiaLite type): SRID-carrying geometry in the model CRS, R*Tree index.
+GEOMETRY_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("geometries", "geom", "POLYGON"),
+    ("terrain_points", "geom", "POINT"),
+    ("terrain_triangles", "geom", "POLYGON"),
+)
+
+_COMMON_INDEXED = ("gml_id", "parent_id", "parent_gml_id", "building_id", "room_id")
+
+_PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("objects", ("gml_id",)),
+    ("geometries", ("object_id",)),
+    ("geometries", ("gml_id",)),
+    ("geometries", ("building_id",)),
+    ("geometries", ("room_id",)),
+    ("geometry_members", ("aggregate_gml_id",)),
+    ("geometry_refs", ("object_id",)),
+    ("geometry_refs", ("target_gml_id",)),
+    ("render_triangles", ("object_id",)),
+    ("render_triangles", ("building_id", "room_id")),
+    ("render_triangles", ("room_id",)),
+    ("render_triangles", ("material_id",)),
+    ("appearances", ("gml_id",)),
+    ("appearance_targets", ("target_gml_id",)),
+    ("appearance_targets", ("appearance_id",)),
+    ("terrain_triangles", ("relief_id",)),
+)
+
+
+def create_tables(conn: sqlite3.Connection, srid: int) -> None:
+    """Create every table (idempotent) with SpatiaLite metadata and geometry columns in ``srid``.
+
+    ``srid`` 0 means "CRS unknown" (kept verbatim in metadata ``srs_name``). Indices are created
+    separately by :func:`create_indices`, after the bulk insert, because that is much faster.
+    """
+    has_spatial = conn.execute(
+        "SELECT count(*) FROM sqlite_master WHERE name = 'spatial_ref_sys'"
+    ).fetchone()[0]
+    if not has_spatial:
+        conn.execute("SELECT InitSpatialMetadata(1)")
+    for ddl in _PLAIN_DDL:
+        conn.execute(ddl)
+    for table in OBJECT_TABLES:
+        conn.execute(_object_table_ddl(table))
+    for table, column, kind in GEOMETRY_COLUMNS:
+        exists = conn.execute(
+            "SELECT count(*) FROM geometry_columns "
+            "WHERE f_table_name = ? AND f_geometry_column = ?",
+            (table, column),
+        ).fetchone()[0]
+        if not exists:
+            ok = conn.execute(
+                "SELECT AddGeometryColumn(?, ?, ?, ?, 'XYZ')", (table, column, srid, kind)
+            ).fetchone()[0]
+            if not ok:
+                raise sqlite3.OperationalError(f"AddGeometryColumn({table}.{column}) failed")
+    set_metadata(conn, "schema_version", SCHEMA_VERSION)
+
+
+def create_indices(conn: sqlite3.Connection) -> None:
+    """Create the id / parent-id / selection indices and the SpatiaLite R*Tree indices."""
+    for table in OBJECT_TABLES:
+        for column in _COMMON_INDEXED:
+            conn.execute(f"CREATE INDEX IF NOT EXISTS idx_{table}_{column} ON {table}({column})")
+    conn.execute("CREATE INDEX IF NOT EXISTS idx_buildings_name ON buildings(name)")
+    conn.execute("CREATE INDEX IF NOT EXISTS idx_buildings_height ON buildings(measured_height_m)")
+    conn.execute("CREATE INDEX IF NOT EXISTS idx_city_models_name ON city_models(name)")
+    for table, columns in _PLAIN_INDICES:
+        name = f"idx_{table}_{'_'.join(columns)}"
+        conn.execute(f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
+    for table, column, _ in GEOMETRY_COLUMNS:
+        has_index = conn.execute(
+            "SELECT spatial_index_enabled FROM geometry_columns "
+            "WHERE f_table_name = ? AND f_geometry_column = ?",
+            (table, column),
+        ).fetchone()
+        if not has_index or not has_index[0]:
+            conn.execute("SELECT CreateSpatialIndex(?, ?)", (table, column))
+
+
+def set_metadata(conn: sqlite3.Connection, key: str, value: object) -> None:
+    """Store one metadata value as JSON (floats round-trip exactly as float64)."""
+    conn.execute(
+        "INSERT INTO metadata(key, value) VALUES (?, ?) "
+        "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+        (key, json.dumps(value)),
+    )
+
+
+def get_metadata(conn: sqlite3.Connection, key: str, default: object = None) -> object:
+    """One metadata value decoded from JSON, or ``default`` when absent."""
+    try:
+        row = conn.execute("SELECT value FROM metadata WHERE key = ?", (key,)).fetchone()
+    except sqlite3.OperationalError:
+        return default
+    return default if row is None else json.loads(row[0])
