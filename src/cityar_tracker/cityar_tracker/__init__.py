@@ -1,1 +1,1 @@
-"""The live graph: the cityar command, launcher, bags, bridge, orientation, position, pose, fusion."""
+"""The live graph: cityar command, launcher, bags, bridge, orientation, position, pose, fusion."""

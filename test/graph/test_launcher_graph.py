@@ -1,0 +1,107 @@
+"""The launcher over real DDS: two nodes in separate processes exchange messages; a killed node is
+restarted and traffic resumes; Ctrl-C stops everything within 5 s."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from bag_fixtures import write_test_bag
+from ros_listener import Listener
+
+pytestmark = pytest.mark.graph
+
+
+def _pid_of(log: Path, name: str) -> int | None:
+    pids = re.findall(rf"\[launch\] started {name} \(pid (\d+)\)", log.read_text())
+    return int(pids[-1]) if pids else None
+
+
+def test_relay_restart_and_stop(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    bag = tmp_path / "bag"
+    write_test_bag(bag, seconds=1.0)
+    config = tmp_path / "graph.yaml"
+    config.write_text(
+        f"""
+player:
+  launch:
+    node: cityar_tracker.bag_player
+    args: [{bag}, --loop, --quiet, --delay, "0", --topics, /cityar/doors]
+  ros__parameters: {{}}
+relay:
+  launch:
+    node: cityar_tracker.topic_relay
+    remap: {{/relay/in: /cityar/doors}}
+  ros__parameters:
+    output: /relayed
+    type: cityar_msgs/msg/DoorDetections
+"""
+    )
+    log = tmp_path / "launch.log"
+    with log.open("w") as out:
+        launcher = subprocess.Popen(
+            [sys.executable, "-m", "cityar_tracker.cli", "launch", str(config)],
+            env=ros_env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    try:
+        from cityar_msgs.msg import DoorDetections
+
+        with Listener(ros_env, {"/relayed": DoorDetections}) as listener:
+            assert listener.wait_for(lambda: listener.count("/relayed") >= 5, 30), log.read_text()
+            relay_pid = _pid_of(log, "relay")
+            assert relay_pid is not None
+            os.kill(relay_pid, signal.SIGKILL)
+            assert listener.wait_for(lambda: "restarting in" in log.read_text(), 10), (
+                log.read_text()
+            )
+            assert listener.wait_for(lambda: (_pid_of(log, "relay") or relay_pid) != relay_pid, 10)
+            after_restart = listener.count("/relayed")
+            assert listener.wait_for(lambda: listener.count("/relayed") >= after_restart + 5, 30), (
+                log.read_text()
+            )
+            assert listener.messages["/relayed"][-1].doors[0].door_id.startswith("door_")
+        t0 = time.monotonic()
+        launcher.send_signal(signal.SIGINT)
+        launcher.wait(timeout=10)
+        assert time.monotonic() - t0 < 5.0
+        assert launcher.returncode == 0, log.read_text()
+        for name in ("player", "relay"):
+            pid = _pid_of(log, name)
+            assert pid is not None
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+
+
+def test_node_failing_for_good_makes_launch_fail(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    config = tmp_path / "graph.yaml"
+    config.write_text(
+        """
+broken:
+  launch:
+    node: cityar_tracker.no_such_module
+    max_restarts: 2
+  ros__parameters: {}
+"""
+    )
+    result = subprocess.run(
+        [sys.executable, "-m", "cityar_tracker.cli", "launch", str(config)],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert result.returncode == 1
+    assert "restart 2/2" in result.stdout
+    assert "failed for good: broken" in result.stdout
