@@ -1,0 +1,476 @@
+"""Offscreen renderer core: a scene of material batches → colour, object ids and depth.
+
+moderngl on EGL (llvmpipe on a CPU machine, the vendor driver on a GPU one); no window, no rclpy.
+
+Frames and units
+    Vertices are in the local ``map`` frame (metres, float32 — the per-database origin is already
+    subtracted). The pose is ``t_cam_from_map`` (4×4, float64 accepted), mapping a ``map`` point
+    into ``camera_optical`` (OpenCV: x right, y down, z forward). Pixels: u right, v down, the
+    centre of the top-left pixel is (0, 0); image rows come back top-down.
+
+Camera
+    :class:`CameraModel` holds the OpenCV intrinsics ``k`` (3×3), the image size and optional
+    plumb_bob distortion ``(k1, k2, p1, p2, k3)``. The projection matrix is the exact one of
+    PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding, so culling is off). With
+    distortion, the scene is rendered undistorted at a larger size that covers every output ray
+    and warped with a map precomputed once from ``cv2.undistortPoints`` (tight criteria), so a
+    rendered point lands where ``cv2.projectPoints`` with the same distortion puts it.
+
+Scene
+    :class:`Batch` is one material: a triangle soup (``positions_map_m`` N×3 with N = 3·T), one
+    object id per triangle (int ≥ 0), an RGBA base colour in [0, 1] and optionally an RGB texture
+    (uint8 H×W×3, repeated) with per-vertex ``uv``. :meth:`Renderer.upload` puts a list of batches
+    on the GPU once (one vertex buffer and one draw call per batch); :meth:`Renderer.render` draws
+    it from any pose.
+
+Lighting
+    :class:`Lighting`: a directional light given as the unit vector from the surface toward the
+    light in ``map`` (``to_light_map``), plus ambient; both sides of a surface are lit as the side
+    facing the camera (model polygons have no reliable orientation).
+
+Output (:class:`Frame`)
+    ``colour_rgba`` (H×W×4 uint8), ``ids`` (H×W int32: the triangle's object id + 1, 0 =
+    background), ``depth_m`` (H×W float32: camera-frame z in metres, +inf = background).
+
+Example::
+
+    camera = CameraModel(k=k, width=640, height=480, dist=dist)
+    with Renderer(camera) as renderer:
+        scene = renderer.upload([Batch(positions_map_m=p, object_ids=ids)])
+        frame = renderer.render(scene, t_cam_from_map, Lighting(to_light_map=(0.3, 0.2, 0.9)))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import TracebackType
+
+import cv2
+import moderngl
+import numpy as np
+
+from cityar_render.errors import RenderError
+
+_VERTEX_SHADER = """
+#version 330
+uniform mat4 u_proj;
+uniform mat4 u_cam_from_map;
+in vec3 in_position;
+in vec3 in_normal;
+in vec2 in_uv;
+in int in_id;
+out vec3 v_position_map;
+out vec3 v_normal_map;
+out vec2 v_uv;
+out float v_z_cam;
+flat out int v_id;
+void main() {
+    vec4 p_cam = u_cam_from_map * vec4(in_position, 1.0);
+    v_position_map = in_position;
+    v_normal_map = in_normal;
+    v_uv = in_uv;
+    v_z_cam = p_cam.z;
+    v_id = in_id + 1;
+    gl_Position = u_proj * p_cam;
+}
+"""
+
+_FRAGMENT_SHADER = """
+#version 330
+uniform sampler2D u_texture;
+uniform bool u_textured;
+uniform vec4 u_colour;
+uniform vec3 u_to_light_map;
+uniform vec3 u_eye_map;
+uniform float u_ambient;
+uniform float u_diffuse;
+in vec3 v_position_map;
+in vec3 v_normal_map;
+in vec2 v_uv;
+in float v_z_cam;
+flat in int v_id;
+layout(location = 0) out vec4 f_colour;
+layout(location = 1) out int f_id;
+layout(location = 2) out float f_z_cam;
+void main() {
+    vec3 n = normalize(v_normal_map);
+    if (dot(n, u_eye_map - v_position_map) < 0.0) n = -n;
+    float lambert = max(dot(n, u_to_light_map), 0.0);
+    vec4 base = u_colour;
+    if (u_textured) base *= texture(u_texture, v_uv);
+    f_colour = vec4(base.rgb * (u_ambient + u_diffuse * lambert), base.a);
+    f_id = v_id;
+    f_z_cam = v_z_cam;
+}
+"""
+
+# Undistortion iterations: OpenCV's default 5 leave ~0.2 px at the image corners (PLATFORM.md).
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A pinhole camera with optional plumb_bob distortion.
+
+    ``k``: 3×3 OpenCV intrinsics (px); ``width``/``height``: image size (px); ``dist``:
+    ``(k1, k2, p1, p2, k3)`` or None; ``near_m``/``far_m``: clip distances along z (m).
+    """
+
+    k: np.ndarray
+    width: int
+    height: int
+    dist: np.ndarray | None = None
+    near_m: float = 0.05
+    far_m: float = 2000.0
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.k, dtype=np.float64)
+        if k.shape != (3, 3):
+            raise RenderError(f"camera matrix must be 3x3, got shape {k.shape}")
+        if self.width <= 0 or self.height <= 0:
+            raise RenderError(f"image size must be positive, got {self.width}x{self.height}")
+        if not 0 < self.near_m < self.far_m:
+            raise RenderError(f"need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
+        object.__setattr__(self, "k", k)
+        if self.dist is not None:
+            dist = np.zeros(5)
+            given = np.asarray(self.dist, dtype=np.float64).ravel()
+            if given.size > 5:
+                raise RenderError(f"plumb_bob distortion has at most 5 coefficients, got {given}")
+            dist[: given.size] = given
+            object.__setattr__(self, "dist", None if not np.any(dist) else dist)
+
+    @property
+    def distorted(self) -> bool:
+        """True when the camera has non-zero distortion coefficients."""
+        return self.dist is not None
+
+    def project(self, points_cam_m: np.ndarray) -> np.ndarray:
+        """Project N×3 ``camera_optical`` points (m, z > 0) to N×2 pixels, with distortion."""
+        pts = np.asarray(points_cam_m, dtype=np.float64).reshape(-1, 1, 3)
+        dist = np.zeros(5) if self.dist is None else self.dist
+        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.k, dist)
+        return uv.reshape(-1, 2)
+
+
+def projection_matrix(
+    k: np.ndarray, width: int, height: int, near_m: float, far_m: float
+) -> np.ndarray:
+    """OpenGL clip matrix applied to ``camera_optical`` points; rows then read top-down.
+
+    The +0.5 moves OpenCV's pixel centres (integers) onto GL's (half-integers).
+    """
+    fx, fy, cx, cy, skew = k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1]
+    n, f = near_m, far_m
+    p = np.zeros((4, 4))
+    p[0, 0] = 2.0 * fx / width
+    p[0, 1] = 2.0 * skew / width
+    p[0, 2] = 2.0 * (cx + 0.5) / width - 1.0
+    p[1, 1] = 2.0 * fy / height
+    p[1, 2] = 2.0 * (cy + 0.5) / height - 1.0
+    p[2, 2] = (f + n) / (f - n)
+    p[2, 3] = -2.0 * f * n / (f - n)
+    p[3, 2] = 1.0
+    return p
+
+
+@dataclass
+class Batch:
+    """One material's triangles (see the module docstring for frames and units)."""
+
+    positions_map_m: np.ndarray
+    object_ids: np.ndarray
+    colour_rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    uv: np.ndarray | None = None
+    texture_rgb: np.ndarray | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.positions_map_m, dtype=np.float32).reshape(-1, 3)
+        if pos.shape[0] % 3:
+            raise RenderError(f"batch {self.name!r}: vertex count {pos.shape[0]} is not 3·T")
+        n_tri = pos.shape[0] // 3
+        ids = np.asarray(self.object_ids, dtype=np.int32).ravel()
+        if ids.size != n_tri:
+            raise RenderError(f"batch {self.name!r}: {ids.size} object ids for {n_tri} triangles")
+        self.positions_map_m = pos
+        self.object_ids = ids
+        if (self.uv is None) != (self.texture_rgb is None):
+            raise RenderError(f"batch {self.name!r}: a texture needs uv and uv needs a texture")
+        if self.uv is not None:
+            self.uv = np.asarray(self.uv, dtype=np.float32).reshape(-1, 2)
+            if self.uv.shape[0] != pos.shape[0]:
+                raise RenderError(f"batch {self.name!r}: uv count differs from vertex count")
+            tex = np.asarray(self.texture_rgb)
+            if tex.dtype != np.uint8 or tex.ndim != 3 or tex.shape[2] != 3:
+                raise RenderError(f"batch {self.name!r}: texture must be uint8 HxWx3")
+            self.texture_rgb = np.ascontiguousarray(tex)
+
+    @property
+    def triangle_count(self) -> int:
+        """Number of triangles."""
+        return self.object_ids.size
+
+
+def triangle_normals(positions_map_m: np.ndarray) -> np.ndarray:
+    """Unit normal of each triangle of an N×3 soup, repeated per vertex (N×3 float32)."""
+    tri = np.asarray(positions_map_m, dtype=np.float64).reshape(-1, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 0, n / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+    return np.repeat(n, 3, axis=0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Directional light toward ``to_light_map`` (unit vector in ``map``) plus ambient."""
+
+    to_light_map: tuple[float, float, float] = (0.3, -0.4, 0.87)
+    ambient: float = 0.45
+    diffuse: float = 0.55
+
+
+@dataclass
+class Frame:
+    """One rendering: ``colour_rgba`` uint8, ``ids`` int32 (id + 1, 0 = none), ``depth_m``."""
+
+    colour_rgba: np.ndarray
+    ids: np.ndarray
+    depth_m: np.ndarray
+
+
+@dataclass
+class _GpuBatch:
+    vao: moderngl.VertexArray
+    vbo: moderngl.Buffer
+    texture: moderngl.Texture | None
+    colour_rgba: tuple[float, float, float, float]
+
+
+@dataclass
+class Scene:
+    """Batches on the GPU; made by :meth:`Renderer.upload`, freed by :meth:`release`."""
+
+    batches: list[_GpuBatch] = field(default_factory=list)
+
+    @property
+    def draw_calls(self) -> int:
+        """Draw calls per rendered frame (one per batch)."""
+        return len(self.batches)
+
+    def release(self) -> None:
+        """Free the GPU buffers."""
+        for b in self.batches:
+            b.vao.release()
+            b.vbo.release()
+            if b.texture is not None:
+                b.texture.release()
+        self.batches.clear()
+
+
+@dataclass(frozen=True)
+class _Warp:
+    """Where each output (distorted) pixel samples the undistorted render (float and nearest)."""
+
+    map_x: np.ndarray
+    map_y: np.ndarray
+    nearest_index: np.ndarray
+    inside: np.ndarray
+
+
+class Renderer:
+    """Offscreen renderer for one camera (see the module docstring).
+
+    ``supersample`` ≥ 1 scales the internal undistorted render's focal length (anti-aliasing and
+    sharper warping at a cost in speed). The default is 1 without distortion (the scene is then
+    rendered directly at the output size, pixel-exact) and 2 with distortion: the warp samples the
+    internal render at the nearest pixel, so its grid must be finer than the output's to keep
+    edges and corners within 0.5 px of ``cv2.projectPoints`` (at 1 they drift up to ~0.8 px).
+    """
+
+    def __init__(self, camera: CameraModel, supersample: float | None = None) -> None:
+        if supersample is None:
+            supersample = 2.0 if camera.distorted else 1.0
+        if supersample < 1.0:
+            raise RenderError(f"supersample must be >= 1, got {supersample}")
+        self.camera = camera
+        try:
+            self._ctx = moderngl.create_standalone_context(backend="egl")
+        except Exception as err:  # moderngl raises plain Exception when EGL is missing
+            raise RenderError(
+                f"could not create an EGL OpenGL context ({err}); install libegl1 libgl1 "
+                "libegl-mesa0 libgl1-mesa-dri"
+            ) from None
+        self._program = self._ctx.program(
+            vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER
+        )
+        self._internal_k, self._internal_size, self._warp = self._plan(camera, supersample)
+        w, h = self._internal_size
+        self._colour_rb = self._ctx.renderbuffer((w, h), components=4)
+        self._id_rb = self._ctx.renderbuffer((w, h), components=1, dtype="i4")
+        self._z_rb = self._ctx.renderbuffer((w, h), components=1, dtype="f4")
+        self._depth_rb = self._ctx.depth_renderbuffer((w, h))
+        self._fbo = self._ctx.framebuffer(
+            [self._colour_rb, self._id_rb, self._z_rb], self._depth_rb
+        )
+        # Cleared apart: Framebuffer.clear writes one value into every attachment, and the id
+        # and z buffers must start at 0 whatever the background colour.
+        self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
+        self._fbo_aux = self._ctx.framebuffer([self._id_rb, self._z_rb])
+        proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
+        self._program["u_proj"].write(proj.T.astype(np.float32).tobytes())
+
+    @property
+    def internal_size(self) -> tuple[int, int]:
+        """(width, height) of the undistorted render before the distortion warp (px)."""
+        return self._internal_size
+
+    @property
+    def gl_renderer(self) -> str:
+        """The OpenGL renderer string (e.g. ``llvmpipe``)."""
+        return str(self._ctx.info["GL_RENDERER"])
+
+    @staticmethod
+    def _plan(
+        camera: CameraModel, supersample: float
+    ) -> tuple[np.ndarray, tuple[int, int], _Warp | None]:
+        w, h = camera.width, camera.height
+        if not camera.distorted and supersample == 1.0:
+            return camera.k, (w, h), None
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        if camera.distorted:
+            norm = cv2.undistortPoints(
+                pix, camera.k, camera.dist, criteria=_UNDISTORT_CRITERIA
+            ).reshape(-1, 2)
+        else:
+            k_inv = np.linalg.inv(camera.k)
+            norm = (np.c_[pix.reshape(-1, 2), np.ones(w * h)] @ k_inv.T)[:, :2]
+        fx, fy = camera.k[0, 0] * supersample, camera.k[1, 1] * supersample
+        margin_px = 2.0
+        lo, hi = norm.min(axis=0), norm.max(axis=0)
+        cx = -lo[0] * fx + margin_px
+        cy = -lo[1] * fy + margin_px
+        wi = int(np.ceil((hi[0] - lo[0]) * fx + 2 * margin_px)) + 1
+        hi_ = int(np.ceil((hi[1] - lo[1]) * fy + 2 * margin_px)) + 1
+        k_int = np.array([[fx, camera.k[0, 1] * supersample, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        # Skew: u = fx·x + s·y + cx, so the internal pixel of a normalised ray is k_int @ (x, y, 1).
+        uv_int = np.c_[norm, np.ones(norm.shape[0])] @ k_int.T
+        map_x = uv_int[:, 0].reshape(h, w).astype(np.float32)
+        map_y = uv_int[:, 1].reshape(h, w).astype(np.float32)
+        ix = np.rint(uv_int[:, 0]).astype(np.int64)
+        iy = np.rint(uv_int[:, 1]).astype(np.int64)
+        inside = (ix >= 0) & (ix < wi) & (iy >= 0) & (iy < hi_)
+        nearest = np.where(inside, iy * wi + ix, 0).reshape(h, w)
+        return k_int, (wi, hi_), _Warp(map_x, map_y, nearest, inside.reshape(h, w))
+
+    def upload(self, batches: list[Batch]) -> Scene:
+        """Put the batches on the GPU once; returns the scene to render."""
+        scene = Scene()
+        for batch in batches:
+            if batch.triangle_count == 0:
+                continue
+            n = batch.positions_map_m.shape[0]
+            normals = triangle_normals(batch.positions_map_m)
+            uv = batch.uv if batch.uv is not None else np.zeros((n, 2), np.float32)
+            ids = np.repeat(batch.object_ids, 3)
+            data = np.empty(
+                n,
+                dtype=[("p", "f4", 3), ("n", "f4", 3), ("uv", "f4", 2), ("id", "i4")],
+            )
+            data["p"], data["n"], data["uv"], data["id"] = batch.positions_map_m, normals, uv, ids
+            vbo = self._ctx.buffer(data.tobytes())
+            vao = self._ctx.vertex_array(
+                self._program,
+                [(vbo, "3f 3f 2f 1i", "in_position", "in_normal", "in_uv", "in_id")],
+            )
+            texture = None
+            if batch.texture_rgb is not None:
+                th, tw = batch.texture_rgb.shape[:2]
+                texture = self._ctx.texture((tw, th), 3, batch.texture_rgb.tobytes())
+                texture.repeat_x = texture.repeat_y = True
+                texture.build_mipmaps()
+                texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+                texture.anisotropy = 8.0
+            scene.batches.append(_GpuBatch(vao, vbo, texture, tuple(batch.colour_rgba)))
+        return scene
+
+    def render(
+        self,
+        scene: Scene,
+        t_cam_from_map: np.ndarray,
+        lighting: Lighting | None = None,
+        background_rgba: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    ) -> Frame:
+        """Draw ``scene`` seen from ``t_cam_from_map`` (4×4); returns colour, ids and depth."""
+        t = np.asarray(t_cam_from_map, dtype=np.float64)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise RenderError(f"t_cam_from_map must be a finite 4x4 matrix, got shape {t.shape}")
+        lighting = lighting or Lighting()
+        to_light = np.asarray(lighting.to_light_map, dtype=np.float64)
+        to_light = to_light / max(np.linalg.norm(to_light), 1e-12)
+        eye_map = -t[:3, :3].T @ t[:3, 3]
+        prog = self._program
+        prog["u_cam_from_map"].write(t.T.astype(np.float32).tobytes())
+        prog["u_to_light_map"].value = tuple(to_light)
+        prog["u_eye_map"].value = tuple(eye_map)
+        prog["u_ambient"].value = float(lighting.ambient)
+        prog["u_diffuse"].value = float(lighting.diffuse)
+        prog["u_texture"].value = 0
+
+        ctx = self._ctx
+        self._fbo_colour.clear(*background_rgba, depth=1.0)
+        self._fbo_aux.clear(0.0, 0.0, 0.0, 0.0)
+        self._fbo.use()
+        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        for b in scene.batches:
+            prog["u_colour"].value = b.colour_rgba
+            prog["u_textured"].value = b.texture is not None
+            if b.texture is not None:
+                b.texture.use(0)
+            b.vao.render(moderngl.TRIANGLES)
+        return self._read(background_rgba)
+
+    def _read(self, background_rgba: tuple[float, float, float, float]) -> Frame:
+        w, h = self._internal_size
+        colour = np.frombuffer(self._fbo.read(components=4, attachment=0), np.uint8).reshape(
+            h, w, 4
+        )
+        ids = np.frombuffer(
+            self._fbo.read(components=1, attachment=1, dtype="i4"), np.int32
+        ).reshape(h, w)
+        z = np.frombuffer(self._fbo.read(components=1, attachment=2, dtype="f4"), np.float32)
+        z = z.reshape(h, w)
+        if self._warp is not None:
+            bg = tuple(round(255 * c) for c in background_rgba)
+            colour = cv2.remap(
+                colour,
+                self._warp.map_x,
+                self._warp.map_y,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=bg,
+            )
+            inside = self._warp.inside
+            ids = np.where(inside, ids.ravel()[self._warp.nearest_index], 0)
+            z = np.where(inside, z.ravel()[self._warp.nearest_index], 0.0).astype(np.float32)
+        depth = np.where(ids > 0, z, np.float32(np.inf)).astype(np.float32)
+        return Frame(
+            colour_rgba=np.ascontiguousarray(colour), ids=ids.astype(np.int32), depth_m=depth
+        )
+
+    def release(self) -> None:
+        """Free the GL context and its buffers."""
+        self._ctx.release()
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.release()

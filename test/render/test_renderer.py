@@ -1,0 +1,201 @@
+"""Renderer core: exact projection, ids, depth, and distortion against cv2.projectPoints."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from cityar_render.errors import RenderError
+from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer
+
+# Thesis Table 5.1 (Nexus 5, C1) scaled from 3264x2448 to 640x480.
+_SCALE = 640 / 3264
+K = np.array(
+    [
+        [2841.648444 * _SCALE, 0.0, 1648.266667 * _SCALE],
+        [0.0, 2841.648444 * _SCALE, 1233.133333 * _SCALE],
+        [0.0, 0.0, 1.0],
+    ]
+)
+DIST = np.array([0.06926731, -0.07528287, -0.00030605, 0.00041346, 0.0])
+
+
+def quad(corners: np.ndarray) -> np.ndarray:
+    """Two triangles of the quad a-b-c-d."""
+    a, b, c, d = corners
+    return np.array([a, b, c, a, c, d], dtype=np.float64)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """t_cam_from_map of a camera_optical frame at eye looking at target."""
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r = np.stack([x, y, z])
+    t = np.eye(4)
+    t[:3, :3] = r
+    t[:3, 3] = -r @ eye
+    return t
+
+
+DOOR_MAP = np.array([[-0.5, 5.0, 2.1], [0.5, 5.0, 2.1], [0.5, 5.0, 0.0], [-0.5, 5.0, 0.0]])
+
+
+def door_scene(renderer: Renderer):
+    wall = quad(np.array([[-6, 5.01, 4], [6, 5.01, 4], [6, 5.01, -2], [-6, 5.01, -2.0]]))
+    return renderer.upload(
+        [
+            Batch(wall, object_ids=[7, 7], colour_rgba=(0.8, 0.8, 0.8, 1.0), name="wall"),
+            Batch(quad(DOOR_MAP), object_ids=[3, 3], colour_rgba=(0.5, 0.3, 0.1, 1.0)),
+        ]
+    )
+
+
+def transform(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def test_undistorted_silhouette_matches_project_points():
+    camera = CameraModel(k=K, width=640, height=480)
+    with Renderer(camera) as renderer:
+        scene = door_scene(renderer)
+        t = look_at(np.array([1.3, 0.5, 1.5]), np.array([0.0, 5.0, 1.0]))
+        frame = renderer.render(scene, t, Lighting())
+    door_px = camera.project(transform(t, DOOR_MAP)).astype(np.float32)
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    inside = np.zeros((480, 640), bool)
+    # Pixel centres strictly inside the projected quad (pointPolygonTest > 0).
+    poly = door_px.reshape(-1, 1, 2)
+    dist = np.array(
+        [
+            cv2.pointPolygonTest(poly, (float(a), float(b)), True)
+            for a, b in zip(u.ravel(), v.ravel(), strict=True)
+        ]
+    ).reshape(480, 640)
+    inside = dist > 0
+    mismatched = (frame.ids == 4) != inside
+    # Pixels exactly on an edge may go either way; no other pixel may differ.
+    assert np.all(np.abs(dist[mismatched]) < 1e-3), np.abs(dist[mismatched]).max()
+    assert inside.sum() > 5000
+
+
+def edge_corners(mask: np.ndarray, camera: CameraModel, truth_px: np.ndarray) -> np.ndarray:
+    """Corners of a quad's id mask: boundary points undistorted, one line fitted per edge."""
+    m = mask.astype(np.int8)
+    pts = []
+    dv, du = np.nonzero(np.diff(m, axis=1))
+    pts.append(np.c_[du + 0.5, dv])
+    dv, du = np.nonzero(np.diff(m, axis=0))
+    pts.append(np.c_[du, dv + 0.5])
+    boundary = np.concatenate(pts).astype(np.float64)
+    und = cv2.undistortPoints(
+        boundary.reshape(-1, 1, 2),
+        camera.k,
+        camera.dist,
+        P=camera.k,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12),
+    ).reshape(-1, 2)
+    truth_und = cv2.undistortPoints(
+        truth_px.reshape(-1, 1, 2),
+        camera.k,
+        camera.dist,
+        P=camera.k,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12),
+    ).reshape(-1, 2)
+    lines = []
+    for i in range(4):
+        a, b = truth_und[i], truth_und[(i + 1) % 4]
+        d = (b - a) / np.linalg.norm(b - a)
+        nrm = np.array([-d[1], d[0]])
+        s = (und - a) @ d
+        off = np.abs((und - a) @ nrm)
+        length = np.linalg.norm(b - a)
+        sel = (off < 2.0) & (s > 4.0) & (s < length - 4.0)
+        assert sel.sum() > 20
+        vx, vy, x0, y0 = cv2.fitLine(
+            und[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01
+        ).ravel()
+        lines.append(np.cross([x0, y0, 1.0], [x0 + vx, y0 + vy, 1.0]))
+    corners_und = []
+    for i in range(4):
+        p = np.cross(lines[i - 1], lines[i])
+        corners_und.append(p[:2] / p[2])
+    norm = np.c_[np.array(corners_und), np.ones(4)] @ np.linalg.inv(camera.k).T
+    return camera.project(norm)
+
+
+@pytest.mark.parametrize(
+    ("target", "supersample"),
+    [
+        ((1.0, 5.0, 0.45), None),
+        ((-1.0, 5.0, 0.45), None),
+        ((1.0, 5.0, 1.6), None),
+        ((-1.0, 5.0, 1.6), 3.0),
+    ],
+)
+def test_distorted_corners_within_half_pixel(target, supersample):
+    camera = CameraModel(k=K, width=640, height=480, dist=DIST)
+    # The door in each image quadrant in turn, where the distortion moves corners by 1-3 px.
+    t = look_at(np.array([0.0, 0.0, 1.0]), np.array(target))
+    with Renderer(camera, supersample=supersample) as renderer:
+        frame = renderer.render(door_scene(renderer), t)
+    truth = camera.project(transform(t, DOOR_MAP))
+    measured = edge_corners(frame.ids == 4, camera, truth)
+    err = np.linalg.norm(measured - truth, axis=1)
+    assert err.max() < 0.5, err
+    # The distortion is large enough here that ignoring it would fail the check.
+    pinhole = CameraModel(k=K, width=640, height=480).project(transform(t, DOOR_MAP))
+    assert np.linalg.norm(pinhole - truth, axis=1).max() > 1.0
+
+
+def test_ids_depth_and_lighting():
+    camera = CameraModel(k=K, width=320, height=240)
+    k_small = K.copy()
+    k_small[:2] *= 0.5
+    camera = CameraModel(k=k_small, width=320, height=240)
+    with Renderer(camera) as renderer:
+        scene = door_scene(renderer)
+        t = look_at(np.array([0.0, 0.0, 1.0]), np.array([0.0, 5.0, 1.0]))
+        lit = renderer.render(scene, t, Lighting(to_light_map=(0, -1, 0), ambient=0.2, diffuse=0.8))
+        dark = renderer.render(scene, t, Lighting(to_light_map=(0, 1, 0), ambient=0.2, diffuse=0.8))
+        assert scene.draw_calls == 2
+    ids = set(np.unique(lit.ids).tolist())
+    assert ids == {4, 8}  # door 3 and wall 7, +1; the wall fills the view
+    door = lit.ids == 4
+    assert np.allclose(lit.depth_m[door], 5.0, atol=1e-4)
+    assert np.allclose(lit.depth_m[lit.ids == 8], 5.01, atol=1e-4)
+    # Light from behind the camera brightens the wall facing it; from behind the wall only ambient.
+    assert lit.colour_rgba[..., 0][~door].mean() > 2.5 * dark.colour_rgba[..., 0][~door].mean()
+    # Background (looking away) is id 0 and infinite depth.
+    away = renderer_frame_away(camera, t)
+    assert np.all(away.ids == 0) and np.all(np.isinf(away.depth_m))
+
+
+def renderer_frame_away(camera, t):
+    flip = np.diag([-1.0, 1.0, -1.0, 1.0])
+    with Renderer(camera) as renderer:
+        return renderer.render(door_scene(renderer), flip @ t)
+
+
+def test_textured_batch_and_bad_input():
+    tex = np.zeros((8, 8, 3), np.uint8)
+    tex[:, :4] = 255
+    camera = CameraModel(
+        k=np.array([[100.0, 0, 63.5], [0, 100, 63.5], [0, 0, 1]]), width=128, height=128
+    )
+    pos = quad(np.array([[-1, -1, 5.0], [1, -1, 5], [1, 1, 5], [-1, 1, 5]]))
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 0], [1, 1], [0, 1]], float)
+    with Renderer(camera) as renderer:
+        scene = renderer.upload([Batch(pos, [0, 0], uv=uv, texture_rgb=tex)])
+        frame = renderer.render(scene, np.eye(4), Lighting(ambient=1.0, diffuse=0.0))
+        with pytest.raises(RenderError):
+            renderer.render(scene, np.eye(3))
+    row = frame.colour_rgba[64, :, 0].astype(int)
+    assert row[50] > 200 and row[78] < 50
+    with pytest.raises(RenderError):
+        Batch(pos[:4], [0])
+    with pytest.raises(RenderError):
+        Batch(pos, [0, 0], uv=uv)
