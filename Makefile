@@ -23,7 +23,7 @@ format: setup
 	$(VENV)/bin/ruff check --fix src test
 
 bench: setup
-	$(PY) -m pytest test/bench -s -p no:cacheprovider -o addopts=""
+	$(PY) -m pytest test/bench -s -p no:cacheprovider -o addopts="" -o python_files="bench_*.py" --timeout 3600 -W ignore::DeprecationWarning
 
 bags: setup
 	$(VENV)/bin/cityar simulate-shipped-bags
