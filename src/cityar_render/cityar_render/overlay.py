@@ -1,0 +1,355 @@
+"""The overlay: the store's scene batched per material, rendered and composited on the camera frame.
+
+Scene (thesis 4.2.2, draw-call batching)
+    The store answers a selection with meshes per material, each triangle carrying the index of
+    its CityGML object (:class:`CityScene`). :func:`batches_per_material` merges every mesh of one
+    material into one :class:`~cityar_render.renderer.Batch` (one draw call) and keeps the
+    triangle → object index as the batch's object ids, so the id buffer still names the object.
+
+Styles (:class:`OverlayStyle`), all on RGB uint8 camera frames of the rendered size
+    ``shaded``  the lit model blended over the frame (opacity ``alpha`` × the material's alpha);
+    ``edges``   only the model's edges: object boundaries in the id buffer, depth jumps and creases
+                (where 1/z stops being affine in the image, i.e. the surface plane changes);
+    ``xray``    the hull (:data:`XRAY_OCCLUDER_CLASSES`) as a faint tint plus edges, the other
+                objects (rooms, doors, windows, furniture, installations) shaded where visible and
+                *dimmed* where the hull hides them — the thesis's occlusion future work. The hidden
+                parts come from a second render of only those objects: a pixel is occluded where
+                their nearest surface lies behind the full scene's.
+
+Frames and units as in :mod:`cityar_render.renderer`: vertices in ``map`` (m, float32), pose
+``t_cam_from_map`` (4×4), depth = camera z (m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import cv2
+import numpy as np
+
+from cityar_render.errors import RenderError
+from cityar_render.renderer import Batch, CameraModel, Frame, Lighting, Renderer, Scene
+
+# CityGML classes that form a building's outer hull: what x-ray looks through.
+XRAY_OCCLUDER_CLASSES = frozenset(
+    {
+        "Building",
+        "BuildingPart",
+        "WallSurface",
+        "RoofSurface",
+        "GroundSurface",
+        "ClosureSurface",
+        "OuterCeilingSurface",
+        "OuterFloorSurface",
+        "TINRelief",
+        "ReliefFeature",
+    }
+)
+
+
+class OverlayStyle(StrEnum):
+    """How the model is drawn over the camera frame (see the module docstring)."""
+
+    SHADED = "shaded"
+    EDGES = "edges"
+    XRAY = "xray"
+
+
+@dataclass(frozen=True)
+class OverlayParams:
+    """Opacities in [0, 1] and edge settings of the styles.
+
+    ``alpha``: shaded model; ``edge_alpha``: edges; ``xray_hull_alpha``: the hull's tint in x-ray;
+    ``xray_visible_alpha`` / ``xray_hidden_alpha``: x-ray objects where visible / where hidden
+    (the dimming); ``edge_px``: edge width (px); ``depth_jump``: relative depth change between
+    neighbouring pixels that counts as an edge; ``crease``: relative second difference of 1/z
+    that counts as a crease; ``occlusion_tol_m``: depth margin before a surface counts as hidden.
+    """
+
+    alpha: float = 0.5
+    edge_alpha: float = 1.0
+    xray_hull_alpha: float = 0.15
+    xray_visible_alpha: float = 0.6
+    xray_hidden_alpha: float = 0.3
+    edge_px: int = 1
+    depth_jump: float = 0.02
+    crease: float = 2e-3
+    occlusion_tol_m: float = 0.05
+
+
+@dataclass
+class SceneMesh:
+    """One mesh of the store's answer: ``vertices_map_m`` (3·T, 3) float32 triangle soup in map
+    (m), one index into :attr:`CityScene.object_ids` per triangle, the material's RGBA in [0, 1]."""
+
+    material_id: str
+    diffuse_rgba: tuple[float, float, float, float]
+    vertices_map_m: np.ndarray
+    triangle_object_index: np.ndarray
+
+
+@dataclass
+class CityScene:
+    """A selection from the store, render-ready (cityar_msgs/srv/SelectScene's response).
+
+    ``origin_model_crs_m``: model-CRS coordinates (m) of the map origin; ``srid``: the model CRS;
+    ``selected_at_map_m``: the position (map, m) the selection was made for.
+    """
+
+    object_ids: list[str]
+    object_classes: list[str]
+    meshes: list[SceneMesh]
+    origin_model_crs_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    srid: int = 0
+    selected_at_map_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    selection_case: str = ""
+
+    @property
+    def triangle_count(self) -> int:
+        return sum(len(m.triangle_object_index) for m in self.meshes)
+
+
+def batches_per_material(scene: CityScene, keep_object: np.ndarray | None = None) -> list[Batch]:
+    """One :class:`Batch` per material (one draw call each), object ids = indices into
+    ``scene.object_ids``. ``keep_object`` (bool per object) drops the other objects' triangles."""
+    n_objects = len(scene.object_ids)
+    grouped: dict[str, list[SceneMesh]] = {}
+    for mesh in scene.meshes:
+        grouped.setdefault(mesh.material_id, []).append(mesh)
+    batches = []
+    for material_id, meshes in grouped.items():
+        positions = []
+        ids = []
+        for mesh in meshes:
+            index = np.asarray(mesh.triangle_object_index, np.int64).ravel()
+            vertices = np.asarray(mesh.vertices_map_m, np.float32).reshape(-1, 3, 3)
+            if len(vertices) != len(index):
+                raise RenderError(
+                    f"material {material_id!r}: {len(index)} object indices for "
+                    f"{len(vertices)} triangles"
+                )
+            if index.size and (index.min() < 0 or index.max() >= n_objects):
+                raise RenderError(
+                    f"material {material_id!r}: object index {int(index.max())} outside the "
+                    f"scene's {n_objects} objects"
+                )
+            if keep_object is not None:
+                kept = keep_object[index]
+                vertices, index = vertices[kept], index[kept]
+            positions.append(vertices.reshape(-1, 3))
+            ids.append(index)
+        all_ids = np.concatenate(ids) if ids else np.zeros(0, np.int64)
+        if all_ids.size == 0:
+            continue
+        batches.append(
+            Batch(
+                positions_map_m=np.concatenate(positions),
+                object_ids=all_ids.astype(np.int32),
+                colour_rgba=tuple(float(c) for c in meshes[0].diffuse_rgba),
+                name=material_id,
+            )
+        )
+    return batches
+
+
+def _blend(camera_rgb: np.ndarray, layer_rgb: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """camera·(1 − weight) + layer·weight per pixel; ``weight`` (H, W) float32 in [0, 1]."""
+    w = np.ascontiguousarray(weight, np.float32)
+    return cv2.blendLinear(layer_rgb, camera_rgb, w, 1.0 - w)
+
+
+def edge_mask(ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams) -> np.ndarray:
+    """(H, W) bool: object boundaries (id changes), depth jumps and creases of the rendering."""
+    ids = np.asarray(ids)
+    edges = np.zeros(ids.shape, bool)
+    edges[:, :-1] |= ids[:, :-1] != ids[:, 1:]
+    edges[:-1, :] |= ids[:-1, :] != ids[1:, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(ids > 0, 1.0 / depth_m, 0.0).astype(np.float32)
+    jump = params.depth_jump * np.maximum(inv[:, :-1], inv[:, 1:])
+    edges[:, :-1] |= np.abs(inv[:, :-1] - inv[:, 1:]) > jump
+    jump = params.depth_jump * np.maximum(inv[:-1, :], inv[1:, :])
+    edges[:-1, :] |= np.abs(inv[:-1, :] - inv[1:, :]) > jump
+    # On one plane 1/z is affine in (u, v): a second difference marks where the plane changes.
+    tol = params.crease * inv[:, 1:-1]
+    edges[:, 1:-1] |= np.abs(inv[:, :-2] - 2.0 * inv[:, 1:-1] + inv[:, 2:]) > tol
+    tol = params.crease * inv[1:-1, :]
+    edges[1:-1, :] |= np.abs(inv[:-2, :] - 2.0 * inv[1:-1, :] + inv[2:, :]) > tol
+    edges &= ids > 0
+    if params.edge_px > 1:
+        kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
+        edges = cv2.dilate(edges.view(np.uint8), kernel).astype(bool)
+    return edges
+
+
+def _edge_colour(colour_rgba: np.ndarray) -> np.ndarray:
+    """The material colour brought to full brightness (edges stay visible on dark shading)."""
+    rgb = colour_rgba[..., :3]
+    peak = np.maximum(rgb.max(axis=-1, keepdims=True), 1).astype(np.float32)
+    return np.minimum(rgb * (255.0 / peak), 255.0).astype(np.uint8)
+
+
+def _check(camera_rgb: np.ndarray, frame: Frame) -> None:
+    if camera_rgb.dtype != np.uint8 or camera_rgb.ndim != 3 or camera_rgb.shape[2] != 3:
+        raise RenderError(f"camera frame must be uint8 HxWx3 RGB, got {camera_rgb.shape}")
+    if camera_rgb.shape[:2] != frame.ids.shape:
+        raise RenderError(
+            f"camera frame {camera_rgb.shape[1]}x{camera_rgb.shape[0]} differs from the "
+            f"rendering {frame.ids.shape[1]}x{frame.ids.shape[0]}"
+        )
+
+
+def composite_shaded(
+    camera_rgb: np.ndarray, frame: Frame, params: OverlayParams = OverlayParams()
+) -> np.ndarray:
+    """The lit model blended over the camera frame (RGB uint8)."""
+    _check(camera_rgb, frame)
+    alpha = frame.colour_rgba[..., 3].astype(np.float32) * (params.alpha / 255.0)
+    alpha[frame.ids == 0] = 0.0
+    return _blend(camera_rgb, np.ascontiguousarray(frame.colour_rgba[..., :3]), alpha)
+
+
+def composite_edges(
+    camera_rgb: np.ndarray, frame: Frame, params: OverlayParams = OverlayParams()
+) -> np.ndarray:
+    """Only the model's edges over the camera frame (RGB uint8)."""
+    _check(camera_rgb, frame)
+    weight = edge_mask(frame.ids, frame.depth_m, params).astype(np.float32) * params.edge_alpha
+    return _blend(camera_rgb, _edge_colour(frame.colour_rgba), weight)
+
+
+def composite_xray(
+    camera_rgb: np.ndarray,
+    frame: Frame,
+    inner: Frame,
+    hull_object: np.ndarray,
+    params: OverlayParams = OverlayParams(),
+) -> np.ndarray:
+    """X-ray (RGB uint8): ``frame`` is the full scene, ``inner`` the render of the non-hull
+    objects only, ``hull_object`` (bool per object index) says which objects form the hull."""
+    _check(camera_rgb, frame)
+    if inner.ids.shape != frame.ids.shape:
+        raise RenderError("x-ray: the inner rendering differs in size from the full one")
+    lookup = np.concatenate([[False], np.asarray(hull_object, bool)])
+    front_is_hull = lookup[frame.ids]
+    hidden = (inner.ids > 0) & (inner.depth_m > frame.depth_m + params.occlusion_tol_m)
+
+    weight = np.zeros(frame.ids.shape, np.float32)
+    weight[front_is_hull] = params.xray_hull_alpha
+    weight[(frame.ids > 0) & ~front_is_hull] = params.xray_visible_alpha
+    out = _blend(camera_rgb, np.ascontiguousarray(frame.colour_rgba[..., :3]), weight)
+
+    hidden_weight = hidden.astype(np.float32) * params.xray_hidden_alpha
+    out = _blend(out, np.ascontiguousarray(inner.colour_rgba[..., :3]), hidden_weight)
+    inner_edges = edge_mask(inner.ids, inner.depth_m, params)
+    edge_weight = np.where(inner_edges & hidden, params.xray_hidden_alpha, 0.0).astype(np.float32)
+    out = _blend(out, _edge_colour(inner.colour_rgba), edge_weight)
+
+    hull_edges = edge_mask(frame.ids, frame.depth_m, params) & front_is_hull
+    edge_weight = hull_edges.astype(np.float32) * params.edge_alpha
+    return _blend(out, _edge_colour(frame.colour_rgba), edge_weight)
+
+
+@dataclass
+class Overlay:
+    """One composited frame: ``augmented_rgb`` (H, W, 3 uint8) and the full scene's rendering
+    (its ``ids`` feed picking)."""
+
+    augmented_rgb: np.ndarray
+    frame: Frame
+
+
+class OverlayRenderer:
+    """A :class:`Renderer` for one camera plus the current scene; renders and composites.
+
+    Owns an EGL context: create, use and release it on one thread.
+    """
+
+    def __init__(
+        self, camera: CameraModel, params: OverlayParams = OverlayParams(), supersample: float = 1.0
+    ) -> None:
+        self.camera = camera
+        self.params = params
+        self._renderer = Renderer(camera, supersample=supersample)
+        self.scene: CityScene | None = None
+        self._full: Scene | None = None
+        self._inner: Scene | None = None
+        self._hull_object = np.zeros(0, bool)
+
+    @property
+    def gl_renderer(self) -> str:
+        return self._renderer.gl_renderer
+
+    @property
+    def draw_calls(self) -> int:
+        """Draw calls of the full scene per frame (one per material)."""
+        return 0 if self._full is None else self._full.draw_calls
+
+    def set_scene(self, scene: CityScene) -> None:
+        """Replace the scene (uploads it once; the x-ray part is uploaded on first use)."""
+        self._release_scene()
+        self.scene = scene
+        self._hull_object = np.array(
+            [c in XRAY_OCCLUDER_CLASSES for c in scene.object_classes], bool
+        )
+        self._full = self._renderer.upload(batches_per_material(scene))
+
+    def _inner_scene(self) -> Scene:
+        if self._inner is None:
+            assert self.scene is not None
+            self._inner = self._renderer.upload(
+                batches_per_material(self.scene, keep_object=~self._hull_object)
+            )
+        return self._inner
+
+    def render(self, t_cam_from_map: np.ndarray, lighting: Lighting | None = None) -> Frame:
+        """The full scene's colour, ids and depth from ``t_cam_from_map``."""
+        if self._full is None:
+            raise RenderError("no scene to render: set_scene first")
+        return self._renderer.render(self._full, t_cam_from_map, lighting)
+
+    def overlay(
+        self,
+        camera_rgb: np.ndarray,
+        t_cam_from_map: np.ndarray,
+        style: OverlayStyle | str = OverlayStyle.SHADED,
+        lighting: Lighting | None = None,
+    ) -> Overlay:
+        """Render from ``t_cam_from_map`` and composite on ``camera_rgb`` in ``style``."""
+        style = OverlayStyle(style)
+        frame = self.render(t_cam_from_map, lighting)
+        if style is OverlayStyle.SHADED:
+            out = composite_shaded(camera_rgb, frame, self.params)
+        elif style is OverlayStyle.EDGES:
+            out = composite_edges(camera_rgb, frame, self.params)
+        else:
+            inner = self._renderer.render(self._inner_scene(), t_cam_from_map, lighting)
+            out = composite_xray(camera_rgb, frame, inner, self._hull_object, self.params)
+        return Overlay(augmented_rgb=out, frame=frame)
+
+    def _release_scene(self) -> None:
+        for scene in (self._full, self._inner):
+            if scene is not None:
+                scene.release()
+        self._full = self._inner = None
+
+    def release(self) -> None:
+        """Free the scene and the GL context."""
+        self._release_scene()
+        self._renderer.release()
+
+    def __enter__(self) -> OverlayRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def parse_style(name: str) -> OverlayStyle:
+    """The style named ``name``; a :class:`RenderError` listing the choices otherwise."""
+    try:
+        return OverlayStyle(name)
+    except ValueError:
+        choices = ", ".join(s.value for s in OverlayStyle)
+        raise RenderError(f"unknown overlay style {name!r}; choose one of {choices}") from None

@@ -1,0 +1,18 @@
+"""Cameras for the overlay tests."""
+
+from __future__ import annotations
+
+import pytest
+from overlay_scenes import DIST, K
+
+from cityar_render.renderer import CameraModel
+
+
+@pytest.fixture
+def distorted_camera() -> CameraModel:
+    return CameraModel(k=K, width=640, height=480, dist=DIST)
+
+
+@pytest.fixture
+def pinhole_camera() -> CameraModel:
+    return CameraModel(k=K, width=640, height=480)
