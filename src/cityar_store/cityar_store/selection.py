@@ -54,10 +54,12 @@ class Box:
 
 @dataclass(frozen=True)
 class Candidate:
-    """An object a selection step considers: its gml:id and bounding box."""
+    """An object a selection step considers: its gml:id, bounding box and the source's own key
+    for it (a row id; -1 when the source has none)."""
 
     gml_id: str
     box: Box
+    key: int = -1
 
 
 class SelectionSource(Protocol):
@@ -68,33 +70,46 @@ class SelectionSource(Protocol):
         ...
 
     def buildings_near(
-        self, city_model_ids: Sequence[str], x: float, y: float, radius_m: float
+        self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
     ) -> Sequence[Candidate]:
         """Top-level buildings of these city models whose box is within ``radius_m`` of (x, y)."""
         ...
 
-    def rooms_of(self, building_id: str) -> Sequence[Candidate]:
+    def rooms_of(self, building: Candidate) -> Sequence[Candidate]:
         """Rooms of a building (its parts' rooms included)."""
         ...
 
-    def footprint_holds(self, building_id: str, x: float, y: float) -> bool | None:
+    def footprint_holds(self, building: Candidate, x: float, y: float) -> bool | None:
         """Whether the building's footprint holds (x, y); None when it has no footprint."""
         ...
 
 
 @dataclass(frozen=True)
 class SelectionDecision:
-    """Where a position is: the case, and the ids that decided it (empty string: none)."""
+    """Where a position is: the case and the objects that decided it. ``city_models`` holds the
+    position, smallest first; ``near`` are the buildings within the radius."""
 
     case: str
-    city_model_ids: tuple[str, ...]
-    building_id: str = ""
-    room_id: str = ""
-    buildings_in_radius: tuple[str, ...] = field(default_factory=tuple)
+    city_models: tuple[Candidate, ...]
+    building: Candidate | None = None
+    room: Candidate | None = None
+    near: tuple[Candidate, ...] = field(default_factory=tuple)
 
     @property
     def city_model_id(self) -> str:
-        return self.city_model_ids[0] if self.city_model_ids else ""
+        return self.city_models[0].gml_id if self.city_models else ""
+
+    @property
+    def building_id(self) -> str:
+        return self.building.gml_id if self.building else ""
+
+    @property
+    def room_id(self) -> str:
+        return self.room.gml_id if self.room else ""
+
+    @property
+    def buildings_in_radius(self) -> tuple[str, ...]:
+        return tuple(b.gml_id for b in self.near)
 
 
 def decide(
@@ -106,24 +121,23 @@ def decide(
         raise StoreError(
             f"position ({x:.3f}, {y:.3f}, {z:.3f}) is in no city model of the database"
         )
-    model_ids = tuple(m.gml_id for m in models)
-    near = list(source.buildings_near(model_ids, x, y, radius_m))
-    near_ids = tuple(b.gml_id for b in near)
+    chosen = tuple(models)
+    near = tuple(source.buildings_near(chosen, x, y, radius_m))
     holding = sorted(
         (b for b in near if b.box.holds(x, y, z, below_m=BELOW_BUILDING_TOLERANCE_M)),
         key=lambda b: b.box.volume,
     )
     for building in holding:
-        if source.footprint_holds(building.gml_id, x, y) is False:
+        if source.footprint_holds(building, x, y) is False:
             continue
         rooms = sorted(
-            (r for r in source.rooms_of(building.gml_id) if r.box.holds(x, y, z)),
+            (r for r in source.rooms_of(building) if r.box.holds(x, y, z)),
             key=lambda r: r.box.volume,
         )
-        if rooms:
-            return SelectionDecision(IN_ROOM, model_ids, building.gml_id, rooms[0].gml_id, near_ids)
-        return SelectionDecision(IN_BUILDING, model_ids, building.gml_id, "", near_ids)
-    return SelectionDecision(OUTSIDE, model_ids, "", "", near_ids)
+        return SelectionDecision(
+            IN_ROOM if rooms else IN_BUILDING, chosen, building, rooms[0] if rooms else None, near
+        )
+    return SelectionDecision(OUTSIDE, chosen, None, None, near)
 
 
 def _area(box: Box) -> float:

@@ -1,0 +1,842 @@
+"""The city store: read-only access to a city database written by `cityar import`.
+
+This is the stable library API other packages use (simulator, absolute pose, position/PDR,
+renderer). Layout of the database: docs/DATABASE.md. Frames: positions and bboxes in the model
+CRS (metres, ``srid``) where a name says ``model``; everything called ``map`` is the model CRS
+minus ``origin_model_m``. Returned arrays are numpy; float32 only in ``map``.
+
+One SQLite connection per thread (a :class:`CityStore` may be shared by the threads of a
+multi-threaded executor). The thesis's queries Q1–Q5 (5.2.1) are :meth:`CityStore.all_buildings`,
+:meth:`~CityStore.building`, :meth:`~CityStore.openings_of_building`,
+:meth:`~CityStore.surface_polygons_of_buildings_with_height` and
+:meth:`~CityStore.buildings_in_radius`.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from cityar_store.errors import StoreError
+from cityar_store.opening_corners import OpeningCorners, area_weighted_normal, opening_corners
+from cityar_store.scene import DEFAULT_RGBA, FALLBACK_RGBA, MeshBatch, Scene
+from cityar_store.selection import (
+    IN_ROOM,
+    OUTSIDE,
+    Box,
+    Candidate,
+    SelectionDecision,
+    decide,
+)
+from cityar_store.terrain_height import (
+    BODY_HEIGHT_M,
+    NEAREST_POINTS,
+    TerrainHeight,
+    height_from_points,
+    height_in_tin,
+)
+
+DEFAULT_RADIUS_M = 100.0
+SUPPORTED_SCHEMA_VERSIONS = (1,)
+
+# Classes only seen from inside a room: left out of building hulls (thesis 4.2.1).
+INTERIOR_CLASSES = (
+    "Room",
+    "InteriorWallSurface",
+    "CeilingSurface",
+    "FloorSurface",
+    "BuildingFurniture",
+    "IntBuildingInstallation",
+)
+WALL_CLASSES = ("WallSurface", "InteriorWallSurface")
+# Search radii (m) tried in turn for the nearest terrain points.
+_TERRAIN_SEARCH_RADII_M = (10.0, 40.0, 160.0, 640.0, 2560.0)
+
+_BOX_COLUMNS = "min_x, min_y, min_z, max_x, max_y, max_z"
+
+
+@dataclass(frozen=True)
+class ObjectInfo:
+    """Everything the database knows of one object.
+
+    ``info`` holds the object's columns (bbox in the model CRS, m), ``attributes`` and
+    ``generic_attributes`` decoded from JSON, ``addresses`` and ``materials`` (lists of dicts);
+    ``parent_chain`` the gml:ids from its parent up to its city model.
+    """
+
+    gml_id: str
+    object_class: str
+    info: dict[str, Any]
+    parent_chain: list[str]
+
+
+@dataclass(frozen=True)
+class Door:
+    """A door or window with its corners (map frame); building/room are gml:ids (room None when
+    the opening belongs to no room)."""
+
+    gml_id: str
+    object_class: str
+    building_id: str
+    room_id: str | None
+    name: str | None
+    corners: OpeningCorners
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """A building's ground outline in map xy (m): a shapely (Multi)Polygon, 2D."""
+
+    building_id: str
+    polygon_map: BaseGeometry
+
+
+@dataclass(frozen=True)
+class TriangleSet:
+    """Every render triangle of the model, map frame.
+
+    ``vertices_map_m`` is T×3×3 float32; ``triangle_object_index`` (T,) indexes ``object_ids`` /
+    ``object_classes``; ``triangle_material_index`` (T,) indexes ``materials``, a list of
+    ``(material_id, diffuse_rgba)``.
+    """
+
+    vertices_map_m: np.ndarray
+    triangle_object_index: np.ndarray
+    object_ids: list[str]
+    object_classes: list[str]
+    triangle_material_index: np.ndarray
+    materials: list[tuple[str, tuple[float, float, float, float]]]
+
+
+def connect_read_only(path: str | Path) -> sqlite3.Connection:
+    """Open a city database read-only with mod_spatialite loaded; StoreError when impossible."""
+    db = Path(path)
+    if not db.is_file():
+        raise StoreError(
+            f"no city database at {db} (create one with `cityar import FILE --db {db}`)"
+        )
+    try:
+        conn = sqlite3.connect(f"file:{quote(str(db.resolve()))}?mode=ro", uri=True)
+        conn.enable_load_extension(True)
+        conn.load_extension("mod_spatialite")
+        conn.enable_load_extension(False)
+    except sqlite3.Error as err:
+        raise StoreError(
+            f"could not open city database {db}: {err} (is libsqlite3-mod-spatialite installed?)"
+        ) from None
+    return conn
+
+
+class CityStore:
+    """Read-only city database (context manager).
+
+    ``CityStore(path)`` checks the schema and reads the metadata; it raises StoreError for a
+    missing or foreign file. Attributes: ``origin_model_m`` (3, float64, model CRS of the map
+    origin), ``srid`` (EPSG code of the model CRS, 0 unknown), ``bbox_model_m`` (6 floats),
+    ``body_height_m`` (added to the terrain height for the device height).
+    """
+
+    def __init__(self, db_path: str | Path, body_height_m: float = BODY_HEIGHT_M) -> None:
+        self.path = Path(db_path)
+        self.body_height_m = float(body_height_m)
+        self._local = threading.local()
+        self._all_connections: list[sqlite3.Connection] = []
+        self._lock = threading.Lock()
+        meta = self._metadata()
+        version = meta.get("schema_version")
+        if version not in SUPPORTED_SCHEMA_VERSIONS:
+            raise StoreError(
+                f"{self.path} has schema version {version}; this store reads "
+                f"{SUPPORTED_SCHEMA_VERSIONS} (re-import it with this version of `cityar import`)"
+            )
+        self.origin_model_m = np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
+        self.srid = int(meta.get("srid") or 0)
+        self.bbox_model_m = list(meta.get("bbox") or [0.0] * 6)
+
+    # ---- resources -------------------------------------------------------------------------
+    def __enter__(self) -> CityStore:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close every thread's connection."""
+        with self._lock:
+            for conn in self._all_connections:
+                conn.close()
+            self._all_connections.clear()
+        self._local = threading.local()
+
+    def _conn(self) -> sqlite3.Connection:
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            # A connection used only by the thread that opened it; close() may run elsewhere.
+            conn = connect_read_only(self.path)
+            self._local.conn = conn
+            with self._lock:
+                self._all_connections.append(conn)
+        return conn
+
+    def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
+        try:
+            return self._conn().execute(sql, params).fetchall()
+        except sqlite3.Error as err:
+            raise StoreError(f"query on {self.path} failed: {err}") from None
+
+    def _metadata(self) -> dict[str, Any]:
+        try:
+            rows = self._conn().execute("SELECT key, value FROM metadata").fetchall()
+        except sqlite3.DatabaseError as err:
+            raise StoreError(
+                f"{self.path} is not a city database ({err}); create one with `cityar import`"
+            ) from None
+        return {k: json.loads(v) for k, v in rows}
+
+    # ---- frames ------------------------------------------------------------------------------
+    def to_map(self, position_model_m: Sequence[float]) -> np.ndarray:
+        """Model CRS (m) → map (m), float64."""
+        return np.asarray(position_model_m, dtype=np.float64) - self.origin_model_m
+
+    def to_model(self, position_map_m: Sequence[float]) -> np.ndarray:
+        """Map (m) → model CRS (m), float64."""
+        return np.asarray(position_map_m, dtype=np.float64) + self.origin_model_m
+
+    # ---- ids ---------------------------------------------------------------------------------
+    def _object_row(self, gml_id: str) -> tuple[int, str, str]:
+        """(id, class, table) of a gml:id; StoreError when unknown."""
+        rows = self._query("SELECT id, class, table_name FROM objects WHERE gml_id = ?", (gml_id,))
+        if not rows:
+            raise StoreError(f"no object with gml:id {gml_id!r} in {self.path}")
+        return rows[0]
+
+    def _gml_ids(self, ids: Iterable[int]) -> dict[int, tuple[str, str]]:
+        """object id → (gml_id, class)."""
+        wanted = sorted({int(i) for i in ids})
+        if not wanted:
+            return {}
+        rows = self._query(
+            "SELECT id, gml_id, class FROM objects WHERE id IN (SELECT value FROM json_each(?))",
+            (json.dumps(wanted),),
+        )
+        return {r[0]: (r[1], r[2]) for r in rows}
+
+    # ---- selection (thesis 4.2.1, Fig 4.5) ------------------------------------------------------
+    def decide(
+        self,
+        position: Sequence[float],
+        radius_m: float = DEFAULT_RADIUS_M,
+        in_map_frame: bool = False,
+    ) -> SelectionDecision:
+        """Only the Fig 4.5 decision (case, city model, building, room) for a position."""
+        p = self.to_model(position) if in_map_frame else np.asarray(position, dtype=np.float64)
+        return decide(_SqlSelectionSource(self), float(p[0]), float(p[1]), float(p[2]), radius_m)
+
+    def select(
+        self,
+        position: Sequence[float],
+        radius_m: float = DEFAULT_RADIUS_M,
+        in_map_frame: bool = False,
+    ) -> Scene:
+        """The thesis's selection around ``position`` (model CRS, or map when ``in_map_frame``).
+
+        Outside: the hulls and exterior installations of the buildings within ``radius_m``. In a
+        building without a room: that building's hull. In a room: the room's surfaces, furniture,
+        interior installations and openings. Always: terrain triangles and points in the radius.
+        A position in no city model raises StoreError.
+        """
+        t0 = time.perf_counter()
+        if radius_m <= 0:
+            radius_m = DEFAULT_RADIUS_M
+        p_model = self.to_model(position) if in_map_frame else np.asarray(position, np.float64)
+        d = decide(_SqlSelectionSource(self), *map(float, p_model[:3]), radius_m)
+        if d.case == IN_ROOM:
+            rows = self._room_rows(d.room.key)  # type: ignore[union-attr]
+        else:
+            keys = [b.key for b in d.near] if d.case == OUTSIDE else [d.building.key]  # type: ignore[union-attr]
+            rows = _highest_lod(self._hull_rows(keys))
+        terrain_rows = self._terrain_triangle_rows(p_model, radius_m)
+        scene = self._scene(d, rows, terrain_rows, self._terrain_points_near(p_model, radius_m))
+        return replace(scene, query_ms=1000.0 * (time.perf_counter() - t0))
+
+    def _hull_rows(self, building_keys: Sequence[int]) -> list[tuple]:
+        if not building_keys:
+            return []
+        marks = ",".join("?" * len(INTERIOR_CLASSES))
+        return self._query(
+            "SELECT object_id, object_class, material_id, n_triangles, vertices_map, "
+            "building_id, building_part_id, lod FROM render_triangles "
+            "WHERE building_id IN (SELECT value FROM json_each(?)) AND room_id IS NULL "
+            f"AND object_class NOT IN ({marks})",
+            (json.dumps(list(building_keys)), *INTERIOR_CLASSES),
+        )
+
+    def _room_rows(self, room_key: int) -> list[tuple]:
+        own = self._query(
+            "SELECT object_id, object_class, material_id, n_triangles, vertices_map "
+            "FROM render_triangles WHERE room_id = ? AND object_class != 'Room'",
+            (room_key,),
+        )
+        # Openings (and furniture) of a room often only reference a polygon defined elsewhere
+        # (the exterior door's surface): their triangles are that polygon's, under their own id.
+        referenced = self._query(
+            "SELECT o.id, o.class, t.material_id, t.n_triangles, t.vertices_map FROM ("
+            "  SELECT id, class FROM openings WHERE room_id = ?1"
+            "  UNION ALL SELECT id, class FROM building_furniture WHERE room_id = ?1"
+            "  UNION ALL SELECT id, class FROM building_installations WHERE room_id = ?1) o "
+            "JOIN geometry_refs r ON r.object_id = o.id "
+            "JOIN geometries g ON g.id IN ("
+            "  SELECT id FROM geometries WHERE gml_id = r.target_gml_id"
+            "  UNION SELECT geometry_id FROM geometry_members"
+            "  WHERE aggregate_gml_id = r.target_gml_id) "
+            "JOIN render_triangles t ON t.geometry_id = g.id "
+            "WHERE NOT EXISTS (SELECT 1 FROM render_triangles s WHERE s.object_id = o.id)",
+            (room_key,),
+        )
+        return own + referenced
+
+    def _terrain_triangle_rows(self, p_model: np.ndarray, radius_m: float) -> np.ndarray:
+        """Terrain triangles (T×3×3 float64, map) whose bbox is within the radius."""
+        x, y = float(p_model[0]), float(p_model[1])
+        rows = self._query(
+            "SELECT t.relief_id, x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
+            "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles t WHERE t.id IN ("
+            "SELECT pkid FROM idx_terrain_triangles_geom "
+            "WHERE xmin <= ? AND xmax >= ? AND ymin <= ? AND ymax >= ?)",
+            (x + radius_m, x - radius_m, y + radius_m, y - radius_m),
+        )
+        return rows
+
+    def _terrain_points_near(self, p_model: np.ndarray, radius_m: float) -> np.ndarray:
+        x, y = float(p_model[0]), float(p_model[1])
+        rows = self._query(
+            "SELECT x_map_m, y_map_m, z_map_m FROM terrain_points WHERE id IN ("
+            "SELECT pkid FROM idx_terrain_points_geom "
+            "WHERE xmin <= ? AND xmax >= ? AND ymin <= ? AND ymax >= ?)",
+            (x + radius_m, x - radius_m, y + radius_m, y - radius_m),
+        )
+        pts = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+        centre = self.to_map(p_model)[:2]
+        return pts[np.hypot(*(pts[:, :2] - centre).T) <= radius_m]
+
+    def _scene(
+        self,
+        d: SelectionDecision,
+        rows: list[tuple],
+        terrain_rows: list[tuple],
+        terrain_points: np.ndarray,
+    ) -> Scene:
+        object_keys = list(dict.fromkeys([r[0] for r in rows] + [r[0] for r in terrain_rows]))
+        names = self._gml_ids(object_keys)
+        index_of = {k: i for i, k in enumerate(object_keys)}
+        batches = self._batches(rows, index_of)
+        if terrain_rows:
+            tri = np.asarray([r[1:] for r in terrain_rows], dtype=np.float32).reshape(-1, 3)
+            obj = np.asarray([index_of[r[0]] for r in terrain_rows], dtype=np.uint32)
+            batches.append(MeshBatch("default:TINRelief", DEFAULT_RGBA["TINRelief"], tri, obj))
+        return Scene(
+            case=d.case,
+            city_model_id=d.city_model_id,
+            building_id=d.building_id,
+            room_id=d.room_id,
+            origin_model_m=self.origin_model_m.copy(),
+            srid=self.srid,
+            object_ids=[names.get(k, (str(k), ""))[0] for k in object_keys],
+            object_classes=[names.get(k, ("", "TINRelief"))[1] for k in object_keys],
+            batches=batches,
+            polygon_count=len(rows) + len(terrain_rows),
+            terrain_points_map_m=terrain_points,
+            buildings_in_radius=list(d.buildings_in_radius),
+        )
+
+    def _batches(self, rows: list[tuple], index_of: dict[int, int]) -> list[MeshBatch]:
+        """Rows (object_id, class, material_id, n_triangles, blob, …) → one batch per material
+        (objects without a material: one batch per class)."""
+        groups: dict[Any, list[tuple]] = {}
+        for r in rows:
+            groups.setdefault(r[2] if r[2] is not None else r[1], []).append(r)
+        materials = self._materials([k for k in groups if isinstance(k, int)])
+        out = []
+        for key, members in groups.items():
+            vertices = np.frombuffer(b"".join(m[4] for m in members), np.float32).reshape(-1, 3)
+            objects = np.repeat(
+                np.fromiter((index_of[m[0]] for m in members), np.uint32, len(members)),
+                np.fromiter((m[3] for m in members), np.int64, len(members)),
+            )
+            if isinstance(key, int):
+                material_id, rgba = materials.get(key, (f"material:{key}", FALLBACK_RGBA))
+            else:
+                material_id, rgba = f"default:{key}", DEFAULT_RGBA.get(key, FALLBACK_RGBA)
+            out.append(MeshBatch(material_id, rgba, vertices, objects))
+        return out
+
+    def _materials(self, keys: Sequence[int]) -> dict[int, tuple[str, tuple[float, ...]]]:
+        if not keys:
+            return {}
+        rows = self._query(
+            "SELECT id, gml_id, diffuse_r, diffuse_g, diffuse_b, transparency FROM appearances "
+            "WHERE id IN (SELECT value FROM json_each(?))",
+            (json.dumps(list(keys)),),
+        )
+        out = {}
+        for key, gml_id, r, g, b, transparency in rows:
+            base = FALLBACK_RGBA
+            rgba = (
+                base[0] if r is None else float(r),
+                base[1] if g is None else float(g),
+                base[2] if b is None else float(b),
+                1.0 - float(transparency or 0.0),
+            )
+            out[key] = (gml_id, rgba)
+        return out
+
+    # ---- object info -----------------------------------------------------------------------
+    def object_info(self, gml_id: str) -> ObjectInfo:
+        """All columns, attributes, generic attributes, addresses, materials and parent chain."""
+        key, object_class, table = self._object_row(gml_id)
+        conn = self._conn()
+        cur = conn.execute(f"SELECT * FROM {table} WHERE id = ?", (key,))
+        names = [c[0] for c in cur.description]
+        row = cur.fetchone()
+        info: dict[str, Any] = dict(zip(names, row, strict=True))
+        for column in ("attributes", "generic_attributes"):
+            if isinstance(info.get(column), str):
+                info[column] = json.loads(info[column])
+        info["addresses"] = self._addresses(key)
+        info["materials"] = self._object_materials(key)
+        return ObjectInfo(gml_id, object_class, info, self._parent_chain(key, table))
+
+    def _addresses(self, key: int) -> list[dict[str, Any]]:
+        cur = self._conn().execute(
+            "SELECT gml_id, country, locality, thoroughfare, house_number, postal_code, formatted "
+            "FROM addresses WHERE parent_id = ?",
+            (key,),
+        )
+        names = [c[0] for c in cur.description]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+
+    def _object_materials(self, key: int) -> list[dict[str, Any]]:
+        cur = self._conn().execute(
+            "SELECT gml_id, class, theme, diffuse_r, diffuse_g, diffuse_b, transparency, "
+            "shininess FROM appearances WHERE id IN "
+            "(SELECT DISTINCT material_id FROM geometries WHERE object_id = ?)",
+            (key,),
+        )
+        names = [c[0] for c in cur.description]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+
+    def _parent_chain(self, key: int, table: str) -> list[str]:
+        chain: list[str] = []
+        seen = {key}
+        parent = self._query(f"SELECT parent_id FROM {table} WHERE id = ?", (key,))[0][0]
+        while parent is not None and parent not in seen:
+            seen.add(parent)
+            rows = self._query("SELECT gml_id, table_name FROM objects WHERE id = ?", (parent,))
+            if not rows:
+                break
+            gml_id, parent_table = rows[0]
+            chain.append(gml_id)
+            parent = self._query(f"SELECT parent_id FROM {parent_table} WHERE id = ?", (parent,))[
+                0
+            ][0]
+        return chain
+
+    # ---- openings (thesis 4.3.2) --------------------------------------------------------------
+    def opening_corners(
+        self, gml_id: str, camera_position_map_m: Sequence[float] | None = None
+    ) -> OpeningCorners:
+        """The 4 corners (map) of a door or window, facing ``camera_position_map_m`` if given."""
+        key, object_class, _ = self._object_row(gml_id)
+        if object_class not in ("Door", "Window"):
+            raise StoreError(f"{gml_id!r} is a {object_class}, not a Door or Window")
+        return self._corners_of(self._opening_rows([key])[key], camera_position_map_m)
+
+    def doors(self, classes: Sequence[str] = ("Door",)) -> list[Door]:
+        """Every opening of ``classes`` (Door; add Window for windows) with its corners."""
+        marks = ",".join("?" * len(classes))
+        openings = self._query(
+            "SELECT o.id, o.gml_id, o.class, o.name, b.gml_id, r.gml_id FROM openings o "
+            "LEFT JOIN buildings b ON b.id = o.building_id LEFT JOIN rooms r ON r.id = o.room_id "
+            f"WHERE o.class IN ({marks}) ORDER BY o.id",
+            tuple(classes),
+        )
+        geometry = self._opening_rows([o[0] for o in openings])
+        out = []
+        for key, gml_id, object_class, name, building, room in openings:
+            if key not in geometry:
+                continue
+            corners = self._corners_of(geometry[key], None)
+            out.append(Door(gml_id, object_class, building or "", room, name, corners))
+        return out
+
+    def _opening_rows(self, keys: Sequence[int]) -> dict[int, dict[str, Any]]:
+        """Per opening: its polygons (WKB, model CRS), triangles (float32 blobs), and the
+        bboxes of its room and building (model CRS) — own geometry or referenced by xlink."""
+        rows = self._query(
+            "WITH o AS (SELECT id, room_id, building_id, "
+            f"{_BOX_COLUMNS} FROM openings WHERE id IN (SELECT value FROM json_each(?1))), "
+            "g AS (SELECT o.id AS oid, g.id AS gid FROM o JOIN geometries g ON g.object_id = o.id "
+            "  UNION SELECT o.id, x.id FROM o JOIN geometry_refs r ON r.object_id = o.id "
+            "  JOIN geometries x ON x.gml_id = r.target_gml_id "
+            "  UNION SELECT o.id, m.geometry_id FROM o JOIN geometry_refs r ON r.object_id = o.id "
+            "  JOIN geometry_members m ON m.aggregate_gml_id = r.target_gml_id) "
+            "SELECT g.oid, AsBinary(geo.geom), t.vertices_map, o.room_id, o.building_id "
+            "FROM g JOIN geometries geo ON geo.id = g.gid JOIN o ON o.id = g.oid "
+            "LEFT JOIN render_triangles t ON t.geometry_id = g.gid",
+            (json.dumps(list(keys)),),
+        )
+        out: dict[int, dict[str, Any]] = {}
+        for oid, wkb, blob, room_key, building_key in rows:
+            entry = out.setdefault(
+                oid, {"wkb": [], "triangles": [], "room": room_key, "building": building_key}
+            )
+            if wkb is not None:
+                entry["wkb"].append(wkb)
+            if blob is not None:
+                entry["triangles"].append(blob)
+        missing = [k for k in keys if k not in out]
+        if len(keys) == 1 and missing:
+            raise StoreError(
+                f"opening {self._gml_ids(missing).get(missing[0], missing)} has no geometry"
+            )
+        boxes = self._boxes(
+            {v["room"] for v in out.values()} | {v["building"] for v in out.values()}
+        )
+        for entry in out.values():
+            entry["room_box"] = boxes.get(entry["room"])
+            entry["building_box"] = boxes.get(entry["building"])
+        return out
+
+    def _boxes(self, keys: Iterable[int | None]) -> dict[int, np.ndarray]:
+        wanted = [k for k in keys if k is not None]
+        if not wanted:
+            return {}
+        rows = self._query(
+            f"SELECT id, {_BOX_COLUMNS} FROM rooms WHERE id IN (SELECT value FROM json_each(?1)) "
+            f"UNION ALL SELECT id, {_BOX_COLUMNS} FROM buildings "
+            "WHERE id IN (SELECT value FROM json_each(?1))",
+            (json.dumps(wanted),),
+        )
+        return {r[0]: np.asarray(r[1:], dtype=np.float64) for r in rows if None not in r[1:]}
+
+    def _corners_of(
+        self, entry: dict[str, Any], camera_position_map_m: Sequence[float] | None
+    ) -> OpeningCorners:
+        geoms = shapely.from_wkb(entry["wkb"])
+        points_model = shapely.get_coordinates(geoms, include_z=True)
+        points_map = points_model - self.origin_model_m
+        centre_map = 0.5 * (points_map.min(axis=0) + points_map.max(axis=0))
+        # Which side an opening is seen from: into its room for a room's opening (its xlink to
+        # the exterior door's polygon keeps that polygon's outward winding), else the winding
+        # of its own triangles, else away from its building.
+        hint = None
+        if entry["room_box"] is not None:
+            hint = _box_centre(entry["room_box"]) - self.origin_model_m - centre_map
+        elif entry["triangles"]:
+            tris = np.frombuffer(b"".join(entry["triangles"]), np.float32).reshape(-1, 3, 3)
+            hint = area_weighted_normal(tris)
+        if hint is None and entry["building_box"] is not None:
+            hint = centre_map - (_box_centre(entry["building_box"]) - self.origin_model_m)
+        camera = None if camera_position_map_m is None else np.asarray(camera_position_map_m)
+        return opening_corners(points_map, camera, hint)
+
+    # ---- terrain (thesis 4.3.1) ---------------------------------------------------------------
+    def terrain_height(self, x_map_m: float, y_map_m: float) -> TerrainHeight:
+        """Terrain height (map z, m) at (x, y) in map: TIN triangle, else nearest points."""
+        x, y = float(x_map_m) + self.origin_model_m[0], float(y_map_m) + self.origin_model_m[1]
+        rows = self._query(
+            "SELECT x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
+            "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles WHERE id IN ("
+            "SELECT pkid FROM idx_terrain_triangles_geom "
+            "WHERE xmin <= ?1 AND xmax >= ?1 AND ymin <= ?2 AND ymax >= ?2)",
+            (x, y),
+        )
+        z = height_in_tin(x_map_m, y_map_m, np.asarray(rows, dtype=np.float64).reshape(-1, 3, 3))
+        if z is not None:
+            return TerrainHeight(z, "tin", 3)
+        for r in _TERRAIN_SEARCH_RADII_M:
+            pts = self._terrain_points_near(np.array([x, y, 0.0]), r)
+            tin = self._terrain_triangle_rows(np.array([x, y, 0.0]), r)
+            tin_pts = np.asarray([t[1:] for t in tin], dtype=np.float64).reshape(-1, 3)
+            pts = np.vstack([pts, tin_pts])
+            if len(pts) >= NEAREST_POINTS or (r == _TERRAIN_SEARCH_RADII_M[-1] and len(pts)):
+                z, n = height_from_points(x_map_m, y_map_m, pts)
+                return TerrainHeight(z, "nearest_points", n)
+        raise StoreError(
+            f"no terrain within {_TERRAIN_SEARCH_RADII_M[-1]:.0f} m of map ({x_map_m:.2f}, "
+            f"{y_map_m:.2f}) in {self.path} (import a DTM with `cityar import --terrain`)"
+        )
+
+    def device_height(
+        self, x_map_m: float, y_map_m: float, body_height_m: float | None = None
+    ) -> float:
+        """Terrain height plus the body height (``body_height_m`` or the store's), map z (m)."""
+        body = self.body_height_m if body_height_m is None or body_height_m < 0 else body_height_m
+        return self.terrain_height(x_map_m, y_map_m).terrain_z_map_m + body
+
+    # ---- whole-model exports ----------------------------------------------------------------
+    def all_triangles(self, include_terrain: bool = True) -> TriangleSet:
+        """Every render triangle (and, by default, every terrain triangle as TINRelief)."""
+        rows = self._query(
+            "SELECT object_id, object_class, material_id, n_triangles, vertices_map "
+            "FROM render_triangles ORDER BY geometry_id"
+        )
+        terrain = (
+            self._query(
+                "SELECT relief_id, x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
+                "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles ORDER BY id"
+            )
+            if include_terrain
+            else []
+        )
+        keys = list(dict.fromkeys([r[0] for r in rows] + [r[0] for r in terrain]))
+        index_of = {k: i for i, k in enumerate(keys)}
+        names = self._gml_ids(keys)
+        material_keys = list(dict.fromkeys(r[2] if r[2] is not None else r[1] for r in rows))
+        if terrain:
+            material_keys.append("TINRelief")
+        looked_up = self._materials([k for k in material_keys if isinstance(k, int)])
+        materials = [
+            looked_up.get(k, (f"material:{k}", FALLBACK_RGBA))
+            if isinstance(k, int)
+            else (f"default:{k}", DEFAULT_RGBA.get(k, FALLBACK_RGBA))
+            for k in material_keys
+        ]
+        material_index = {k: i for i, k in enumerate(material_keys)}
+        counts = np.fromiter((r[3] for r in rows), np.int64, len(rows))
+        vertices = np.frombuffer(b"".join(r[4] for r in rows), np.float32).reshape(-1, 3, 3)
+        obj = np.repeat(np.fromiter((index_of[r[0]] for r in rows), np.uint32, len(rows)), counts)
+        mat = np.repeat(
+            np.fromiter(
+                (material_index[r[2] if r[2] is not None else r[1]] for r in rows),
+                np.uint32,
+                len(rows),
+            ),
+            counts,
+        )
+        if terrain:
+            tv = np.asarray([t[1:] for t in terrain], dtype=np.float32).reshape(-1, 3, 3)
+            vertices = np.concatenate([vertices, tv])
+            obj = np.concatenate([obj, [index_of[t[0]] for t in terrain]]).astype(np.uint32)
+            mat = np.concatenate(
+                [mat, np.full(len(terrain), material_index["TINRelief"], np.uint32)]
+            )
+        return TriangleSet(
+            vertices_map_m=vertices,
+            triangle_object_index=obj,
+            object_ids=[names.get(k, (str(k), ""))[0] for k in keys],
+            object_classes=[names.get(k, ("", "TINRelief"))[1] for k in keys],
+            triangle_material_index=mat,
+            materials=materials,
+        )
+
+    def footprints(self, building_ids: Sequence[str] | None = None) -> list[Footprint]:
+        """Ground outlines (map xy) of buildings: the union of their GroundSurface polygons,
+        else the 2D hull of their render triangles."""
+        rows = self._query(
+            "SELECT b.gml_id, b.id, AsBinary(g.geom) FROM buildings b "
+            "LEFT JOIN geometries g ON g.building_id = b.id AND g.object_class = 'GroundSurface' "
+            + ("WHERE b.gml_id IN (SELECT value FROM json_each(?)) " if building_ids else "")
+            + "ORDER BY b.id",
+            (json.dumps(list(building_ids)),) if building_ids else (),
+        )
+        by_building: dict[str, tuple[int, list[bytes]]] = {}
+        for gml_id, key, wkb in rows:
+            wkbs = by_building.setdefault(gml_id, (key, []))[1]
+            if wkb is not None:
+                wkbs.append(wkb)
+        if building_ids:
+            unknown = set(building_ids) - set(by_building)
+            if unknown:
+                raise StoreError(f"no building with gml:id {sorted(unknown)[0]!r} in {self.path}")
+        out = []
+        for gml_id, (key, wkbs) in by_building.items():
+            polygon = (
+                self._footprint_from_wkb(wkbs) if wkbs else self._footprint_from_triangles(key)
+            )
+            if polygon is not None:
+                out.append(Footprint(gml_id, polygon))
+        return out
+
+    def _footprint_from_wkb(self, wkbs: list[bytes]) -> BaseGeometry:
+        ox, oy = self.origin_model_m[:2]
+        polys = shapely.force_2d(shapely.from_wkb(wkbs))
+        polys = shapely.transform(polys, lambda c: c - np.array([ox, oy]))
+        return shapely.union_all(shapely.make_valid(polys))
+
+    def _footprint_from_triangles(self, key: int) -> BaseGeometry | None:
+        blobs = self._query(
+            "SELECT vertices_map FROM render_triangles WHERE building_id = ?", (key,)
+        )
+        if not blobs:
+            return None
+        xy = np.frombuffer(b"".join(b[0] for b in blobs), np.float32).reshape(-1, 3)[:, :2]
+        return shapely.convex_hull(shapely.multipoints(xy.astype(np.float64)))
+
+    def wall_segments(self, building_id: str) -> np.ndarray:
+        """Horizontal segments (S×2×2 float64, map xy, m) of a building's walls (WallSurface and
+        InteriorWallSurface): each wall polygon's extent along its horizontal direction."""
+        key, object_class, _ = self._object_row(building_id)
+        if object_class != "Building":
+            raise StoreError(f"{building_id!r} is a {object_class}, not a Building")
+        rows = self._query(
+            "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? "
+            "AND object_class IN (?, ?)",
+            (key, *WALL_CLASSES),
+        )
+        segments = []
+        for (wkb,) in rows:
+            xy = shapely.get_coordinates(shapely.from_wkb(wkb)) - self.origin_model_m[:2]
+            centred = xy - xy.mean(axis=0)
+            if float(np.abs(centred).max()) < 1e-6:
+                continue
+            _, _, vt = np.linalg.svd(centred, full_matrices=False)
+            along = centred @ vt[0]
+            segments.append(
+                [xy.mean(axis=0) + along.min() * vt[0], xy.mean(axis=0) + along.max() * vt[0]]
+            )
+        return np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2)
+
+    # ---- thesis queries Q1–Q5 (5.2.1) ---------------------------------------------------------
+    def all_buildings(self) -> list[tuple[str, str | None]]:
+        """Q1: every top-level building as (gml_id, name)."""
+        return self._query("SELECT gml_id, name FROM buildings ORDER BY id")
+
+    def building(self, gml_id: str) -> dict[str, Any]:
+        """Q2: one building by gml:id (its columns); StoreError when unknown."""
+        cur = self._conn().execute("SELECT * FROM buildings WHERE gml_id = ?", (gml_id,))
+        row = cur.fetchone()
+        if row is None:
+            raise StoreError(f"no building with gml:id {gml_id!r} in {self.path}")
+        return dict(zip([c[0] for c in cur.description], row, strict=True))
+
+    def openings_of_building(self, name: str) -> list[tuple[str, str, str]]:
+        """Q3: the openings of the buildings named ``name`` as (gml_id, class, building gml_id)."""
+        return self._query(
+            "SELECT o.gml_id, o.class, b.gml_id FROM buildings b "
+            "JOIN openings o ON o.building_id = b.id WHERE b.name = ? ORDER BY o.id",
+            (name,),
+        )
+
+    def surface_polygons_of_buildings_with_height(
+        self, height_m: float, tolerance_m: float = 0.005
+    ) -> list[tuple[int, str | None, str, str]]:
+        """Q4: polygons of boundary surfaces of buildings whose measured height is ``height_m``
+        (± ``tolerance_m``): (geometry id, polygon gml_id, surface gml_id, surface class)."""
+        return self._query(
+            "SELECT g.id, g.gml_id, g.object_gml_id, g.object_class FROM buildings b "
+            "JOIN geometries g ON g.building_id = b.id "
+            "JOIN boundary_surfaces s ON s.id = g.object_id "
+            "WHERE b.measured_height_m BETWEEN ? AND ? ORDER BY g.id",
+            (height_m - tolerance_m, height_m + tolerance_m),
+        )
+
+    def buildings_in_radius(
+        self, city_model_name: str, position_model_m: Sequence[float], radius_m: float
+    ) -> list[tuple[str, float]]:
+        """Q5: buildings of the city model named ``city_model_name`` whose bbox is within
+        ``radius_m`` of ``position_model_m`` (horizontally): (gml_id, distance m), nearest first."""
+        x, y = float(position_model_m[0]), float(position_model_m[1])
+        rows = self._query(
+            "SELECT b.gml_id, b.min_x, b.min_y, b.max_x, b.max_y FROM object_bbox_rtree r "
+            "JOIN buildings b ON b.id = r.id JOIN city_models c ON c.id = b.city_model_id "
+            "WHERE r.min_x <= ? AND r.max_x >= ? AND r.min_y <= ? AND r.max_y >= ? "
+            "AND c.name = ?",
+            (x + radius_m, x - radius_m, y + radius_m, y - radius_m, city_model_name),
+        )
+        out = []
+        for gml_id, x0, y0, x1, y1 in rows:
+            d = Box(x0, y0, 0.0, x1, y1, 0.0).distance_xy(x, y)
+            if d <= radius_m:
+                out.append((gml_id, d))
+        return sorted(out, key=lambda t: t[1])
+
+
+class _SqlSelectionSource:
+    """The selection's questions answered from the database's indices (model CRS)."""
+
+    def __init__(self, store: CityStore) -> None:
+        self._store = store
+
+    def city_models_at(self, x: float, y: float) -> list[Candidate]:
+        rows = self._store._query(
+            f"SELECT id, gml_id, {_BOX_COLUMNS} FROM city_models "
+            "WHERE min_x <= ?1 AND max_x >= ?1 AND min_y <= ?2 AND max_y >= ?2",
+            (x, y),
+        )
+        return [_candidate(r) for r in rows]
+
+    def buildings_near(
+        self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
+    ) -> list[Candidate]:
+        rows = self._store._query(
+            "SELECT b.id, b.gml_id, b.min_x, b.min_y, b.min_z, b.max_x, b.max_y, b.max_z "
+            "FROM object_bbox_rtree r JOIN buildings b ON b.id = r.id "
+            "WHERE r.min_x <= ? AND r.max_x >= ? AND r.min_y <= ? AND r.max_y >= ? "
+            "AND b.city_model_id IN (SELECT value FROM json_each(?))",
+            (
+                x + radius_m,
+                x - radius_m,
+                y + radius_m,
+                y - radius_m,
+                json.dumps([m.key for m in city_models]),
+            ),
+        )
+        found = [_candidate(r) for r in rows if None not in r[2:]]
+        return [b for b in found if b.box.distance_xy(x, y) <= radius_m]
+
+    def rooms_of(self, building: Candidate) -> list[Candidate]:
+        rows = self._store._query(
+            f"SELECT id, gml_id, {_BOX_COLUMNS} FROM rooms WHERE building_id = ?", (building.key,)
+        )
+        return [_candidate(r) for r in rows if None not in r[2:]]
+
+    def footprint_holds(self, building: Candidate, x: float, y: float) -> bool | None:
+        rows = self._store._query(
+            "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? "
+            "AND object_class = 'GroundSurface'",
+            (building.key,),
+        )
+        if not rows:
+            return None
+        ground = shapely.force_2d(shapely.from_wkb([r[0] for r in rows]))
+        # A position on the outline (a door sill) counts as inside; 5 cm covers rounding.
+        return bool(np.any(shapely.dwithin(ground, shapely.Point(x, y), 0.05)))
+
+
+def _candidate(row: Sequence[Any]) -> Candidate:
+    key, gml_id, *box = row
+    return Candidate(gml_id, Box(*map(float, box)), int(key))
+
+
+def _box_centre(box: np.ndarray) -> np.ndarray:
+    return 0.5 * (box[:3] + box[3:])
+
+
+def _highest_lod(rows: list[tuple]) -> list[tuple]:
+    """Keep, per building (part), only the rows of its highest LOD, so a building modelled at
+    LOD1 and LOD2 is drawn once."""
+    best: dict[tuple[Any, Any], int] = {}
+    for r in rows:
+        k = (r[5], r[6])
+        lod = -1 if r[7] is None else r[7]
+        if lod > best.get(k, -2):
+            best[k] = lod
+    return [r for r in rows if (-1 if r[7] is None else r[7]) == best[(r[5], r[6])]]

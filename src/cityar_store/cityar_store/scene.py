@@ -1,0 +1,76 @@
+"""Render-ready data a selection returns: triangles batched per material, plus object metadata."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Diffuse RGBA (0..1) of objects without an X3DMaterial, by CityGML class, so an unstyled model
+# still reads as roofs, walls and openings; the batch id is "default:<class>".
+DEFAULT_RGBA: dict[str, tuple[float, float, float, float]] = {
+    "RoofSurface": (0.70, 0.25, 0.20, 1.0),
+    "WallSurface": (0.85, 0.83, 0.78, 1.0),
+    "GroundSurface": (0.45, 0.42, 0.40, 1.0),
+    "ClosureSurface": (0.80, 0.80, 0.80, 0.3),
+    "OuterCeilingSurface": (0.75, 0.75, 0.72, 1.0),
+    "OuterFloorSurface": (0.60, 0.58, 0.55, 1.0),
+    "InteriorWallSurface": (0.92, 0.90, 0.86, 1.0),
+    "CeilingSurface": (0.95, 0.95, 0.95, 1.0),
+    "FloorSurface": (0.55, 0.45, 0.35, 1.0),
+    "Door": (0.45, 0.28, 0.15, 1.0),
+    "Window": (0.55, 0.75, 0.90, 0.6),
+    "BuildingFurniture": (0.60, 0.40, 0.25, 1.0),
+    "BuildingInstallation": (0.50, 0.50, 0.55, 1.0),
+    "IntBuildingInstallation": (0.50, 0.50, 0.55, 1.0),
+    "TINRelief": (0.45, 0.55, 0.35, 1.0),
+}
+FALLBACK_RGBA = (0.80, 0.80, 0.80, 1.0)
+
+
+@dataclass(frozen=True)
+class MeshBatch:
+    """Triangles sharing one material (one draw call), map frame.
+
+    ``vertices_map_m`` is (3·T)×3 float32 (three vertices per triangle, counter-clockwise seen
+    from the polygon's front); ``triangle_object_index`` (T,) uint32 indexes the scene's
+    ``object_ids``.
+    """
+
+    material_id: str
+    diffuse_rgba: tuple[float, float, float, float]
+    vertices_map_m: np.ndarray
+    triangle_object_index: np.ndarray
+
+    @property
+    def triangle_count(self) -> int:
+        return len(self.triangle_object_index)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a selection (thesis Fig 4.5) found around a position.
+
+    ``case`` is ``outside``, ``in_building`` or ``in_room``; ids are gml:ids ("" when none).
+    ``object_ids``/``object_classes`` list every object a triangle belongs to (terrain triangles
+    belong to their TINRelief). ``terrain_points_map_m`` (N×3 float64) are the DTM points within
+    the radius. ``origin_model_m`` is the map frame's origin in the model CRS (m).
+    """
+
+    case: str
+    city_model_id: str
+    building_id: str
+    room_id: str
+    origin_model_m: np.ndarray
+    srid: int
+    object_ids: list[str]
+    object_classes: list[str]
+    batches: list[MeshBatch]
+    polygon_count: int
+    terrain_points_map_m: np.ndarray
+    query_ms: float = 0.0
+    buildings_in_radius: list[str] = field(default_factory=list)
+
+    @property
+    def triangle_count(self) -> int:
+        return sum(b.triangle_count for b in self.batches)

@@ -1,0 +1,51 @@
+"""`cityar select DB --at X Y Z [--radius R] --json`: the thesis's selection (Fig 4.5)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from cityar_store.city_store import DEFAULT_RADIUS_M, CityStore
+from cityar_store.errors import StoreError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("db", help="city database (from `cityar import`)")
+    parser.add_argument(
+        "--at",
+        nargs=3,
+        type=float,
+        required=True,
+        metavar=("X", "Y", "Z"),
+        help="position in the model CRS (m); with --map in the local map frame",
+    )
+    parser.add_argument("--radius", type=float, default=DEFAULT_RADIUS_M, help="radius (m)")
+    parser.add_argument("--map", action="store_true", help="--at is in the map frame")
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        with CityStore(args.db) as store:
+            scene = store.select(args.at, radius_m=args.radius, in_map_frame=args.map)
+    except StoreError as err:
+        print(f"cityar select: {err}", file=sys.stderr)
+        return 1
+    summary = {
+        "case": scene.case,
+        "city_model": scene.city_model_id,
+        "building": scene.building_id or None,
+        "room": scene.room_id or None,
+        "objects": len(scene.object_ids),
+        "polygons": scene.polygon_count,
+        "triangles": scene.triangle_count,
+        "materials": len(scene.batches),
+        "ms": round(scene.query_ms, 3),
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:>10}: {value}")
+    return 0
