@@ -1,0 +1,125 @@
+"""Fusion core: anchor + relative IMU rotation reproduces the true camera pose, compensates the
+anchor image's latency, blends small corrections without jumps and grows its uncertainty."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from cityar_render.phone_camera import t_cam_from_imu
+from cityar_tracker.pose_fusion import FusionConfig, PoseFusion
+
+R_CAM_FROM_IMU = t_cam_from_imu("portrait")[:3, :3]
+# The 6D filter's world frame is the map turned by an unknown yaw.
+R_WORLD_FROM_MAP = Rotation.from_euler("z", 73.0, degrees=True)
+
+
+def _truth_map_from_imu(t_s: float) -> Rotation:
+    """A phone held upright (screen towards the user) turning about the vertical and nodding."""
+    upright = Rotation.from_euler("x", 90.0, degrees=True)
+    return (
+        Rotation.from_euler("z", 40.0 * np.sin(0.7 * t_s), degrees=True)
+        * upright
+        * Rotation.from_euler("x", 10.0 * np.sin(1.3 * t_s), degrees=True)
+    )
+
+
+def _imu_quat_wxyz(t_s: float) -> np.ndarray:
+    x, y, z, w = (R_WORLD_FROM_MAP * _truth_map_from_imu(t_s)).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _truth_map_from_cam(t_s: float) -> np.ndarray:
+    return (_truth_map_from_imu(t_s) * Rotation.from_matrix(R_CAM_FROM_IMU).inv()).as_matrix()
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.rad2deg((Rotation.from_matrix(a).inv() * Rotation.from_matrix(b)).magnitude()))
+
+
+def test_tracks_truth_from_a_late_anchor() -> None:
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    stamps = np.arange(0, 4000) * 5_000_000  # 200 Hz for 20 s
+    for k, t_ns in enumerate(stamps):
+        fusion.add_orientation(int(t_ns), _imu_quat_wxyz(t_ns / 1e9))
+        if k == 400:  # the anchor for the image of t = 1.337 s arrives at t = 2 s
+            t_a = 1.337
+            assert fusion.add_anchor(
+                int(t_a * 1e9),
+                _truth_map_from_cam(t_a),
+                np.array([1.0, 2.0, 1.5]),
+                np.eye(6) * 1e-4,
+            )
+        if k > 400 and k % 200 == 0:
+            pose = fusion.current()
+            assert pose is not None
+            # Only the slerp between two 200 Hz samples at the anchor stamp differs from truth.
+            assert _angle_deg(pose.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 1e-3
+            np.testing.assert_allclose(pose.p_map_cam_m, [1.0, 2.0, 1.5])
+    final = fusion.current()
+    assert final is not None and final.since_anchor_s > 17
+    assert final.covariance[0, 0] > 1e-4 and final.covariance[5, 5] > 1e-4
+
+
+def test_anchor_outside_the_buffer_is_rejected() -> None:
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    assert fusion.current() is None
+    fusion.add_orientation(1_000_000_000, _imu_quat_wxyz(1.0))
+    assert not fusion.add_anchor(5_000_000_000, np.eye(3), np.zeros(3), np.eye(6))
+    assert fusion.anchors_rejected == 1 and not fusion.has_anchor
+
+
+def test_small_correction_is_blended_large_one_jumps() -> None:
+    cfg = FusionConfig(blend_s=0.5)
+    fusion = PoseFusion(R_CAM_FROM_IMU, cfg)
+    t_ns = 0
+    for _ in range(100):
+        t_ns += 5_000_000
+        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
+    fusion.add_anchor(t_ns, _truth_map_from_cam(t_ns / 1e9), np.zeros(3), np.eye(6) * 1e-4)
+    before = fusion.current()
+    # 2° and 10 cm off: blended.
+    off = (
+        Rotation.from_euler("z", 2.0, degrees=True)
+        * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))
+    ).as_matrix()
+    fusion.add_anchor(t_ns, off, np.array([0.1, 0.0, 0.0]), np.eye(6) * 1e-4)
+    after = fusion.current()
+    assert before is not None and after is not None
+    assert _angle_deg(before.r_map_from_cam, after.r_map_from_cam) < 1e-6
+    np.testing.assert_allclose(after.p_map_cam_m, before.p_map_cam_m, atol=1e-9)
+    for _ in range(120):  # 0.6 s > blend_s
+        t_ns += 5_000_000
+        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
+    settled = fusion.current()
+    assert settled is not None
+    expected = (
+        Rotation.from_euler("z", 2.0, degrees=True)
+        * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))
+    ).as_matrix()
+    assert _angle_deg(settled.r_map_from_cam, expected) < 1e-6
+    np.testing.assert_allclose(settled.p_map_cam_m, [0.1, 0.0, 0.0], atol=1e-9)
+    # 30° off: replaced at once.
+    far = (
+        Rotation.from_euler("z", 30.0, degrees=True)
+        * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))
+    ).as_matrix()
+    fusion.add_anchor(t_ns, far, np.zeros(3), np.eye(6) * 1e-4)
+    jumped = fusion.current()
+    assert jumped is not None and _angle_deg(jumped.r_map_from_cam, far) < 1e-6
+
+
+def test_coarse_position_moves_the_anchor() -> None:
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    fusion.add_coarse_position(0, np.array([10.0, 10.0, 1.6]))
+    fusion.add_orientation(1, _imu_quat_wxyz(0.0))
+    fusion.add_anchor(1, _truth_map_from_cam(0.0), np.array([10.2, 9.9, 1.5]), np.eye(6) * 1e-4)
+    fusion.add_coarse_position(2, np.array([11.0, 10.5, 1.6]))
+    fusion.add_orientation(2, _imu_quat_wxyz(0.0))
+    pose = fusion.current()
+    assert pose is not None
+    np.testing.assert_allclose(pose.p_map_cam_m, [11.2, 10.4, 1.5])
+    # Duplicate / out-of-order orientation stamps are ignored.
+    fusion.add_orientation(2, _imu_quat_wxyz(5.0))
+    fusion.add_orientation(1, _imu_quat_wxyz(5.0))
+    assert _angle_deg(fusion.current().r_map_from_cam, pose.r_map_from_cam) < 1e-9
