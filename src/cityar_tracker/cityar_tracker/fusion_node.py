@@ -1,0 +1,110 @@
+"""Fusion node: `/cityar/absolute_pose` anchors + `/cityar/imu/data` rotation (+ `/cityar/position`)
+→ `/cityar/camera_pose` and `/tf` (map → camera_optical) at IMU rate. The algorithm is
+``pose_fusion.PoseFusion``; this shell only converts messages and parameters."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import Imu
+    from tf2_msgs.msg import TFMessage
+
+    from cityar_render.phone_camera import t_cam_from_imu
+    from cityar_tracker.pose_fusion import PoseFusion
+    from cityar_tracker.ros_conversions import (
+        ns_to_stamp,
+        pose_msg_to_rt,
+        quat_msg_to_wxyz,
+        rt_to_pose_msg,
+        stamp_to_ns,
+    )
+    from cityar_tracker.ros_env import apply_to_current_process
+
+    apply_to_current_process()
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = rclpy.create_node("fusion")
+    log = node.get_logger()
+    screen = node.declare_parameter("screen_orientation", "portrait").value
+    fixed_frame = node.declare_parameter("fixed_frame", "map").value
+    camera_frame = node.declare_parameter("camera_frame", "camera_optical").value
+    publish_tf = node.declare_parameter("publish_tf", True).value
+    use_coarse = node.declare_parameter("use_coarse_position", True).value
+    fusion = PoseFusion(t_cam_from_imu(screen)[:3, :3])
+
+    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    pose_pub = node.create_publisher(PoseStamped, "/cityar/camera_pose", reliable)
+    cov_pub = node.create_publisher(
+        PoseWithCovarianceStamped, "/cityar/camera_pose_with_covariance", reliable
+    )
+    tf_pub = node.create_publisher(TFMessage, "/tf", 100) if publish_tf else None
+
+    def on_imu(msg: Imu) -> None:
+        q = quat_msg_to_wxyz(msg.orientation)
+        if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            return
+        fusion.add_orientation(stamp_to_ns(msg.header.stamp), q)
+        fused = fusion.current()
+        if fused is None:
+            return
+        pose = rt_to_pose_msg(fused.r_map_from_cam, fused.p_map_cam_m)
+        out = PoseStamped()
+        out.header.stamp = ns_to_stamp(fused.stamp_ns)
+        out.header.frame_id = fixed_frame
+        out.pose = pose
+        pose_pub.publish(out)
+        cov = PoseWithCovarianceStamped()
+        cov.header = out.header
+        cov.pose.pose = pose
+        cov.pose.covariance = fused.covariance.ravel().tolist()
+        cov_pub.publish(cov)
+        if tf_pub is not None:
+            tf = TransformStamped()
+            tf.header = out.header
+            tf.child_frame_id = camera_frame
+            tf.transform.translation.x = pose.position.x
+            tf.transform.translation.y = pose.position.y
+            tf.transform.translation.z = pose.position.z
+            tf.transform.rotation = pose.orientation
+            tf_pub.publish(TFMessage(transforms=[tf]))
+
+    def on_anchor(msg: PoseWithCovarianceStamped) -> None:
+        r, p = pose_msg_to_rt(msg.pose.pose)
+        cov = np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
+        if not fusion.add_anchor(stamp_to_ns(msg.header.stamp), r, p, cov):
+            log.warning(
+                "absolute pose older than the orientation buffer (or before any IMU): dropped"
+            )
+
+    def on_position(msg: PoseWithCovarianceStamped) -> None:
+        p = msg.pose.pose.position
+        fusion.add_coarse_position(stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z]))
+
+    node.create_subscription(Imu, "/cityar/imu/data", on_imu, qos_profile_sensor_data)
+    node.create_subscription(
+        PoseWithCovarianceStamped, "/cityar/absolute_pose", on_anchor, reliable
+    )
+    if use_coarse:
+        node.create_subscription(
+            PoseWithCovarianceStamped, "/cityar/position", on_position, reliable
+        )
+    log.info(f"fusing into {fixed_frame} -> {camera_frame} ({screen})")
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
