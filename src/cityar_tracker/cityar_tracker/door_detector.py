@@ -1,0 +1,468 @@
+"""Door detection in a camera image after Yang & Tian, as the thesis uses it (4.3.2, 5.3).
+
+Pipeline: downsample → Gaussian blur → Canny → contours → corners where the contour bends
+(polygonal approximation of each contour: its vertices are the curvature maxima, after He & Yung)
+→ the straight pieces between corners become line segments, merged along common lines → groups
+of four corners formed by two vertical lines (the posts) and a top and a bottom line, tested by
+
+- relative size (thesis eq 4.4): post lengths and door width relative to the image diagonal,
+- line direction (eq 4.5): posts within a tolerance of the image vertical, top and bottom lines
+  within a (perspective-wide) tolerance of the horizontal,
+- parallel posts,
+- fill ratio (eq 4.6): the share of each side that lies on the Canny edge map, with the edge's
+  gradient across the side rather than along it,
+
+then scored, suppressed against overlapping candidates, and refined to sub-pixel accuracy on the
+full-resolution image (1D search for the intensity step along each side's normal, a robust line fit
+per side, corners as intersections of adjacent sides).
+
+Pixels: u right, v down, the centre of the top-left pixel is (0, 0), in the input image.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+# Order of the corners everywhere: top-left, top-right, bottom-right, bottom-left (image view).
+CORNER_ORDER = ("top_left", "top_right", "bottom_right", "bottom_left")
+# Gradient directions (mod 180°) are binned this finely for the direction-aware fill ratio.
+ORIENTATION_BINS = 8
+
+
+@dataclass(frozen=True)
+class DoorDetectorConfig:
+    """Thresholds of the detector. Lengths relative to the working image's diagonal unless named
+    ``_px`` (working-image pixels) or ``_deg`` (degrees)."""
+
+    working_max_side_px: int = 320
+    blur_sigma_px: float = 1.0
+    # Canny thresholds as percentiles of the gradient magnitude, with an absolute floor so a flat
+    # image yields no edges; adapts to poor light without a fixed threshold.
+    canny_high_percentile: float = 88.0
+    canny_low_ratio: float = 0.4
+    canny_min_high: float = 20.0
+    polygon_epsilon_px: float = 1.5
+    min_segment_px: float = 6.0
+    merge_distance_px: float = 2.0
+    merge_angle_deg: float = 4.0
+    # eq 4.5: posts within this of the image vertical; top/bottom within this of the horizontal.
+    post_max_tilt_deg: float = 12.0
+    lintel_max_tilt_deg: float = 55.0
+    posts_max_angle_diff_deg: float = 6.0
+    # eq 4.4: relative sizes.
+    min_post_rel: float = 0.12
+    max_post_rel: float = 1.2
+    min_width_rel: float = 0.03
+    max_width_rel: float = 0.7
+    min_aspect: float = 1.4
+    max_aspect: float = 8.0
+    min_post_length_ratio: float = 0.5
+    # eq 4.6: fill ratios.
+    fill_tolerance_px: int = 1
+    min_post_fill: float = 0.75
+    min_top_fill: float = 0.6
+    min_bottom_fill: float = 0.25
+    fill_samples: int = 40
+    min_score: float = 0.62
+    max_doors: int = 4
+    overlap_iou: float = 0.25
+    # Sub-pixel refinement on the input image.
+    refine: bool = True
+    refine_search_px: float = 3.0
+    refine_samples: int = 48
+
+
+@dataclass(frozen=True)
+class Door:
+    """A door found in an image: ``corners_px`` 4×2 float64 (input-image pixels, order
+    top-left, top-right, bottom-right, bottom-left) and ``score`` in [0, 1]."""
+
+    corners_px: np.ndarray
+    score: float
+
+
+@dataclass
+class DetectionResult:
+    """All doors of one image, best first, and the wall-clock time the detection took (ms)."""
+
+    doors: list[Door] = field(default_factory=list)
+    ms: float = 0.0
+
+
+class DoorDetector:
+    """Finds doors in greyscale or BGR images (uint8). Stateless apart from its config."""
+
+    def __init__(self, config: DoorDetectorConfig | None = None) -> None:
+        self.config = config or DoorDetectorConfig()
+
+    def detect(self, image: np.ndarray) -> DetectionResult:
+        """Doors in ``image`` (H×W or H×W×3 uint8, BGR), best first."""
+        start = time.perf_counter()
+        cfg = self.config
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        height, width = gray.shape
+        scale = min(1.0, cfg.working_max_side_px / max(height, width))
+        small = (
+            cv2.resize(
+                gray, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA
+            )
+            if scale < 1.0
+            else gray
+        )
+        # The scale actually used per axis after rounding, so corners map back exactly.
+        sx = small.shape[1] / width
+        sy = small.shape[0] / height
+        blurred = cv2.GaussianBlur(small, (0, 0), cfg.blur_sigma_px)
+        edges, oriented = _canny(blurred, cfg)
+        posts, lintels = _segments(edges, cfg)
+        candidates = _door_candidates(posts, lintels, oriented, edges.shape, cfg)
+        kept = _suppress(candidates, cfg)
+        doors = []
+        for corners_small, score in kept:
+            corners = corners_small / np.array([sx, sy])
+            # Working pixel centres map to input pixel centres with this half-pixel shift.
+            corners += 0.5 / np.array([sx, sy]) - 0.5
+            if cfg.refine:
+                corners = refine_corners(gray, corners, cfg.refine_search_px / min(sx, sy), cfg)
+            doors.append(Door(corners_px=corners, score=float(score)))
+        return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
+
+
+def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Canny edges and, per gradient-direction bin, the dilated edges whose gradient lies in that
+    bin or its neighbours (``oriented``: bins×H×W bool), for the direction-aware fill ratio."""
+    gx = cv2.Sobel(blurred, cv2.CV_16S, 1, 0, ksize=3)
+    gy = cv2.Sobel(blurred, cv2.CV_16S, 0, 1, ksize=3)
+    magnitude = np.abs(gx).astype(np.float32) + np.abs(gy)
+    high = max(
+        float(np.percentile(magnitude[::2, ::2], cfg.canny_high_percentile)), cfg.canny_min_high
+    )
+    edges = cv2.Canny(gx, gy, cfg.canny_low_ratio * high, high, L2gradient=False)
+    # Gradient direction modulo 180°, in ORIENTATION_BINS bins.
+    angle = cv2.phase(gx.astype(np.float32), gy.astype(np.float32))
+    bins = (np.floor(angle * (ORIENTATION_BINS / np.pi)).astype(np.int32)) % ORIENTATION_BINS
+    kernel = np.ones((2 * cfg.fill_tolerance_px + 1,) * 2, np.uint8)
+    on = edges > 0
+    per_bin = [(on & (bins == b)).astype(np.uint8) for b in range(ORIENTATION_BINS)]
+    oriented = np.empty((ORIENTATION_BINS, *edges.shape), bool)
+    for b in range(ORIENTATION_BINS):
+        near = (
+            per_bin[b] | per_bin[(b - 1) % ORIENTATION_BINS] | per_bin[(b + 1) % ORIENTATION_BINS]
+        )
+        oriented[b] = cv2.dilate(near, kernel) > 0
+    return edges, oriented
+
+
+def _segments(edges: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Posts (merged near-vertical lines, P×4 as u0 v0 u1 v1 with v0 < v1) and lintel-like
+    segments (L×4) from the contours' straight pieces."""
+    contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    pieces = []
+    for contour in contours:
+        if len(contour) < cfg.min_segment_px:
+            continue
+        corners = cv2.approxPolyDP(contour, cfg.polygon_epsilon_px, closed=False).reshape(-1, 2)
+        if len(corners) >= 2:
+            pieces.append(np.hstack([corners[:-1], corners[1:]]))
+    if not pieces:
+        return np.empty((0, 4)), np.empty((0, 4))
+    seg = np.vstack(pieces).astype(np.float64)
+    d = seg[:, 2:] - seg[:, :2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    keep = length >= cfg.min_segment_px
+    seg, d = seg[keep], d[keep]
+    tilt_from_vertical = np.degrees(np.arctan2(np.abs(d[:, 0]), np.abs(d[:, 1])))
+    vertical = tilt_from_vertical <= cfg.post_max_tilt_deg
+    lintel = (90.0 - tilt_from_vertical) <= cfg.lintel_max_tilt_deg
+    # Contours trace both sides of a one-pixel edge: drop exact reversed duplicates.
+    lintels = np.unique(
+        np.sort(seg[lintel & ~vertical].reshape(-1, 2, 2), axis=1).reshape(-1, 4), axis=0
+    )
+    return _merge_posts(seg[vertical], cfg), lintels
+
+
+def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
+    """Merge near-vertical segments on one line (handles, hinges and clutter break a door's
+    posts into pieces); P×4 with the top end first."""
+    if len(seg) == 0:
+        return np.empty((0, 4))
+    flip = seg[:, 1] > seg[:, 3]
+    seg = seg.copy()
+    seg[flip] = seg[flip][:, [2, 3, 0, 1]]
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    directions = (seg[:, 2:] - seg[:, :2]) / length[:, None]
+    cos_tol = math.cos(math.radians(cfg.merge_angle_deg))
+    used = np.zeros(len(seg), bool)
+    merged = []
+    for i in np.argsort(-length):
+        if used[i]:
+            continue
+        p0, direction = seg[i, :2], directions[i]
+        normal = np.array([-direction[1], direction[0]])
+        near = ~used & (np.abs(directions @ direction) >= cos_tol)
+        near &= np.abs((seg[:, :2] - p0) @ normal) <= cfg.merge_distance_px
+        near &= np.abs((seg[:, 2:] - p0) @ normal) <= cfg.merge_distance_px
+        near[i] = True
+        members = np.flatnonzero(near)
+        used[members] = True
+        points = np.vstack([seg[members, :2], seg[members, 2:]])
+        along = (points - p0) @ direction
+        offset = float(np.average((points - p0) @ normal, weights=np.tile(length[members], 2)))
+        base = p0 + offset * normal
+        merged.append(np.hstack([base + along.min() * direction, base + along.max() * direction]))
+    return np.array(merged)
+
+
+def _intersect(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray | None:
+    da, db = a1 - a0, b1 - b0
+    denom = da[0] * db[1] - da[1] * db[0]
+    if abs(denom) < 1e-9:
+        return None
+    t = ((b0[0] - a0[0]) * db[1] - (b0[1] - a0[1]) * db[0]) / denom
+    return a0 + t * da
+
+
+def _line_params(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
+    """Parameter s along lines a (broadcast …×2) where they meet lines b: a0 + s (a1 − a0);
+    NaN where parallel."""
+    da, db = a1 - a0, b1 - b0
+    denom = da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]
+    num = (b0[..., 0] - a0[..., 0]) * db[..., 1] - (b0[..., 1] - a0[..., 1]) * db[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(denom) > 1e-9, num / denom, np.nan)
+
+
+def _fill_ratios(
+    p0: np.ndarray, p1: np.ndarray, oriented: np.ndarray, cfg: DoorDetectorConfig
+) -> np.ndarray:
+    """Thesis eq 4.6 for M sides at once (M×2 endpoints): overlapping length / total length on
+    the edge map, counting only edge pixels whose gradient lies across the side (±1 bin), so
+    texture and clutter running along a side do not fill it."""
+    if len(p0) == 0:
+        return np.empty(0)
+    d = p1 - p0
+    normal_angle = np.mod(np.arctan2(d[:, 0], -d[:, 1]), np.pi)
+    bins = np.floor(normal_angle * (ORIENTATION_BINS / np.pi)).astype(np.int64) % ORIENTATION_BINS
+    t = np.linspace(0.0, 1.0, cfg.fill_samples)
+    pts = np.rint(p0[:, None, :] + t[None, :, None] * d[:, None, :]).astype(np.int64)
+    _, h, w = oriented.shape
+    inside = (pts[..., 0] >= 0) & (pts[..., 0] < w) & (pts[..., 1] >= 0) & (pts[..., 1] < h)
+    u = np.clip(pts[..., 0], 0, w - 1)
+    v = np.clip(pts[..., 1], 0, h - 1)
+    hit = oriented[bins[:, None], v, u] & inside
+    return hit.mean(axis=1)
+
+
+def _door_candidates(
+    posts: np.ndarray,
+    lintels: np.ndarray,
+    oriented: np.ndarray,
+    shape: tuple[int, int],
+    cfg: DoorDetectorConfig,
+) -> list[tuple[np.ndarray, float]]:
+    """Groups of four corners: two posts closed by a top and a bottom line (a lintel-like
+    segment crossing the posts near their ends, or the line joining the ends), vectorised over
+    all post pairs."""
+    h, w = shape
+    diagonal = math.hypot(w, h)
+    if len(posts) < 2:
+        return []
+    length = np.hypot(posts[:, 2] - posts[:, 0], posts[:, 3] - posts[:, 1])
+    posts = posts[length >= 0.6 * cfg.min_post_rel * diagonal]
+    length = length[length >= 0.6 * cfg.min_post_rel * diagonal]
+    if len(posts) < 2:
+        return []
+    mid_u = 0.5 * (posts[:, 0] + posts[:, 2])
+    angle = np.degrees(np.arctan2(posts[:, 2] - posts[:, 0], posts[:, 3] - posts[:, 1]))
+    i, j = np.nonzero(mid_u[None, :] - mid_u[:, None] > cfg.min_width_rel * diagonal)
+    gap = mid_u[j] - mid_u[i]
+    ok = gap <= cfg.max_width_rel * diagonal
+    ok &= np.abs(angle[i] - angle[j]) <= cfg.posts_max_angle_diff_deg
+    shorter = np.minimum(length[i], length[j])
+    ok &= shorter >= cfg.min_post_length_ratio * np.maximum(length[i], length[j])
+    overlap = np.minimum(posts[i, 3], posts[j, 3]) - np.maximum(posts[i, 1], posts[j, 1])
+    ok &= overlap >= 0.7 * shorter
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return []
+    la0, la1 = posts[i, :2], posts[i, 2:]
+    ra0, ra1 = posts[j, :2], posts[j, 2:]
+    ends = {}
+    for end, window in (("top", (-0.15, 0.3)), ("bottom", (0.7, 1.15))):
+        # Options: the join of the posts' ends (index 0) and every lintel crossing both posts
+        # within the window of their length.
+        a = la0 if end == "top" else la1
+        b = ra0 if end == "top" else ra1
+        ca_all = [a]
+        cb_all = [b]
+        if len(lintels):
+            l0, l1 = lintels[None, :, :2], lintels[None, :, 2:]
+            sa = _line_params(la0[:, None], la1[:, None], l0, l1)
+            sb = _line_params(ra0[:, None], ra1[:, None], l0, l1)
+            good = (sa >= window[0]) & (sa <= window[1]) & (sb >= window[0]) & (sb <= window[1])
+            # The lintel segment must span a fair part of the gap between the posts.
+            ca = la0[:, None] + sa[..., None] * (la1 - la0)[:, None]
+            cb = ra0[:, None] + sb[..., None] * (ra1 - ra0)[:, None]
+            seg_len = np.hypot(*(lintels[:, 2:] - lintels[:, :2]).T)[None]
+            span = np.hypot(*(cb - ca).transpose(2, 0, 1))
+            good &= seg_len >= 0.2 * span
+            q, k = np.nonzero(good)
+            option_pair = np.concatenate([np.arange(len(i)), q])
+            ca_all = np.vstack([a, ca[q, k]])
+            cb_all = np.vstack([b, cb[q, k]])
+        else:
+            option_pair = np.arange(len(i))
+            ca_all, cb_all = a, b
+        fill = _fill_ratios(ca_all, cb_all, oriented, cfg)
+        # Best option per pair: highest fill (first option, the join line, on ties).
+        best = np.full(len(i), -1.0)
+        best_idx = np.zeros(len(i), np.int64)
+        order = np.lexsort((-np.arange(len(fill)), fill))
+        best[option_pair[order]] = fill[order]
+        best_idx[option_pair[order]] = order
+        ends[end] = (best, ca_all[best_idx], cb_all[best_idx])
+    top_fill, tl, tr = ends["top"]
+    bottom_fill, bl, br = ends["bottom"]
+    ok = (top_fill >= cfg.min_top_fill) & (bottom_fill >= cfg.min_bottom_fill)
+    if not ok.any():
+        return []
+    tl, tr, bl, br = tl[ok], tr[ok], bl[ok], br[ok]
+    top_fill, bottom_fill = top_fill[ok], bottom_fill[ok]
+    left_fill = _fill_ratios(tl, bl, oriented, cfg)
+    right_fill = _fill_ratios(tr, br, oriented, cfg)
+    out = []
+    for n in np.flatnonzero(np.minimum(left_fill, right_fill) >= cfg.min_post_fill):
+        corners = np.array([tl[n], tr[n], br[n], bl[n]])
+        fills = (left_fill[n], right_fill[n], top_fill[n], bottom_fill[n])
+        score = _score(corners, fills, cfg, diagonal)
+        if score >= cfg.min_score:
+            out.append((corners, score))
+    return out
+
+
+def _score(
+    corners: np.ndarray,
+    fills: tuple[float, float, float, float],
+    cfg: DoorDetectorConfig,
+    diagonal: float,
+) -> float:
+    """Fill ratios weighted by how reliably each side is visible, gated by the size and shape
+    tests (eq 4.4, 4.5); 0 when a test fails."""
+    tl, tr, br, bl = corners
+    left_len = float(np.linalg.norm(bl - tl))
+    right_len = float(np.linalg.norm(br - tr))
+    top_len = float(np.linalg.norm(tr - tl))
+    bottom_len = float(np.linalg.norm(br - bl))
+    post_rel = max(left_len, right_len) / diagonal
+    width_rel = max(top_len, bottom_len) / diagonal
+    if not cfg.min_post_rel <= post_rel <= cfg.max_post_rel:
+        return 0.0
+    if not cfg.min_width_rel <= width_rel <= cfg.max_width_rel:
+        return 0.0
+    aspect = 0.5 * (left_len + right_len) / max(0.5 * (top_len + bottom_len), 1e-9)
+    if not cfg.min_aspect <= aspect <= cfg.max_aspect:
+        return 0.0
+    for a, b in ((tl, tr), (bl, br)):
+        tilt = math.degrees(math.atan2(abs(b[1] - a[1]), abs(b[0] - a[0])))
+        if tilt > cfg.lintel_max_tilt_deg:
+            return 0.0
+    quad = corners.astype(np.float32)
+    if cv2.contourArea(quad) <= 0 or not cv2.isContourConvex(quad):
+        return 0.0
+    left_fill, right_fill, top_fill, bottom_fill = fills
+    return float(0.32 * left_fill + 0.32 * right_fill + 0.24 * top_fill + 0.12 * bottom_fill)
+
+
+def _suppress(
+    candidates: list[tuple[np.ndarray, float]], cfg: DoorDetectorConfig
+) -> list[tuple[np.ndarray, float]]:
+    """Keep the best of overlapping candidates (a door's leaf, frame and their halves overlap)."""
+    kept: list[tuple[np.ndarray, float]] = []
+    for corners, score in sorted(candidates, key=lambda c: -c[1]):
+        if any(_iou(corners, k) > cfg.overlap_iou for k, _ in kept):
+            continue
+        kept.append((corners, score))
+        if len(kept) >= cfg.max_doors:
+            break
+    return kept
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+    union = cv2.contourArea(a.astype(np.float32)) + cv2.contourArea(b.astype(np.float32)) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def refine_corners(
+    gray: np.ndarray,
+    corners_px: np.ndarray,
+    search_px: float,
+    cfg: DoorDetectorConfig | None = None,
+) -> np.ndarray:
+    """Sub-pixel corners: each side of the quadrilateral (4×2, input pixels) is moved onto the
+    strongest intensity step along its normal within ``search_px`` (parabolic peak of the
+    directional derivative), fitted as a line robustly, and adjacent sides are intersected.
+    A side without a clear step keeps its coarse position."""
+    cfg = cfg or DoorDetectorConfig()
+    corners = np.asarray(corners_px, dtype=np.float64)
+    gray_f = gray.astype(np.float32)
+    radius = max(2, math.ceil(search_px))
+    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
+    sides = []
+    for k in range(4):
+        a, b = corners[k], corners[(k + 1) % 4]
+        length = float(np.linalg.norm(b - a))
+        direction = (b - a) / max(length, 1e-9)
+        normal = np.array([-direction[1], direction[0]])
+        n = max(8, min(cfg.refine_samples, int(length / 2)))
+        # Stay clear of the corners, where the adjacent side's step would interfere.
+        t = np.linspace(0.1, 0.9, n)
+        base = a[None] + t[:, None] * (b - a)[None]
+        sample = base[:, None, :] + offsets[None, :, None] * normal[None, None, :]
+        map_x = sample[..., 0].astype(np.float32)
+        map_y = sample[..., 1].astype(np.float32)
+        profile = cv2.remap(
+            gray_f, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        ).astype(np.float64)
+        derivative = 0.5 * (profile[:, 2:] - profile[:, :-2])
+        sign = 1.0 if np.sum(derivative) >= 0 else -1.0
+        response = sign * derivative
+        peak = np.argmax(response, axis=1)
+        rows = np.arange(n)
+        valid = (peak > 0) & (peak < response.shape[1] - 1)
+        strength = response[rows, peak]
+        valid &= strength > max(4.0, 0.3 * float(np.median(strength)))
+        if valid.sum() < 5:
+            sides.append((a, b))
+            continue
+        r = rows[valid]
+        p = peak[valid]
+        y0, y1, y2 = response[r, p - 1], response[r, p], response[r, p + 1]
+        denom = y0 - 2 * y1 + y2
+        delta = np.where(np.abs(denom) > 1e-9, 0.5 * (y0 - y2) / np.where(denom == 0, 1, denom), 0)
+        # Derivative index i sits at profile offset i+1.
+        offset = offsets[p + 1] + np.clip(delta, -0.5, 0.5)
+        points = base[r] + offset[:, None] * normal[None]
+        vx, vy, x0, y0_ = cv2.fitLine(
+            points.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01
+        ).ravel()
+        d = np.array([vx, vy], dtype=np.float64)
+        origin = np.array([x0, y0_], dtype=np.float64)
+        sides.append((origin, origin + d))
+    refined = np.empty_like(corners)
+    for k in range(4):
+        # Corner k is where side k-1 (ending at k) meets side k (starting at k).
+        prev = sides[(k - 1) % 4]
+        cur = sides[k]
+        point = _intersect(prev[0], prev[1], cur[0], cur[1])
+        refined[k] = (
+            corners[k]
+            if point is None or np.linalg.norm(point - corners[k]) > 3 * radius
+            else point
+        )
+    return refined
