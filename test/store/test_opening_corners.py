@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from cityar_store.errors import StoreError
 from cityar_store.opening_corners import area_weighted_normal, opening_corners
 

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import pytest
+from shapely.geometry import Point, Polygon
+
 from cityar_store.errors import StoreError
 from cityar_store.selection import (
     IN_BUILDING,
@@ -15,7 +17,6 @@ from cityar_store.selection import (
     Candidate,
     decide,
 )
-from shapely.geometry import Point, Polygon
 
 
 @dataclass
@@ -29,20 +30,20 @@ class ListSource:
         return [m for m in self.models if m.box.holds_xy(x, y)]
 
     def buildings_near(
-        self, city_model_ids: Sequence[str], x: float, y: float, radius_m: float
+        self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
     ) -> Sequence[Candidate]:
         return [
             b
-            for mid in city_model_ids
-            for b in self.buildings.get(mid, [])
+            for m in city_models
+            for b in self.buildings.get(m.gml_id, [])
             if b.box.distance_xy(x, y) <= radius_m
         ]
 
-    def rooms_of(self, building_id: str) -> Sequence[Candidate]:
-        return self.rooms.get(building_id, [])
+    def rooms_of(self, building: Candidate) -> Sequence[Candidate]:
+        return self.rooms.get(building.gml_id, [])
 
-    def footprint_holds(self, building_id: str, x: float, y: float) -> bool | None:
-        fp = self.footprints.get(building_id)
+    def footprint_holds(self, building: Candidate, x: float, y: float) -> bool | None:
+        fp = self.footprints.get(building.gml_id)
         return None if fp is None else fp.covers(Point(x, y))
 
 

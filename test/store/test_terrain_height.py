@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from cityar_store.errors import StoreError
 from cityar_store.terrain_height import height_from_points, height_in_tin, terrain_height
 

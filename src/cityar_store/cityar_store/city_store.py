@@ -128,7 +128,10 @@ def connect_read_only(path: str | Path) -> sqlite3.Connection:
             f"no city database at {db} (create one with `cityar import FILE --db {db}`)"
         )
     try:
-        conn = sqlite3.connect(f"file:{quote(str(db.resolve()))}?mode=ro", uri=True)
+        # Each connection is used by one thread only; close() may run on another.
+        conn = sqlite3.connect(
+            f"file:{quote(str(db.resolve()))}?mode=ro", uri=True, check_same_thread=False
+        )
         conn.enable_load_extension(True)
         conn.load_extension("mod_spatialite")
         conn.enable_load_extension(False)
@@ -188,7 +191,6 @@ class CityStore:
     def _conn(self) -> sqlite3.Connection:
         conn = getattr(self._local, "conn", None)
         if conn is None:
-            # A connection used only by the thread that opened it; close() may run elsewhere.
             conn = connect_read_only(self.path)
             self._local.conn = conn
             with self._lock:
