@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--delay", type=float, default=0.5, metavar="S", help="pause before the first message (s)"
     )
+    parser.add_argument(
+        "--linger", type=float, default=0.3, metavar="S", help="stay up S seconds after the end"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -101,7 +104,7 @@ def _play(args: argparse.Namespace, ros_args: list[str] | None) -> int:
         if not args.quiet:
             print(f"\ncityar play: published {n_total} messages", file=sys.stderr)
         # Give reliable readers the time to take the last samples before the writers go.
-        stop.wait(0.3)
+        stop.wait(args.linger)
         return 0
     finally:
         node.destroy_node()

@@ -1,0 +1,103 @@
+"""Run the CityAR graph on a recorded bag and record what it publishes (for `cityar eval` and
+`cityar demo`): the launcher starts the graph of ``config/graph.yaml`` plus a bag player (required:
+when it ends, everything stops) and a recorder of the graph's outputs."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from cityar_tracker.errors import TrackerError
+from cityar_tracker.launch_config import NodeSpec, load_config
+from cityar_tracker.launcher import DEFAULT_CONFIG, Launcher
+from cityar_tracker.ros_env import node_env
+
+OUTPUT_TOPICS = (
+    "/cityar/absolute_pose",
+    "/cityar/camera_pose",
+    "/cityar/camera_pose_with_covariance",
+    "/cityar/doors",
+    "/cityar/imu/data",
+    "/cityar/position",
+)
+
+
+def phone_topics(bag: Path) -> list[str]:
+    """The sensor topics of a bag (what the graph consumes; truth topics are never played)."""
+    from rosbags.highlevel import AnyReader
+
+    try:
+        with AnyReader([bag]) as reader:
+            topics = sorted({c.topic for c in reader.connections if c.topic.startswith("/phone/")})
+    except Exception as err:  # rosbags raises several types for unreadable bags
+        raise TrackerError(f"could not read bag {bag}: {err}") from None
+    if not topics:
+        raise TrackerError(f"{bag} has no /phone/* topics to play")
+    return topics
+
+
+def graph_specs(
+    bag: Path, db: Path, recorded: Path, rrd_path: Path | None, rate: float
+) -> list[NodeSpec]:
+    """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, plus the
+    player and the recorder."""
+    specs = []
+    for spec in load_config(DEFAULT_CONFIG):
+        if spec.name == "render" and rrd_path is None:
+            continue
+        params = dict(spec.parameters)
+        if "db" in params:
+            params["db"] = str(db)
+        if spec.name == "render" and rrd_path is not None:
+            params["rrd_path"] = str(rrd_path)
+        specs.append(replace(spec, parameters=params))
+    specs.append(
+        NodeSpec(
+            name="recorder",
+            module="cityar_tracker.bag_recorder",
+            args=(str(recorded), "--quiet", "--topics", *OUTPUT_TOPICS),
+            respawn=False,
+        )
+    )
+    specs.append(
+        NodeSpec(
+            name="player",
+            module="cityar_tracker.bag_player",
+            args=(
+                str(bag),
+                "--quiet",
+                "--rate",
+                str(rate),
+                "--wait-subscribers",
+                "60",
+                "--delay",
+                "2",
+                "--linger",
+                "3",
+                "--topics",
+                *phone_topics(bag),
+            ),
+            respawn=False,
+            required=True,
+        )
+    )
+    return specs
+
+
+def run_graph_on_bag(
+    bag: Path,
+    db: Path,
+    recorded: Path,
+    rrd_path: Path | None = None,
+    rate: float = 1.0,
+    domain_id: int | None = None,
+    log=sys.stderr,
+) -> int:
+    """Play ``bag`` through the graph; the outputs land in the rosbag2 directory ``recorded``.
+    Returns the launcher's exit code."""
+    if recorded.exists():
+        raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
+    specs = graph_specs(bag, db, recorded, rrd_path, rate)
+    env = node_env(domain_id=domain_id, localhost_only=True)
+    return Launcher(specs, env, log=log).run()

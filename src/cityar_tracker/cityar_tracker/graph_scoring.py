@@ -1,0 +1,102 @@
+"""Scores of one graph run: what the graph published (a recorded bag) against the truth the
+simulator stored in the source bag (``/ground_truth/camera_pose``), in the `cityar eval` JSON shape
+of ARCHITECTURE.md (means, with medians and p95 beside them)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from cityar_tracker.errors import TrackerError
+from cityar_tracker.pose_scoring import PoseTrack, pose_errors, reprojection_px, stats
+
+TRUTH_TOPIC = "/ground_truth/camera_pose"
+# Truth comes at camera rate; estimates between two frames further apart are not scored.
+MAX_TRUTH_GAP_NS = 250_000_000
+# Fused poses come at IMU rate (200 Hz): one within 20 ms of a camera frame stands for it.
+MAX_FUSED_GAP_NS = 20_000_000
+
+
+def _pose_of(msg) -> tuple[np.ndarray, np.ndarray]:
+    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+    q = pose.orientation
+    r = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    return r, np.array([pose.position.x, pose.position.y, pose.position.z])
+
+
+def read_tracks(bag: Path, topics: tuple[str, ...]) -> dict[str, PoseTrack]:
+    """Pose-typed topics of a bag as tracks, keyed by topic (header stamps)."""
+    from rosbags.highlevel import AnyReader
+
+    found: dict[str, tuple[list, list, list]] = {t: ([], [], []) for t in topics}
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in found]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            r, p = _pose_of(msg)
+            stamps, rs, ps = found[conn.topic]
+            stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+            rs.append(r)
+            ps.append(p)
+    return {t: PoseTrack.from_lists(*v) for t, v in found.items()}
+
+
+def read_camera_info(bag: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """K (3×3), distortion and (width, height) of the bag's first CameraInfo."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/phone/camera/camera_info"]
+        for conn, _, raw in reader.messages(connections=conns):
+            info = reader.deserialize(raw, conn.msgtype)
+            return np.array(info.k).reshape(3, 3), np.array(info.d), (info.width, info.height)
+    raise TrackerError(f"{bag} has no /phone/camera/camera_info")
+
+
+def _summary(pos: np.ndarray, rot: np.ndarray) -> dict:
+    p, r = stats(pos), stats(rot)
+    return {
+        "n": len(pos),
+        "position_err_m": p["mean"],
+        "position_err_m_median": p["median"],
+        "position_err_m_p95": p["p95"],
+        "rotation_err_deg": r["mean"],
+        "rotation_err_deg_median": r["median"],
+        "rotation_err_deg_p95": r["p95"],
+    }
+
+
+def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarray) -> dict:
+    """The eval JSON for one run; ``door_corners_map_m`` (N×3) are the model points whose overlay
+    misalignment is scored in pixels."""
+    truth = read_tracks(source_bag, (TRUTH_TOPIC,))[TRUTH_TOPIC]
+    if len(truth) == 0:
+        raise TrackerError(f"{source_bag} has no {TRUTH_TOPIC}: only simulated bags can be scored")
+    out_tracks = read_tracks(recorded_bag, ("/cityar/absolute_pose", "/cityar/camera_pose"))
+    absolute = out_tracks["/cityar/absolute_pose"]
+    fused = out_tracks["/cityar/camera_pose"]
+    k, dist, size = read_camera_info(source_bag)
+    abs_pos, abs_rot = pose_errors(truth, absolute, MAX_TRUTH_GAP_NS)
+    # The fused pose is scored at the camera frames (where the overlay is drawn).
+    ok, fused_at_frames = fused.at(truth.stamps_ns, MAX_FUSED_GAP_NS)
+    truth_at_frames = PoseTrack(
+        truth.stamps_ns[ok], truth.r_map_from_cam[ok], truth.p_map_cam_m[ok]
+    )
+    fus_pos, fus_rot = pose_errors(truth_at_frames, fused_at_frames, MAX_TRUTH_GAP_NS)
+    px = reprojection_px(truth, fused, door_corners_map_m, k, dist, size, MAX_FUSED_GAP_NS)
+    px_stats = stats(px)
+    result = {
+        "absolute_pose": _summary(abs_pos, abs_rot),
+        "fused": _summary(fus_pos, fus_rot),
+        "overlay_px": px_stats["mean"],
+        "overlay": {"n": len(px), "px_median": px_stats["median"], "px_p95": px_stats["p95"]},
+        "frames": len(truth),
+        "fused_coverage": float(ok.mean()) if len(ok) else 0.0,
+    }
+    first_fix = absolute.stamps_ns[0] if len(absolute) else None
+    result["first_fix_s"] = (
+        None if first_fix is None else float((first_fix - truth.stamps_ns[0]) / 1e9)
+    )
+    return result
