@@ -23,7 +23,9 @@ Axis conventions, made explicit:
 - W3C DeviceMotion (current spec, Chrome/Android): accelerationIncludingGravity is the specific
   force in device axes, ≈ (0, 0, +9.81) lying face-up — already the Android/REP-145 sign.
   iOS Safari historically reports the negated vector (:attr:`MotionConvention.INVERTED`).
-- rotationRate: ``alpha`` about z, ``beta`` about x, ``gamma`` about y, deg/s → (x, y, z) rad/s.
+- rotationRate: deg/s → rad/s, ``alpha`` about x, ``beta`` about y, ``gamma`` about z. This is
+  the current spec and what Chromium and WebKit do; the first spec drafts (and older MDN) said
+  alpha about z, beta about x, gamma about y. The browser end-to-end test pins it.
 - Generic Sensor Accelerometer/Gyroscope/Magnetometer: device axes, m/s² (+g at rest), rad/s, µT.
 - Sensor Logger: ns epoch ``time``; gyroscope rad/s, magnetometer µT; ``totalacceleration``
   (with gravity, Android sign) or ``accelerometer`` + ``gravity`` (iOS: all negated).
@@ -351,7 +353,7 @@ class BrowserSession:
         if msg.get("acc") is None or msg.get("rot") is None:
             return []
         accel = _vector3(msg["acc"], "acc", _MAX_ACCEL_MPS2)
-        alpha, beta, gamma = _vector3(msg["rot"], "rot", _MAX_GYRO_RADPS / _DEG)
+        rate_dps = _vector3(msg["rot"], "rot", _MAX_GYRO_RADPS / _DEG)
         if (
             self._last_generic_accel_recv_ns is not None
             and recv_ns - self._last_generic_accel_recv_ns < self._generic_hold_ns
@@ -359,7 +361,7 @@ class BrowserSession:
             return []
         if self.convention is MotionConvention.INVERTED:
             accel = (-accel[0], -accel[1], -accel[2])
-        gyro = (beta * _DEG, gamma * _DEG, alpha * _DEG)
+        gyro = (rate_dps[0] * _DEG, rate_dps[1] * _DEG, rate_dps[2] * _DEG)
         return [ImuSample(stamp_ns, accel, gyro)]
 
     def _accel(self, msg: dict, recv_ns: int) -> list[Sample]:

@@ -30,6 +30,7 @@
   const rates = {};
   let ws = null;
   let started = false;
+  let sourcesStarted = false;
 
   const phoneMs = (domTimestamp) => performance.timeOrigin + domTimestamp;
 
@@ -66,6 +67,9 @@
     ws.onopen = () => {
       setState("open");
       ws.send(JSON.stringify({ type: "hello", v: 1, ua: navigator.userAgent }));
+      // Sources start once the link is up: a first reading sent into a closed socket is lost,
+      // and a still phone may not produce a second one for a long time.
+      if (!sourcesStarted) startSources();
     };
     ws.onmessage = (event) => {
       if (typeof event.data !== "string") return;
@@ -120,8 +124,8 @@
   }
 
   function startEvents() {
-    // DeviceMotion: accelerationIncludingGravity m/s², rotationRate deg/s (alpha z, beta x,
-    // gamma y); the bridge converts, and ignores it while a generic Accelerometer streams.
+    // DeviceMotion: accelerationIncludingGravity m/s², rotationRate deg/s (alpha x, beta y,
+    // gamma z); the bridge converts, and ignores it while a generic Accelerometer streams.
     addEventListener("devicemotion", (e) => {
       const a = e.accelerationIncludingGravity;
       const r = e.rotationRate;
@@ -238,14 +242,18 @@
     if (answers.some((a) => a.status === "rejected" || a.value !== "granted")) {
       note("motion sensors: permission not granted");
     }
+    connect();
+  }
+
+  function startSources() {
+    sourcesStarted = true;
     const [width, height] = $("size").value.split("x").map(Number);
     const fps = Number($("fps").value);
     const hz = Number($("hz").value);
-    connect();
     if (api !== "motion") startGeneric(hz);
     if (api !== "generic") startEvents();
     startGeolocation();
-    await startCamera(width, height, fps);
+    startCamera(width, height, fps);
   }
 
   if (!token) note("no pairing token in the URL: open the address the bridge printed");
