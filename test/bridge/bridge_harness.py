@@ -8,6 +8,7 @@ the test's own ROS domain, the browser is Debian's chromium driven over the DevT
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import os
@@ -178,7 +179,8 @@ class RosProbe:
     def close(self) -> None:
         import rclpy
 
-        self._context.shutdown() if self._context.ok() else None
+        if self._context.ok():
+            self._context.shutdown()
         self._thread.join(timeout=2.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self._context)
@@ -306,10 +308,8 @@ class Chromium:
 
     async def close(self) -> None:
         if self._ws is not None:
-            try:
+            with contextlib.suppress(RuntimeError, ConnectionError, TimeoutError):
                 await self.call("Browser.close")
-            except (RuntimeError, ConnectionError, TimeoutError):
-                pass
             await self._ws.close()
         if self._reader_task is not None:
             self._reader_task.cancel()
