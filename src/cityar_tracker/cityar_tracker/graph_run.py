@@ -13,7 +13,10 @@ from cityar_tracker.launch_config import NodeSpec, load_config
 from cityar_tracker.launcher import DEFAULT_CONFIG, Launcher
 from cityar_tracker.ros_env import node_env
 
+# The graph's outputs, plus the inputs whose arrival times the latencies are measured from.
 OUTPUT_TOPICS = (
+    "/phone/imu/data_raw",
+    "/phone/camera/image_raw/compressed",
     "/cityar/absolute_pose",
     "/cityar/camera_pose",
     "/cityar/camera_pose_with_covariance",

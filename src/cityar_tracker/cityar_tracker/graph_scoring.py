@@ -55,6 +55,37 @@ def read_camera_info(bag: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]
     raise TrackerError(f"{bag} has no /phone/camera/camera_info")
 
 
+# (input topic, output topic): an output's header stamp is the stamp of the input it came from.
+LATENCY_PAIRS = {
+    "absolute_pose_ms": ("/phone/camera/image_raw/compressed", "/cityar/absolute_pose"),
+    "orientation_ms": ("/phone/imu/data_raw", "/cityar/imu/data"),
+    "fused_pose_ms": ("/phone/imu/data_raw", "/cityar/camera_pose"),
+}
+
+
+def latencies(recorded_bag: Path) -> dict[str, dict[str, float]]:
+    """End-to-end latencies (ms) through the graph: the recorder's receive time of an output minus
+    its receive time of the input with the same header stamp (one clock, the recorder's)."""
+    from rosbags.highlevel import AnyReader
+
+    wanted = {t for pair in LATENCY_PAIRS.values() for t in pair}
+    received: dict[str, dict[int, int]] = {t: {} for t in wanted}
+    with AnyReader([recorded_bag]) as reader:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            stamp = reader.deserialize(raw, conn.msgtype).header.stamp
+            received[conn.topic].setdefault(stamp.sec * 1_000_000_000 + stamp.nanosec, log_ns)
+    out = {}
+    for name, (src, dst) in LATENCY_PAIRS.items():
+        d = [
+            (t_out - received[src][s]) / 1e6
+            for s, t_out in received[dst].items()
+            if s in received[src]
+        ]
+        out[name] = {"n": len(d), **stats(np.array(d))}
+    return out
+
+
 def _summary(pos: np.ndarray, rot: np.ndarray) -> dict:
     p, r = stats(pos), stats(rot)
     return {
@@ -95,6 +126,7 @@ def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarr
         "frames": len(truth),
         "fused_coverage": float(ok.mean()) if len(ok) else 0.0,
     }
+    result["latency"] = latencies(recorded_bag)
     first_fix = absolute.stamps_ns[0] if len(absolute) else None
     result["first_fix_s"] = (
         None if first_fix is None else float((first_fix - truth.stamps_ns[0]) / 1e9)
