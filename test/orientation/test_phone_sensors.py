@@ -6,6 +6,8 @@ import datetime as dt
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from cityar_render.phone_sensors import (
     GRAVITY_MPS2,
     NEXUS_5,
@@ -15,7 +17,6 @@ from cityar_render.phone_sensors import (
     simulate_imu,
     simulate_magnetometer,
 )
-from scipy.spatial.transform import Rotation
 
 CRS = "EPSG:25832"
 AACHEN = (50.7753, 6.0839)

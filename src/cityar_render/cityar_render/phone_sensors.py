@@ -72,8 +72,10 @@ class PhoneModel:
     gyro_bias_instability_radps: float = 1.0e-4  # Gauss-Markov std
     gyro_bias_correlation_s: float = 100.0
     gyro_bias_random_walk_radps_rts: float = 4.0e-6
-    scale_error_std: float = 0.005
-    misalignment_std_rad: float = 0.002
+    # Factory-calibrated phones: a gyro-only full turn errs by a few tenths of a degree, which is
+    # what the thesis's game rotation vector showed after six turns (Fig 5.26: 1-4 deg).
+    scale_error_std: float = 0.002
+    misalignment_std_rad: float = 0.001
     hard_iron_std_ut: float = 1.5  # residual after the phone's own calibration
     soft_iron_std: float = 0.02
     indoor_disturbance_ut: float = 8.0
