@@ -1,0 +1,69 @@
+"""What the streaming reader hands the database writer: plain records, no XML left in them.
+
+Coordinates are float64 in the model CRS (metres). Records of one top-level feature live only
+until the writer has stored them, so memory stays bounded by the largest single feature.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class PolygonRecord:
+    """One gml:Polygon / Triangle / Rectangle: rings (N_i, 3) float64, outer ring first."""
+
+    rings: list[np.ndarray]
+    gml_id: str | None
+    geometry_type: str
+    lod: int | None
+    property: str
+    reversed: bool
+    aggregates: tuple[str, ...]
+    parse_error: str | None = None
+
+
+@dataclass(slots=True)
+class GeometryRef:
+    """An xlink:href to geometry defined elsewhere (resolved after the import)."""
+
+    target_gml_id: str
+    lod: int | None
+    property: str
+
+
+@dataclass(slots=True)
+class CityObjectRecord:
+    """One CityGML object (Building, WallSurface, Door, Address, …) of a feature tree."""
+
+    cls: str
+    gml_id: str | None
+    parent: CityObjectRecord | None
+    names: list[str] = field(default_factory=list)
+    description: str | None = None
+    attributes: dict[str, list[object]] = field(default_factory=dict)
+    generic_attributes: dict[str, object] = field(default_factory=dict)
+    envelope: tuple[float, float, float, float, float, float] | None = None
+    polygons: list[PolygonRecord] = field(default_factory=list)
+    refs: list[GeometryRef] = field(default_factory=list)
+    address: dict[str, str] = field(default_factory=dict)
+    lod: int | None = None
+    # Filled by the writer.
+    id: int = 0
+    bbox: tuple[float, float, float, float, float, float] | None = None
+    bbox_source: str | None = None
+
+
+@dataclass(slots=True)
+class AppearanceRecord:
+    """One X3DMaterial / ParameterizedTexture / GeoreferencedTexture with its targets."""
+
+    cls: str
+    gml_id: str | None
+    theme: str | None
+    owner: CityObjectRecord | None
+    fields: dict[str, object]
+    # (target gml:id without '#', ring gml:id or None, (K, 2) float32 texture coordinates or None)
+    targets: list[tuple[str, str | None, np.ndarray | None]] = field(default_factory=list)

@@ -1,0 +1,521 @@
+"""Streaming CityGML 1.0/2.0 reader: lxml iterparse over the top-level members, cleared as it goes.
+
+Each ``cityObjectMember`` / ``featureMember`` / ``appearanceMember`` is parsed into plain records
+when its end tag arrives and then removed from the tree, so memory is bounded by the largest single
+feature, not the file. Elements are matched by local name (CityGML 1.0 and 2.0 differ only in
+namespace URIs); the version is read from the namespaces. The XML is parsed with entity resolution,
+DTD loading and network access off, and a DOCTYPE declaring entities (XXE, entity bombs) is
+rejected before parsing starts.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+from lxml import etree
+
+from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
+from cityar_import.errors import CityGMLSyntaxError, CityImportError
+from cityar_import.gml_geometry import (
+    GML_ID,
+    XLINK_HREF,
+    GeometryCollector,
+    href_id,
+    local_name,
+    parse_coordinates,
+    parse_geometry,
+    parse_geometry_property,
+    transform_polygons,
+)
+from cityar_import.schema import TABLE_OF_CLASS
+
+_FEATURE_PROPERTIES = {
+    "boundedBy",
+    "consistsOfBuildingPart",
+    "outerBuildingInstallation",
+    "interiorBuildingInstallation",
+    "interiorRoom",
+    "interiorFurniture",
+    "roomInstallation",
+    "opening",
+    "address",
+    "reliefComponent",
+}
+_CURVE_PROPERTIES = {"MultiCurve", "TerrainIntersection", "RoofEdge"}
+_LOD_PROPERTY = re.compile(r"^lod([0-4])(\w+)$")
+_MEMBER_TAGS = (
+    "{*}cityObjectMember",
+    "{*}featureMember",
+    "{*}featureMembers",
+    "{*}appearanceMember",
+)
+_SURFACE_DATA = {"X3DMaterial", "ParameterizedTexture", "GeoreferencedTexture"}
+_SCALAR_FIELDS = {
+    "ambientIntensity",
+    "shininess",
+    "transparency",
+    "isSmooth",
+    "isFront",
+    "imageURI",
+    "mimeType",
+    "textureType",
+    "wrapMode",
+    "borderColor",
+    "diffuseColor",
+    "emissiveColor",
+    "specularColor",
+}
+_PROLOG_LIMIT_BYTES = 1 << 20
+
+
+@dataclass
+class FeatureBatch:
+    """Records of one top-level member (a feature tree, or CityModel-level appearances)."""
+
+    objects: list[CityObjectRecord] = field(default_factory=list)
+    appearances: list[AppearanceRecord] = field(default_factory=list)
+
+
+class _ProgressReader:
+    """A binary file whose reads hand each chunk on (progress bar, checksum)."""
+
+    def __init__(self, raw: BinaryIO, on_chunk: Callable[[bytes], None] | None) -> None:
+        self._raw = raw
+        self._on_chunk = on_chunk
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._raw.read(size)
+        if self._on_chunk is not None and data:
+            self._on_chunk(data)
+        return data
+
+
+def _position(text: str, index: int) -> tuple[int, int]:
+    line = text.count("\n", 0, index) + 1
+    col = index - (text.rfind("\n", 0, index) + 1) + 1
+    return line, col
+
+
+def check_prolog(path: Path) -> None:
+    """Reject a DOCTYPE that declares entities (XXE, billion laughs) before lxml sees the file."""
+    with path.open("rb") as f:
+        head = f.read(_PROLOG_LIMIT_BYTES)
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")):
+        text = head.decode("utf-16", errors="replace")
+    else:
+        text = head.decode("utf-8", errors="replace")
+    doctype = text.find("<!DOCTYPE")
+    if doctype < 0:
+        return
+    entity = text.find("<!ENTITY", doctype)
+    if entity >= 0:
+        line, col = _position(text, entity)
+        raise CityGMLSyntaxError(
+            f"{path}:{line}:{col}: the DOCTYPE declares entities; entity declarations are "
+            "rejected (external entities and entity expansion are never processed)"
+        )
+
+
+def _citygml_version(nsmap: dict[str | None, str], root_ns: str) -> str | None:
+    uris = [root_ns, *nsmap.values()]
+    for uri in uris:
+        m = re.match(r"http://www\.opengis\.net/citygml/(?:[a-z]+/)?([0-9.]+)$", uri or "")
+        if m:
+            return m.group(1)
+    return None
+
+
+def _root_info(path: Path) -> tuple[str, str, dict[str | None, str]]:
+    try:
+        for _, el in etree.iterparse(
+            str(path),
+            events=("start",),
+            resolve_entities=False,
+            no_network=True,
+            load_dtd=False,
+            huge_tree=False,
+        ):
+            tag = el.tag
+            ns = tag[1:].partition("}")[0] if tag.startswith("{") else ""
+            return local_name(tag), ns, dict(el.nsmap)
+    except etree.XMLSyntaxError as err:
+        raise _syntax_error(path, err) from None
+    raise CityGMLSyntaxError(f"{path}:1:1: the file is empty")
+
+
+def _syntax_error(path: Path, err: etree.XMLSyntaxError) -> CityGMLSyntaxError:
+    line, col = err.position if err.position else (1, 1)
+    msg = (err.msg or str(err)).strip()
+    if "Document is empty" in msg and path.stat().st_size == 0:
+        msg = "the file is empty"
+    return CityGMLSyntaxError(f"{path}:{line}:{col}: {msg}")
+
+
+def _text(el: etree._Element) -> str:
+    return (el.text or "").strip()
+
+
+def _value(el: etree._Element) -> object:
+    text = _text(el)
+    extra = {local_name(k): v for k, v in el.attrib.items() if not k.startswith("{http://www.w")}
+    if extra:
+        return {"value": text, **extra}
+    return text
+
+
+def _flatten(el: etree._Element) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for sub in el.iter():
+        if sub is el or type(sub.tag) is not str:
+            continue
+        text = _text(sub)
+        if text:
+            out[local_name(sub.tag)] = text
+        href = sub.get(XLINK_HREF)
+        if href:
+            out[local_name(sub.tag)] = href
+    return out
+
+
+def _envelope(el: etree._Element, srs_names: Counter[str]) -> tuple[float, ...] | None:
+    for env in el:
+        if type(env.tag) is not str or local_name(env.tag) != "Envelope":
+            continue
+        srs = env.get("srsName")
+        if srs:
+            srs_names[srs] += 1
+        corners: dict[str, np.ndarray] = {}
+        for c in env:
+            if type(c.tag) is not str:
+                continue
+            name = local_name(c.tag)
+            try:
+                if name in ("lowerCorner", "upperCorner"):
+                    corners[name] = parse_coordinates(_text(c), len(_text(c).split()))[0]
+                elif name in ("pos", "coord"):
+                    key = "lowerCorner" if "lowerCorner" not in corners else "upperCorner"
+                    text = _text(c) or " ".join(_text(x) for x in c if type(x.tag) is str)
+                    corners[key] = parse_coordinates(text, len(text.split()))[0]
+            except (ValueError, IndexError):
+                return None
+        if len(corners) == 2:
+            lo, hi = corners["lowerCorner"], corners["upperCorner"]
+            if np.isfinite(lo).all() and np.isfinite(hi).all():
+                return (*np.minimum(lo, hi).tolist(), *np.maximum(lo, hi).tolist())
+    return None
+
+
+class CityGMLReader:
+    """Streams one CityGML 1.0/2.0 file into FeatureBatches.
+
+    After iteration: ``version`` (e.g. ``"2.0"``), ``srs_names`` (srsName spellings seen, with
+    counts), ``skipped`` (unknown or unsupported elements by name, with counts).
+    """
+
+    def __init__(self, path: Path, on_chunk: Callable[[bytes], None] | None = None) -> None:
+        self.path = Path(path)
+        self._on_chunk = on_chunk
+        self.version: str | None = None
+        self.srs_names: Counter[str] = Counter()
+        self.skipped: Counter[str] = Counter()
+        self.model: CityObjectRecord | None = None
+        self._templates: dict[str, list[PolygonRecord]] = {}
+
+    def __iter__(self) -> Iterator[FeatureBatch]:
+        check_prolog(self.path)
+        root_name, root_ns, nsmap = _root_info(self.path)
+        self.version = _citygml_version(nsmap, root_ns)
+        if root_name != "CityModel" or "citygml" not in root_ns:
+            raise CityImportError(
+                f"{self.path}:1:1: not a CityGML 1.0/2.0 file: the root element is "
+                f"{{{root_ns}}}{root_name}, expected CityModel in a CityGML namespace"
+            )
+        if self.version not in ("1.0", "2.0"):
+            raise CityImportError(
+                f"{self.path}:1:1: CityGML {self.version} is not supported (1.0 and 2.0 are)"
+            )
+        with self.path.open("rb") as raw:
+            events = etree.iterparse(
+                _ProgressReader(raw, self._on_chunk),
+                events=("end",),
+                tag=_MEMBER_TAGS,
+                resolve_entities=False,
+                no_network=True,
+                load_dtd=False,
+                huge_tree=False,
+                remove_comments=True,
+                remove_pis=True,
+            )
+            try:
+                for _, member in events:
+                    root = member.getparent()
+                    if self.model is None:
+                        self.model = self._city_model(root)
+                        yield FeatureBatch(objects=[self.model])
+                    yield self._member(member)
+                    member.clear()
+                    while member.getprevious() is not None:
+                        del root[0]
+                if self.model is None:
+                    self.model = self._city_model(events.root)
+                    yield FeatureBatch(objects=[self.model])
+            except etree.XMLSyntaxError as err:
+                raise _syntax_error(self.path, err) from None
+
+    def _city_model(self, root: etree._Element) -> CityObjectRecord:
+        model = CityObjectRecord(cls="CityModel", gml_id=root.get(GML_ID), parent=None)
+        for child in root:
+            tag = child.tag
+            if type(tag) is not str:
+                continue
+            name = local_name(tag)
+            if name == "name":
+                model.names.append(_text(child))
+            elif name == "description":
+                model.description = _text(child)
+            elif name == "boundedBy":
+                model.envelope = _envelope(child, self.srs_names)  # type: ignore[assignment]
+        return model
+
+    def _member(self, member: etree._Element) -> FeatureBatch:
+        batch = FeatureBatch()
+        for el in member:
+            tag = el.tag
+            if type(tag) is not str:
+                continue
+            name = local_name(tag)
+            if name == "Appearance":
+                self._appearance(el, None, batch)
+            elif name in TABLE_OF_CLASS and name != "CityModel":
+                self._feature(el, name, self.model, batch)
+            else:
+                self.skipped[name] += 1
+        return batch
+
+    def _feature(
+        self,
+        el: etree._Element,
+        cls: str,
+        parent: CityObjectRecord | None,
+        batch: FeatureBatch,
+    ) -> None:
+        obj = CityObjectRecord(cls=cls, gml_id=el.get(GML_ID), parent=parent)
+        batch.objects.append(obj)
+        for child in el:
+            tag = child.tag
+            if type(tag) is not str:
+                continue
+            ns, _, name = tag[1:].partition("}")
+            if ns.startswith("http://www.opengis.net/gml"):
+                if name == "name":
+                    obj.names.append(_text(child))
+                elif name == "description":
+                    obj.description = _text(child)
+                elif name == "boundedBy":
+                    obj.envelope = _envelope(child, self.srs_names)  # type: ignore[assignment]
+                else:
+                    obj.attributes.setdefault(name, []).append(_value(child))
+                continue
+            lod_match = _LOD_PROPERTY.match(name)
+            if lod_match:
+                self._geometry_property(child, obj, int(lod_match.group(1)), name)
+                continue
+            if name in _FEATURE_PROPERTIES:
+                self._children(child, obj, batch)
+            elif name == "appearance":
+                for app in child:
+                    if type(app.tag) is str and local_name(app.tag) == "Appearance":
+                        self._appearance(app, obj, batch)
+            elif "/generics/" in ns:
+                self._generic(child, obj.generic_attributes, "")
+            elif name == "xalAddress":
+                self._xal(child, obj)
+            elif name == "tin":
+                self._geometry_property(child, obj, obj.lod, "tin")
+            elif name == "multiPoint" or name == "extent":
+                self.skipped[f"{name} of {cls}"] += 1
+            elif len(child):
+                obj.attributes.setdefault(name, []).append(_flatten(child))
+            else:
+                value = _value(child)
+                obj.attributes.setdefault(name, []).append(value)
+                if name == "lod" and isinstance(value, str) and value.isdigit():
+                    obj.lod = int(value)
+
+    def _children(self, prop: etree._Element, obj: CityObjectRecord, batch: FeatureBatch) -> None:
+        if prop.get(XLINK_HREF) is not None and not len(prop):
+            self.skipped[f"xlink feature reference in {local_name(prop.tag)}"] += 1
+            return
+        for sub in prop:
+            tag = sub.tag
+            if type(tag) is not str:
+                continue
+            name = local_name(tag)
+            if name in TABLE_OF_CLASS and name != "CityModel":
+                self._feature(sub, name, obj, batch)
+            else:
+                self.skipped[name] += 1
+
+    def _geometry_property(
+        self, prop: etree._Element, obj: CityObjectRecord, lod: int | None, name: str
+    ) -> None:
+        kind = name[4:] if name.startswith("lod") else name
+        if kind in _CURVE_PROPERTIES or kind.endswith("Curve"):
+            self.skipped[f"curve geometry {name}"] += 1
+            return
+        out = GeometryCollector()
+        if kind == "ImplicitRepresentation":
+            self._implicit(prop, lod, name, out)
+        else:
+            parse_geometry_property(prop, lod, name, out)
+        self.srs_names.update(out.srs_names)
+        self.skipped.update(out.skipped)
+        if out.polygons or out.refs:
+            obj.polygons.extend(out.polygons)
+            obj.refs.extend(out.refs)
+            if lod is not None:
+                obj.lod = lod if obj.lod is None else max(obj.lod, lod)
+
+    def _implicit(
+        self, prop: etree._Element, lod: int | None, name: str, out: GeometryCollector
+    ) -> None:
+        for implicit in prop:
+            if type(implicit.tag) is not str or local_name(implicit.tag) != "ImplicitGeometry":
+                continue
+            matrix = np.eye(4)
+            reference = np.zeros(3)
+            template: list[PolygonRecord] | None = None
+            for part in implicit:
+                if type(part.tag) is not str:
+                    continue
+                pname = local_name(part.tag)
+                if pname == "transformationMatrix":
+                    values = np.array(_text(part).split(), dtype=np.float64)
+                    if values.size == 16:
+                        matrix = values.reshape(4, 4)
+                elif pname == "referencePoint":
+                    for pos in part.iter("{*}pos", "{*}coordinates"):
+                        pts = _text(pos).replace(",", " ").split()
+                        reference = np.array(pts[:3] + ["0"] * (3 - len(pts[:3])), np.float64)
+                elif pname == "relativeGMLGeometry":
+                    href = part.get(XLINK_HREF)
+                    if href:
+                        template = self._templates.get(href_id(href))
+                        if template is None:
+                            self.skipped["dangling ImplicitGeometry template"] += 1
+                    else:
+                        collected = GeometryCollector()
+                        for geom in part:
+                            parse_geometry(geom, lod, name, collected)
+                            gid = geom.get(GML_ID) if type(geom.tag) is str else None
+                            if gid and len(self._templates) < 10_000:
+                                self._templates[gid] = collected.polygons
+                        template = collected.polygons
+            if template:
+                out.polygons.extend(transform_polygons(template, matrix, reference))
+
+    def _generic(self, el: etree._Element, into: dict[str, object], prefix: str) -> None:
+        kind = local_name(el.tag)
+        key = prefix + (el.get("name") or kind)
+        if kind == "genericAttributeSet":
+            for sub in el:
+                if type(sub.tag) is str:
+                    self._generic(sub, into, key + "/")
+            return
+        raw: str | None = None
+        uom: str | None = None
+        for sub in el:
+            if type(sub.tag) is str and local_name(sub.tag) == "value":
+                raw = _text(sub)
+                uom = sub.get("uom")
+        if raw is None:
+            raw = _text(el)
+        value: object = raw
+        try:
+            if kind == "intAttribute":
+                value = int(raw)
+            elif kind in ("doubleAttribute", "measureAttribute"):
+                value = float(raw)
+        except ValueError:
+            value = raw
+        if uom is not None:
+            value = {"value": value, "uom": uom}
+        if key in into:
+            existing = into[key]
+            into[key] = [*existing, value] if isinstance(existing, list) else [existing, value]
+        else:
+            into[key] = value
+
+    def _xal(self, el: etree._Element, obj: CityObjectRecord) -> None:
+        parts: dict[str, list[str]] = {}
+        for sub in el.iter():
+            if type(sub.tag) is not str:
+                continue
+            text = _text(sub)
+            if text:
+                parts.setdefault(local_name(sub.tag), []).append(text)
+        first = {k: v[0] for k, v in parts.items()}
+        obj.address = {
+            "country": first.get("CountryName", ""),
+            "locality": first.get("LocalityName", ""),
+            "thoroughfare": first.get("ThoroughfareName", ""),
+            "house_number": first.get("ThoroughfareNumber", first.get("PremiseNumber", "")),
+            "postal_code": first.get("PostalCodeNumber", ""),
+        }
+        obj.attributes["xalAddress"] = [parts]  # type: ignore[list-item]
+
+    def _appearance(
+        self, el: etree._Element, owner: CityObjectRecord | None, batch: FeatureBatch
+    ) -> None:
+        theme: str | None = None
+        for child in el:
+            if type(child.tag) is not str:
+                continue
+            name = local_name(child.tag)
+            if name == "theme":
+                theme = _text(child)
+            elif name == "surfaceDataMember":
+                if child.get(XLINK_HREF):
+                    self.skipped["xlink surfaceDataMember"] += 1
+                for data in child:
+                    if type(data.tag) is str and local_name(data.tag) in _SURFACE_DATA:
+                        batch.appearances.append(self._surface_data(data, theme, owner))
+
+    def _surface_data(
+        self, el: etree._Element, theme: str | None, owner: CityObjectRecord | None
+    ) -> AppearanceRecord:
+        cls = local_name(el.tag)
+        record = AppearanceRecord(
+            cls=cls, gml_id=el.get(GML_ID), theme=theme, owner=owner, fields={}
+        )
+        for child in el:
+            if type(child.tag) is not str:
+                continue
+            name = local_name(child.tag)
+            if name in _SCALAR_FIELDS:
+                record.fields[name] = _text(child)
+            elif name == "target":
+                uri = child.get("uri")
+                if uri is None:
+                    record.targets.append((href_id(_text(child)), None, None))
+                    continue
+                found = False
+                for coord_list in child.iter("{*}textureCoordinates"):
+                    ring = coord_list.get("ring")
+                    try:
+                        st = np.array(_text(coord_list).split(), np.float32).reshape(-1, 2)
+                    except ValueError:
+                        st = None
+                    record.targets.append((href_id(uri), href_id(ring) if ring else None, st))
+                    found = True
+                if not found:
+                    record.targets.append((href_id(uri), None, None))
+            elif name in ("referencePoint", "orientation", "preferWorldFile"):
+                record.fields[name] = _text(child) or " ".join(_flatten(child).values())
+        return record

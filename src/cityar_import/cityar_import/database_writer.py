@@ -1,0 +1,488 @@
+"""Reader records -> rows of the city database (schema.py), triangulated on the way in.
+
+Objects and polygons are buffered and flushed in batches of a few thousand polygons: the batch is
+triangulated at once (triangulation.py vectorises over it) and inserted with executemany. Things
+that need the whole file — xlink:href geometry references, appearance targets, duplicate gml:ids,
+the city model's computed bbox, the indices — are settled in :meth:`DatabaseWriter.finish` with SQL,
+so nothing of the document is held in memory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import struct
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cityar_import import schema
+from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
+from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
+
+FLUSH_POLYGONS = 4000
+
+_BUILDING_TYPED = {
+    "class": ("class_code", str),
+    "function": ("function", str),
+    "usage": ("usage", str),
+    "yearOfConstruction": ("year_of_construction", int),
+    "yearOfDemolition": ("year_of_demolition", int),
+    "roofType": ("roof_type", str),
+    "measuredHeight": ("measured_height_m", float),
+    "storeysAboveGround": ("storeys_above_ground", int),
+    "storeysBelowGround": ("storeys_below_ground", int),
+    "storeyHeightsAboveGround": ("storey_heights_above_ground_m", str),
+    "storeyHeightsBelowGround": ("storey_heights_below_ground_m", str),
+}
+_CODED_TYPED = {k: _BUILDING_TYPED[k] for k in ("class", "function", "usage")}
+_TYPED_BY_TABLE = {
+    "buildings": _BUILDING_TYPED,
+    "building_parts": _BUILDING_TYPED,
+    "building_installations": _CODED_TYPED,
+    "building_furniture": _CODED_TYPED,
+    "rooms": _CODED_TYPED,
+}
+_COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
+
+
+def _plain(value: object) -> str:
+    return str(value["value"]) if isinstance(value, dict) else str(value)
+
+
+def _typed(table: str, obj: CityObjectRecord) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for attr, (column, kind) in _TYPED_BY_TABLE.get(table, {}).items():
+        values = obj.attributes.get(attr)
+        if not values:
+            continue
+        if kind is str:
+            out[column] = " | ".join(_plain(v) for v in values)
+            continue
+        try:
+            out[column] = kind(float(_plain(values[0]))) if kind is int else kind(_plain(values[0]))
+        except ValueError:
+            out[column] = None
+    if table == "addresses":
+        out.update(obj.address)
+        out["formatted"] = ", ".join(
+            p
+            for p in (
+                " ".join(
+                    x
+                    for x in (obj.address.get("thoroughfare"), obj.address.get("house_number"))
+                    if x
+                ),
+                " ".join(
+                    x for x in (obj.address.get("postal_code"), obj.address.get("locality")) if x
+                ),
+                obj.address.get("country"),
+            )
+            if p
+        )
+    return out
+
+
+def _rgb(text: str) -> tuple[float | None, float | None, float | None]:
+    values = text.split()
+    try:
+        r, g, b = (float(v) for v in values[:3])
+    except ValueError:
+        return (None, None, None)
+    return (r, g, b)
+
+
+def _number(fields: dict[str, object], key: str) -> float | None:
+    try:
+        return float(str(fields[key]))
+    except (KeyError, ValueError):
+        return None
+
+
+def _flag(fields: dict[str, object], key: str) -> int | None:
+    value = fields.get(key)
+    return None if value is None else int(str(value).strip() in ("1", "true"))
+
+
+def polygon_wkb(rings: list[np.ndarray]) -> bytes | None:
+    """ISO WKB POLYGON Z (type 1003) with each ring closed; None when a ring is unusable."""
+    parts = [struct.pack("<BII", 1, 1003, len(rings))]
+    for ring in rings:
+        if len(ring) < 3 or not np.isfinite(ring).all():
+            return None
+        if not np.array_equal(ring[0], ring[-1]):
+            ring = np.vstack([ring, ring[:1]])
+        parts.append(struct.pack("<I", len(ring)))
+        parts.append(np.ascontiguousarray(ring, dtype="<f8").tobytes())
+    return b"".join(parts)
+
+
+def point_wkb(xyz: np.ndarray) -> bytes:
+    """ISO WKB POINT Z (type 1001)."""
+    return struct.pack("<BI3d", 1, 1001, *xyz)
+
+
+@dataclass
+class WriteStats:
+    """Counts of what was written (for the summary)."""
+
+    classes: Counter[str] = field(default_factory=Counter)
+    polygons: int = 0
+    invalid_polygons: int = 0
+    triangles: int = 0
+    terrain_triangles: int = 0
+    terrain_points: int = 0
+    invalid_reasons: Counter[str] = field(default_factory=Counter)
+    invalid_example: dict[str, str] = field(default_factory=dict)
+
+
+class DatabaseWriter:
+    """Writes one source file's records into an open, schema-initialised city database."""
+
+    def __init__(
+        self,
+        conn: sqlite3.Connection,
+        *,
+        srid: int,
+        origin: np.ndarray,
+        source_file_id: int,
+    ) -> None:
+        self.conn = conn
+        self.srid = srid
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.source_file_id = source_file_id
+        self.stats = WriteStats()
+        self._next_id = (conn.execute("SELECT coalesce(max(id), 0) FROM objects").fetchone()[0]) + 1
+        self._next_geometry_id = (
+            conn.execute("SELECT coalesce(max(id), 0) FROM geometries").fetchone()[0] + 1
+        )
+        self._next_appearance_id = (
+            conn.execute("SELECT coalesce(max(id), 0) FROM appearances").fetchone()[0] + 1
+        )
+        self._generated = 0
+        self._objects: list[CityObjectRecord] = []
+        self._n_pending_polygons = 0
+        self._app_rows: list[tuple] = []
+        self._target_rows: list[tuple] = []
+
+    # -- objects -------------------------------------------------------------------------------
+
+    def add_objects(self, objects: list[CityObjectRecord]) -> None:
+        """Queue one feature tree (parents before children); flushes when enough has gathered."""
+        for obj in objects:
+            obj.id = self._next_id
+            self._next_id += 1
+            if not obj.gml_id:
+                self._generated += 1
+                obj.gml_id = f"cityar-f{self.source_file_id}-{self._generated}"
+            self._objects.append(obj)
+            self._n_pending_polygons += len(obj.polygons)
+            self.stats.classes[obj.cls] += 1
+        if self._n_pending_polygons >= FLUSH_POLYGONS:
+            self.flush()
+
+    def add_appearances(self, appearances: list[AppearanceRecord]) -> None:
+        """Queue X3DMaterial / texture rows (owners must have been added already)."""
+        for app in appearances:
+            aid = self._next_appearance_id
+            self._next_appearance_id += 1
+            f = app.fields
+            colours: list[float | None] = []
+            for key in _COLOURS:
+                colours.extend(_rgb(str(f.get(key, ""))))
+
+            self._app_rows.append(
+                (
+                    aid,
+                    app.gml_id or f"cityar-f{self.source_file_id}-app{aid}",
+                    app.cls,
+                    app.theme,
+                    app.owner.id if app.owner is not None and app.owner.id else None,
+                    _flag(f, "isFront"),
+                    _number(f, "ambientIntensity"),
+                    *colours,
+                    _number(f, "shininess"),
+                    _number(f, "transparency"),
+                    _flag(f, "isSmooth"),
+                    f.get("imageURI"),
+                    f.get("mimeType"),
+                    f.get("textureType"),
+                    f.get("wrapMode"),
+                    f.get("borderColor"),
+                    self.source_file_id,
+                )
+            )
+            for target, ring, st in app.targets:
+                blob = None if st is None else np.ascontiguousarray(st, "<f4").tobytes()
+                self._target_rows.append((aid, target, ring, blob))
+            self.stats.classes[app.cls] += 1
+
+    # -- flushing ------------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """Triangulate and insert everything queued."""
+        objects, self._objects = self._objects, []
+        self._n_pending_polygons = 0
+        if objects:
+            self._write_objects(objects)
+        if self._app_rows:
+            self.conn.executemany(
+                f"INSERT INTO appearances VALUES ({', '.join('?' * 26)})", self._app_rows
+            )
+            self._app_rows = []
+        if self._target_rows:
+            self.conn.executemany(
+                "INSERT INTO appearance_targets VALUES (?, ?, ?, ?)", self._target_rows
+            )
+            self._target_rows = []
+
+    def _write_objects(self, objects: list[CityObjectRecord]) -> None:
+        owners: list[CityObjectRecord] = []
+        polygons: list[PolygonRecord] = []
+        ring_sizes: list[int] = []
+        rings_per_polygon: list[int] = []
+        point_arrays: list[np.ndarray] = []
+        for obj in objects:
+            for poly in obj.polygons:
+                owners.append(obj)
+                polygons.append(poly)
+                rings_per_polygon.append(len(poly.rings))
+                for ring in poly.rings:
+                    ring_sizes.append(len(ring))
+                    point_arrays.append(ring)
+        points = np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3))
+        batch = triangulate_polygons(points, np.array(ring_sizes), np.array(rings_per_polygon))
+
+        # Per-polygon bbox (finite points only) for the objects' computed bboxes.
+        finite = np.where(np.isfinite(points), points, np.nan)
+        ring_sizes_arr = np.array(ring_sizes, dtype=np.intp)
+        point_poly = np.repeat(
+            np.repeat(np.arange(len(polygons)), rings_per_polygon), ring_sizes_arr
+        )
+        poly_min = np.full((len(polygons), 3), np.inf)
+        poly_max = np.full((len(polygons), 3), -np.inf)
+        ok = ~np.isnan(finite).any(axis=1)
+        np.minimum.at(poly_min, point_poly[ok], finite[ok])
+        np.maximum.at(poly_max, point_poly[ok], finite[ok])
+        own_min: dict[int, np.ndarray] = {}
+        own_max: dict[int, np.ndarray] = {}
+        for i, obj in enumerate(owners):
+            if np.isfinite(poly_min[i]).all():
+                if obj.id in own_min:
+                    own_min[obj.id] = np.minimum(own_min[obj.id], poly_min[i])
+                    own_max[obj.id] = np.maximum(own_max[obj.id], poly_max[i])
+                else:
+                    own_min[obj.id] = poly_min[i]
+                    own_max[obj.id] = poly_max[i]
+        self._bboxes(objects, own_min, own_max)
+        self._insert_objects(objects)
+        self._insert_polygons(owners, polygons, batch)
+
+    @staticmethod
+    def _bboxes(
+        objects: list[CityObjectRecord],
+        own_min: dict[int, np.ndarray],
+        own_max: dict[int, np.ndarray],
+    ) -> None:
+        child_min: dict[int, np.ndarray] = {}
+        child_max: dict[int, np.ndarray] = {}
+        for obj in reversed(objects):
+            lo = own_min.get(obj.id)
+            hi = own_max.get(obj.id)
+            if obj.id in child_min:
+                lo = child_min[obj.id] if lo is None else np.minimum(lo, child_min[obj.id])
+                hi = child_max[obj.id] if hi is None else np.maximum(hi, child_max[obj.id])
+            if obj.envelope is not None:
+                obj.bbox = obj.envelope
+                obj.bbox_source = "envelope"
+            elif lo is not None and hi is not None:
+                obj.bbox = (*lo.tolist(), *hi.tolist())  # type: ignore[assignment]
+                obj.bbox_source = "computed"
+            parent = obj.parent
+            if parent is not None and obj.bbox is not None and parent.cls != "CityModel":
+                b = np.array(obj.bbox)
+                pid = parent.id
+                if pid in child_min:
+                    child_min[pid] = np.minimum(child_min[pid], b[:3])
+                    child_max[pid] = np.maximum(child_max[pid], b[3:])
+                else:
+                    child_min[pid], child_max[pid] = b[:3], b[3:]
+
+    def _insert_objects(self, objects: list[CityObjectRecord]) -> None:
+        rows_by_table: dict[str, list[tuple]] = {}
+        object_rows = []
+        rtree_rows = []
+        for obj in objects:
+            table = schema.TABLE_OF_CLASS[obj.cls]
+            model, building, part, room = self._context(obj)
+            bbox = obj.bbox or (None,) * 6
+            common = (
+                obj.id,
+                obj.gml_id,
+                obj.cls,
+                obj.parent.id if obj.parent is not None else None,
+                obj.parent.gml_id if obj.parent is not None else None,
+                model,
+                building,
+                part,
+                room,
+                obj.lod,
+                *bbox,
+                obj.bbox_source,
+                " | ".join(obj.names) if obj.names else None,
+                obj.description,
+                json.dumps(obj.attributes, ensure_ascii=False),
+                json.dumps(obj.generic_attributes, ensure_ascii=False),
+                self.source_file_id,
+            )
+            typed = _typed(table, obj)
+            extra = tuple(typed.get(name) for name, _ in schema.EXTRA_COLUMNS[table])
+            rows_by_table.setdefault(table, []).append(common + extra)
+            object_rows.append((obj.id, obj.gml_id, obj.cls, table))
+            if obj.bbox is not None:
+                b = obj.bbox
+                rtree_rows.append((obj.id, b[0], b[3], b[1], b[4], b[2], b[5]))
+            obj.attributes = {}
+        for table, rows in rows_by_table.items():
+            marks = ", ".join("?" * len(rows[0]))
+            self.conn.executemany(f"INSERT INTO {table} VALUES ({marks})", rows)
+        self.conn.executemany("INSERT INTO objects VALUES (?, ?, ?, ?)", object_rows)
+        self.conn.executemany(
+            "INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows
+        )
+        ref_rows = [
+            (obj.id, ref.lod, ref.property, ref.target_gml_id)
+            for obj in objects
+            for ref in obj.refs
+        ]
+        if ref_rows:
+            self.conn.executemany(
+                "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id) "
+                "VALUES (?, ?, ?, ?)",
+                ref_rows,
+            )
+
+    def _insert_polygons(
+        self,
+        owners: list[CityObjectRecord],
+        polygons: list[PolygonRecord],
+        batch: TriangulatedBatch,
+    ) -> None:
+        tris_map = (batch.triangles - self.origin).astype("<f4")
+        offsets = batch.offsets.tolist()
+        counts = batch.triangle_counts.tolist()
+        areas = batch.area_m2.tolist()
+        tri_areas = batch.triangulated_area_m2.tolist()
+        valid = batch.valid.tolist()
+        n_points = batch.n_points.tolist()
+        geometry_rows = []
+        render_rows = []
+        member_rows = []
+        terrain_rows = []
+        stats = self.stats
+        for i, (obj, poly) in enumerate(zip(owners, polygons, strict=True)):
+            reason = poly.parse_error or batch.reasons[i]
+            is_valid = valid[i] and poly.parse_error is None
+            if obj.cls == "TINRelief" and poly.geometry_type == "Triangle":
+                if counts[i] == 1:
+                    t = batch.triangles[offsets[i]]
+                    tm = t - self.origin
+                    wkb = polygon_wkb([t])
+                    terrain_rows.append(
+                        (obj.id, self.source_file_id, *tm.ravel().tolist(), wkb, self.srid)
+                    )
+                    stats.terrain_triangles += 1
+                else:
+                    stats.invalid_reasons[f"TIN triangle: {reason}"] += 1
+                continue
+            gid = self._next_geometry_id
+            self._next_geometry_id += 1
+            model, building, part, room = self._context(obj)
+            geometry_rows.append(
+                (
+                    gid,
+                    poly.gml_id,
+                    obj.id,
+                    obj.gml_id,
+                    obj.cls,
+                    model,
+                    building,
+                    part,
+                    room,
+                    poly.lod,
+                    poly.property,
+                    poly.geometry_type,
+                    int(poly.reversed),
+                    len(poly.rings),
+                    n_points[i],
+                    areas[i] if math.isfinite(areas[i]) else None,
+                    int(is_valid),
+                    reason,
+                    counts[i],
+                    tri_areas[i],
+                    None,
+                    None,
+                    self.source_file_id,
+                    polygon_wkb(poly.rings),
+                    self.srid,
+                )
+            )
+            stats.polygons += 1
+            if not is_valid:
+                stats.invalid_polygons += 1
+                key = (reason or "invalid").split(" (")[0]
+                stats.invalid_reasons[key] += 1
+                stats.invalid_example.setdefault(key, poly.gml_id or obj.gml_id or "")
+            if counts[i]:
+                stats.triangles += counts[i]
+                render_rows.append(
+                    (
+                        gid,
+                        obj.id,
+                        obj.cls,
+                        model,
+                        building,
+                        part,
+                        room,
+                        poly.lod,
+                        None,
+                        None,
+                        counts[i],
+                        tris_map[offsets[i] : offsets[i + 1]].tobytes(),
+                    )
+                )
+            for agg in poly.aggregates:
+                member_rows.append((agg, gid))
+        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 23) + ", GeomFromWKB(?, ?))"
+        self.conn.executemany(geom_sql, geometry_rows)
+        self.conn.executemany(
+            f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows
+        )
+        if member_rows:
+            self.conn.executemany("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
+        if terrain_rows:
+            self.conn.executemany(
+                "INSERT INTO terrain_triangles(relief_id, source_file_id, x0_map_m, y0_map_m, "
+                "z0_map_m, x1_map_m, y1_map_m, z1_map_m, x2_map_m, y2_map_m, z2_map_m, geom) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, GeomFromWKB(?, ?))",
+                terrain_rows,
+            )
+
+    @staticmethod
+    def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None, int | None]:
+        model = building = part = room = None
+        node: CityObjectRecord | None = obj
+        while node is not None:
+            cls = node.cls
+            if cls == "CityModel" and model is None:
+                model = node.id
+            elif cls == "Building" and building is None:
+                building = node.id
+            elif cls == "BuildingPart" and part is None:
+                part = node.id
+            elif cls == "Room" and room is None:
+                room = node.id
+            node = node.parent
+        return model, building, part, room

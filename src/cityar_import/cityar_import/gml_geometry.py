@@ -1,0 +1,276 @@
+"""GML 3.1 surface geometry (as CityGML 1.0/2.0 use it) -> PolygonRecords and GeometryRefs.
+
+Handles Polygon (exterior/interior, GML2 outer/innerBoundaryIs), Triangle, Rectangle,
+PolygonPatch; the aggregates MultiSurface, CompositeSurface, Shell, Solid, MultiSolid,
+CompositeSolid, Surface (patches), TriangulatedSurface, Tin, MultiGeometry; OrientableSurface
+(``orientation="-"`` reverses its base surface); coordinates from posList, pos, coordinates or
+point properties with srsDimension 2 or 3 (inherited from enclosing elements). ``xlink:href``
+members become GeometryRefs that the writer resolves after the whole file is stored. Curves and
+points are not surfaces: they are counted, not stored.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from lxml import etree
+
+from cityar_import.citygml_model import GeometryRef, PolygonRecord
+
+GML_ID = "{http://www.opengis.net/gml}id"
+XLINK_HREF = "{http://www.w3.org/1999/xlink}href"
+
+_POLYGONS = {"Polygon", "Triangle", "Rectangle", "PolygonPatch"}
+_AGGREGATES = {
+    "MultiSurface",
+    "CompositeSurface",
+    "Shell",
+    "Solid",
+    "MultiSolid",
+    "CompositeSolid",
+    "Surface",
+    "TriangulatedSurface",
+    "Tin",
+    "PolyhedralSurface",
+    "MultiGeometry",
+    "GeometricComplex",
+}
+_MEMBER_PROPERTIES = {
+    "surfaceMember",
+    "surfaceMembers",
+    "solidMember",
+    "solidMembers",
+    "exterior",
+    "interior",
+    "patches",
+    "trianglePatches",
+    "polygonPatches",
+    "geometryMember",
+    "geometryMembers",
+    "element",
+    "baseSurface",
+}
+_NON_SURFACES = {
+    "Point",
+    "MultiPoint",
+    "LineString",
+    "MultiCurve",
+    "CompositeCurve",
+    "Curve",
+    "OrientableCurve",
+    "LinearRing",
+    "MultiLineString",
+}
+
+
+def local_name(tag: str) -> str:
+    """``{namespace}name`` -> ``name``."""
+    return tag.rpartition("}")[2]
+
+
+def href_id(href: str) -> str:
+    """``#id`` / ``file.gml#id`` -> ``id``."""
+    return href.rpartition("#")[2]
+
+
+@dataclass
+class GeometryCollector:
+    """Where one geometry property's polygons, references and skipped elements go."""
+
+    polygons: list[PolygonRecord] = field(default_factory=list)
+    refs: list[GeometryRef] = field(default_factory=list)
+    skipped: Counter[str] = field(default_factory=Counter)
+    srs_names: set[str] = field(default_factory=set)
+
+
+def parse_coordinates(text: str, dim: int) -> np.ndarray:
+    """Whitespace-separated numbers -> (N, 3) float64 (z = 0 for 2D); ValueError when malformed."""
+    values = np.array(text.split(), dtype=np.float64)
+    if dim not in (2, 3) or len(values) % dim:
+        raise ValueError(f"{len(values)} numbers do not form points of dimension {dim}")
+    pts = values.reshape(-1, dim)
+    if dim == 2:
+        pts = np.column_stack([pts, np.zeros(len(pts))])
+    return pts
+
+
+def _dimension(el: etree._Element, inherited: int) -> int:
+    dim = el.get("srsDimension") or el.get("dimension")
+    return int(dim) if dim and dim.isdigit() else inherited
+
+
+def _gml2_coordinates(el: etree._Element) -> np.ndarray:
+    cs = el.get("cs", ",")
+    ts = el.get("ts", " ")
+    decimal = el.get("decimal", ".")
+    text = (el.text or "").strip()
+    if decimal != ".":
+        text = text.replace(".", "\0").replace(decimal, ".")
+    tuples = [t.split(cs) for t in text.split(ts) if t.strip()] if ts.strip() else None
+    if tuples is None:
+        tuples = [t.split(cs) for t in text.split() if t]
+    dims = {len(t) for t in tuples}
+    if len(dims) != 1:
+        raise ValueError("coordinates tuples of mixed dimension")
+    dim = dims.pop()
+    return parse_coordinates(" ".join(v for t in tuples for v in t), dim)
+
+
+def parse_ring(ring: etree._Element, dim: int) -> np.ndarray:
+    """A LinearRing (posList | pos* | coordinates | pointProperty*) -> (N, 3) float64."""
+    dim = _dimension(ring, dim)
+    parts: list[np.ndarray] = []
+    for child in ring:
+        tag = child.tag
+        if type(tag) is not str:
+            continue
+        name = local_name(tag)
+        if name == "posList":
+            return parse_coordinates(child.text or "", _dimension(child, dim))
+        if name in ("pos", "coord"):
+            if name == "coord":
+                text = " ".join((c.text or "") for c in child if type(c.tag) is str)
+                parts.append(parse_coordinates(text, len(child)))
+            else:
+                parts.append(parse_coordinates(child.text or "", _dimension(child, dim)))
+        elif name == "coordinates":
+            return _gml2_coordinates(child)
+        elif name in ("pointProperty", "pointRep"):
+            for pos in child.iter("{*}pos"):
+                parts.append(parse_coordinates(pos.text or "", _dimension(pos, dim)))
+    if not parts:
+        return np.zeros((0, 3))
+    return np.concatenate(parts)
+
+
+def _polygon(
+    el: etree._Element,
+    name: str,
+    lod: int | None,
+    prop: str,
+    reversed_: bool,
+    aggregates: tuple[str, ...],
+    dim: int,
+    out: GeometryCollector,
+) -> None:
+    dim = _dimension(el, dim)
+    rings: list[np.ndarray] = []
+    error: str | None = None
+    outer_found = False
+    for child in el:
+        tag = child.tag
+        if type(tag) is not str:
+            continue
+        boundary = local_name(tag)
+        if boundary not in ("exterior", "interior", "outerBoundaryIs", "innerBoundaryIs"):
+            continue
+        is_outer = boundary in ("exterior", "outerBoundaryIs")
+        for ring_el in child:
+            if type(ring_el.tag) is not str:
+                continue
+            try:
+                ring = parse_ring(ring_el, dim)
+            except ValueError as err:
+                error = f"unreadable coordinates: {err}"
+                ring = np.zeros((0, 3))
+            if reversed_:
+                ring = ring[::-1]
+            if is_outer:
+                rings.insert(0, ring)
+                outer_found = True
+            else:
+                rings.append(ring)
+    if not outer_found:
+        error = error or "no exterior ring"
+        rings.insert(0, np.zeros((0, 3)))
+    out.polygons.append(
+        PolygonRecord(
+            rings=rings,
+            gml_id=el.get(GML_ID),
+            geometry_type="Polygon" if name == "PolygonPatch" else name,
+            lod=lod,
+            property=prop,
+            reversed=reversed_,
+            aggregates=aggregates,
+            parse_error=error,
+        )
+    )
+
+
+def parse_geometry(
+    el: etree._Element,
+    lod: int | None,
+    prop: str,
+    out: GeometryCollector,
+    *,
+    reversed_: bool = False,
+    aggregates: tuple[str, ...] = (),
+    dim: int = 3,
+) -> None:
+    """Collect the polygons below geometry element ``el`` (a Polygon, Solid, MultiSurface, …)."""
+    tag = el.tag
+    if type(tag) is not str:
+        return
+    name = local_name(tag)
+    srs = el.get("srsName")
+    if srs:
+        out.srs_names.add(srs)
+    if name in _POLYGONS:
+        _polygon(el, name, lod, prop, reversed_, aggregates, dim, out)
+        return
+    dim = _dimension(el, dim)
+    if name == "OrientableSurface":
+        flip = el.get("orientation", "+").strip() == "-"
+        reversed_ = reversed_ != flip
+    elif name not in _AGGREGATES:
+        out.skipped[f"non-surface geometry {name}" if name in _NON_SURFACES else name] += 1
+        return
+    gml_id = el.get(GML_ID)
+    if gml_id:
+        aggregates = (*aggregates, gml_id)
+    for member in el:
+        mtag = member.tag
+        if type(mtag) is not str:
+            continue
+        mname = local_name(mtag)
+        if mname not in _MEMBER_PROPERTIES:
+            continue
+        href = member.get(XLINK_HREF)
+        if href:
+            out.refs.append(GeometryRef(href_id(href), lod, prop))
+            continue
+        for sub in member:
+            parse_geometry(sub, lod, prop, out, reversed_=reversed_, aggregates=aggregates, dim=dim)
+
+
+def parse_geometry_property(
+    prop_el: etree._Element, lod: int | None, prop: str, out: GeometryCollector
+) -> None:
+    """A geometry property (``lod2Solid``, ``lod3MultiSurface``, …): its child or its xlink:href."""
+    href = prop_el.get(XLINK_HREF)
+    if href:
+        out.refs.append(GeometryRef(href_id(href), lod, prop))
+        return
+    for child in prop_el:
+        parse_geometry(child, lod, prop, out)
+
+
+def transform_polygons(
+    polygons: list[PolygonRecord], matrix: np.ndarray, reference_point: np.ndarray
+) -> list[PolygonRecord]:
+    """ImplicitGeometry: template coordinates -> matrix (4×4, row-major) -> + reference point."""
+    out = []
+    for p in polygons:
+        rings = []
+        for ring in p.rings:
+            homogeneous = np.column_stack([ring, np.ones(len(ring))])
+            moved = homogeneous @ matrix.T
+            rings.append(moved[:, :3] + reference_point)
+        out.append(
+            PolygonRecord(
+                rings, None, p.geometry_type, p.lod, p.property, p.reversed, (), p.parse_error
+            )
+        )
+    return out

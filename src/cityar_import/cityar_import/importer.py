@@ -1,0 +1,351 @@
+"""Import CityGML files and terrain points into a city database, atomically.
+
+The import writes into a temporary file beside the target (a copy of it when appending) and moves
+it over the target with ``os.replace`` only when everything succeeded, so a failed or interrupted
+import leaves the target byte-identical.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import hashlib
+import json
+import os
+import shutil
+import sqlite3
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from cityar_import import schema
+from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
+from cityar_import.database_finish import finish_database
+from cityar_import.database_writer import DatabaseWriter, point_wkb
+from cityar_import.errors import CityImportError
+from cityar_import.spatialite import connect_spatialite
+from cityar_import.srs import horizontal_epsg
+from cityar_import.terrain_reader import read_terrain_points
+
+# Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
+_MAX_HELD_BATCHES = 1000
+
+
+@dataclass
+class FileSummary:
+    """What one source file contributed."""
+
+    path: Path
+    kind: str
+    size_bytes: int
+    seconds: float = 0.0
+    version: str | None = None
+    srs_name: str | None = None
+    classes: Counter[str] = field(default_factory=Counter)
+    polygons: int = 0
+    invalid_polygons: int = 0
+    triangles: int = 0
+    terrain_triangles: int = 0
+    terrain_points: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    warnings: Counter[str] = field(default_factory=Counter)
+    invalid_reasons: Counter[str] = field(default_factory=Counter)
+
+
+@dataclass
+class ImportSummary:
+    """The whole import: per-file summaries, database-wide warnings, wall time."""
+
+    db: Path
+    files: list[FileSummary] = field(default_factory=list)
+    warnings: Counter[str] = field(default_factory=Counter)
+    seconds: float = 0.0
+    srid: int = 0
+    origin: list[float] = field(default_factory=list)
+
+
+def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
+    for batch in batches:
+        for obj in batch.objects:
+            if obj.envelope is not None:
+                return np.array(obj.envelope[:3])
+            for poly in obj.polygons:
+                for ring in poly.rings:
+                    finite = ring[np.isfinite(ring).all(axis=1)]
+                    if len(finite):
+                        return finite[0]
+    return None
+
+
+class _Session:
+    """One import run over an open temporary database."""
+
+    def __init__(self, conn: sqlite3.Connection, summary: ImportSummary, progress: bool) -> None:
+        self.conn = conn
+        self.summary = summary
+        self.progress = progress
+        self.srid: int | None = schema.get_metadata(conn, "srid")  # type: ignore[assignment]
+        origin = schema.get_metadata(conn, "origin")
+        self.origin = None if origin is None else np.array(origin, dtype=np.float64)
+
+    def _source_file(self, path: Path, kind: str) -> int:
+        cur = self.conn.execute(
+            "INSERT INTO source_files(path, size_bytes, sha256, kind, imported_at) "
+            "VALUES (?, ?, '', ?, ?)",
+            (
+                str(path.resolve()),
+                path.stat().st_size,
+                kind,
+                dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            ),
+        )
+        return int(cur.lastrowid)
+
+    def _fix_crs(self, reader: CityGMLReader, fs: FileSummary) -> int:
+        names = [n for n, _ in reader.srs_names.most_common()]
+        fs.srs_name = names[0] if names else None
+        srid = None
+        for name in names:
+            srid = horizontal_epsg(name)
+            if srid is not None:
+                break
+        if srid is None:
+            srid = 0
+            fs.warnings[
+                f"unknown CRS {fs.srs_name!r}: kept verbatim, SRID 0"
+                if fs.srs_name
+                else "no srsName in the file: SRID 0 (CRS unknown)"
+            ] += 1
+        if len({horizontal_epsg(n) for n in names}) > 1:
+            fs.warnings[f"several CRS spellings in one file: {names}; using SRID {srid}"] += 1
+        if self.srid is None:
+            self.srid = srid
+            schema.create_tables(self.conn, srid)
+            schema.set_metadata(self.conn, "srid", srid)
+            schema.set_metadata(self.conn, "srs_name", fs.srs_name)
+        elif srid != self.srid:
+            raise CityImportError(
+                f"{reader.path}: its CRS (SRID {srid}, {fs.srs_name!r}) differs from the "
+                f"database's (SRID {self.srid}); import it into a separate database"
+            )
+        return srid
+
+    def _fix_origin(self, held: list[FeatureBatch]) -> None:
+        if self.origin is not None:
+            return
+        first = _first_point(held)
+        self.origin = np.zeros(3) if first is None else np.floor(first)
+        schema.set_metadata(self.conn, "origin", [float(v) for v in self.origin])
+
+    def citygml(self, path: Path) -> FileSummary:
+        fs = FileSummary(path=path, kind="citygml", size_bytes=path.stat().st_size)
+        start = time.perf_counter()
+        digest = hashlib.sha256()
+        bar = tqdm(
+            total=fs.size_bytes,
+            unit="B",
+            unit_scale=True,
+            desc=path.name,
+            disable=not self.progress,
+            file=sys.stderr,
+            mininterval=0.5,
+        )
+
+        def on_chunk(data: bytes) -> None:
+            digest.update(data)
+            bar.update(len(data))
+
+        reader = CityGMLReader(path, on_chunk=on_chunk)
+        writer: DatabaseWriter | None = None
+        held: list[FeatureBatch] = []
+        n_objects = 0
+        try:
+            for batch in reader:
+                n_objects += len(batch.objects)
+                if writer is None:
+                    held.append(batch)
+                    if _first_point(held[-1:]) is None and len(held) < _MAX_HELD_BATCHES:
+                        continue
+                    writer = self._writer(reader, fs, held)
+                    for b in held:
+                        writer.add_objects(b.objects)
+                        writer.add_appearances(b.appearances)
+                    held = []
+                else:
+                    writer.add_objects(batch.objects)
+                    writer.add_appearances(batch.appearances)
+                if n_objects % 500 < len(batch.objects):
+                    bar.set_postfix(objects=n_objects, refresh=False)
+            if writer is None:
+                writer = self._writer(reader, fs, held)
+                for b in held:
+                    writer.add_objects(b.objects)
+                    writer.add_appearances(b.appearances)
+            writer.flush()
+        finally:
+            bar.set_postfix(objects=n_objects, refresh=False)
+            bar.close()
+        stats = writer.stats
+        fs.version = reader.version
+        fs.classes = stats.classes
+        fs.polygons = stats.polygons
+        fs.invalid_polygons = stats.invalid_polygons
+        fs.triangles = stats.triangles
+        fs.terrain_triangles = stats.terrain_triangles
+        fs.skipped = reader.skipped
+        fs.invalid_reasons = stats.invalid_reasons
+        self._bookkeeping(writer.source_file_id, fs, digest.hexdigest(), stats.invalid_example)
+        fs.seconds = time.perf_counter() - start
+        return fs
+
+    def _writer(
+        self, reader: CityGMLReader, fs: FileSummary, held: list[FeatureBatch]
+    ) -> DatabaseWriter:
+        srid = self._fix_crs(reader, fs)
+        self._fix_origin(held)
+        assert self.origin is not None
+        return DatabaseWriter(
+            self.conn,
+            srid=srid,
+            origin=self.origin,
+            source_file_id=self._source_file(reader.path, "citygml"),
+        )
+
+    def _bookkeeping(
+        self, file_id: int, fs: FileSummary, sha256: str, examples: dict[str, str]
+    ) -> None:
+        versions = schema.get_metadata(self.conn, "citygml_versions", []) or []
+        if fs.version and fs.version not in versions:
+            schema.set_metadata(self.conn, "citygml_versions", [*versions, fs.version])
+        summary = {
+            "classes": dict(fs.classes),
+            "polygons": fs.polygons,
+            "invalid_polygons": fs.invalid_polygons,
+            "triangles": fs.triangles,
+            "terrain_triangles": fs.terrain_triangles,
+            "skipped": dict(fs.skipped),
+        }
+        self.conn.execute(
+            "UPDATE source_files SET sha256 = ?, citygml_version = ?, srs_name = ?, summary = ? "
+            "WHERE id = ?",
+            (sha256, fs.version, fs.srs_name, json.dumps(summary), file_id),
+        )
+        rows = [(file_id, f"skipped {name}", n, None) for name, n in fs.skipped.items()]
+        rows += [
+            (file_id, f"invalid polygon: {reason}", n, examples.get(reason))
+            for reason, n in fs.invalid_reasons.items()
+        ]
+        rows += [(file_id, w, n, None) for w, n in fs.warnings.items()]
+        self.conn.executemany("INSERT INTO import_messages VALUES (?, ?, ?, ?)", rows)
+
+    def terrain(self, path: Path) -> FileSummary:
+        fs = FileSummary(path=path, kind="terrain", size_bytes=path.stat().st_size)
+        start = time.perf_counter()
+        if self.srid is None:
+            self.srid = 0
+            schema.create_tables(self.conn, 0)
+            schema.set_metadata(self.conn, "srid", 0)
+            fs.warnings["terrain imported before any CityGML: SRID 0 (CRS unknown)"] += 1
+        file_id = self._source_file(path, "terrain")
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        for chunk in read_terrain_points(path):
+            if self.origin is None:
+                self.origin = np.floor(chunk[0])
+                schema.set_metadata(self.conn, "origin", [float(v) for v in self.origin])
+            local = chunk - self.origin
+            self.conn.executemany(
+                "INSERT INTO terrain_points(source_file_id, x_map_m, y_map_m, z_map_m, geom) "
+                "VALUES (?, ?, ?, ?, GeomFromWKB(?, ?))",
+                [
+                    (file_id, *m, point_wkb(p), self.srid)
+                    for m, p in zip(local.tolist(), chunk, strict=True)
+                ],
+            )
+            fs.terrain_points += len(chunk)
+        self.conn.execute(
+            "UPDATE source_files SET sha256 = ?, summary = ? WHERE id = ?",
+            (digest, json.dumps({"terrain_points": fs.terrain_points}), file_id),
+        )
+        fs.seconds = time.perf_counter() - start
+        return fs
+
+
+def import_files(
+    citygml: list[Path],
+    db: Path,
+    *,
+    terrain: list[Path] | None = None,
+    replace: bool = False,
+    progress: bool = True,
+    on_file: Callable[[FileSummary], None] | None = None,
+) -> ImportSummary:
+    """Import ``citygml`` files (and ``terrain`` point files) into ``db``; atomic.
+
+    Without ``replace`` an existing database is appended to (same CRS required); with it the
+    database is rebuilt from these files. Raises CityImportError (the target is then unchanged).
+    """
+    terrain = terrain or []
+    for path in [*citygml, *terrain]:
+        if not path.is_file():
+            raise CityImportError(f"{path}: no such file")
+    if not citygml and not terrain:
+        raise CityImportError("nothing to import: give CityGML files and/or --terrain files")
+    db = Path(db)
+    if not db.parent.is_dir():
+        raise CityImportError(f"{db}: the folder {db.parent} does not exist")
+    start = time.perf_counter()
+    tmp = db.with_name(f".{db.name}.{os.getpid()}.importing")
+    summary = ImportSummary(db=db)
+    try:
+        if db.exists() and not replace:
+            shutil.copyfile(db, tmp)
+        conn = connect_spatialite(tmp)
+        try:
+            conn.execute("PRAGMA synchronous = OFF")
+            conn.execute("PRAGMA journal_mode = MEMORY")
+            conn.execute("PRAGMA cache_size = -32000")
+            if db.exists() and not replace:
+                _check_existing(conn, db)
+            session = _Session(conn, summary, progress)
+            for path in citygml:
+                fs = session.citygml(path)
+                summary.files.append(fs)
+                if on_file is not None:
+                    on_file(fs)
+            for path in terrain:
+                fs = session.terrain(path)
+                summary.files.append(fs)
+                if on_file is not None:
+                    on_file(fs)
+            summary.warnings = finish_database(conn)
+            conn.executemany(
+                "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",
+                list(summary.warnings.items()),
+            )
+            summary.srid = int(session.srid or 0)
+            summary.origin = [
+                float(v) for v in (session.origin if session.origin is not None else [])
+            ]
+            conn.commit()
+        finally:
+            conn.close()
+        os.replace(tmp, db)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+    summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def _check_existing(conn: sqlite3.Connection, db: Path) -> None:
+    if schema.get_metadata(conn, "schema_version") is None:
+        raise CityImportError(
+            f"{db} exists but is not a city database; use --replace to overwrite it"
+        )

@@ -1,0 +1,234 @@
+"""Polygons (outer ring + holes, 3D) -> checked, render-ready triangles (thesis 3.4, 4.2.2).
+
+Each polygon is mapped to its local 2D basis (thesis eq 4.1-4.3): z = the outer ring's normal
+(Newell's method, robust for concave and slightly non-planar rings), x = the standard x-axis
+projected into the plane (the y-axis when the normal is nearly parallel to x), y = z × x. Points
+are centred on the polygon's first vertex before projecting so UTM-size coordinates lose no
+precision. mapbox-earcut triangulates the 2D rings with the holes kept; the triangles index the
+original 3D vertices and are wound counter-clockwise seen from the normal (the polygon's front).
+
+Checks: NaN/inf, too few points, zero area, repeated points (removed), planarity, and
+self-intersection / hole placement (GEOS via shapely). GEOS costs ~30 µs a polygon, so it runs
+only where earcut's triangle area disagrees with the ring area or the polygon has holes; a valid
+simple polygon always triangulates to exactly its ring area, so nothing invalid passes unseen.
+
+Everything except the earcut call is vectorised over a batch of polygons (one feature's polygons),
+because per-polygon numpy overhead would dominate the import.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mapbox_earcut
+import numpy as np
+import shapely
+
+# A polygon deviating more than this from its plane (m) is flagged non-planar (still triangulated).
+PLANARITY_TOLERANCE_M = 0.01
+_AREA_RELATIVE_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class TriangulatedBatch:
+    """Triangulation of P polygons.
+
+    ``triangles`` (T, 3, 3) float64 in the input frame; ``triangle_counts`` (P,) so polygon i owns
+    ``triangles[offsets[i]:offsets[i + 1]]``; areas (P,) in m² (polygon: outer minus holes, in its
+    plane; triangulated: summed 3D triangle areas); ``valid`` (P,) bool, ``reasons`` (P,) str|None,
+    ``n_points`` (P,) points after removing closing and repeated points.
+    """
+
+    triangles: np.ndarray
+    triangle_counts: np.ndarray
+    area_m2: np.ndarray
+    triangulated_area_m2: np.ndarray
+    valid: np.ndarray
+    reasons: list[str | None]
+    n_points: np.ndarray
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.triangle_counts)])
+
+
+def _starts(sizes: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+
+
+def local_bases(normals: np.ndarray) -> np.ndarray:
+    """(P, 3, 3) rows x, y, z of each polygon's local frame for unit ``normals`` (eq 4.1-4.3)."""
+    axis = np.zeros_like(normals)
+    use_y = np.abs(normals[:, 0]) >= 0.9
+    axis[~use_y, 0] = 1.0
+    axis[use_y, 1] = 1.0
+    x = axis - np.sum(axis * normals, axis=1, keepdims=True) * normals
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(normals, x)
+    return np.stack([x, y, normals], axis=1)
+
+
+def _geos_reason(xy: np.ndarray, ring_ends: np.ndarray) -> str | None:
+    rings = np.split(xy, ring_ends[:-1])
+    reason = shapely.is_valid_reason(shapely.Polygon(rings[0], rings[1:]))
+    return None if reason == "Valid Geometry" else reason.split("[")[0].strip().lower()
+
+
+def triangulate_polygons(
+    points: np.ndarray, ring_sizes: np.ndarray, rings_per_polygon: np.ndarray
+) -> TriangulatedBatch:
+    """Triangulate polygons given as concatenated rings.
+
+    ``points`` (N, 3) float64 (any frame, metres), ``ring_sizes`` (R,) points per ring (the
+    closing point may be included or not), ``rings_per_polygon`` (P,) ≥ 1, outer ring first.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    ring_sizes = np.asarray(ring_sizes, dtype=np.intp)
+    rings_per_polygon = np.asarray(rings_per_polygon, dtype=np.intp)
+    n_poly = len(rings_per_polygon)
+    n_ring = len(ring_sizes)
+    reasons: list[list[str]] = [[] for _ in range(n_poly)]
+    if n_poly == 0 or len(points) == 0:
+        return TriangulatedBatch(
+            np.zeros((0, 3, 3)), np.zeros(n_poly, np.intp), np.zeros(n_poly), np.zeros(n_poly),
+            np.zeros(n_poly, bool), ["too few points"] * n_poly, np.zeros(n_poly, np.intp),
+        )  # fmt: skip
+    ring_poly = np.repeat(np.arange(n_poly), rings_per_polygon)
+    poly_first_ring = _starts(rings_per_polygon)
+
+    # Drop the closing point and repeated points: a point equal to its cyclic successor.
+    ring_start = _starts(ring_sizes)
+    point_ring = np.repeat(np.arange(n_ring), ring_sizes)
+    nxt = np.arange(len(points)) + 1
+    ring_last = ring_start + ring_sizes - 1
+    nxt[ring_last[ring_sizes > 0]] = ring_start[ring_sizes > 0]
+    keep = ~np.all(points == points[nxt], axis=1)
+    kept_per_ring = np.bincount(point_ring[keep], minlength=n_ring)
+    emptied = (kept_per_ring == 0) & (ring_sizes > 0)
+    keep[ring_start[emptied]] = True
+    points = points[keep]
+    point_ring = point_ring[keep]
+    ring_sizes = np.bincount(point_ring, minlength=n_ring)
+    ring_start = _starts(ring_sizes)
+    n_points = np.bincount(ring_poly, weights=ring_sizes, minlength=n_poly).astype(np.intp)
+
+    finite_point = np.isfinite(points).all(axis=1)
+    point_poly = ring_poly[point_ring]
+    bad_poly = np.bincount(point_poly[~finite_point], minlength=n_poly) > 0
+    points = np.where(finite_point[:, None], points, 0.0)
+    outer_sizes = ring_sizes[poly_first_ring]
+    too_few = outer_sizes < 3
+    small_hole = ring_sizes < 3
+    small_hole[poly_first_ring] = False
+
+    # Newell normal of each outer ring, centred on the polygon's first vertex.
+    poly_point_start = ring_start[poly_first_ring]
+    origin = points[np.minimum(poly_point_start, max(len(points) - 1, 0))]
+    centred = points - origin[point_poly]
+    nxt = np.arange(len(points)) + 1
+    ring_last = ring_start + ring_sizes - 1
+    nonempty = ring_sizes > 0
+    nxt[ring_last[nonempty]] = ring_start[nonempty]
+    after = centred[nxt]
+    terms = np.stack(
+        [
+            (centred[:, 1] - after[:, 1]) * (centred[:, 2] + after[:, 2]),
+            (centred[:, 2] - after[:, 2]) * (centred[:, 0] + after[:, 0]),
+            (centred[:, 0] - after[:, 0]) * (centred[:, 1] + after[:, 1]),
+        ],
+        axis=1,
+    )
+    is_outer = point_ring == poly_first_ring[point_poly]
+    normals = np.zeros((n_poly, 3))
+    np.add.at(normals, point_poly[is_outer], terms[is_outer])
+    norm = np.linalg.norm(normals, axis=1)
+    extent = np.zeros(n_poly)
+    np.maximum.at(extent, point_poly, np.abs(centred).max(axis=1))
+    degenerate = norm <= 1e-12 * np.maximum(extent, 1.0) ** 2
+    normals = np.where(
+        degenerate[:, None], [0.0, 0.0, 1.0], normals / np.maximum(norm, 1e-300)[:, None]
+    )
+    bases = local_bases(normals)
+    local = np.einsum("nij,nj->ni", bases[point_poly], centred)
+    xy = np.ascontiguousarray(local[:, :2])
+
+    deviation = np.zeros(n_poly)
+    np.maximum.at(deviation, point_poly, np.abs(local[:, 2]))
+    xy_next = xy[nxt]
+    cross = xy[:, 0] * xy_next[:, 1] - xy_next[:, 0] * xy[:, 1]
+    ring_area = 0.5 * np.abs(np.bincount(point_ring, weights=cross, minlength=n_ring))
+    ring_sign = np.where(np.arange(n_ring) == poly_first_ring[ring_poly], 1.0, -1.0)
+    area = np.bincount(ring_poly, weights=ring_sign * ring_area, minlength=n_poly)
+
+    skip = bad_poly | too_few | degenerate
+    index_parts: list[np.ndarray] = []
+    counts = np.zeros(n_poly, np.intp)
+    poly_point_end = poly_point_start + n_points
+    ring_ends_local = (
+        np.cumsum(ring_sizes) - np.repeat(poly_point_start, rings_per_polygon)
+    ).astype(np.uint32)
+    todo = np.flatnonzero(~skip)
+    for p, a, b, r0, nr in zip(
+        todo.tolist(),
+        poly_point_start[todo].tolist(),
+        poly_point_end[todo].tolist(),
+        poly_first_ring[todo].tolist(),
+        rings_per_polygon[todo].tolist(),
+        strict=True,
+    ):
+        tri = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr])
+        counts[p] = len(tri) // 3
+        index_parts.append(tri + a)
+    index = (
+        np.concatenate(index_parts).astype(np.intp).reshape(-1, 3)
+        if index_parts
+        else np.zeros((0, 3), np.intp)
+    )
+
+    t2 = xy[index]
+    signed = (t2[:, 1, 0] - t2[:, 0, 0]) * (t2[:, 2, 1] - t2[:, 0, 1]) - (
+        t2[:, 2, 0] - t2[:, 0, 0]
+    ) * (t2[:, 1, 1] - t2[:, 0, 1])
+    flip = signed < 0
+    index[flip] = index[flip][:, [0, 2, 1]]
+    tri_poly = np.repeat(np.arange(n_poly), counts)
+    area_2d = np.bincount(tri_poly, weights=0.5 * np.abs(signed), minlength=n_poly)
+    t3 = centred[index]
+    u, v = t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]
+    area_3d = 0.5 * np.linalg.norm(np.cross(u, v), axis=1) if len(t3) else np.zeros(0)
+    tri_area = np.bincount(tri_poly, weights=area_3d, minlength=n_poly)
+
+    has_holes = rings_per_polygon > 1
+    mismatch = np.abs(area_2d - area) > _AREA_RELATIVE_TOLERANCE * np.maximum(area, 1e-12)
+    non_planar = deviation > PLANARITY_TOLERANCE_M
+    hole_defect = np.bincount(ring_poly[small_hole], minlength=n_poly) > 0
+    attention = skip | non_planar | hole_defect | has_holes | mismatch
+    for p in np.flatnonzero(attention).tolist():
+        if bad_poly[p]:
+            reasons[p].append("NaN or infinite coordinate")
+        elif too_few[p]:
+            reasons[p].append("too few points")
+        elif degenerate[p]:
+            reasons[p].append("zero area")
+        else:
+            if non_planar[p]:
+                reasons[p].append(f"non-planar ({deviation[p] * 1000:.0f} mm)")
+            if hole_defect[p]:
+                reasons[p].append("hole with fewer than 3 points")
+            elif has_holes[p] or mismatch[p]:
+                r0, r1 = poly_first_ring[p], poly_first_ring[p] + rings_per_polygon[p]
+                a, b = poly_point_start[p], poly_point_end[p]
+                reason = _geos_reason(xy[a:b], ring_ends_local[r0:r1])
+                if reason is not None:
+                    reasons[p].append(reason)
+    triangles = points[index] if len(index) else np.zeros((0, 3, 3))
+    joined = ["; ".join(r) or None for r in reasons]
+    return TriangulatedBatch(
+        triangles=triangles,
+        triangle_counts=counts,
+        area_m2=np.where(skip, 0.0, area),
+        triangulated_area_m2=tri_area,
+        valid=np.array([r is None for r in joined]),
+        reasons=joined,
+        n_points=n_points,
+    )
