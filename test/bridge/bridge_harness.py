@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import itertools
 import json
-import os
 import re
 import shutil
 import signal
@@ -96,10 +95,19 @@ class BridgeProcess:
         return self.proc.returncode
 
 
+PROBE_ENV_KEYS = (
+    "ROS_AUTOMATIC_DISCOVERY_RANGE",
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "RMW_IMPLEMENTATION",
+)
+
+
 class RosProbe:
     """An rclpy node in the test process, on the test's domain, recording the ``/phone/*`` topics.
 
-    ``received[topic]`` is a list of (receive time ns, message).
+    ``received[topic]`` is a list of (receive time ns, message). The caller puts the discovery
+    variables of ``env`` into this process's environment first (see :data:`PROBE_ENV_KEYS`).
     """
 
     def __init__(self, env: dict[str, str]) -> None:
@@ -115,8 +123,6 @@ class RosProbe:
             NavSatFix,
         )
 
-        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE"):
-            os.environ[key] = env[key]
         self._context = rclpy.Context()
         rclpy.init(context=self._context, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("bridge_probe", context=self._context)
@@ -153,6 +159,10 @@ class RosProbe:
                 self._executor.spin_once(timeout_sec=0.05)
             except ExternalShutdownException:
                 return
+
+    def clear(self) -> None:
+        with self._lock:
+            self.received.clear()
 
     def snapshot(self, topic: str) -> list:
         with self._lock:
@@ -351,3 +361,24 @@ async def set_readings(browser: Chromium, session: str, readings: dict[str, dict
             {"type": sensor, "reading": reading},
             session=session,
         )
+
+
+def client_ssl(config_home: Path):
+    """A client TLS context that trusts exactly the bridge's kept self-signed certificate."""
+    import ssl
+
+    return ssl.create_default_context(cafile=str(config_home / "cityar" / "bridge" / "cert.pem"))
+
+
+async def warm_up(ws, probe: RosProbe, timeout_s: float = 20.0) -> None:
+    """Send a marker magnetometer sample until the probe has one: discovery is then done."""
+    topic = "/phone/imu/mag"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        await ws.send_str(json.dumps({"type": "mag", "t": time.time() * 1e3, "v": [99, 0, 0]}))
+        await asyncio.sleep(0.1)
+        if probe.snapshot(topic):
+            await asyncio.sleep(0.2)
+            probe.clear()
+            return
+    raise RuntimeError("no magnetometer sample reached the probe: bridge and probe not matched")

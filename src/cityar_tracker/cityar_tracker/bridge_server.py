@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Protocol
 from urllib.parse import urlsplit
 
-from aiohttp import WSCloseCode, WSMsgType, web
+from aiohttp import WebSocketError, WSCloseCode, WSMsgType, web
 
 from cityar_tracker.bridge_protocol import (
     BrowserSession,
@@ -209,7 +209,10 @@ class BridgeServer:
             if msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSING, WSMsgType.CLOSED):
                 return
             if msg.type is WSMsgType.ERROR:
-                too_big = ws.close_code == WSCloseCode.MESSAGE_TOO_BIG
+                error = msg.data
+                too_big = isinstance(error, WebSocketError) and (
+                    error.code == WSCloseCode.MESSAGE_TOO_BIG
+                )
                 counters.drop("oversize" if too_big else "protocol error")
                 return
             recv_ns = time.time_ns()
