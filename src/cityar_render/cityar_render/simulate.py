@@ -1,0 +1,460 @@
+"""The simulator: a phone recording with ground truth, rendered from a city model.
+
+:func:`simulate_bag` runs one scenario (``SCENARIOS``) over a :class:`SimWorld` and writes a
+rosbag2 MCAP bag (:mod:`cityar_render.sim_bag`); :func:`simulate_door_images` writes the
+labelled still-image set. Everything random is drawn from ``np.random.default_rng(seed)`` in a
+fixed order, and the timestamps start at ``START_TIME`` — so a seed gives the same bag, byte
+for byte.
+
+Per camera frame: the pose from the scenario's path → the renderer (distorted like the
+calibrated camera) → motion blur from the image motion over the exposure, vignetting, exposure
+and noise (good or poor light, thesis M5/M6) → JPEG. The truth per frame: the camera pose and
+the visible doors' corners projected with the same camera model (``cv2.projectPoints``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyproj
+
+from cityar_render import camera_effects as fx
+from cityar_render import phone_sensors as ps
+from cityar_render import sim_trajectories as traj
+from cityar_render.errors import RenderError
+from cityar_render.phone_camera import nexus5_camera, t_cam_from_imu
+from cityar_render.renderer import CameraModel, Frame, Lighting, Renderer
+from cityar_render.scene_dressing import MAX_VIEW_ANGLE_DEG, DressedScene, dress_world
+from cityar_render.sim_bag import NS_PER_S, BagBuilder
+from cityar_render.sim_world import SimDoor, SimWorld
+
+# Fixed start of every recording (UTC): a late-morning in summer for sun and magnetic field.
+START_TIME = dt.datetime(2026, 6, 15, 9, 30, tzinfo=dt.UTC)
+START_NS = int(START_TIME.timestamp()) * NS_PER_S
+
+
+@dataclass(frozen=True)
+class ScenarioDefaults:
+    """Default image size (px), camera rate (Hz) and whether it happens indoors."""
+
+    width: int
+    height: int
+    fps: float
+    indoor: bool = True
+
+
+SCENARIOS: dict[str, ScenarioDefaults] = {
+    "door-approach": ScenarioDefaults(320, 240, 10.0),
+    "look-around": ScenarioDefaults(320, 240, 10.0),
+    "rest": ScenarioDefaults(320, 240, 1.0),
+    "outdoor-walk": ScenarioDefaults(320, 240, 10.0, indoor=False),
+    "door-images": ScenarioDefaults(480, 360, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class SimulationRequest:
+    """What to simulate. ``light``: ``good`` (M5), ``poor`` (M6) or None (drawn from the seed);
+    ``duration_s`` overrides the scenario's length where it has one (``rest``); ``count`` is the
+    number of door images (door-free ones are a quarter of it on top)."""
+
+    scenario: str
+    seed: int = 0
+    width: int | None = None
+    height: int | None = None
+    fps: float | None = None
+    light: str | None = None
+    duration_s: float | None = None
+    count: int = 20
+    screen: str = "portrait"
+    phone: str = "nexus5"
+
+    def resolved(self) -> tuple[int, int, float]:
+        """(width, height, fps) with the scenario's defaults filled in."""
+        if self.scenario not in SCENARIOS:
+            raise RenderError(
+                f"unknown scenario {self.scenario!r}; choose one of {', '.join(SCENARIOS)}"
+            )
+        d = SCENARIOS[self.scenario]
+        fps = d.fps if self.fps is None else float(self.fps)
+        width = self.width or d.width
+        height = self.height or (width * 3 // 4 if self.width else d.height)
+        if self.scenario != "door-images" and not 0 < fps <= 60:
+            raise RenderError(f"--fps must be in (0, 60], got {fps}")
+        return width, height, fps
+
+
+@dataclass
+class SimulationSummary:
+    """What was written: counts per topic, the duration (s) and the scenario's choices."""
+
+    out: Path
+    scenario: str
+    duration_s: float
+    counts: dict[str, int] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+    render_s: float = 0.0
+
+
+def _geographic(world: SimWorld) -> tuple[float, float, float]:
+    to_wgs = pyproj.Transformer.from_crs(world.srid, 4326, always_xy=True)
+    centre = 0.5 * (world.buildings_min_map_m.min(0) + world.buildings_max_map_m.max(0))
+    crs = centre + world.origin_crs_m
+    lon, lat = to_wgs.transform(crs[0], crs[1])
+    return float(lat), float(lon), float(crs[2])
+
+
+def _inverse(t: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = t[:3, :3].T
+    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
+    return out
+
+
+def visible_doors(
+    world: SimWorld, camera: CameraModel, t_map_from_cam: np.ndarray, frame: Frame
+) -> list[tuple[SimDoor, np.ndarray]]:
+    """Doors fully in the image, in front of the camera and at least half unoccluded, with
+    their true corners (4×2 px, TL, TR, BR, BL as seen in the image)."""
+    t_cam_from_map = _inverse(t_map_from_cam)
+    eye = t_map_from_cam[:3, 3]
+    out = []
+    for door in world.doors:
+        corners = door.corners_map_m
+        if np.dot(door.normal_map, eye - door.centre_map_m) < 0:
+            corners = corners[[1, 0, 3, 2]]
+        p_cam = corners @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3]
+        if np.any(p_cam[:, 2] < 0.3):
+            continue
+        uv = camera.project(p_cam)
+        if (
+            np.any(uv < 0)
+            or np.any(uv[:, 0] > camera.width - 1)
+            or np.any(uv[:, 1] > camera.height - 1)
+        ):
+            continue
+        area = abs(cv2.contourArea(uv.astype(np.float32)))
+        seen = int(np.count_nonzero(frame.ids == door.object_id + 1))
+        if area >= 50 and seen >= 0.5 * area:
+            out.append((door, uv))
+    return out
+
+
+def _lighting(rng: np.random.Generator, indoor: bool, poor: bool, world: SimWorld) -> Lighting:
+    if indoor:
+        tilt = rng.uniform(0.0, 0.6, 2) * rng.choice([-1, 1], 2)
+        to_light = np.array([tilt[0], tilt[1], 1.0])
+        ambient = rng.uniform(0.5, 0.62) * (0.8 if poor else 1.0)
+        return Lighting(tuple(to_light / np.linalg.norm(to_light)), ambient, 1.0 - ambient)
+    from cityar_render.sun_light import sun_light
+
+    lat, lon, _ = _geographic(world)
+    sun = sun_light(lat, lon, START_NS, world.srid)
+    return Lighting(tuple(sun.direction_map), sun.ambient, sun.diffuse)
+
+
+class _Camera:
+    """The rendering + sensor chain for one recording."""
+
+    def __init__(self, world: SimWorld, dressed: DressedScene, camera: CameraModel) -> None:
+        self.world = world
+        self.camera = camera
+        self.renderer = Renderer(camera)
+        self.scene = self.renderer.upload(dressed.batches)
+        self.vignette: dict[float, np.ndarray] = {}
+
+    def shoot(
+        self,
+        t_map_from_cam: np.ndarray,
+        t_map_from_cam_next: np.ndarray | None,
+        lighting: Lighting,
+        exposure: fx.ExposureModel,
+        rng: np.random.Generator,
+        background: tuple[float, float, float, float],
+    ) -> tuple[bytes, Frame, np.ndarray]:
+        """JPEG, the clean rendering and its sensor image, for one pose; the image motion over
+        the exposure comes from the pose ``exposure_s`` later (``t_map_from_cam_next``)."""
+        frame = self.renderer.render(
+            self.scene, _inverse(t_map_from_cam), lighting, background_rgba=background
+        )
+        flow = None
+        if t_map_from_cam_next is not None:
+            flow = self._flow(frame, t_map_from_cam, t_map_from_cam_next)
+        if exposure.vignetting not in self.vignette:
+            self.vignette[exposure.vignetting] = fx.vignette_map(
+                self.camera.width, self.camera.height, exposure.vignetting
+            )
+        img = fx.expose(
+            np.ascontiguousarray(frame.colour_rgba[..., :3]),
+            rng,
+            exposure,
+            flow_px=flow,
+            vignette=self.vignette[exposure.vignetting],
+        )
+        return fx.encode_jpeg(img, exposure.jpeg_quality), frame, img
+
+    def _flow(self, frame: Frame, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+        h, w = frame.depth_m.shape
+        centre = frame.depth_m[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
+        finite = centre[np.isfinite(centre)]
+        depth = float(np.median(finite)) if finite.size else 20.0
+        ray = np.linalg.inv(self.camera.k) @ np.array([(w - 1) / 2, (h - 1) / 2, 1.0])
+        p_map = t0[:3, :3] @ (ray * depth) + t0[:3, 3]
+        p1 = _inverse(t1)
+        p_cam1 = p1[:3, :3] @ p_map + p1[:3, 3]
+        if p_cam1[2] <= 0.05:
+            return np.zeros(2)
+        uv1 = self.camera.k @ (p_cam1 / p_cam1[2])
+        return uv1[:2] - np.array([(w - 1) / 2, (h - 1) / 2])
+
+    def release(self) -> None:
+        self.scene.release()
+        self.renderer.release()
+
+
+def _pick_view(world: SimWorld, rng: np.random.Generator) -> traj.DoorView:
+    # Indoors first (the thesis's door set was shot in rooms), then any side with room to walk.
+    views = traj.door_views(world)
+    indoor = [v for v in views if v.room is not None and v.free_m >= 6.0]
+    long = [v for v in views if v.free_m >= 6.0]
+    pool = indoor or long or views
+    return pool[int(rng.integers(len(pool)))]
+
+
+def _path(world: SimWorld, request: SimulationRequest, rng: np.random.Generator):
+    if request.scenario == "outdoor-walk":
+        return traj.outdoor_walk(world, rng), None
+    view = _pick_view(world, rng)
+    if request.scenario == "door-approach":
+        path, info = traj.door_approach(view, rng)
+    elif request.scenario == "look-around":
+        path, info = traj.look_around(view, rng)
+    else:
+        path, info = traj.rest(view, rng, request.duration_s or 600.0)
+    return (path, info), view
+
+
+def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> SimulationSummary:
+    """Simulate ``request.scenario`` (not door-images) over ``world`` into the bag ``out``."""
+    import time
+
+    width, height, fps = request.resolved()
+    if request.scenario == "door-images":
+        raise RenderError("door-images writes a folder of images: use simulate_door_images")
+    if request.phone not in ps.PHONES:
+        raise RenderError(f"unknown phone {request.phone!r}; choose one of {', '.join(ps.PHONES)}")
+    phone = ps.PHONES[request.phone]
+    rng = np.random.default_rng(request.seed)
+    (path, info), view = _path(world, request, rng)
+    indoor = SCENARIOS[request.scenario].indoor
+    poor = (rng.random() < 0.5) if request.light is None else request.light == "poor"
+    info["light"] = "poor" if poor else "good"
+    region = (view.room.min_map_m, view.room.max_map_m) if view and view.room else None
+    facing = path.position_map_m.mean(axis=0)
+    dressed = dress_world(world, rng, facing_map_m=facing, region=region, distractors=8)
+    camera = nexus5_camera(width, height)
+    lighting = _lighting(rng, indoor, poor, world)
+    exposure = fx.POOR_LIGHT if poor else fx.GOOD_LIGHT
+    background = (0.62, 0.72, 0.85, 1.0) if not indoor else (0.1, 0.1, 0.1, 1.0)
+    mounting = t_cam_from_imu(request.screen)
+
+    bag = BagBuilder()
+    imu_truth = path.imu_trajectory(mounting)
+    imu = ps.simulate_imu(imu_truth, rng, phone)
+    accel_var = (phone.accel_noise_density_mps2_rthz**2) * 200.0
+    gyro_var = (phone.gyro_noise_density_radps_rthz**2) * 200.0
+    for i, stamp in enumerate(imu.stamp_ns):
+        bag.add_imu(
+            START_NS + int(stamp), imu.accel_mps2[i], imu.gyro_radps[i], accel_var, gyro_var
+        )
+    imu_t_s = imu.stamp_ns / NS_PER_S
+    imu_poses = path.t_map_from_cam(imu_t_s) @ _inverse(mounting)
+    for stamp, pose in zip(imu.stamp_ns, imu_poses, strict=True):
+        bag.add_pose("/ground_truth/imu_pose", START_NS + int(stamp), pose)
+    lat, lon, alt = _geographic(world)
+    crs = pyproj.CRS.from_epsg(world.srid)
+    field_map = ps.geomagnetic_field_map_t(lat, lon, alt, START_TIME.date(), crs)
+    mag = ps.simulate_magnetometer(imu_truth, rng, field_map, phone, indoor=world.indoor)
+    mag_var = (phone.mag_noise_ut * 1e-6) ** 2
+    for stamp, f in zip(mag.stamp_ns, mag.field_t, strict=True):
+        bag.add_mag(START_NS + int(stamp), f, mag_var)
+    gnss = ps.simulate_gnss(imu_truth, rng, crs, world.origin_crs_m, indoor=world.indoor)
+    for i, stamp in enumerate(gnss.stamp_ns):
+        bag.add_fix(
+            START_NS + int(stamp),
+            gnss.lat_deg[i],
+            gnss.lon_deg[i],
+            gnss.alt_m[i],
+            gnss.horizontal_std_m[i],
+            int(gnss.satellites[i]),
+        )
+
+    n_frames = int(np.floor((path.duration_s - exposure.exposure_s) * fps)) + 1
+    frame_t = np.arange(n_frames) / fps
+    poses = path.t_map_from_cam(frame_t)
+    poses_end = path.t_map_from_cam(frame_t + exposure.exposure_s)
+    cam = _Camera(world, dressed, camera)
+    t_render = time.perf_counter()
+    still = request.scenario == "rest"
+    cached: Frame | None = None
+    try:
+        for i, t in enumerate(frame_t):
+            stamp = START_NS + round(float(t) * NS_PER_S)
+            gain_drift = 1.0 + 0.04 * np.sin(2 * np.pi * t / 7.0 + request.seed)
+            exp_i = fx.ExposureModel(**{**exposure.__dict__, "gain": exposure.gain * gain_drift})
+            if still and cached is not None:
+                img = fx.expose(
+                    np.ascontiguousarray(cached.colour_rgba[..., :3]),
+                    rng,
+                    exp_i,
+                    vignette=cam.vignette[exp_i.vignetting],
+                )
+                jpeg, frame = fx.encode_jpeg(img, exp_i.jpeg_quality), cached
+            else:
+                jpeg, frame, _ = cam.shoot(poses[i], poses_end[i], lighting, exp_i, rng, background)
+                cached = frame
+            bag.add_image(stamp, jpeg)
+            bag.add_camera_info(stamp, camera)
+            bag.add_pose("/ground_truth/camera_pose", stamp, poses[i])
+            doors = visible_doors(world, camera, poses[i], frame)
+            bag.add_doors(stamp, [(d.gml_id, uv) for d, uv in doors])
+    finally:
+        cam.release()
+    render_s = time.perf_counter() - t_render
+    bag.write(out)
+    counts: dict[str, int] = {}
+    for _, _, topic, _ in bag._messages:
+        counts[topic] = counts.get(topic, 0) + 1
+    info.update(width=width, height=height, fps=fps, seed=request.seed, screen=request.screen)
+    return SimulationSummary(out, request.scenario, path.duration_s, counts, info, render_s)
+
+
+def _door_image_pose(view: traj.DoorView, distance_m: float, angle_rad: float, rng):
+    pos = view.clamp(
+        view.position(
+            np.array([distance_m]),
+            np.array([angle_rad]),
+            np.array([rng.uniform(*traj.EYE_HEIGHT_RANGE_M)]),
+        )
+    )[0]
+    target = view.door.centre_map_m + rng.uniform(-0.25, 0.25, 3) * [1, 1, 0.5]
+    rot = traj.look_rotation((target - pos)[None], np.array([np.radians(rng.uniform(-4, 4))]))
+    t = np.eye(4)
+    t[:3, :3] = rot.as_matrix()[0]
+    t[:3, 3] = pos
+    return t
+
+
+def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path) -> dict:
+    """The labelled still-image set (thesis 5.3.1): ``request.count`` door images at 3-9 m and
+    up to 70°, tagged M1-M4 by distance/angle and M5/M6 by light, plus ``count // 4``
+    door-free images of walls with door-like distractors. Writes ``out/NNN.jpg`` and
+    ``out/labels.json``; returns the labels."""
+    width, height, _ = request.resolved()
+    out = Path(out)
+    if out.exists():
+        raise RenderError(f"{out} exists; choose a new --out path or remove it")
+    rng = np.random.default_rng(request.seed)
+    views = traj.door_views(world)
+    camera = nexus5_camera(width, height)
+    images: list[dict] = []
+    out.mkdir(parents=True)
+    per_view: dict[int, tuple[traj.DoorView, _Camera]] = {}
+    n_free = max(request.count // 4, 1)
+    try:
+        for i in range(request.count + n_free):
+            door_free = i >= request.count
+            vi = int(rng.integers(len(views)))
+            view = views[vi]
+            if vi not in per_view:
+                region = (view.room.min_map_m, view.room.max_map_m) if view.room else None
+                facing = view.door.centre_map_m + 3.0 * view.side_normal_map
+                dressed = dress_world(world, rng, facing, region, distractors=10)
+                per_view[vi] = (view, _Camera(world, dressed, camera))
+            cam = per_view[vi][1]
+            poor = bool(rng.random() < 0.5) if request.light is None else request.light == "poor"
+            lighting = _lighting(rng, view.room is not None, poor, world)
+            exposure = fx.POOR_LIGHT if poor else fx.GOOD_LIGHT
+            far = min(traj.DOOR_DISTANCE_RANGE_M[1], view.free_m)
+            distance = rng.uniform(traj.DOOR_DISTANCE_RANGE_M[0], far)
+            angle = np.radians(rng.uniform(-MAX_VIEW_ANGLE_DEG, MAX_VIEW_ANGLE_DEG))
+            pose = _door_image_pose(view, distance, angle, rng)
+            if door_free:
+                pose = _away_from_doors(world, view, pose, rng)
+            background = (0.1, 0.1, 0.1, 1.0) if view.room else (0.62, 0.72, 0.85, 1.0)
+            jpeg, frame, _ = cam.shoot(pose, None, lighting, exposure, rng, background)
+            doors = visible_doors(world, camera, pose, frame)
+            if door_free and doors:
+                continue
+            name = f"{i:03d}.jpg"
+            (out / name).write_bytes(jpeg)
+            true_distance = float(np.linalg.norm(pose[:3, 3] - view.door.centre_map_m))
+            view_dir = pose[:3, 3] - view.door.centre_map_m
+            true_angle = float(
+                np.degrees(
+                    np.arccos(
+                        np.clip(
+                            np.dot(view_dir[:2], view.side_normal_map[:2])
+                            / np.linalg.norm(view_dir[:2]),
+                            -1,
+                            1,
+                        )
+                    )
+                )
+            )
+            tags = (
+                []
+                if door_free
+                else [
+                    ("M1" if true_angle < 20 else "M3")
+                    if true_distance < 5.5
+                    else ("M2" if true_angle < 20 else "M4")
+                ]
+            )
+            tags.append("M6" if poor else "M5")
+            images.append(
+                {
+                    "image": name,
+                    "door_free": door_free,
+                    "tags": tags,
+                    "distance_m": None if door_free else round(true_distance, 3),
+                    "angle_deg": None if door_free else round(true_angle, 2),
+                    "doors": [
+                        {"door_id": d.gml_id, "corners": np.round(uv, 3).tolist()}
+                        for d, uv in doors
+                    ],
+                    "t_map_from_cam": np.round(pose, 6).tolist(),
+                }
+            )
+    finally:
+        for _, cam in per_view.values():
+            cam.release()
+    labels = {
+        "scenario": "door-images",
+        "seed": request.seed,
+        "width": width,
+        "height": height,
+        "camera": {
+            "k": camera.k.tolist(),
+            "dist": (camera.dist if camera.dist is not None else np.zeros(5)).tolist(),
+        },
+        "corner_order": "top-left, top-right, bottom-right, bottom-left as seen in the image",
+        "images": images,
+    }
+    (out / "labels.json").write_text(json.dumps(labels, indent=1) + "\n")
+    return labels
+
+
+def _away_from_doors(world: SimWorld, view: traj.DoorView, pose: np.ndarray, rng) -> np.ndarray:
+    """Turn the camera away from every door (a door-free image of the walls)."""
+    out = pose.copy()
+    yaw = np.radians(rng.uniform(60, 150)) * rng.choice([-1, 1])
+    c, s = np.cos(yaw), np.sin(yaw)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    out[:3, :3] = rz @ pose[:3, :3]
+    return out
