@@ -4,6 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-$PWD/.venv}
+mkdir -p build
 APT_PACKAGES=(python3-venv python3-dev cmake g++ make libsqlite3-mod-spatialite
   libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromium)
 t0=$(date +%s)
@@ -47,7 +48,6 @@ if [ "$(cat "$stamp_msgs" 2>/dev/null)" != "$want_msgs" ]; then
   echo "$want_msgs" > "$stamp_msgs"
 fi
 
-mkdir -p build
 stamp_pkgs="$VENV/.cityar-pkgs"
 want_pkgs=$(cat src/cityar_*/pyproject.toml | sha256sum | cut -c1-16)
 if [ "$(cat "$stamp_pkgs" 2>/dev/null)" != "$want_pkgs" ]; then
