@@ -363,7 +363,7 @@ class CityStore:
             object_ids=[names.get(k, (str(k), ""))[0] for k in object_keys],
             object_classes=[names.get(k, ("", "TINRelief"))[1] for k in object_keys],
             batches=batches,
-            polygon_count=len(rows) + len(terrain_rows),
+            polygon_count=len(rows),
             terrain_points_map_m=terrain_points,
             buildings_in_radius=list(d.buildings_in_radius),
         )

@@ -54,7 +54,8 @@ class Scene:
     ``case`` is ``outside``, ``in_building`` or ``in_room``; ids are gml:ids ("" when none).
     ``object_ids``/``object_classes`` list every object a triangle belongs to (terrain triangles
     belong to their TINRelief). ``terrain_points_map_m`` (N×3 float64) are the DTM points within
-    the radius. ``origin_model_m`` is the map frame's origin in the model CRS (m).
+    the radius. ``polygon_count`` counts city-object polygons (terrain triangles are extra, in
+    their own batch). ``origin_model_m`` is the map frame's origin in the model CRS (m).
     """
 
     case: str
