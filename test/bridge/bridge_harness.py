@@ -325,11 +325,17 @@ class Chromium:
             self._reader_task.cancel()
         if self._session is not None:
             await self._session.close()
-        try:
-            self.proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        self.stop()
+
+    def stop(self) -> None:
+        """Make sure the browser process is gone (after :meth:`close`, or instead of it)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
 
 
 SENSOR_TYPES = (
