@@ -1,0 +1,591 @@
+"""Render node: the camera frame + its pose + the store's scene → the overlay, logged to rerun.
+
+Run: ``python -m cityar_render.render_node --ros-args -p rrd_path:=out/live.rrd [-p style:=xray]``
+
+Subscribes ``/phone/camera/image_raw/compressed`` and ``/phone/camera/image_raw`` (whichever
+delivers first is used), ``/phone/camera/camera_info``, ``/cityar/camera_pose`` (PoseStamped,
+camera_optical in map), ``/cityar/doors`` (DoorDetections) and, for the uncertainty timelines,
+``/cityar/camera_pose_with_covariance``, ``/cityar/absolute_pose`` and ``/cityar/position``.
+Asks ``/cityar/store/select_scene`` for the scene around the camera at the first pose and again
+whenever the camera moved more than ``reselect_distance_m`` from where the scene was selected.
+Each camera frame is composited with the pose nearest in time (at most ``max_pose_dt_s`` away)
+and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
+``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8).
+Serves ``/cityar/pick`` (cityar_msgs/srv/Pick) from the latest id buffer, with the object's info
+from ``/cityar/store/object_info``.
+
+Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (false),
+``web_port`` (9090), ``grpc_port`` (9876), ``style`` (shaded | edges | xray), ``alpha`` (0.5),
+``publish_overlay`` (false), ``reselect_distance_m`` (5.0), ``scene_radius_m`` (0 = the store's
+default), ``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
+
+SIGINT and SIGTERM end the node after the frame in progress; the .rrd is flushed and closed.
+"""
+
+from __future__ import annotations
+
+import bisect
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import cv2
+import numpy as np
+
+from cityar_render.errors import RenderError
+from cityar_render.overlay import (
+    CityScene,
+    OverlayParams,
+    OverlayRenderer,
+    OverlayStyle,
+    SceneMesh,
+    parse_style,
+)
+from cityar_render.picking import PickResult, pick
+from cityar_render.renderer import CameraModel, Frame, Lighting
+from cityar_render.rerun_logger import RerunLogger
+from cityar_render.sun_light import sun_light_at_map_position
+
+# Poses kept for matching camera frames (ns): the fusion runs at IMU rate, frames lag a little.
+POSE_HORIZON_NS = 3_000_000_000
+# The sun moves ~0.25° a minute: relight at most this often (ns).
+SUN_REFRESH_NS = 60_000_000_000
+
+
+class PoseBuffer:
+    """Recent camera poses (``t_map_from_cam`` 4×4) by stamp (ns), for nearest-in-time lookup."""
+
+    def __init__(self, horizon_ns: int = POSE_HORIZON_NS) -> None:
+        self.horizon_ns = horizon_ns
+        self._stamps: deque[int] = deque()
+        self._poses: deque[np.ndarray] = deque()
+
+    def add(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
+        if self._stamps and stamp_ns < self._stamps[-1]:
+            # Out of order (a replay restarted): start over rather than keep a non-monotonic list.
+            self._stamps.clear()
+            self._poses.clear()
+        self._stamps.append(stamp_ns)
+        self._poses.append(t_map_from_cam)
+        while self._stamps and self._stamps[0] < stamp_ns - self.horizon_ns:
+            self._stamps.popleft()
+            self._poses.popleft()
+
+    def nearest(self, stamp_ns: int, max_dt_ns: int) -> tuple[int, np.ndarray] | None:
+        """The pose nearest ``stamp_ns``, or None when none is within ``max_dt_ns``."""
+        if not self._stamps:
+            return None
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        best = min(
+            (j for j in (i - 1, i) if 0 <= j < len(self._stamps)),
+            key=lambda j: abs(self._stamps[j] - stamp_ns),
+        )
+        if abs(self._stamps[best] - stamp_ns) > max_dt_ns:
+            return None
+        return self._stamps[best], self._poses[best]
+
+    def latest(self) -> tuple[int, np.ndarray] | None:
+        return (self._stamps[-1], self._poses[-1]) if self._stamps else None
+
+
+@dataclass
+class SessionStats:
+    """Counts and per-frame latencies (ms, receipt → augmented frame logged)."""
+
+    frames: int = 0
+    augmented: int = 0
+    without_pose: int = 0
+    without_scene: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+
+    def summary(self) -> str:
+        lat = np.asarray(self.latencies_ms)
+        timing = (
+            f", latency p50 {np.percentile(lat, 50):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms"
+            if lat.size
+            else ""
+        )
+        return (
+            f"{self.frames} camera frames, {self.augmented} augmented, {self.without_pose} "
+            f"without a pose, {self.without_scene} before a scene{timing}"
+        )
+
+
+@dataclass(frozen=True)
+class LastRender:
+    """What picking needs of the latest augmented frame."""
+
+    frame: Frame
+    camera: CameraModel
+    t_cam_from_map: np.ndarray
+    scene: CityScene
+
+
+class OverlaySession:
+    """The node's state, free of ROS: camera, scene, poses, the overlay renderer and the rerun
+    log. Use from one thread (it owns an EGL context)."""
+
+    def __init__(
+        self,
+        logger: RerunLogger,
+        style: OverlayStyle,
+        params: OverlayParams | None = None,
+        reselect_distance_m: float = 5.0,
+        max_pose_dt_s: float = 0.25,
+        use_sun: bool = True,
+    ) -> None:
+        self.logger = logger
+        self.style = style
+        self.params = params or OverlayParams()
+        self.reselect_distance_m = reselect_distance_m
+        self.max_pose_dt_ns = int(max_pose_dt_s * 1e9)
+        self.use_sun = use_sun
+        self.poses = PoseBuffer()
+        self.stats = SessionStats()
+        self.camera: CameraModel | None = None
+        self.scene: CityScene | None = None
+        self.last: LastRender | None = None
+        self._overlay: OverlayRenderer | None = None
+        self._lighting: Lighting | None = None
+        self._lighting_ns = 0
+        self.sun_note = ""
+
+    def set_camera(self, camera: CameraModel) -> bool:
+        """Use ``camera`` from now on; True when it differs from the current one."""
+        same = (
+            self.camera is not None
+            and (self.camera.width, self.camera.height) == (camera.width, camera.height)
+            and np.array_equal(self.camera.k, camera.k)
+            and (
+                (self.camera.dist is None and camera.dist is None)
+                or (
+                    self.camera.dist is not None
+                    and camera.dist is not None
+                    and np.array_equal(self.camera.dist, camera.dist)
+                )
+            )
+        )
+        if same:
+            return False
+        if self._overlay is not None:
+            self._overlay.release()
+        self.camera = camera
+        self._overlay = OverlayRenderer(camera, self.params)
+        if self.scene is not None:
+            self._overlay.set_scene(self.scene)
+        return True
+
+    @property
+    def gl_renderer(self) -> str:
+        """The OpenGL renderer in use ("" before the first camera_info)."""
+        return "" if self._overlay is None else self._overlay.gl_renderer
+
+    def wants_scene(self, position_map_m: np.ndarray) -> bool:
+        """True at the start and when the camera left the selection's neighbourhood."""
+        if self.scene is None:
+            return True
+        moved = np.linalg.norm(np.asarray(position_map_m) - self.scene.selected_at_map_m)
+        return bool(moved > self.reselect_distance_m)
+
+    def set_scene(self, scene: CityScene) -> None:
+        self.scene = scene
+        self._lighting = None
+        if self._overlay is not None:
+            self._overlay.set_scene(scene)
+        self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.meshes)
+
+    def add_pose(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
+        self.poses.add(stamp_ns, t_map_from_cam)
+        self.logger.log_pose(stamp_ns, t_map_from_cam[:3, 3])
+
+    def _light(self, stamp_ns: int, position_map_m: np.ndarray) -> Lighting | None:
+        if not self.use_sun or self.scene is None or self.scene.srid <= 0:
+            return None
+        if self._lighting is None or abs(stamp_ns - self._lighting_ns) > SUN_REFRESH_NS:
+            sun = sun_light_at_map_position(
+                position_map_m, self.scene.origin_model_crs_m, self.scene.srid, stamp_ns
+            )
+            self._lighting = Lighting(
+                to_light_map=tuple(float(c) for c in sun.direction_map),
+                ambient=sun.ambient,
+                diffuse=sun.diffuse,
+            )
+            self._lighting_ns = stamp_ns
+            self.sun_note = (
+                f"sun azimuth {sun.azimuth_deg:.1f}°, elevation {sun.elevation_deg:.1f}°"
+            )
+        return self._lighting
+
+    def augment(
+        self, stamp_ns: int, image_rgb: np.ndarray, jpeg: bytes | None, received_ns: int
+    ) -> np.ndarray | None:
+        """Log one camera frame and, when a pose and a scene are there, its augmented frame
+        (returned). ``received_ns``: monotonic clock at receipt, for the latency timeline."""
+        frame_index = self.stats.frames
+        self.stats.frames += 1
+        self.logger.log_camera_image(stamp_ns, frame_index, jpeg if jpeg else image_rgb)
+        if self.camera is None or self._overlay is None:
+            self.stats.without_scene += 1
+            return None
+        if (image_rgb.shape[1], image_rgb.shape[0]) != (self.camera.width, self.camera.height):
+            raise RenderError(
+                f"camera frame {image_rgb.shape[1]}x{image_rgb.shape[0]} does not match "
+                f"camera_info {self.camera.width}x{self.camera.height}"
+            )
+        match = self.poses.nearest(stamp_ns, self.max_pose_dt_ns)
+        if match is None:
+            self.stats.without_pose += 1
+            return None
+        if self.scene is None:
+            self.stats.without_scene += 1
+            return None
+        _, t_map_from_cam = match
+        t_cam_from_map = np.linalg.inv(t_map_from_cam)
+        lighting = self._light(stamp_ns, t_map_from_cam[:3, 3])
+        overlay = self._overlay.overlay(image_rgb, t_cam_from_map, self.style, lighting)
+        cam = self.camera
+        self.logger.log_camera(stamp_ns, frame_index, t_map_from_cam, cam.k, cam.width, cam.height)
+        self.logger.log_augmented_image(stamp_ns, frame_index, overlay.augmented_rgb)
+        latency_ms = (time.monotonic_ns() - received_ns) / 1e6
+        self.logger.log_latency(stamp_ns, "augment", latency_ms)
+        self.stats.augmented += 1
+        self.stats.latencies_ms.append(latency_ms)
+        self.last = LastRender(overlay.frame, self.camera, t_cam_from_map, self.scene)
+        return overlay.augmented_rgb
+
+    def pick(self, u: float, v: float) -> tuple[PickResult | None, LastRender]:
+        """The object at pixel (u, v) of the latest augmented frame."""
+        if self.last is None:
+            raise RenderError("nothing rendered yet: picking needs an augmented camera frame")
+        last = self.last
+        return pick(last.frame, u, v, last.scene.object_ids, last.camera, last.t_cam_from_map), last
+
+    def close(self) -> None:
+        if self._overlay is not None:
+            self._overlay.release()
+            self._overlay = None
+        self.logger.close()
+
+
+def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> CityScene:
+    """A SelectScene response as a :class:`CityScene` (arrays viewed, not copied)."""
+    meshes = [
+        SceneMesh(
+            material_id=b.material_id,
+            diffuse_rgba=tuple(float(c) for c in b.diffuse_rgba),
+            vertices_map_m=np.frombuffer(b.vertices_map_m, np.float32).reshape(-1, 3),
+            triangle_object_index=np.frombuffer(b.triangle_object_index, np.uint32),
+        )
+        for b in response.batches
+    ]
+    return CityScene(
+        object_ids=list(response.object_ids),
+        object_classes=list(response.object_classes),
+        meshes=meshes,
+        origin_model_crs_m=np.asarray(response.origin_model_crs_m, np.float64),
+        srid=int(response.srid),
+        selected_at_map_m=np.asarray(selected_at_map_m, np.float64),
+        selection_case=response.selection_case,
+    )
+
+
+def camera_from_info(msg: Any) -> CameraModel:
+    """A CameraInfo (plumb_bob or no distortion) as a :class:`CameraModel`."""
+    k = np.asarray(msg.k, np.float64).reshape(3, 3)
+    if not np.any(k):
+        raise RenderError("camera_info has an all-zero K: the camera is not calibrated")
+    model = msg.distortion_model
+    d = np.asarray(msg.d, np.float64)
+    if d.size and np.any(d) and model not in ("plumb_bob", "rational_polynomial"):
+        raise RenderError(f"camera_info distortion model {model!r} is not supported (plumb_bob)")
+    if model == "rational_polynomial" and np.any(d[5:]):
+        raise RenderError("rational_polynomial distortion with k4..k6 is not supported")
+    return CameraModel(
+        k=k, width=int(msg.width), height=int(msg.height), dist=d[:5] if d.size else None
+    )
+
+
+_RAW_ENCODINGS = {
+    "rgb8": (3, None),
+    "bgr8": (3, cv2.COLOR_BGR2RGB),
+    "rgba8": (4, cv2.COLOR_RGBA2RGB),
+    "bgra8": (4, cv2.COLOR_BGRA2RGB),
+    "mono8": (1, cv2.COLOR_GRAY2RGB),
+}
+
+
+def image_from_raw(msg: Any) -> np.ndarray:
+    """A sensor_msgs/Image as RGB uint8 (H, W, 3)."""
+    if msg.encoding not in _RAW_ENCODINGS:
+        raise RenderError(
+            f"image encoding {msg.encoding!r} is not supported; use one of {sorted(_RAW_ENCODINGS)}"
+        )
+    channels, conversion = _RAW_ENCODINGS[msg.encoding]
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)
+    image = rows[:, : msg.width * channels].reshape(msg.height, msg.width, channels)
+    if conversion is None:
+        return np.ascontiguousarray(image)
+    return cv2.cvtColor(image, conversion)
+
+
+def image_from_compressed(msg: Any) -> np.ndarray:
+    """A sensor_msgs/CompressedImage (jpeg/png) as RGB uint8 (H, W, 3)."""
+    bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise RenderError(f"could not decode a compressed camera frame ({msg.format!r})")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def sigma_from_covariance(covariance: Any) -> float:
+    """RMS of the three position standard deviations (m) of a 6×6 pose covariance."""
+    cov = np.asarray(covariance, np.float64).reshape(6, 6)
+    return float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0) / 3.0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+    from cityar_msgs.msg import DoorDetections
+    from cityar_msgs.srv import ObjectInfo, Pick, SelectScene
+    from cityar_tracker.ros_conversions import pose_msg_to_rt, stamp_to_ns
+    from cityar_tracker.ros_env import apply_to_current_process
+
+    apply_to_current_process()
+    rclpy.init(
+        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
+    )
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    node = rclpy.create_node("render")
+    log = node.get_logger()
+    session: OverlaySession | None = None
+    try:
+        p = {
+            name: node.declare_parameter(name, default).value
+            for name, default in (
+                ("rrd_path", ""),
+                ("spawn_viewer", False),
+                ("serve_web", False),
+                ("web_port", 9090),
+                ("grpc_port", 9876),
+                ("style", "shaded"),
+                ("alpha", 0.5),
+                ("publish_overlay", False),
+                ("reselect_distance_m", 5.0),
+                ("scene_radius_m", 0.0),
+                ("max_pose_dt_s", 0.25),
+                ("use_sun", True),
+                ("jpeg_quality", 80),
+                ("queue_depth", 30),
+            )
+        }
+        style = parse_style(str(p["style"]))
+        logger = RerunLogger(
+            application_id="cityar",
+            rrd_path=p["rrd_path"] or None,
+            spawn_viewer=bool(p["spawn_viewer"]),
+            serve_web=bool(p["serve_web"]),
+            jpeg_quality=int(p["jpeg_quality"]),
+            grpc_port=int(p["grpc_port"]),
+            web_port=int(p["web_port"]),
+        )
+        session = OverlaySession(
+            logger,
+            style,
+            replace(OverlayParams(), alpha=float(p["alpha"])),
+            reselect_distance_m=float(p["reselect_distance_m"]),
+            max_pose_dt_s=float(p["max_pose_dt_s"]),
+            use_sun=bool(p["use_sun"]),
+        )
+    except RenderError as err:
+        log.error(str(err))
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+
+    qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
+    select_client = node.create_client(SelectScene, "/cityar/store/select_scene")
+    # The pick handler awaits the object_info reply: in the node's default (mutually exclusive)
+    # group that reply could never be taken while the handler waits. One thread runs both anyway.
+    pick_group = ReentrantCallbackGroup()
+    info_client = node.create_client(
+        ObjectInfo, "/cityar/store/object_info", callback_group=pick_group
+    )
+    overlay_pub = (
+        node.create_publisher(Image, "/cityar/overlay/image_raw", qos)
+        if p["publish_overlay"]
+        else None
+    )
+    pending: dict[str, Any] = {"select": None, "source": None, "warned": set()}
+
+    def warn_once(key: str, text: str) -> None:
+        if key not in pending["warned"]:
+            pending["warned"].add(key)
+            log.warning(text)
+
+    def request_scene(position_map_m: np.ndarray) -> None:
+        if pending["select"] is not None:
+            return
+        if not select_client.service_is_ready():
+            warn_once("store", "waiting for /cityar/store/select_scene: no overlay until then")
+            return
+        req = SelectScene.Request()
+        req.position.x, req.position.y, req.position.z = (float(c) for c in position_map_m)
+        req.in_map_frame = True
+        req.radius_m = float(p["scene_radius_m"])
+        future = select_client.call_async(req)
+        pending["select"] = future
+
+        def done(f: Any) -> None:
+            pending["select"] = None
+            response = f.result()
+            if response is None or not response.success:
+                message = "no response" if response is None else response.message
+                log.error(f"select_scene at {np.round(position_map_m, 2).tolist()}: {message}")
+                return
+            try:
+                scene = scene_from_response(response, position_map_m)
+                session.set_scene(scene)
+            except RenderError as err:
+                log.error(f"scene from the store is unusable: {err}")
+                return
+            log.info(
+                f"scene: {response.selection_case}, {len(scene.object_ids)} objects, "
+                f"{scene.triangle_count} triangles, {len({m.material_id for m in scene.meshes})} "
+                f"materials ({response.query_ms:.0f} ms in the store)"
+            )
+
+        future.add_done_callback(done)
+
+    def on_pose(msg: PoseStamped) -> None:
+        r, t = pose_msg_to_rt(msg.pose)
+        t_map_from_cam = np.eye(4)
+        t_map_from_cam[:3, :3], t_map_from_cam[:3, 3] = r, t
+        session.add_pose(stamp_to_ns(msg.header.stamp), t_map_from_cam)
+        if session.wants_scene(t):
+            request_scene(t)
+
+    def on_camera_info(msg: CameraInfo) -> None:
+        try:
+            if session.set_camera(camera_from_info(msg)):
+                log.info(f"camera {msg.width}x{msg.height}, renderer {session.gl_renderer}")
+        except RenderError as err:
+            warn_once("camera_info", f"camera_info unusable: {err}")
+
+    def on_frame(msg: Any, source: str, decode: Any) -> None:
+        received_ns = time.monotonic_ns()
+        if pending["source"] is None:
+            pending["source"] = source
+            log.info(f"camera frames from {source}")
+        if pending["source"] != source:
+            return
+        try:
+            image = decode(msg)
+            # A JPEG frame is logged as it came: no second encode.
+            is_jpeg = source.endswith("compressed") and "png" not in msg.format.lower()
+            jpeg = bytes(msg.data) if is_jpeg else None
+            augmented = session.augment(stamp_to_ns(msg.header.stamp), image, jpeg, received_ns)
+        except RenderError as err:
+            warn_once(f"frame:{err}", f"camera frame skipped: {err}")
+            return
+        if augmented is not None and overlay_pub is not None:
+            out = Image()
+            out.header = msg.header
+            out.height, out.width = augmented.shape[:2]
+            out.encoding = "rgb8"
+            out.step = out.width * 3
+            out.data = augmented.tobytes()
+            overlay_pub.publish(out)
+
+    def on_doors(msg: DoorDetections) -> None:
+        corners = [np.array([[c.x, c.y] for c in d.corners_px]) for d in msg.doors]
+        labels = [d.door_id or f"door {d.score:.2f}" for d in msg.doors]
+        session.logger.log_doors(stamp_to_ns(msg.header.stamp), None, corners, labels)
+
+    def on_uncertainty(name: str) -> Any:
+        def callback(msg: PoseWithCovarianceStamped) -> None:
+            sigma = sigma_from_covariance(msg.pose.covariance)
+            session.logger.log_sigma(stamp_to_ns(msg.header.stamp), name, sigma)
+
+        return callback
+
+    async def on_pick(request: Any, response: Any) -> Any:
+        try:
+            hit, last = session.pick(request.u, request.v)
+        except RenderError as err:
+            response.success, response.message = False, str(err)
+            return response
+        if hit is None:
+            response.success = False
+            response.message = f"no model object at pixel ({request.u:.1f}, {request.v:.1f})"
+            return response
+        response.success = True
+        response.object_id = hit.object_id
+        response.object_class = last.scene.object_classes[hit.object_index]
+        x, y, z = (float(c) for c in hit.point_map_m)
+        response.point_map_m.x, response.point_map_m.y, response.point_map_m.z = x, y, z
+        if not info_client.service_is_ready():
+            response.message = "picked; no object info: /cityar/store/object_info is not available"
+            return response
+        info = await info_client.call_async(ObjectInfo.Request(object_id=hit.object_id))
+        if info is None or not info.success:
+            response.message = f"picked; no object info: {'' if info is None else info.message}"
+            return response
+        response.object_class = info.object_class
+        response.info_json = info.info_json
+        response.message = f"{info.object_class} {hit.object_id}"
+        return response
+
+    node.create_subscription(PoseStamped, "/cityar/camera_pose", on_pose, qos)
+    node.create_subscription(CameraInfo, "/phone/camera/camera_info", on_camera_info, qos)
+    node.create_subscription(
+        CompressedImage,
+        "/phone/camera/image_raw/compressed",
+        lambda m: on_frame(m, "/phone/camera/image_raw/compressed", image_from_compressed),
+        qos,
+    )
+    node.create_subscription(
+        Image,
+        "/phone/camera/image_raw",
+        lambda m: on_frame(m, "/phone/camera/image_raw", image_from_raw),
+        qos,
+    )
+    node.create_subscription(DoorDetections, "/cityar/doors", on_doors, qos)
+    for name, topic in (
+        ("fused", "/cityar/camera_pose_with_covariance"),
+        ("absolute", "/cityar/absolute_pose"),
+        ("position", "/cityar/position"),
+    ):
+        node.create_subscription(PoseWithCovarianceStamped, topic, on_uncertainty(name), qos)
+    node.create_service(Pick, "/cityar/pick", on_pick, callback_group=pick_group)
+    log.info(
+        f"rendering in style {style.value}"
+        + (f", logging to {p['rrd_path']}" if p["rrd_path"] else "")
+        + (", web viewer on 127.0.0.1:" + str(p["web_port"]) if p["serve_web"] else "")
+    )
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        log.info(session.stats.summary() + (f"; {session.sun_note}" if session.sun_note else ""))
+        session.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
