@@ -32,6 +32,7 @@ class GeometryRef:
     target_gml_id: str
     lod: int | None
     property: str
+    reversed: bool = False
 
 
 @dataclass(slots=True)

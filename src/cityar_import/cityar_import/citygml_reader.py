@@ -106,6 +106,8 @@ def check_prolog(path: Path) -> None:
     """Reject a DOCTYPE that declares entities (XXE, billion laughs) before lxml sees the file."""
     with path.open("rb") as f:
         head = f.read(_PROLOG_LIMIT_BYTES)
+    if not head.strip():
+        raise CityGMLSyntaxError(f"{path}:1:1: the file is empty")
     if head.startswith((b"\xff\xfe", b"\xfe\xff")):
         text = head.decode("utf-16", errors="replace")
     else:
@@ -146,15 +148,13 @@ def _root_info(path: Path) -> tuple[str, str, dict[str | None, str]]:
             return local_name(tag), ns, dict(el.nsmap)
     except etree.XMLSyntaxError as err:
         raise _syntax_error(path, err) from None
-    raise CityGMLSyntaxError(f"{path}:1:1: the file is empty")
+    raise CityGMLSyntaxError(f"{path}:1:1: no XML element in the file")
 
 
 def _syntax_error(path: Path, err: etree.XMLSyntaxError) -> CityGMLSyntaxError:
     line, col = err.position if err.position else (1, 1)
-    msg = (err.msg or str(err)).strip()
-    if "Document is empty" in msg and path.stat().st_size == 0:
-        msg = "the file is empty"
-    return CityGMLSyntaxError(f"{path}:{line}:{col}: {msg}")
+    msg = re.sub(r", line \d+, column \d+$", "", (err.msg or str(err)).strip())
+    return CityGMLSyntaxError(f"{path}:{max(line, 1)}:{max(col, 1)}: {msg}")
 
 
 def _text(el: etree._Element) -> str:

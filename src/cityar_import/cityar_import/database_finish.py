@@ -11,7 +11,22 @@ from __future__ import annotations
 import sqlite3
 from collections import Counter
 
+import numpy as np
+
 from cityar_import import schema
+
+# Objects whose xlink:href'd geometry is copied to them: semantic leaves (the interior side of a
+# door referencing the exterior door's polygon, reversed). Containers (Building, BuildingPart,
+# Room) reference their own surfaces' polygons in their solids; copying those would draw twice.
+_MATERIALISED = (
+    "RoofSurface", "WallSurface", "GroundSurface", "ClosureSurface", "CeilingSurface",
+    "InteriorWallSurface", "FloorSurface", "OuterCeilingSurface", "OuterFloorSurface", "Door",
+    "Window", "BuildingInstallation", "IntBuildingInstallation", "BuildingFurniture",
+)  # fmt: skip
+_GEOMETRY_COPY_COLUMNS = (
+    "lod, property, geometry_type, reversed, n_rings, n_points, area_m2, valid, invalid_reason, "
+    "n_triangles, triangulated_area_m2, material_id, texture_id, source_file_id"
+)
 
 
 def _rename_duplicates(conn: sqlite3.Connection) -> list[str]:
@@ -42,7 +57,8 @@ def _rename_duplicates(conn: sqlite3.Connection) -> list[str]:
 def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
     conn.execute(
         "UPDATE geometry_refs SET n_polygons = "
-        "(SELECT count(*) FROM geometries g WHERE g.gml_id = geometry_refs.target_gml_id) + "
+        "(SELECT count(*) FROM geometries g WHERE g.gml_id = geometry_refs.target_gml_id "
+        " AND g.copy_of IS NULL) + "
         "(SELECT count(*) FROM geometry_members m "
         " WHERE m.aggregate_gml_id = geometry_refs.target_gml_id) "
         "WHERE n_polygons IS NULL"
@@ -53,6 +69,57 @@ def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
             "SELECT DISTINCT target_gml_id FROM geometry_refs WHERE n_polygons = 0"
         )
     ]
+
+
+def _materialise_refs(conn: sqlite3.Connection) -> int:
+    marks = ", ".join("?" * len(_MATERIALISED))
+    refs = conn.execute(
+        "SELECT r.object_id, r.lod, r.property, r.reversed, r.target_gml_id, o.table_name "
+        "FROM geometry_refs r JOIN objects o ON o.id = r.object_id "
+        f"WHERE o.class IN ({marks}) AND r.n_polygons > 0",
+        _MATERIALISED,
+    ).fetchall()
+    copies = 0
+    for object_id, lod, prop, reversed_, target, table in refs:
+        owner = conn.execute(
+            f"SELECT gml_id, class, city_model_id, building_id, building_part_id, room_id "
+            f"FROM {table} WHERE id = ?",
+            (object_id,),
+        ).fetchone()
+        targets = conn.execute(
+            "SELECT id FROM geometries WHERE gml_id = ? AND copy_of IS NULL AND object_id != ? "
+            "UNION SELECT m.geometry_id FROM geometry_members m JOIN geometries g "
+            "ON g.id = m.geometry_id WHERE m.aggregate_gml_id = ? AND g.object_id != ?",
+            (target, object_id, target, object_id),
+        ).fetchall()
+        for (source_id,) in targets:
+            geom = "ST_Reverse(geom)" if reversed_ else "geom"
+            cur = conn.execute(
+                f"INSERT INTO geometries (object_id, object_gml_id, object_class, city_model_id, "
+                f"building_id, building_part_id, room_id, {_GEOMETRY_COPY_COLUMNS}, copy_of, geom) "
+                f"SELECT ?, ?, ?, ?, ?, ?, ?, {_GEOMETRY_COPY_COLUMNS.replace('lod, property', '?, ?')}"
+                f", id, {geom} FROM geometries WHERE id = ?",
+                (object_id, *owner, lod, prop, source_id),
+            )
+            if reversed_:
+                conn.execute(
+                    "UPDATE geometries SET reversed = 1 - reversed WHERE id = ?", (cur.lastrowid,)
+                )
+            row = conn.execute(
+                "SELECT n_triangles, vertices_map FROM render_triangles WHERE geometry_id = ?",
+                (source_id,),
+            ).fetchone()
+            if row is not None:
+                blob = row[1]
+                if reversed_:
+                    tris = np.frombuffer(blob, "<f4").reshape(-1, 3, 3)
+                    blob = np.ascontiguousarray(tris[:, [0, 2, 1]]).tobytes()
+                conn.execute(
+                    "INSERT INTO render_triangles VALUES (?, ?, ?, ?, ?, ?, ?, ?, NULL, NULL, ?, ?)",
+                    (cur.lastrowid, object_id, owner[1], *owner[2:], lod, row[0], blob),
+                )
+            copies += 1
+    return copies
 
 
 def _resolve_appearances(conn: sqlite3.Connection) -> str | None:
@@ -91,6 +158,20 @@ def _resolve_appearances(conn: sqlite3.Connection) -> str | None:
     return theme
 
 
+def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
+    """Objects whose only geometry came by xlink:href get their bbox from the copied polygons."""
+    for table in schema.OBJECT_TABLES:
+        if table == "city_models":
+            continue
+        conn.execute(
+            f"UPDATE {table} SET (min_x, min_y, min_z, max_x, max_y, max_z, bbox_source) = "
+            "(SELECT min(MbrMinX(geom)), min(MbrMinY(geom)), min(ST_MinZ(geom)), "
+            " max(MbrMaxX(geom)), max(MbrMaxY(geom)), max(ST_MaxZ(geom)), 'computed' "
+            f" FROM geometries g WHERE g.object_id = {table}.id) "
+            f"WHERE min_x IS NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of IS NOT NULL)"
+        )
+
+
 def _city_model_bboxes(conn: sqlite3.Connection) -> None:
     parts = " UNION ALL ".join(
         f"SELECT city_model_id, min_x, min_y, min_z, max_x, max_y, max_z FROM {t} "
@@ -122,9 +203,15 @@ def finish_database(conn: sqlite3.Connection) -> Counter[str]:
     """Settle the whole-database steps; returns warnings by kind (with counts)."""
     warnings: Counter[str] = Counter()
     schema.create_indices(conn)
-    for gml_id in _rename_duplicates(conn):
-        warnings[f"duplicate gml:id {gml_id!r} (later ones renamed ~dupN)"] += 1
+    duplicates = _rename_duplicates(conn)
+    if duplicates:
+        warnings[
+            f"{len(duplicates)} duplicate gml:id(s) renamed with a ~dupN suffix, "
+            f"e.g. {duplicates[0]!r}"
+        ] += 1
     dangling = _resolve_refs(conn)
+    if _materialise_refs(conn):
+        _bboxes_from_copies(conn)
     if dangling:
         warnings[
             f"dangling xlink:href to {len(dangling)} unknown gml:id(s), e.g. #{dangling[0]}"

@@ -23,6 +23,10 @@ from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, Poly
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 FLUSH_POLYGONS = 4000
+# Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially. Surfaces,
+# openings and furniture are reached through their building / room ids instead (an R*Tree insert
+# costs ~20 µs, as much as the rest of an object's row).
+RTREE_CLASSES = frozenset({"CityModel", "Building", "BuildingPart", "Room", "ReliefFeature"})
 
 _BUILDING_TYPED = {
     "class": ("class_code", str),
@@ -341,7 +345,7 @@ class DatabaseWriter:
             extra = tuple(typed.get(name) for name, _ in schema.EXTRA_COLUMNS[table])
             rows_by_table.setdefault(table, []).append(common + extra)
             object_rows.append((obj.id, obj.gml_id, obj.cls, table))
-            if obj.bbox is not None:
+            if obj.bbox is not None and obj.cls in RTREE_CLASSES:
                 b = obj.bbox
                 rtree_rows.append((obj.id, b[0], b[3], b[1], b[4], b[2], b[5]))
             obj.attributes = {}
@@ -425,6 +429,7 @@ class DatabaseWriter:
                     None,
                     None,
                     self.source_file_id,
+                    None,
                     polygon_wkb(poly.rings),
                     self.srid,
                 )
@@ -455,7 +460,7 @@ class DatabaseWriter:
                 )
             for agg in poly.aggregates:
                 member_rows.append((agg, gid))
-        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 23) + ", GeomFromWKB(?, ?))"
+        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 24) + ", GeomFromWKB(?, ?))"
         self.conn.executemany(geom_sql, geometry_rows)
         self.conn.executemany(
             f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows

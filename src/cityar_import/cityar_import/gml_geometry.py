@@ -239,7 +239,7 @@ def parse_geometry(
             continue
         href = member.get(XLINK_HREF)
         if href:
-            out.refs.append(GeometryRef(href_id(href), lod, prop))
+            out.refs.append(GeometryRef(href_id(href), lod, prop, reversed_))
             continue
         for sub in member:
             parse_geometry(sub, lod, prop, out, reversed_=reversed_, aggregates=aggregates, dim=dim)

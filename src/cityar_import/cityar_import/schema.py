@@ -168,7 +168,8 @@ _PLAIN_DDL: tuple[str, ...] = (
   triangulated_area_m2 REAL NOT NULL DEFAULT 0,
   material_id INTEGER,
   texture_id INTEGER,
-  source_file_id INTEGER
+  source_file_id INTEGER,
+  copy_of INTEGER
 )""",
     """CREATE TABLE IF NOT EXISTS geometry_members (
   aggregate_gml_id TEXT NOT NULL,
@@ -180,7 +181,8 @@ _PLAIN_DDL: tuple[str, ...] = (
   lod INTEGER,
   property TEXT NOT NULL,
   target_gml_id TEXT NOT NULL,
-  n_polygons INTEGER
+  n_polygons INTEGER,
+  reversed INTEGER NOT NULL DEFAULT 0
 )""",
     """CREATE TABLE IF NOT EXISTS render_triangles (
   geometry_id INTEGER PRIMARY KEY,

@@ -1,0 +1,81 @@
+"""What is in a city database: the ``cityar info`` figures, read with SQL only."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+from cityar_import import schema
+from cityar_import.errors import CityImportError
+from cityar_import.spatialite import connect_spatialite
+
+
+def _scalar(conn: sqlite3.Connection, sql: str) -> float | int:
+    value = conn.execute(sql).fetchone()[0]
+    return 0 if value is None else value
+
+
+def database_info(db: Path) -> dict[str, object]:
+    """The contract dict of ``cityar info --json`` (see docs/DATABASE.md and ARCHITECTURE.md).
+
+    ``counts`` has each CityGML class as the source files hold it (objects by class, appearance
+    classes, and ``Polygon`` / ``Triangle`` / ``Rectangle`` geometry elements; TIN triangles
+    included in ``Triangle``); ``bbox`` is ``[min_x, min_y, min_z, max_x, max_y, max_z]`` and
+    ``origin`` ``[x, y, z]`` in the model CRS (m); areas in m².
+    """
+    if not Path(db).is_file():
+        raise CityImportError(f"{db}: no such database")
+    conn = connect_spatialite(db, read_only=True)
+    try:
+        if schema.get_metadata(conn, "schema_version") is None:
+            raise CityImportError(f"{db}: not a city database (no metadata table)")
+        counts: dict[str, int] = {}
+        for cls, n in conn.execute("SELECT class, count(*) FROM objects GROUP BY class"):
+            counts[cls] = n
+        for cls, n in conn.execute("SELECT class, count(*) FROM appearances GROUP BY class"):
+            counts[cls] = n
+        for kind, n in conn.execute(
+            "SELECT geometry_type, count(*) FROM geometries WHERE copy_of IS NULL "
+            "GROUP BY geometry_type"
+        ):
+            counts[kind] = n
+        tin = int(_scalar(conn, "SELECT count(*) FROM terrain_triangles"))
+        if tin:
+            counts["Triangle"] = counts.get("Triangle", 0) + tin
+        counts.setdefault("Polygon", 0)
+        counts.setdefault("Triangle", 0)
+        bbox = schema.get_metadata(conn, "bbox") or [0.0] * 6
+        origin = schema.get_metadata(conn, "origin") or [0.0, 0.0, 0.0]
+        return {
+            "counts": dict(sorted(counts.items())),
+            "srid": int(schema.get_metadata(conn, "srid", 0) or 0),
+            "bbox": [float(v) for v in bbox],
+            "origin": [float(v) for v in origin],
+            "triangles": int(_scalar(conn, "SELECT sum(n_triangles) FROM render_triangles")),
+            "polygon_area_m2": float(_scalar(conn, "SELECT sum(area_m2) FROM geometries")),
+            "triangulated_area_m2": float(
+                _scalar(conn, "SELECT sum(triangulated_area_m2) FROM geometries")
+            ),
+            "invalid_polygons": int(
+                _scalar(conn, "SELECT count(*) FROM geometries WHERE valid = 0 AND copy_of IS NULL")
+            ),
+        }
+    except sqlite3.DatabaseError as err:
+        raise CityImportError(f"{db}: not a readable city database ({err})") from None
+    finally:
+        conn.close()
+
+
+def database_messages(db: Path) -> list[tuple[str, int, str | None]]:
+    """Import warnings and skipped elements: (kind, count, example)."""
+    conn = connect_spatialite(db, read_only=True)
+    try:
+        return [
+            (kind, int(n), example)
+            for kind, n, example in conn.execute(
+                "SELECT kind, sum(count), max(example) FROM import_messages GROUP BY kind "
+                "ORDER BY kind"
+            )
+        ]
+    finally:
+        conn.close()

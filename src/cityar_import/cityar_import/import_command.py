@@ -1,0 +1,82 @@
+"""``cityar import FILE… --db DB [--terrain XYZ…] [--replace]``: stream CityGML into a city DB."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+
+from cityar_import.errors import CityImportError
+from cityar_import.importer import FileSummary, ImportSummary, import_files
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("files", nargs="*", type=Path, metavar="FILE", help="CityGML 1.0/2.0 files")
+    parser.add_argument("--db", type=Path, required=True, help="city database to write")
+    parser.add_argument(
+        "--terrain",
+        nargs="+",
+        action="extend",
+        type=Path,
+        default=[],
+        metavar="XYZ",
+        help="ASCII terrain points, one 'E N H' row each (model CRS)",
+    )
+    parser.add_argument(
+        "--replace", action="store_true", help="rebuild DB from these files instead of appending"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _print_file(fs: FileSummary) -> None:
+    mb = fs.size_bytes / 1e6
+    rate = mb / fs.seconds if fs.seconds > 0 else 0.0
+    head = f"{fs.path}: "
+    if fs.kind == "terrain":
+        print(f"{head}{fs.terrain_points} terrain points in {fs.seconds:.2f} s")
+    else:
+        n_objects = sum(fs.classes.values())
+        print(
+            f"{head}CityGML {fs.version}, {fs.srs_name or 'no srsName'}: {n_objects} objects, "
+            f"{fs.polygons} polygons ({fs.invalid_polygons} invalid), {fs.triangles} triangles, "
+            f"{fs.terrain_triangles} TIN triangles in {fs.seconds:.2f} s "
+            f"({rate:.1f} MB/s, {n_objects / max(fs.seconds, 1e-9):.0f} objects/s)"
+        )
+    for reason, n in fs.invalid_reasons.most_common():
+        print(f"  invalid polygon: {reason} × {n}")
+    for name, n in fs.skipped.most_common():
+        print(f"  skipped: {name} × {n}")
+    for warning, n in fs.warnings.items():
+        print(f"  warning: {warning}" + (f" × {n}" if n > 1 else ""), file=sys.stderr)
+
+
+def _print_summary(summary: ImportSummary) -> None:
+    classes: Counter[str] = Counter()
+    for fs in summary.files:
+        classes.update(fs.classes)
+    print(f"{summary.db}: SRID {summary.srid}, origin {summary.origin}")
+    width = max((len(c) for c in classes), default=8)
+    for cls, n in sorted(classes.items()):
+        print(f"  {cls:<{width}}  {n:>9}")
+    for warning, n in summary.warnings.items():
+        print(f"  warning: {warning}" + (f" × {n}" if n > 1 else ""), file=sys.stderr)
+    print(f"done in {summary.seconds:.2f} s")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        summary = import_files(
+            list(args.files),
+            args.db,
+            terrain=list(args.terrain),
+            replace=args.replace,
+            progress=not args.no_progress,
+            on_file=_print_file,
+        )
+    except CityImportError as err:
+        print(f"cityar import: {err}", file=sys.stderr)
+        print(f"cityar import: {args.db} left unchanged", file=sys.stderr)
+        return 1
+    _print_summary(summary)
+    return 0

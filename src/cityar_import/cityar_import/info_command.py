@@ -1,0 +1,40 @@
+"""``cityar info DB [--json]``: what is in a city database."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from cityar_import.database_info import database_info, database_messages
+from cityar_import.errors import CityImportError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("db", type=Path, help="city database (SpatiaLite) written by cityar import")
+    parser.add_argument("--json", action="store_true", help="print the contract JSON object only")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        info = database_info(args.db)
+    except CityImportError as err:
+        print(f"cityar info: {err}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    print(f"{args.db}: SRID {info['srid']}, origin {info['origin']}")
+    print(f"bbox {info['bbox']}")
+    width = max(len(k) for k in info["counts"]) if info["counts"] else 8
+    for cls, n in info["counts"].items():  # type: ignore[union-attr]
+        print(f"  {cls:<{width}}  {n:>9}")
+    print(
+        f"triangles {info['triangles']}, invalid polygons {info['invalid_polygons']}, "
+        f"polygon area {info['polygon_area_m2']:.1f} m², "
+        f"triangulated {info['triangulated_area_m2']:.1f} m²"
+    )
+    for kind, n, example in database_messages(args.db):
+        print(f"  note: {kind} × {n}" + (f" (e.g. {example})" if example else ""))
+    return 0

@@ -1,0 +1,197 @@
+"""A hostile corpus: each file gives a clear message (exit 1, DB unchanged) or a clean import."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cityar_import.database_info import database_info, database_messages
+from cityar_tracker.cli import main
+
+HEAD = """<?xml version="1.0" encoding="UTF-8"?>
+<core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0"
+  xmlns:bldg="http://www.opengis.net/citygml/building/2.0" xmlns:gml="http://www.opengis.net/gml"
+  xmlns:xlink="http://www.w3.org/1999/xlink">
+"""
+TAIL = "</core:CityModel>\n"
+
+
+def building(gml_id: str, ring: str, extra: str = "") -> str:
+    return f"""<core:cityObjectMember><bldg:Building gml:id="{gml_id}">
+  <bldg:boundedBy><bldg:WallSurface gml:id="{gml_id}-w"><bldg:lod2MultiSurface><gml:MultiSurface>
+    <gml:surfaceMember><gml:Polygon gml:id="{gml_id}-p"><gml:exterior><gml:LinearRing>
+      <gml:posList srsDimension="3">{ring}</gml:posList>
+    </gml:LinearRing></gml:exterior></gml:Polygon></gml:surfaceMember>
+  </gml:MultiSurface></bldg:lod2MultiSurface></bldg:WallSurface></bldg:boundedBy>{extra}
+</bldg:Building></core:cityObjectMember>
+"""
+
+
+SQUARE = "500000 5600000 10 500010 5600000 10 500010 5600000 20 500000 5600000 20 500000 5600000 10"
+GOOD = HEAD.replace(">\n", ">\n", 1) + building("b1", SQUARE) + TAIL
+
+
+def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+    code = main(list(argv))
+    captured = capsys.readouterr()
+    return code, captured.err
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture
+def existing_db(tmp_path: Path) -> Path:
+    src = tmp_path / "good.gml"
+    src.write_text(GOOD.replace("srsDimension", 'srsName="EPSG:25832" srsDimension'))
+    db = tmp_path / "city.sqlite"
+    assert main(["import", str(src), "--db", str(db), "--no-progress"]) == 0
+    return db
+
+
+BILLION_LAUGHS = """<?xml version="1.0"?>
+<!DOCTYPE lolz [
+ <!ENTITY lol "lol">
+ <!ENTITY lol2 "&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;">
+ <!ENTITY lol3 "&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;">
+]>
+<core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0"><gml:name
+ xmlns:gml="http://www.opengis.net/gml">&lol3;</gml:name></core:CityModel>
+"""
+XXE = """<?xml version="1.0"?>
+<!DOCTYPE m [ <!ENTITY xxe SYSTEM "file:///etc/passwd"> ]>
+<core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0"><gml:name
+ xmlns:gml="http://www.opengis.net/gml">&xxe;</gml:name></core:CityModel>
+"""
+KML = """<?xml version="1.0"?><kml xmlns="http://www.opengis.net/kml/2.2"><Document/></kml>"""
+CITYGML3 = """<?xml version="1.0"?><core:CityModel
+ xmlns:core="http://www.opengis.net/citygml/3.0"></core:CityModel>"""
+
+FAILING = {
+    "empty": (b"", "empty"),
+    "binary": (bytes(range(256)) * 8, "expected"),
+    "truncated": (GOOD[: len(GOOD) // 2].encode(), " "),
+    "entity_bomb": (BILLION_LAUGHS.encode(), "entit"),
+    "xxe": (XXE.encode(), "entit"),
+    "wrong_namespace": (KML.encode(), "not a CityGML"),
+    "citygml3": (CITYGML3.encode(), "not supported"),
+    "mismatched_tags": ((HEAD + "<core:cityObjectMember></bldg:Building>" + TAIL).encode(), "tag"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(FAILING))
+def test_bad_input_exits_1_with_position_and_leaves_db_unchanged(
+    case: str, tmp_path: Path, existing_db: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data, needle = FAILING[case]
+    bad = tmp_path / f"{case}.gml"
+    bad.write_bytes(data)
+    before = _sha(existing_db)
+    code, err = _run(capsys, "import", str(bad), "--db", str(existing_db), "--no-progress")
+    assert code == 1
+    assert "Traceback" not in err
+    first = err.splitlines()[0]
+    assert first.startswith(f"cityar import: {bad}:"), err
+    parts = first.removeprefix(f"cityar import: {bad}:").split(":", 2)
+    assert needle in parts[-1]
+    assert parts[0].isdigit() and parts[1].isdigit(), "expected file:line:col"
+    assert _sha(existing_db) == before
+    assert not list(tmp_path.glob(".*importing"))
+
+
+def test_replace_failure_leaves_db_unchanged(
+    tmp_path: Path, existing_db: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.gml"
+    bad.write_bytes(GOOD[:300].encode())
+    before = _sha(existing_db)
+    code, _ = _run(capsys, "import", str(bad), "--db", str(existing_db), "--replace")
+    assert code == 1 and _sha(existing_db) == before
+
+
+def test_missing_file_is_a_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = _run(capsys, "import", str(tmp_path / "nope.gml"), "--db", str(tmp_path / "x.db"))
+    assert code == 1 and "no such file" in err and not (tmp_path / "x.db").exists()
+
+
+def test_nan_coordinates_import_cleanly_and_are_counted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    nan_ring = SQUARE.replace("500010 5600000 20", "NaN 5600000 20")
+    src = tmp_path / "nan.gml"
+    src.write_text(HEAD + building("b1", SQUARE) + building("b2", nan_ring) + TAIL)
+    db = tmp_path / "nan.sqlite"
+    code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0, err
+    info = database_info(db)
+    assert info["counts"]["Polygon"] == 2 and info["invalid_polygons"] == 1
+    reason = (
+        sqlite3.connect(db)
+        .execute("SELECT invalid_reason FROM geometries WHERE valid = 0")
+        .fetchone()[0]
+    )
+    assert "NaN" in reason
+
+
+def test_duplicate_gml_ids_are_renamed_and_reported(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "dup.gml"
+    src.write_text(HEAD + building("same", SQUARE) + building("same", SQUARE) + TAIL)
+    db = tmp_path / "dup.sqlite"
+    code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0
+    assert "duplicate gml:id" in err
+    ids = [r[0] for r in sqlite3.connect(db).execute("SELECT gml_id FROM buildings ORDER BY id")]
+    assert ids == ["same", "same~dup2"]
+    assert database_info(db)["counts"]["Building"] == 2
+
+
+def test_dangling_xlink_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    solid = (
+        "<bldg:lod2Solid><gml:Solid><gml:exterior><gml:CompositeSurface>"
+        '<gml:surfaceMember xlink:href="#b1-p"/><gml:surfaceMember xlink:href="#nowhere"/>'
+        "</gml:CompositeSurface></gml:exterior></gml:Solid></bldg:lod2Solid>"
+    )
+    src = tmp_path / "dangling.gml"
+    src.write_text(HEAD + building("b1", SQUARE, solid) + TAIL)
+    db = tmp_path / "dangling.sqlite"
+    code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0
+    assert "dangling xlink:href" in err and "nowhere" in err
+    kinds = [k for k, _, _ in database_messages(db)]
+    assert any("dangling" in k for k in kinds)
+    refs = dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
+    assert refs == {"b1-p": 1, "nowhere": 0}
+
+
+def test_unknown_elements_are_skipped_and_counted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    odd = "<core:cityObjectMember><core:Tunnel gml:id='t'/></core:cityObjectMember>"
+    src = tmp_path / "odd.gml"
+    src.write_text(HEAD + odd + building("b1", SQUARE) + TAIL)
+    db = tmp_path / "odd.sqlite"
+    code, _ = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0
+    assert ("skipped Tunnel", 1, None) in database_messages(db)
+
+
+def test_command_line_reports_position_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "truncated.gml"
+    bad.write_text(GOOD[: len(GOOD) - 40])
+    proc = subprocess.run(
+        [sys.executable, "-m", "cityar_tracker.cli", "import", str(bad), "--db",
+         str(tmp_path / "t.sqlite"), "--no-progress"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    assert f"{bad}:" in proc.stderr
+    assert not (tmp_path / "t.sqlite").exists()

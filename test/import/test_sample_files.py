@@ -1,0 +1,177 @@
+"""Every shared sample file imports with the per-class counts the XML itself has.
+
+The expected counts are computed here, independently of the importer, by streaming each file with
+lxml and counting elements by namespace-agnostic local name (skipping the subtrees of top-level
+features the importer does not handle, e.g. a Bridge, whose polygons it rightly leaves out).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lxml import etree
+
+from cityar_import.database_info import database_info
+from cityar_import.importer import import_files
+from cityar_import.schema import TABLE_OF_CLASS
+from cityar_import.spatialite import connect_spatialite
+
+SAMPLES = [
+    "BridgeAndBuilding.gml",
+    "Building_LOD2-EPSG25832.gml",
+    "Building_LOD3-EPSG25832.gml",
+    "Building_and_garage_LOD2-EPSG25832.gml",
+    "LoD2_32_280_5657_1_NW.gml",
+    "b1_lod2_cs_w_sem.gml",
+    "berlin_open_data_sample_data.citygml",
+    "lod4_building_v2.gml",
+]
+EXPECTED_SRID = {
+    "LoD2_32_280_5657_1_NW.gml": 25832,
+    "berlin_open_data_sample_data.citygml": 25833,
+    "lod4_building_v2.gml": 25832,
+    "Building_LOD2-EPSG25832.gml": 25832,
+    "b1_lod2_cs_w_sem.gml": 0,  # no srsName anywhere in the file
+}
+COUNTED = set(TABLE_OF_CLASS) | {"Polygon", "Triangle", "X3DMaterial", "ParameterizedTexture"}
+MEMBERS = {"cityObjectMember", "featureMember"}
+
+
+def expected_counts(path: Path) -> Counter[str]:
+    """Count classes by local name, skipping top-level features that are not buildings/relief."""
+    counts: Counter[str] = Counter()
+    stack: list[str] = []
+    skipping_depth: int | None = None
+    for event, el in etree.iterparse(str(path), events=("start", "end")):
+        name = etree.QName(el).localname
+        if event == "start":
+            entering_unknown = stack and stack[-1] in MEMBERS and name not in TABLE_OF_CLASS
+            if skipping_depth is None and entering_unknown:
+                skipping_depth = len(stack)
+            if skipping_depth is None and name in COUNTED:
+                counts[name] += 1
+            stack.append(name)
+        else:
+            stack.pop()
+            if skipping_depth is not None and len(stack) == skipping_depth:
+                skipping_depth = None
+            if not stack or stack[-1] in MEMBERS:
+                el.clear()
+    return counts
+
+
+@pytest.fixture(scope="module")
+def imported(shared_citygml: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("samples")
+    dbs = {}
+    for name in SAMPLES:
+        db = out / f"{Path(name).stem}.sqlite"
+        import_files([shared_citygml / name], db, progress=False)
+        dbs[name] = db
+    return dbs
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_counts_match_the_xml(name: str, imported: dict[str, Path], shared_citygml: Path) -> None:
+    expected = expected_counts(shared_citygml / name)
+    info = database_info(imported[name])
+    got = {k: v for k, v in info["counts"].items() if v}  # type: ignore[union-attr]
+    want = {k: v for k, v in expected.items() if v}
+    assert got == want
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_triangles_cover_the_polygons(name: str, imported: dict[str, Path]) -> None:
+    info = database_info(imported[name])
+    assert info["triangles"] > 0
+    poly, tri = info["polygon_area_m2"], info["triangulated_area_m2"]
+    assert poly > 0
+    assert abs(tri - poly) <= 1e-3 * poly  # non-planar polygons' 3D area differs slightly
+    conn = sqlite3.connect(imported[name])
+    rows = conn.execute(
+        "SELECT area_m2, triangulated_area_m2 FROM geometries WHERE valid = 1"
+    ).fetchall()
+    areas = np.array(rows)
+    # Valid real polygons may be up to 1 cm off their plane, so a small polygon's 3D triangle area
+    # can differ from its in-plane ring area by ~0.5 %; exactly planar ones agree to 1e-6
+    # (test_triangulation), and the file-wide sums above agree to 1e-3.
+    assert np.allclose(areas[:, 1], areas[:, 0], rtol=1e-2, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_render_triangles_lie_on_their_polygons(name: str, imported: dict[str, Path]) -> None:
+    """Each polygon's triangles (map frame + origin) lie inside its geometry's MBR (model CRS)."""
+    conn = connect_spatialite(imported[name], read_only=True)
+    origin = np.array(
+        json.loads(conn.execute("SELECT value FROM metadata WHERE key = 'origin'").fetchone()[0])
+    )
+    rows = conn.execute(
+        "SELECT t.n_triangles, t.vertices_map, MbrMinX(g.geom), MbrMinY(g.geom), "
+        "ST_MinZ(g.geom), MbrMaxX(g.geom), MbrMaxY(g.geom), ST_MaxZ(g.geom) "
+        "FROM render_triangles t JOIN geometries g ON g.id = t.geometry_id"
+    ).fetchall()
+    assert rows
+    for n, blob, *mbr in rows:
+        xyz = np.frombuffer(blob, np.float32).reshape(n * 3, 3).astype(np.float64) + origin
+        lo, hi = np.array(mbr[:3]), np.array(mbr[3:])
+        assert (xyz >= lo - 0.01).all() and (xyz <= hi + 0.01).all()
+
+
+def test_object_bboxes_hold_their_geometry(imported: dict[str, Path]) -> None:
+    conn = connect_spatialite(imported["LoD2_32_280_5657_1_NW.gml"], read_only=True)
+    outside = conn.execute(
+        "SELECT count(*) FROM geometries g JOIN boundary_surfaces s ON s.id = g.object_id "
+        "WHERE MbrMinX(g.geom) < s.min_x - 1e-6 OR MbrMaxX(g.geom) > s.max_x + 1e-6 "
+        "OR MbrMinY(g.geom) < s.min_y - 1e-6 OR MbrMaxY(g.geom) > s.max_y + 1e-6"
+    ).fetchone()[0]
+    assert outside == 0
+    assert conn.execute("SELECT count(*) FROM buildings WHERE min_x IS NULL").fetchone() == (0,)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_SRID))
+def test_srid(name: str, imported: dict[str, Path]) -> None:
+    assert database_info(imported[name])["srid"] == EXPECTED_SRID[name]
+
+
+def test_xlinks_resolve_and_semantics(imported: dict[str, Path]) -> None:
+    conn = sqlite3.connect(imported["LoD2_32_280_5657_1_NW.gml"])
+    n_refs, dangling = conn.execute(
+        "SELECT count(*), sum(n_polygons = 0) FROM geometry_refs"
+    ).fetchone()
+    assert n_refs == 1144 and dangling == 0
+    # Every surface belongs to a building; parts point at their building.
+    assert conn.execute(
+        "SELECT count(*) FROM boundary_surfaces WHERE building_id IS NULL"
+    ).fetchone() == (0,)
+    assert conn.execute(
+        "SELECT count(*) FROM building_parts p JOIN buildings b ON b.id = p.parent_id "
+        "WHERE p.building_id = b.id"
+    ).fetchone() == (50,)
+    heights = conn.execute("SELECT count(*) FROM buildings WHERE measured_height_m > 0").fetchone()[
+        0
+    ]
+    assert heights > 0
+
+
+def test_lod4_room_and_openings(imported: dict[str, Path]) -> None:
+    conn = sqlite3.connect(imported["lod4_building_v2.gml"])
+    (room_id,) = conn.execute("SELECT id FROM rooms").fetchone()
+    assert conn.execute(
+        "SELECT count(*) FROM building_furniture WHERE room_id = ?", (room_id,)
+    ).fetchone() == (1,)
+    classes = dict(conn.execute("SELECT class, count(*) FROM openings GROUP BY class").fetchall())
+    assert classes == {"Door": 2, "Window": 4}
+    # Each opening has its own render triangles and a bbox.
+    assert conn.execute(
+        "SELECT count(*) FROM openings o WHERE min_x IS NOT NULL AND EXISTS "
+        "(SELECT 1 FROM render_triangles t WHERE t.object_id = o.id)"
+    ).fetchone() == (6,)
+    holes = conn.execute("SELECT count(*) FROM geometries WHERE n_rings > 1").fetchone()[0]
+    assert holes > 0
+    tin = conn.execute("SELECT count(*) FROM terrain_triangles").fetchone()[0]
+    assert tin == 9
