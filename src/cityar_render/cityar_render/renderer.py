@@ -286,14 +286,19 @@ class Renderer:
     rendered directly at the output size, pixel-exact) and 2 with distortion: the warp samples the
     internal render at the nearest pixel, so its grid must be finer than the output's to keep
     edges and corners within 0.5 px of ``cv2.projectPoints`` (at 1 they drift up to ~0.8 px).
+    ``anisotropy`` is the textures' anisotropic filtering (1 = off; llvmpipe pays ~2× per frame
+    for 8).
     """
 
-    def __init__(self, camera: CameraModel, supersample: float | None = None) -> None:
+    def __init__(
+        self, camera: CameraModel, supersample: float | None = None, anisotropy: float = 1.0
+    ) -> None:
         if supersample is None:
             supersample = 2.0 if camera.distorted else 1.0
         if supersample < 1.0:
             raise RenderError(f"supersample must be >= 1, got {supersample}")
         self.camera = camera
+        self._anisotropy = float(anisotropy)
         try:
             self._ctx = moderngl.create_standalone_context(backend="egl")
         except Exception as err:  # moderngl raises plain Exception when EGL is missing
@@ -391,7 +396,7 @@ class Renderer:
                 texture.repeat_x = texture.repeat_y = True
                 texture.build_mipmaps()
                 texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-                texture.anisotropy = 8.0
+                texture.anisotropy = self._anisotropy
             scene.batches.append(_GpuBatch(vao, vbo, texture, tuple(batch.colour_rgba)))
         return scene
 

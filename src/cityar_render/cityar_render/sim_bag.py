@@ -74,23 +74,25 @@ class BagBuilder:
         data = bytes(self.store.serialize_cdr(msg, msgtype))
         self._messages.append((int(stamp_ns), len(self._messages), topic, data))
 
-    def _pose(self, t_map_from_x: np.ndarray):
-        from scipy.spatial.transform import Rotation
-
-        q = Rotation.from_matrix(t_map_from_x[:3, :3]).as_quat()  # x, y, z, w (ROS order)
+    def _pose(self, t_map_from_x: np.ndarray, q_xyzw: np.ndarray):
         p = t_map_from_x[:3, 3]
+        q = q_xyzw
         point = self._t("geometry_msgs/msg/Point")(x=float(p[0]), y=float(p[1]), z=float(p[2]))
         quat = self._t("geometry_msgs/msg/Quaternion")(
             x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
         )
         return self._t("geometry_msgs/msg/Pose")(position=point, orientation=quat)
 
-    def add_pose(self, topic: str, stamp_ns: int, t_map_from_x: np.ndarray) -> None:
-        """PoseStamped of a frame in ``map`` (4×4 ``t_map_from_x``)."""
-        msg = self._t("geometry_msgs/msg/PoseStamped")(
-            header=self.header(stamp_ns, MAP_FRAME), pose=self._pose(t_map_from_x)
-        )
-        self.add(topic, stamp_ns, msg)
+    def add_poses(self, topic: str, stamps_ns: np.ndarray, t_map_from_x: np.ndarray) -> None:
+        """PoseStamped of a frame in ``map``, one per stamp (``t_map_from_x`` N×4×4)."""
+        from scipy.spatial.transform import Rotation
+
+        t = np.asarray(t_map_from_x, np.float64).reshape(-1, 4, 4)
+        q = Rotation.from_matrix(t[:, :3, :3]).as_quat()  # x, y, z, w: ROS order
+        pose_t = self._t("geometry_msgs/msg/PoseStamped")
+        for stamp, ti, qi in zip(stamps_ns, t, q, strict=True):
+            msg = pose_t(header=self.header(int(stamp), MAP_FRAME), pose=self._pose(ti, qi))
+            self.add(topic, int(stamp), msg)
 
     def add_image(self, stamp_ns: int, jpeg: bytes) -> None:
         """A JPEG camera frame."""

@@ -19,14 +19,19 @@ from cityar_render.errors import RenderError
 class SimDoor:
     """A door: ``corners_map_m`` 4×3 top-left, top-right, bottom-right, bottom-left as seen from
     the side ``normal_map`` (unit, horizontal) points to; ``room_id`` the room it opens into
-    (None: none known)."""
+    (None: none known); ``back_gml_id`` the gml:id CityGML gives it on its back side."""
 
     object_id: int
     gml_id: str
     corners_map_m: np.ndarray
     normal_map: np.ndarray
     room_id: int | None = None
-    building_id: int | None = None
+    back_gml_id: str | None = None
+
+    def gml_id_seen_from(self, eye_map_m: np.ndarray) -> str:
+        """The gml:id of the door as seen from ``eye_map_m``: the back's when it has one."""
+        behind = np.dot(self.normal_map, np.asarray(eye_map_m) - self.centre_map_m) < 0
+        return self.back_gml_id if behind and self.back_gml_id else self.gml_id
 
     @property
     def centre_map_m(self) -> np.ndarray:
@@ -194,9 +199,7 @@ def box_room_world(
 
     rgba = np.array([default_rgba(c) for c in classes], np.float32)
     room = SimRoom(2, "room-hall", np.zeros(3), np.array(size_m, float))
-    door = SimDoor(
-        20, "door-hall", door_corners, np.array([0.0, 1.0, 0.0]), room_id=2, building_id=1
-    )
+    door = SimDoor(20, "door-hall", door_corners, np.array([0.0, 1.0, 0.0]), room_id=2)
     return SimWorld(
         triangles_map_m=np.array(tris, np.float32),
         object_ids=np.array(ids, np.int64),
@@ -213,9 +216,95 @@ def box_room_world(
 
 
 def load_sim_world(db_path: Path) -> SimWorld:
-    """The simulator's view of a city database (see the module docstring)."""
-    from cityar_render.sim_world_db import read_sim_world
+    """The simulator's view of a city database (read through ``cityar_store``).
 
-    if not Path(db_path).is_file():
-        raise RenderError(f"no city database at {db_path}; create one with `cityar import`")
-    return read_sim_world(Path(db_path))
+    Object ids are the indices of ``CityStore.all_triangles().object_ids``. A door that CityGML
+    models twice — an exterior door and a room's door whose geometry is an xlink to it — is one
+    physical door here: its triangles belong to the owner of the geometry, and the other's
+    gml:id becomes ``back_gml_id``, reported when the door is seen from its back (the room).
+    """
+    from cityar_store.city_store import CityStore, connect_read_only
+    from cityar_store.errors import StoreError
+
+    db = Path(db_path)
+    try:
+        with CityStore(db) as store:
+            triangles = store.all_triangles()
+            store_doors = store.doors()
+            origin = np.asarray(store.origin_model_m, np.float64)
+            srid = int(store.srid)
+        conn = connect_read_only(db)
+        try:
+            room_rows = conn.execute(
+                "SELECT id, gml_id, min_x, min_y, min_z, max_x, max_y, max_z FROM rooms "
+                "WHERE min_x IS NOT NULL ORDER BY id"
+            ).fetchall()
+            building_rows = conn.execute(
+                "SELECT min_x, min_y, min_z, max_x, max_y, max_z FROM buildings "
+                "WHERE min_x IS NOT NULL AND parent_id IN (SELECT id FROM city_models) "
+                "ORDER BY id"
+            ).fetchall()
+        finally:
+            conn.close()
+    except StoreError as err:
+        raise RenderError(f"cannot read the city database: {err}") from None
+    if triangles.vertices_map_m.shape[0] == 0:
+        raise RenderError(f"{db} has no render triangles; import a CityGML model first")
+    index_of = {gml: i for i, gml in enumerate(triangles.object_ids)}
+    classes = np.asarray(triangles.object_classes)[triangles.triangle_object_index]
+    rgba = np.asarray([m[1] for m in triangles.materials], np.float32)
+    rgba = rgba[triangles.triangle_material_index]
+    rooms = tuple(
+        SimRoom(int(r[0]), str(r[1]), np.asarray(r[2:5]) - origin, np.asarray(r[5:8]) - origin)
+        for r in room_rows
+    )
+    room_key = {r.gml_id: r.object_id for r in rooms}
+    doors = _physical_doors(store_doors, index_of, room_key)
+    if building_rows:
+        boxes = np.asarray(building_rows, np.float64)
+        lo, hi = boxes[:, :3] - origin, boxes[:, 3:] - origin
+    else:
+        lo = hi = np.zeros((0, 3))
+    return SimWorld(
+        triangles_map_m=np.ascontiguousarray(triangles.vertices_map_m, np.float32),
+        object_ids=triangles.triangle_object_index.astype(np.int64),
+        classes=classes,
+        rgba=rgba,
+        doors=doors,
+        rooms=rooms,
+        buildings_min_map_m=lo,
+        buildings_max_map_m=hi,
+        srid=srid,
+        origin_crs_m=origin,
+        name=db.stem,
+    )
+
+
+def _physical_doors(store_doors, index_of: dict[str, int], room_key: dict[str, int]):
+    """One SimDoor per physical door (see :func:`load_sim_world`)."""
+    groups: dict[tuple, list] = {}
+    for d in store_doors:
+        key = tuple(sorted(map(tuple, np.round(d.corners.corners_map_m, 2).tolist())))
+        groups.setdefault(key, []).append(d)
+    out = []
+    for members in groups.values():
+        owners = [d for d in members if d.gml_id in index_of]
+        if not owners:
+            continue
+        front = owners[0]
+        n = np.asarray(front.corners.normal_map, np.float64)
+        back = next(
+            (d for d in members if d is not front and np.dot(d.corners.normal_map, n) < 0), None
+        )
+        room = front.room_id or (back.room_id if back else None)
+        out.append(
+            SimDoor(
+                object_id=index_of[front.gml_id],
+                gml_id=front.gml_id,
+                corners_map_m=np.asarray(front.corners.corners_map_m, np.float64),
+                normal_map=n,
+                room_id=room_key.get(room) if room else None,
+                back_gml_id=back.gml_id if back else None,
+            )
+        )
+    return tuple(out)

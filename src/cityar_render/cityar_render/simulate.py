@@ -274,8 +274,7 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
         )
     imu_t_s = imu.stamp_ns / NS_PER_S
     imu_poses = path.t_map_from_cam(imu_t_s) @ _inverse(mounting)
-    for stamp, pose in zip(imu.stamp_ns, imu_poses, strict=True):
-        bag.add_pose("/ground_truth/imu_pose", START_NS + int(stamp), pose)
+    bag.add_poses("/ground_truth/imu_pose", START_NS + imu.stamp_ns, imu_poses)
     lat, lon, alt = _geographic(world)
     crs = pyproj.CRS.from_epsg(world.srid)
     field_map = ps.geomagnetic_field_map_t(lat, lon, alt, START_TIME.date(), crs)
@@ -296,6 +295,7 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
 
     n_frames = int(np.floor((path.duration_s - exposure.exposure_s) * fps)) + 1
     frame_t = np.arange(n_frames) / fps
+    frame_stamps = START_NS + np.round(frame_t * NS_PER_S).astype(np.int64)
     poses = path.t_map_from_cam(frame_t)
     poses_end = path.t_map_from_cam(frame_t + exposure.exposure_s)
     cam = _Camera(world, dressed, camera)
@@ -304,7 +304,7 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     cached: Frame | None = None
     try:
         for i, t in enumerate(frame_t):
-            stamp = START_NS + round(float(t) * NS_PER_S)
+            stamp = int(frame_stamps[i])
             gain_drift = 1.0 + 0.04 * np.sin(2 * np.pi * t / 7.0 + request.seed)
             exp_i = fx.ExposureModel(**{**exposure.__dict__, "gain": exposure.gain * gain_drift})
             if still and cached is not None:
@@ -320,12 +320,12 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
                 cached = frame
             bag.add_image(stamp, jpeg)
             bag.add_camera_info(stamp, camera)
-            bag.add_pose("/ground_truth/camera_pose", stamp, poses[i])
             doors = visible_doors(world, camera, poses[i], frame)
-            bag.add_doors(stamp, [(d.gml_id, uv) for d, uv in doors])
+            bag.add_doors(stamp, [(d.gml_id_seen_from(poses[i][:3, 3]), uv) for d, uv in doors])
     finally:
         cam.release()
     render_s = time.perf_counter() - t_render
+    bag.add_poses("/ground_truth/camera_pose", frame_stamps, poses)
     bag.write(out)
     counts: dict[str, int] = {}
     for _, _, topic, _ in bag._messages:
@@ -425,7 +425,10 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
                     "distance_m": None if door_free else round(true_distance, 3),
                     "angle_deg": None if door_free else round(true_angle, 2),
                     "doors": [
-                        {"door_id": d.gml_id, "corners": np.round(uv, 3).tolist()}
+                        {
+                            "door_id": d.gml_id_seen_from(pose[:3, 3]),
+                            "corners": np.round(uv, 3).tolist(),
+                        }
                         for d, uv in doors
                     ],
                     "t_map_from_cam": np.round(pose, 6).tolist(),
