@@ -242,6 +242,9 @@ def test_lod4_door_corners_match_the_file(lod4_db: Path, lod4_tree: etree._Eleme
     with CityStore(lod4_db) as store:
         got = store.opening_corners(EXTERIOR_DOOR)
         doors = store.doors()
+        near = store.doors(near_map_m=store.to_map((458886.0, 5438352.5, 113.0)), radius_m=3.0)
+        far = store.doors(near_map_m=store.to_map((458800.0, 5438352.5, 113.0)), radius_m=3.0)
+        windows = store.doors(("Window",))
         from_west = store.opening_corners(EXTERIOR_DOOR, store.to_map((458870.0, 5438352.5, 113.0)))
         with pytest.raises(StoreError, match="not a Door or Window"):
             store.opening_corners(BUILDING)
@@ -254,6 +257,8 @@ def test_lod4_door_corners_match_the_file(lod4_db: Path, lod4_tree: etree._Eleme
     np.testing.assert_allclose(from_west.corners_map_m + origin, expected[[1, 0, 3, 2]], atol=1e-6)
 
     assert len(doors) == len(list(lod4_tree.iter("{*}Door"))) == 2
+    assert {d.gml_id for d in near} == {d.gml_id for d in doors} and far == []
+    assert len(windows) == 4 and {w.object_class for w in windows} == {"Window"}
     assert {d.building_id for d in doors} == {BUILDING}
     outer = next(d for d in doors if d.gml_id == EXTERIOR_DOOR)
     inner = next(d for d in doors if d.gml_id != EXTERIOR_DOOR)

@@ -470,14 +470,30 @@ class CityStore:
             raise StoreError(f"{gml_id!r} is a {object_class}, not a Door or Window")
         return self._corners_of(self._opening_rows([key])[key], camera_position_map_m)
 
-    def doors(self, classes: Sequence[str] = ("Door",)) -> list[Door]:
-        """Every opening of ``classes`` (Door; add Window for windows) with its corners."""
+    def doors(
+        self,
+        classes: Sequence[str] = ("Door",),
+        near_map_m: Sequence[float] | None = None,
+        radius_m: float = 30.0,
+    ) -> list[Door]:
+        """Every opening of ``classes`` (Door; add Window for windows) with its corners; with
+        ``near_map_m`` only those whose corners' centre is within ``radius_m`` (3D, map)."""
         marks = ",".join("?" * len(classes))
+        where, params = f"o.class IN ({marks})", list(classes)
+        if near_map_m is not None:
+            x, y, z = self.to_model(near_map_m)
+            # Openings defined only by an xlink have no bbox of their own: test those after.
+            where += (
+                " AND (o.min_x IS NULL OR (o.min_x <= ? AND o.max_x >= ? AND o.min_y <= ? "
+                "AND o.max_y >= ? AND o.min_z <= ? AND o.max_z >= ?))"
+            )
+            params += [x + radius_m, x - radius_m, y + radius_m, y - radius_m]
+            params += [z + radius_m, z - radius_m]
         openings = self._query(
             "SELECT o.id, o.gml_id, o.class, o.name, b.gml_id, r.gml_id FROM openings o "
             "LEFT JOIN buildings b ON b.id = o.building_id LEFT JOIN rooms r ON r.id = o.room_id "
-            f"WHERE o.class IN ({marks}) ORDER BY o.id",
-            tuple(classes),
+            f"WHERE {where} ORDER BY o.id",
+            tuple(params),
         )
         geometry = self._opening_rows([o[0] for o in openings])
         out = []
@@ -485,6 +501,10 @@ class CityStore:
             if key not in geometry:
                 continue
             corners = self._corners_of(geometry[key], None)
+            if near_map_m is not None:
+                centre = corners.corners_map_m.mean(axis=0)
+                if float(np.linalg.norm(centre - np.asarray(near_map_m, float))) > radius_m:
+                    continue
             out.append(Door(gml_id, object_class, building or "", room, name, corners))
         return out
 
