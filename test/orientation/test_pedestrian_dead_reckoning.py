@@ -1,0 +1,116 @@
+"""Steps, walls and the particle filter; a simulated walk through a synthetic floor plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from motions import walk
+from walk_scenario import room_score, run_walk
+
+from cityar_render.phone_sensors import simulate_imu
+from cityar_tracker.pedestrian_dead_reckoning import (
+    StepDetector,
+    WallParticleFilter,
+    cut_openings,
+    segments_cross,
+    walking_heading_rad,
+)
+
+# 20 m x 10 m building: room A west (x < 8), B south-east, C north-east; doors between them.
+ROOMS = {
+    "A": shapely.box(0.0, 0.0, 8.0, 10.0),
+    "B": shapely.box(8.0, 0.0, 20.0, 5.0),
+    "C": shapely.box(8.0, 5.0, 20.0, 10.0),
+}
+FOOTPRINTS = [("building", shapely.box(0.0, 0.0, 20.0, 10.0))]
+WALLS = np.array(
+    [
+        [[0, 0], [20, 0]],
+        [[20, 0], [20, 10]],
+        [[20, 10], [0, 10]],
+        [[0, 10], [0, 0]],
+        [[8, 0], [8, 10]],
+        [[8, 5], [20, 5]],
+    ],
+    float,
+)
+DOORS = np.array([[[20, 2.0], [20, 3.2]], [[12.0, 5], [13.2, 5]], [[8, 7.0], [8, 8.2]]])
+ROUTE = [[30.0, 2.6], [16.0, 2.6], [12.6, 2.6], [12.6, 8.0], [4.0, 7.6], [4.0, 2.0], [6.0, 2.0]]
+
+
+def room_at(x: float, y: float):
+    for name, poly in ROOMS.items():
+        if shapely.contains_xy(poly, x, y):
+            return name
+    return None
+
+
+def test_segment_crossing_and_door_cutting():
+    walls = cut_openings(WALLS, DOORS)
+    p = np.array([[25.0, 2.6], [25.0, 4.0], [10.0, 2.6], [12.6, 4.0], [12.6, 4.0]])
+    q = np.array([[15.0, 2.6], [15.0, 4.0], [10.0, 3.0], [12.6, 6.0], [16.0, 6.0]])
+    crossed = segments_cross(p, q, walls[:, 0], walls[:, 1])
+    assert crossed.tolist() == [False, True, False, False, True]
+    assert segments_cross(p, q, WALLS[:, 0], WALLS[:, 1])[0]  # uncut: the door is shut
+
+
+def test_steps_are_detected_and_measured_on_a_simulated_walk():
+    traj, true_steps = walk(np.array([[0.0, 0.0], [30.0, 0.0]]))
+    imu = simulate_imu(traj, np.random.default_rng(0))
+    det = StepDetector()
+    steps = [
+        s
+        for k in range(imu.stamp_ns.size)
+        if (s := det.update(int(imu.stamp_ns[k]), imu.accel_mps2[k]))
+    ]
+    assert abs(len(steps) - len(true_steps)) <= 2
+    walked = sum(s.length_m for s in steps)
+    assert abs(walked - 30.0) < 3.0
+
+
+def test_walking_heading_from_upright_and_flat_phones():
+    from motions import UPRIGHT
+    from scipy.spatial.transform import Rotation
+
+    for yaw in (0.0, 1.0, -2.5):
+        facing = Rotation.from_euler("z", yaw - math.pi / 2)
+        upright = (facing * UPRIGHT).as_quat(scalar_first=True)
+        flat = facing.as_quat(scalar_first=True)  # screen up, top of the phone ahead
+        assert math.isclose(walking_heading_rad(upright), yaw, abs_tol=1e-9)
+        assert math.isclose(walking_heading_rad(flat), yaw, abs_tol=1e-9)
+
+
+def test_particles_die_in_walls_and_the_survivors_find_the_room():
+    walls = cut_openings(WALLS, DOORS)
+    pf = WallParticleFilter(walls, np.random.default_rng(0), room_at=room_at)
+    pf.start([12.6, 3.8], 0.3)  # in B, in front of the door to C
+    for _ in range(4):
+        pf.step(0.7, math.pi / 2)  # north through the door
+    assert pf.estimate().room_id == "C"
+    assert pf.reseeds == 0
+    pf.start([16.0, 3.8], 0.3)  # in B, in front of a solid wall
+    for _ in range(3):
+        pf.step(0.7, math.pi / 2)
+    assert pf.estimate().room_id == "B"
+    assert np.all(pf.xy[:, 1] < 5.0)  # the wall holds every particle, roughening included
+    for _ in range(3):
+        pf.step(0.7, math.pi / 2)  # pressing on: every particle dies, the filter reseeds
+    assert pf.reseeds >= 1
+
+
+def test_pdr_room_is_right_on_a_walk_through_the_floor_plan():
+    walls = cut_openings(WALLS, DOORS)
+    scores = []
+    for seed in (1, 2):
+        result = run_walk(ROUTE, FOOTPRINTS, walls, room_at, seed=seed)
+        score, n = room_score(result, room_at)
+        assert n > 30
+        pdr = [e for e in result.estimates if e.source == "pdr"]
+        assert pdr and all(np.all(np.isfinite(e.covariance_m2)) for e in pdr)
+        scores.append(score)
+    print(
+        f"\nPDR room correctness (synthetic 3-room plan, 2 walks): {[round(s, 3) for s in scores]}"
+    )
+    assert min(scores) >= 0.9
