@@ -11,6 +11,7 @@ import asyncio
 import base64
 import json
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -305,3 +306,74 @@ def test_bridge_stops_cleanly_on_sigterm(start_bridge):
     assert bridge.proc.wait(10) == 0
     assert time.monotonic() - started < 5.0
     assert any("stopping" in line for line in bridge.lines)
+
+
+def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, ros_env, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    bridge = start_bridge()
+    ssl_ctx = client_ssl(tmp_path / "config")
+    bag = tmp_path / "session"
+    topics = [
+        "/phone/imu/data_raw",
+        "/phone/imu/mag",
+        "/phone/fix",
+        "/phone/camera/image_raw/compressed",
+        "/phone/camera/camera_info",
+    ]
+    recorder = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cityar_tracker.cli",
+            "record",
+            str(bag),
+            "--quiet",
+            "--topics",
+            *topics,
+        ],
+        env=ros_env,
+    )
+    ok, jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
+    assert ok
+
+    def push(t_ns: int, i: int) -> str:
+        entries = [
+            ("gyroscope", {"x": 0.0, "y": 0.0, "z": 0.1}),
+            ("totalacceleration", {"x": 0.0, "y": 0.0, "z": 9.8}),
+            ("magnetometer", {"x": 20.0, "y": 0.0, "z": -40.0}),
+            ("location", {"latitude": 48.1, "longitude": 11.5, "horizontalAccuracy": 3.0}),
+            ("camera", {"image": base64.b64encode(jpeg).decode()}),
+        ]
+        payload = [
+            {"name": name, "time": t_ns + k, "values": values}
+            for k, (name, values) in enumerate(entries)
+        ]
+        return json.dumps({"messageId": i, "deviceId": "pixel", "payload": payload})
+
+    async def session() -> None:
+        async with aiohttp.ClientSession() as http:
+            # Push until the recorder has subscribed (its discovery), then a counted session.
+            for i in range(80):
+                body = push(time.time_ns(), i)
+                async with http.post(bridge.url("/sensorlogger"), data=body, ssl=ssl_ctx) as r:
+                    assert r.status == 200
+                await asyncio.sleep(0.04)
+
+    try:
+        asyncio.run(session())
+        time.sleep(0.5)
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(20) == 0
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        imu = next(
+            reader.deserialize(raw, c.msgtype)
+            for c, _, raw in reader.messages()
+            if c.topic == "/phone/imu/data_raw"
+        )
+    assert set(counts) == set(topics)
+    # The recorder needs a moment to discover the topics; most of 3 s of pushes are in.
+    assert min(counts.values()) >= 30
+    assert imu.linear_acceleration.z == 9.8 and imu.orientation_covariance[0] == -1.0
