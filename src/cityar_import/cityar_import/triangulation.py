@@ -18,6 +18,7 @@ because per-polygon numpy overhead would dominate the import.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import mapbox_earcut
@@ -27,6 +28,7 @@ import shapely
 # A polygon deviating more than this from its plane (m) is flagged non-planar (still triangulated).
 PLANARITY_TOLERANCE_M = 0.01
 _AREA_RELATIVE_TOLERANCE = 1e-6
+_TOUCH_TOLERANCE_M = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,9 +71,71 @@ def local_bases(normals: np.ndarray) -> np.ndarray:
 
 
 def _geos_reason(xy: np.ndarray, ring_ends: np.ndarray) -> str | None:
+    """GEOS's verdict, except that a "self-intersection" at (within 1 µm of) one of the polygon's
+    own vertices is a hole touching the outer ring or another hole at a point, which OGC allows;
+    it only looks like a crossing because projecting into the plane moves it by ~1e-12 m.
+    """
     rings = np.split(xy, ring_ends[:-1])
     reason = shapely.is_valid_reason(shapely.Polygon(rings[0], rings[1:]))
-    return None if reason == "Valid Geometry" else reason.split("[")[0].strip().lower()
+    if reason == "Valid Geometry":
+        return None
+    where = re.search(r"\[([-+\d.eE]+) ([-+\d.eE]+)\]", reason)
+    if "self-intersection" in reason.lower() and where:
+        point = np.array([float(where.group(1)), float(where.group(2))])
+        if np.min(np.linalg.norm(xy - point, axis=1)) < _TOUCH_TOLERANCE_M:
+            return None
+    return reason.split("[")[0].strip().lower()
+
+
+def _assemble(
+    parts: dict[int, np.ndarray], xy: np.ndarray, n_poly: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-polygon index triples -> (T, 3) counter-clockwise index, counts (P,), 2D areas (P,)."""
+    counts = np.zeros(n_poly, np.intp)
+    order = sorted(parts)
+    for p in order:
+        counts[p] = len(parts[p]) // 3
+    if not order:
+        return np.zeros((0, 3), np.intp), counts, np.zeros(n_poly)
+    index = np.concatenate([parts[p] for p in order]).astype(np.intp).reshape(-1, 3)
+    t2 = xy[index]
+    signed = (t2[:, 1, 0] - t2[:, 0, 0]) * (t2[:, 2, 1] - t2[:, 0, 1]) - (
+        t2[:, 2, 0] - t2[:, 0, 0]
+    ) * (t2[:, 1, 1] - t2[:, 0, 1])
+    flip = signed < 0
+    index[flip] = index[flip][:, [0, 2, 1]]
+    tri_poly = np.repeat(np.arange(n_poly), counts)
+    area_2d = np.bincount(tri_poly, weights=0.5 * np.abs(signed), minlength=n_poly)
+    return index, counts, area_2d
+
+
+def _repaired_triangles(xy: np.ndarray, ring_ends: np.ndarray) -> np.ndarray | None:
+    """(K, 3, 2) triangles of the GEOS-repaired polygon (make_valid, then earcut per part)."""
+    rings = np.split(xy, ring_ends[:-1])
+    try:
+        fixed = shapely.make_valid(shapely.Polygon(rings[0], rings[1:]))
+    except shapely.errors.GEOSException:
+        return None
+    out = []
+    for part in shapely.get_parts(fixed):
+        if part.geom_type != "Polygon" or part.is_empty:
+            continue
+        part_rings = [np.asarray(part.exterior.coords)[:-1]]
+        part_rings += [np.asarray(r.coords)[:-1] for r in part.interiors]
+        pts = np.concatenate(part_rings)
+        ends = np.cumsum([len(r) for r in part_rings]).astype(np.uint32)
+        out.append(pts[mapbox_earcut.triangulate_float64(pts, ends).reshape(-1, 3)])
+    return np.concatenate(out) if out else None
+
+
+def _ccw_area(tri2d: np.ndarray) -> tuple[np.ndarray, float]:
+    signed = (tri2d[:, 1, 0] - tri2d[:, 0, 0]) * (tri2d[:, 2, 1] - tri2d[:, 0, 1]) - (
+        tri2d[:, 2, 0] - tri2d[:, 0, 0]
+    ) * (tri2d[:, 1, 1] - tri2d[:, 0, 1])
+    flip = signed < 0
+    tri2d = tri2d.copy()
+    tri2d[flip] = tri2d[flip][:, [0, 2, 1]]
+    return tri2d, 0.5 * float(np.abs(signed).sum())
 
 
 def triangulate_polygons(
@@ -161,13 +225,12 @@ def triangulate_polygons(
     area = np.bincount(ring_poly, weights=ring_sign * ring_area, minlength=n_poly)
 
     skip = bad_poly | too_few | degenerate
-    index_parts: list[np.ndarray] = []
-    counts = np.zeros(n_poly, np.intp)
     poly_point_end = poly_point_start + n_points
     ring_ends_local = (
         np.cumsum(ring_sizes) - np.repeat(poly_point_start, rings_per_polygon)
     ).astype(np.uint32)
     todo = np.flatnonzero(~skip)
+    parts: dict[int, np.ndarray] = {}
     for p, a, b, r0, nr in zip(
         todo.tolist(),
         poly_point_start[todo].tolist(),
@@ -176,30 +239,41 @@ def triangulate_polygons(
         rings_per_polygon[todo].tolist(),
         strict=True,
     ):
-        tri = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr])
-        counts[p] = len(tri) // 3
-        index_parts.append(tri + a)
-    index = (
-        np.concatenate(index_parts).astype(np.intp).reshape(-1, 3)
-        if index_parts
-        else np.zeros((0, 3), np.intp)
-    )
-
-    t2 = xy[index]
-    signed = (t2[:, 1, 0] - t2[:, 0, 0]) * (t2[:, 2, 1] - t2[:, 0, 1]) - (
-        t2[:, 2, 0] - t2[:, 0, 0]
-    ) * (t2[:, 1, 1] - t2[:, 0, 1])
-    flip = signed < 0
-    index[flip] = index[flip][:, [0, 2, 1]]
+        parts[p] = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr]) + a
+    index, counts, area_2d = _assemble(parts, xy, n_poly)
+    mismatch = np.abs(area_2d - area) > _AREA_RELATIVE_TOLERANCE * np.maximum(area, 1e-12)
+    # earcut can lose a hole that touches the outer ring or another hole once projection has
+    # moved the touching point by ~1e-12 m off the edge; such polygons are repaired by GEOS
+    # (make_valid) and triangulated again, their triangles lifted back into the plane.
+    repaired: dict[int, np.ndarray] = {}
+    for p in np.flatnonzero(mismatch & ~skip & (rings_per_polygon > 1)).tolist():
+        a, b = poly_point_start[p], poly_point_end[p]
+        r0, r1 = poly_first_ring[p], poly_first_ring[p] + rings_per_polygon[p]
+        tri2d = _repaired_triangles(xy[a:b], ring_ends_local[r0:r1])
+        if tri2d is None:
+            continue
+        tri2d, tri2d_area = _ccw_area(tri2d)
+        if abs(tri2d_area - area[p]) <= _AREA_RELATIVE_TOLERANCE * max(area[p], 1e-12):
+            repaired[p] = tri2d[..., 0, None] * bases[p, 0] + tri2d[..., 1, None] * bases[p, 1]
+            parts[p] = np.zeros(0, np.intp)
+            area_2d[p] = tri2d_area
+            mismatch[p] = False
+    if repaired:
+        index, counts, _ = _assemble(parts, xy, n_poly)
+    tris_centred = centred[index]
+    if repaired:
+        chunks = np.split(tris_centred, np.cumsum(counts)[:-1])
+        for p, tri3d in repaired.items():
+            chunks[p] = tri3d
+            counts[p] = len(tri3d)
+        tris_centred = np.concatenate(chunks)
     tri_poly = np.repeat(np.arange(n_poly), counts)
-    area_2d = np.bincount(tri_poly, weights=0.5 * np.abs(signed), minlength=n_poly)
-    t3 = centred[index]
-    u, v = t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]
-    area_3d = 0.5 * np.linalg.norm(np.cross(u, v), axis=1) if len(t3) else np.zeros(0)
+    u = tris_centred[:, 1] - tris_centred[:, 0]
+    v = tris_centred[:, 2] - tris_centred[:, 0]
+    area_3d = 0.5 * np.linalg.norm(np.cross(u, v), axis=1) if len(u) else np.zeros(0)
     tri_area = np.bincount(tri_poly, weights=area_3d, minlength=n_poly)
 
     has_holes = rings_per_polygon > 1
-    mismatch = np.abs(area_2d - area) > _AREA_RELATIVE_TOLERANCE * np.maximum(area, 1e-12)
     non_planar = deviation > PLANARITY_TOLERANCE_M
     hole_defect = np.bincount(ring_poly[small_hole], minlength=n_poly) > 0
     attention = skip | non_planar | hole_defect | has_holes | mismatch
@@ -221,7 +295,9 @@ def triangulate_polygons(
                 reason = _geos_reason(xy[a:b], ring_ends_local[r0:r1])
                 if reason is not None:
                     reasons[p].append(reason)
-    triangles = points[index] if len(index) else np.zeros((0, 3, 3))
+    triangles = (
+        tris_centred + origin[tri_poly][:, None, :] if len(tri_poly) else np.zeros((0, 3, 3))
+    )
     joined = ["; ".join(r) or None for r in reasons]
     return TriangulatedBatch(
         triangles=triangles,
