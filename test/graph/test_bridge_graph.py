@@ -328,12 +328,22 @@ def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, 
             "cityar_tracker.cli",
             "record",
             str(bag),
-            "--quiet",
             "--topics",
             *topics,
         ],
         env=ros_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
+    subscribed: set[str] = set()
+    deadline = time.monotonic() + 30
+    while subscribed != set(topics) and time.monotonic() < deadline:
+        line = recorder.stdout.readline()
+        subscribed |= {t for t in topics if f"recording {t} " in line}
+    assert subscribed == set(topics), "cityar record never subscribed to the bridge's topics"
+    threading.Thread(target=recorder.stdout.read, daemon=True).start()
+    time.sleep(1.0)  # the subscriptions' DDS matching
     ok, jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))
     assert ok
 
@@ -353,12 +363,11 @@ def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, 
 
     async def session() -> None:
         async with aiohttp.ClientSession() as http:
-            # Push until the recorder has subscribed (its discovery), then a counted session.
-            for i in range(80):
+            for i in range(40):
                 body = push(time.time_ns(), i)
                 async with http.post(bridge.url("/sensorlogger"), data=body, ssl=ssl_ctx) as r:
                     assert r.status == 200
-                await asyncio.sleep(0.04)
+                await asyncio.sleep(0.02)
 
     try:
         asyncio.run(session())
@@ -374,6 +383,5 @@ def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, 
             if c.topic == "/phone/imu/data_raw"
         )
     assert set(counts) == set(topics)
-    # The recorder needs a moment to discover the topics; most of 3 s of pushes are in.
-    assert min(counts.values()) >= 30
+    assert counts == dict.fromkeys(topics, 40)
     assert imu.linear_acceleration.z == 9.8 and imu.orientation_covariance[0] == -1.0
