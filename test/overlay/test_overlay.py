@@ -146,3 +146,19 @@ def test_unknown_style_names_the_choices() -> None:
     assert parse_style("edges") is OverlayStyle.EDGES
     with pytest.raises(RenderError, match="shaded, edges, xray"):
         parse_style("glow")
+
+
+def test_shaded_matches_a_per_pixel_blend_with_distortion(distorted_camera: CameraModel) -> None:
+    # The distortion warp interpolates colour and alpha at silhouettes: many distinct opacities.
+    colours = dict(COLOURS, m_door=(0.1, 0.9, 0.1, 0.6))
+    scene = scene_of_boxes(_ten_objects_three_materials(), colours)
+    camera_rgb = np.random.default_rng(5).integers(0, 255, (480, 640, 3), np.uint8)
+    params = OverlayParams(alpha=0.7)
+    with OverlayRenderer(distorted_camera, params) as overlay:
+        overlay.set_scene(scene)
+        frame = overlay.render(t_cam_from_map_looking_north(CAMERA_AT))
+    alpha = frame.colour_rgba[..., 3:].astype(float) * params.alpha / 255.0
+    assert len(np.unique(alpha)) > 10
+    expected = camera_rgb + (frame.colour_rgba[..., :3] - camera_rgb.astype(float)) * alpha
+    got = composite_shaded(camera_rgb, frame, params)
+    assert np.abs(got - expected).max() <= 1.0

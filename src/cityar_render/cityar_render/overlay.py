@@ -8,7 +8,7 @@ Scene (thesis 4.2.2, draw-call batching)
 
 Styles (:class:`OverlayStyle`), all on RGB uint8 camera frames of the rendered size
     ``shaded``  the lit model blended over the frame (opacity ``alpha`` × the material's alpha);
-    ``edges``   only the model's edges: object boundaries in the id buffer, depth jumps and creases
+    ``edges``   only the model's edges: object boundaries in the id buffer, creases and depth jumps
                 (where 1/z stops being affine in the image, i.e. the surface plane changes);
     ``xray``    the hull (:data:`XRAY_OCCLUDER_CLASSES`) as a faint tint plus edges, the other
                 objects (rooms, doors, windows, furniture, installations) shaded where visible and
@@ -62,9 +62,8 @@ class OverlayParams:
 
     ``alpha``: shaded model; ``edge_alpha``: edges; ``xray_hull_alpha``: the hull's tint in x-ray;
     ``xray_visible_alpha`` / ``xray_hidden_alpha``: x-ray objects where visible / where hidden
-    (the dimming); ``edge_px``: edge width (px); ``depth_jump``: relative depth change between
-    neighbouring pixels that counts as an edge; ``crease``: relative second difference of 1/z
-    that counts as a crease; ``occlusion_tol_m``: depth margin before a surface counts as hidden.
+    (the dimming); ``edge_px``: edge width (px); ``crease``: second difference of 1/z, relative
+    to 1/z, that counts as a crease or depth jump; ``occlusion_tol_m``: depth margin before a surface counts as hidden.
     """
 
     alpha: float = 0.5
@@ -73,7 +72,6 @@ class OverlayParams:
     xray_visible_alpha: float = 0.6
     xray_hidden_alpha: float = 0.3
     edge_px: int = 1
-    depth_jump: float = 0.02
     crease: float = 2e-3
     occlusion_tol_m: float = 0.05
 
@@ -112,9 +110,11 @@ class CityScene:
 
 def batches_per_material(scene: CityScene, keep_object: np.ndarray | None = None) -> list[Batch]:
     """One :class:`Batch` per material (one draw call each), object ids = indices into
-    ``scene.object_ids``. ``keep_object`` (bool per object) drops the other objects' triangles."""
+    ``scene.object_ids``. ``keep_object`` (bool per object) drops the other objects' triangles.
+    Triangles and batches are ordered near to far from ``scene.selected_at_map_m``."""
     n_objects = len(scene.object_ids)
     grouped: dict[str, list[SceneMesh]] = {}
+    nearest: list[float] = []
     for mesh in scene.meshes:
         grouped.setdefault(mesh.material_id, []).append(mesh)
     batches = []
@@ -139,43 +139,105 @@ def batches_per_material(scene: CityScene, keep_object: np.ndarray | None = None
                 vertices, index = vertices[kept], index[kept]
             positions.append(vertices.reshape(-1, 3))
             ids.append(index)
-        all_ids = np.concatenate(ids) if ids else np.zeros(0, np.int64)
+        all_ids = np.concatenate(ids)
         if all_ids.size == 0:
             continue
+        vertices = np.concatenate(positions).reshape(-1, 3, 3)
+        # Nearest first from where the scene was selected (the camera is close by): the depth
+        # test then rejects hidden fragments before shading them (less overdraw on llvmpipe).
+        distance = np.linalg.norm(vertices.mean(axis=1) - scene.selected_at_map_m, axis=1)
+        order = np.argsort(distance, kind="stable")
         batches.append(
             Batch(
-                positions_map_m=np.concatenate(positions),
-                object_ids=all_ids.astype(np.int32),
+                positions_map_m=vertices[order].reshape(-1, 3),
+                object_ids=all_ids[order].astype(np.int32),
                 colour_rgba=tuple(float(c) for c in meshes[0].diffuse_rgba),
                 name=material_id,
             )
         )
-    return batches
+        nearest.append(float(distance.min()))
+    return [batches[i] for i in np.argsort(nearest, kind="stable")]
 
 
-def _blend(camera_rgb: np.ndarray, layer_rgb: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """camera·(1 − weight) + layer·weight per pixel; ``weight`` (H, W) float32 in [0, 1]."""
-    w = np.ascontiguousarray(weight, np.float32)
-    return cv2.blendLinear(layer_rgb, camera_rgb, w, 1.0 - w)
+# Opacities shared by at least this many pixels get one masked addWeighted each (over their
+# bounding box: far cheaper on two cores than a float blend of the whole frame), at most this
+# many such passes.
+_FREQUENT_PIXELS = 64
+_ALPHA_LEVELS = 8
+
+
+def _blend_where(
+    dst_rgb: np.ndarray, layer_rgb: np.ndarray, mask: np.ndarray, weight: float
+) -> None:
+    """In place: dst = dst·(1 − weight) + layer·weight where ``mask`` (uint8 H×W) is set."""
+    if weight <= 0.0:
+        return
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0 or h == 0:
+        return
+    roi = (slice(y, y + h), slice(x, x + w))
+    blended = cv2.addWeighted(dst_rgb[roi], 1.0 - weight, layer_rgb[roi], weight, 0.0)
+    cv2.copyTo(blended, mask[roi], dst_rgb[roi])
+
+
+def _blend_alpha(
+    dst_rgb: np.ndarray, layer_rgb: np.ndarray, alpha_u8: np.ndarray, scale: float
+) -> None:
+    """In place: blend ``layer`` with per-pixel opacity ``scale``·alpha/255 (alpha uint8 H×W).
+
+    The frequent opacities (the materials') are one masked pass each; the rare ones (pixels
+    the distortion warp interpolated at silhouettes) are blended pixel by pixel.
+    """
+    hist = cv2.calcHist([alpha_u8], [0], None, [256], [0, 256]).ravel()
+    hist[0] = 0
+    by_count = np.argsort(hist)[::-1]
+    frequent = [int(v) for v in by_count[:_ALPHA_LEVELS] if hist[v] >= _FREQUENT_PIXELS]
+    for value in frequent:
+        mask = cv2.compare(alpha_u8, value, cv2.CMP_EQ)
+        _blend_where(dst_rgb, layer_rgb, mask, scale * value / 255.0)
+    if np.count_nonzero(hist) == len(frequent):
+        return
+    is_rare = np.ones(256, bool)
+    is_rare[[0, *frequent]] = False
+    rows, cols = np.nonzero(is_rare[alpha_u8])
+    weight = alpha_u8[rows, cols, None].astype(np.float32) * np.float32(scale / 255.0)
+    dst = dst_rgb[rows, cols].astype(np.float32)
+    dst_rgb[rows, cols] = np.rint(dst + (layer_rgb[rows, cols] - dst) * weight).astype(np.uint8)
+
+
+def _rgb(colour_rgba: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(colour_rgba, cv2.COLOR_RGBA2RGB)
+
+
+def _second_difference_edges(inv: np.ndarray, kernel: np.ndarray, tol: np.ndarray) -> np.ndarray:
+    d2 = np.abs(cv2.filter2D(inv, -1, kernel, borderType=cv2.BORDER_REPLICATE))
+    edges = d2 > tol
+    # The image border has no second neighbour: no crease can be seen there.
+    if kernel.shape[1] == 3:
+        edges[:, [0, -1]] = False
+    else:
+        edges[[0, -1], :] = False
+    return edges
+
+
+_D2_U = np.array([[1.0, -2.0, 1.0]], np.float32)
+_D2_V = _D2_U.T.copy()
 
 
 def edge_mask(ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams) -> np.ndarray:
-    """(H, W) bool: object boundaries (id changes), depth jumps and creases of the rendering."""
+    """(H, W) bool on model pixels: object boundaries (id changes), creases and depth jumps.
+
+    On one plane 1/z is affine in (u, v), so its second difference vanishes inside a face and
+    not where the surface plane changes (a crease) or jumps (an occluding contour).
+    """
     ids = np.asarray(ids)
     edges = np.zeros(ids.shape, bool)
     edges[:, :-1] |= ids[:, :-1] != ids[:, 1:]
     edges[:-1, :] |= ids[:-1, :] != ids[1:, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(ids > 0, 1.0 / depth_m, 0.0).astype(np.float32)
-    jump = params.depth_jump * np.maximum(inv[:, :-1], inv[:, 1:])
-    edges[:, :-1] |= np.abs(inv[:, :-1] - inv[:, 1:]) > jump
-    jump = params.depth_jump * np.maximum(inv[:-1, :], inv[1:, :])
-    edges[:-1, :] |= np.abs(inv[:-1, :] - inv[1:, :]) > jump
-    # On one plane 1/z is affine in (u, v): a second difference marks where the plane changes.
-    tol = params.crease * inv[:, 1:-1]
-    edges[:, 1:-1] |= np.abs(inv[:, :-2] - 2.0 * inv[:, 1:-1] + inv[:, 2:]) > tol
-    tol = params.crease * inv[1:-1, :]
-    edges[1:-1, :] |= np.abs(inv[:-2, :] - 2.0 * inv[1:-1, :] + inv[2:, :]) > tol
+    inv = np.divide(1.0, np.asarray(depth_m, np.float32), dtype=np.float32)  # 0 on background
+    tol = inv * np.float32(params.crease)
+    edges |= _second_difference_edges(inv, _D2_U, tol)
+    edges |= _second_difference_edges(inv, _D2_V, tol)
     edges &= ids > 0
     if params.edge_px > 1:
         kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
@@ -183,11 +245,18 @@ def edge_mask(ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams) -> np
     return edges
 
 
-def _edge_colour(colour_rgba: np.ndarray) -> np.ndarray:
-    """The material colour brought to full brightness (edges stay visible on dark shading)."""
-    rgb = colour_rgba[..., :3]
-    peak = np.maximum(rgb.max(axis=-1, keepdims=True), 1).astype(np.float32)
-    return np.minimum(rgb * (255.0 / peak), 255.0).astype(np.uint8)
+def _draw_edges(
+    dst_rgb: np.ndarray, edges: np.ndarray, colour_rgba: np.ndarray, weight: float
+) -> None:
+    """In place: edges in the material colour brought to full brightness (visible on dark
+    shading), blended with ``weight``."""
+    if weight <= 0.0:
+        return
+    rows, cols = np.nonzero(edges)
+    rgb = colour_rgba[rows, cols, :3].astype(np.float32)
+    rgb *= 255.0 / np.maximum(rgb.max(axis=1, keepdims=True), 1.0)
+    dst = dst_rgb[rows, cols].astype(np.float32)
+    dst_rgb[rows, cols] = np.rint(dst + (rgb - dst) * weight).astype(np.uint8)
 
 
 def _check(camera_rgb: np.ndarray, frame: Frame) -> None:
@@ -203,20 +272,25 @@ def _check(camera_rgb: np.ndarray, frame: Frame) -> None:
 def composite_shaded(
     camera_rgb: np.ndarray, frame: Frame, params: OverlayParams = OverlayParams()
 ) -> np.ndarray:
-    """The lit model blended over the camera frame (RGB uint8)."""
+    """The lit model blended over the camera frame (RGB uint8, a new array)."""
     _check(camera_rgb, frame)
-    alpha = frame.colour_rgba[..., 3].astype(np.float32) * (params.alpha / 255.0)
-    alpha[frame.ids == 0] = 0.0
-    return _blend(camera_rgb, np.ascontiguousarray(frame.colour_rgba[..., :3]), alpha)
+    out = camera_rgb.copy()
+    # The renderer clears to alpha 0, so the background is never blended.
+    alpha = cv2.extractChannel(frame.colour_rgba, 3)
+    _blend_alpha(out, _rgb(frame.colour_rgba), alpha, params.alpha)
+    return out
 
 
 def composite_edges(
     camera_rgb: np.ndarray, frame: Frame, params: OverlayParams = OverlayParams()
 ) -> np.ndarray:
-    """Only the model's edges over the camera frame (RGB uint8)."""
+    """Only the model's edges over the camera frame (RGB uint8, a new array)."""
     _check(camera_rgb, frame)
-    weight = edge_mask(frame.ids, frame.depth_m, params).astype(np.float32) * params.edge_alpha
-    return _blend(camera_rgb, _edge_colour(frame.colour_rgba), weight)
+    out = camera_rgb.copy()
+    _draw_edges(
+        out, edge_mask(frame.ids, frame.depth_m, params), frame.colour_rgba, params.edge_alpha
+    )
+    return out
 
 
 def composite_xray(
@@ -226,8 +300,8 @@ def composite_xray(
     hull_object: np.ndarray,
     params: OverlayParams = OverlayParams(),
 ) -> np.ndarray:
-    """X-ray (RGB uint8): ``frame`` is the full scene, ``inner`` the render of the non-hull
-    objects only, ``hull_object`` (bool per object index) says which objects form the hull."""
+    """X-ray (RGB uint8, a new array): ``frame`` is the full scene, ``inner`` the render of the
+    non-hull objects only, ``hull_object`` (bool per object index) says which form the hull."""
     _check(camera_rgb, frame)
     if inner.ids.shape != frame.ids.shape:
         raise RenderError("x-ray: the inner rendering differs in size from the full one")
@@ -235,20 +309,17 @@ def composite_xray(
     front_is_hull = lookup[frame.ids]
     hidden = (inner.ids > 0) & (inner.depth_m > frame.depth_m + params.occlusion_tol_m)
 
-    weight = np.zeros(frame.ids.shape, np.float32)
-    weight[front_is_hull] = params.xray_hull_alpha
-    weight[(frame.ids > 0) & ~front_is_hull] = params.xray_visible_alpha
-    out = _blend(camera_rgb, np.ascontiguousarray(frame.colour_rgba[..., :3]), weight)
-
-    hidden_weight = hidden.astype(np.float32) * params.xray_hidden_alpha
-    out = _blend(out, np.ascontiguousarray(inner.colour_rgba[..., :3]), hidden_weight)
-    inner_edges = edge_mask(inner.ids, inner.depth_m, params)
-    edge_weight = np.where(inner_edges & hidden, params.xray_hidden_alpha, 0.0).astype(np.float32)
-    out = _blend(out, _edge_colour(inner.colour_rgba), edge_weight)
-
+    out = camera_rgb.copy()
+    front_rgb = _rgb(frame.colour_rgba)
+    _blend_where(out, front_rgb, front_is_hull.view(np.uint8), params.xray_hull_alpha)
+    visible_inner = (frame.ids > 0) & ~front_is_hull
+    _blend_where(out, front_rgb, visible_inner.view(np.uint8), params.xray_visible_alpha)
+    _blend_where(out, _rgb(inner.colour_rgba), hidden.view(np.uint8), params.xray_hidden_alpha)
+    inner_edges = edge_mask(inner.ids, inner.depth_m, params) & hidden
+    _draw_edges(out, inner_edges, inner.colour_rgba, params.xray_hidden_alpha)
     hull_edges = edge_mask(frame.ids, frame.depth_m, params) & front_is_hull
-    edge_weight = hull_edges.astype(np.float32) * params.edge_alpha
-    return _blend(out, _edge_colour(frame.colour_rgba), edge_weight)
+    _draw_edges(out, hull_edges, frame.colour_rgba, params.edge_alpha)
+    return out
 
 
 @dataclass
