@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from cityar_render.errors import RenderError
 
@@ -32,6 +33,31 @@ ENTITY_IMAGE = "world/camera/image"
 ENTITY_AUGMENTED = "world/camera/augmented"
 ENTITY_DOORS = "world/camera/doors"
 DOOR_COLOUR = (255, 200, 0)
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """The viewer layout: augmented and camera frames left; model in 3D and timelines right."""
+    doors = "/" + ENTITY_DOORS
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(
+                    name="augmented",
+                    origin="/" + ENTITY_CAMERA,
+                    contents=["/" + ENTITY_AUGMENTED, doors],
+                ),
+                rrb.Spatial2DView(
+                    name="camera", origin="/" + ENTITY_CAMERA, contents=["/" + ENTITY_IMAGE, doors]
+                ),
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(name="model and camera (map)", origin="/world"),
+                rrb.TimeSeriesView(name="pose and uncertainty", origin="/pose"),
+                rrb.TimeSeriesView(name="latency", origin="/latency"),
+            ),
+        ),
+        collapse_panels=True,
+    )
 
 
 class RerunLogger:
@@ -72,7 +98,7 @@ class RerunLogger:
         except (OSError, RuntimeError) as err:
             raise RenderError(f"Could not open the rerun sinks ({self.rrd_path}): {err}") from None
         if sinks:
-            self._rec.set_sinks(*sinks)
+            self._rec.set_sinks(*sinks, default_blueprint=default_blueprint())
         else:
             self._memory = self._rec.memory_recording()
         self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
