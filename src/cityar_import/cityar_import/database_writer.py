@@ -233,7 +233,8 @@ class DatabaseWriter:
             self._write_objects(objects)
         if self._app_rows:
             self.conn.executemany(
-                f"INSERT INTO appearances VALUES ({', '.join('?' * 26)})", self._app_rows
+                f"INSERT INTO appearances VALUES ({', '.join('?' * len(self._app_rows[0]))})",
+                self._app_rows,
             )
             self._app_rows = []
         if self._target_rows:

@@ -336,6 +336,14 @@ def import_files(
         finally:
             conn.close()
         os.replace(tmp, db)
+    except sqlite3.Error as err:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise CityImportError(f"{db}: database error during the import: {err}") from None
+    except OSError as err:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise CityImportError(f"{db}: {err.strerror or err} during the import") from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
