@@ -8,7 +8,7 @@ particle filter whose particles die when they walk through the model's walls.
   the horizontal projections of the phone's +y (flat, texting) and -z (upright, camera ahead) axes.
 - ``WallParticleFilter``: particles carry a persistent step-length scale and heading bias, move
   per step with noise, and die when their move crosses a wall segment (2D, ``map``); the room
-  the user is in is the room at the weighted mean (else at the best particle).
+  the user is in is the room that holds the most particle weight.
 
 Frames: positions in ``map`` xy (m), headings counter-clockwise from grid East (rad).
 """
@@ -39,7 +39,7 @@ class StepDetectorConfig:
     lowpass_tau_s: float = 0.06
     min_peak_mps2: float = 1.0  # above gravity
     min_interval_s: float = 0.3
-    weinberg_k: float = 0.40
+    weinberg_k: float = 0.42  # per user (typically 0.41-0.48); particles carry a scale spread
     min_length_m: float = 0.2
     max_length_m: float = 1.2
 
@@ -198,13 +198,26 @@ class WallParticleFilter:
         self.xy = np.zeros((0, 2))
         self.weights = np.zeros(0)
         self.reseeds = 0
+        self._room_cache: dict[tuple[int, int], str | None] = {}
 
-    def start(self, position_xy_m, std_m: float) -> None:
-        """Seed the particles around a position (the last good GNSS fix) with std ``std_m``."""
+    def start(
+        self,
+        position_xy_m,
+        std_m: float,
+        allowed: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        """Seed the particles around a position (the last good GNSS fix) with std ``std_m``;
+        ``allowed`` (map xy (N, 2) -> bool (N,)) rejects seeds where the user cannot be."""
         n = self.c.n_particles
-        self.xy = np.asarray(position_xy_m, np.float64)[None, :] + self.rng.normal(
-            0.0, std_m, (n, 2)
-        )
+        centre = np.asarray(position_xy_m, np.float64)
+        xy = centre[None, :] + self.rng.normal(0.0, std_m, (n, 2))
+        if allowed is not None:
+            for _ in range(10):
+                bad = ~np.asarray(allowed(xy), bool)
+                if not bad.any():
+                    break
+                xy[bad] = centre[None, :] + self.rng.normal(0.0, std_m, (int(bad.sum()), 2))
+        self.xy = xy
         self._scale = 1.0 + self.rng.normal(0.0, self.c.length_scale_std, n)
         self._bias = self.rng.normal(0.0, self.c.heading_bias_std_rad, n)
         self.weights = np.full(n, 1.0 / n)
@@ -256,15 +269,31 @@ class WallParticleFilter:
         self._bias = self._bias[idx]
         self.weights = np.full(n, 1.0 / n)
 
+    def _room_vote(self, cell_m: float = 0.25, mass: float = 0.95, max_cells: int = 40):
+        """The room holding the most particle weight. Particles are binned on a grid and the
+        room is looked up once per cell (cached: rooms do not move), heaviest cells first."""
+        assert self.room_at is not None
+        cells = np.floor(self.xy / cell_m).astype(np.int64)
+        keys, inverse = np.unique(cells, axis=0, return_inverse=True)
+        cell_weight = np.bincount(inverse.ravel(), weights=self.weights, minlength=len(keys))
+        votes: dict[str | None, float] = {}
+        covered = 0.0
+        for k in np.argsort(-cell_weight)[:max_cells]:
+            key = (int(keys[k, 0]), int(keys[k, 1]))
+            if key not in self._room_cache:
+                centre = (np.array(key) + 0.5) * cell_m
+                self._room_cache[key] = self.room_at(float(centre[0]), float(centre[1]))
+            room = self._room_cache[key]
+            votes[room] = votes.get(room, 0.0) + float(cell_weight[k])
+            covered += float(cell_weight[k])
+            if covered >= mass:
+                break
+        return max(votes.items(), key=lambda kv: kv[1])[0]
+
     def estimate(self) -> PdrEstimate:
         mean = np.average(self.xy, axis=0, weights=self.weights)
         d = self.xy - mean
         cov = (d * self.weights[:, None]).T @ d
-        room = None
-        if self.room_at is not None:
-            room = self.room_at(float(mean[0]), float(mean[1]))
-            if room is None:
-                best = self.xy[int(np.argmax(self.weights))]
-                room = self.room_at(float(best[0]), float(best[1]))
+        room = self._room_vote() if self.room_at is not None else None
         alive = float(np.mean(self.weights > 0))
         return PdrEstimate(mean, cov, room, alive)

@@ -153,6 +153,7 @@ class PositionEstimator:
         self._steps_since_fix: list[tuple[int, float, float]] = []
         self._walked_since_fix_m = 0.0
         self._last_fix_ns: int | None = None
+        self._last_good_fix_ns: int | None = None
         self._gnss_xy: np.ndarray | None = None
         self._gnss_var = 0.0
         self._pdr = False
@@ -175,12 +176,30 @@ class PositionEstimator:
         hits = np.flatnonzero(inside)
         return self._footprint_ids[int(hits[0])] if hits.size else None
 
+    def _inside_mask(self, xy: np.ndarray) -> np.ndarray:
+        inside = np.zeros(len(xy), bool)
+        for footprint in self._footprints:
+            inside |= shapely.contains_xy(footprint, xy[:, 0], xy[:, 1])
+        return inside
+
+    def _clearly_inside(self, xy_m: np.ndarray) -> bool:
+        """Inside a footprint by more than the GNSS standard deviation."""
+        if self._footprints.size == 0:
+            return False
+        point = shapely.Point(float(xy_m[0]), float(xy_m[1]))
+        margin = math.sqrt(self._gnss_var)
+        return any(
+            shapely.contains_xy(f, point.x, point.y) and f.boundary.distance(point) > margin
+            for f in self._footprints
+        )
+
     def on_fix(self, fix: GnssFix) -> PositionEstimate | None:
         if not fix.has_fix or not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
             return None
         if fix.satellites is not None and fix.satellites < self.c.min_satellites:
             return None
         self._n_good += 1
+        self._last_good_fix_ns = fix.stamp_ns
         if self._n_good <= self.c.skip_first_fixes:
             return None
         std = (
@@ -209,7 +228,7 @@ class PositionEstimator:
         self._gnss_xy = shifted.mean(axis=0)
         # GNSS errors are correlated over tens of seconds: averaging does not shrink them.
         self._gnss_var = float(np.mean([w[1] for w in self._window]))
-        if self.building_at(self._gnss_xy + self._displacement) is not None:
+        if self._clearly_inside(self._gnss_xy + self._displacement):
             self._enter_pdr()
             return self._pdr_estimate(fix.stamp_ns)
         return self._gnss_estimate(fix.stamp_ns)
@@ -222,14 +241,18 @@ class PositionEstimator:
         heading = walking_heading_rad(quat_map_from_imu)
         self._displacement += step.length_m * np.array([math.cos(heading), math.sin(heading)])
         if self._pdr:
-            self._pf.step(step.length_m, heading, self._indoor_likelihood)
+            gnss_gone = (
+                self._last_good_fix_ns is None
+                or (stamp_ns - self._last_good_fix_ns) * 1e-9 > self.c.gnss_timeout_s
+            )
+            self._pf.step(step.length_m, heading, self._indoor_likelihood if gnss_gone else None)
             return self._pdr_estimate(stamp_ns)
         self._steps_since_fix.append((stamp_ns, step.length_m, heading))
         self._walked_since_fix_m += step.length_m
         if self._gnss_xy is None:
             return None
         lost = (stamp_ns - (self._last_fix_ns or stamp_ns)) * 1e-9 > self.c.gnss_timeout_s
-        if lost or self.building_at(self._gnss_xy + self._displacement) is not None:
+        if lost or self._clearly_inside(self._gnss_xy + self._displacement):
             self._enter_pdr()
             return self._pdr_estimate(stamp_ns)
         return self._gnss_estimate(stamp_ns)
@@ -244,7 +267,15 @@ class PositionEstimator:
             ),
             np.zeros(2),
         )
-        self._pf.start(self._gnss_xy + displacement_at_fix, math.sqrt(self._gnss_var))
+        start = self._gnss_xy + displacement_at_fix
+        # Known to be outside at the last fix: the user must come in through a door, so no
+        # particle may start inside a building.
+        outside_at_fix = self.building_at(start) is None
+        self._pf.start(
+            start,
+            math.sqrt(self._gnss_var),
+            (lambda xy: ~self._inside_mask(xy)) if outside_at_fix else None,
+        )
         for _, length, heading in self._steps_since_fix:
             self._pf.step(length, heading)
         self._steps_since_fix.clear()
@@ -252,12 +283,9 @@ class PositionEstimator:
         self._outside_fixes = 0
 
     def _indoor_likelihood(self, xy: np.ndarray) -> np.ndarray:
-        if self._footprints.size == 0 or self._outside_fixes > 0:
+        if self._footprints.size == 0:
             return np.ones(len(xy))
-        inside = np.zeros(len(xy), bool)
-        for footprint in self._footprints:
-            inside |= shapely.contains_xy(footprint, xy[:, 0], xy[:, 1])
-        return np.where(inside, 1.0, self.c.outside_weight_without_gnss)
+        return np.where(self._inside_mask(xy), 1.0, self.c.outside_weight_without_gnss)
 
     def _height(self, xy: np.ndarray) -> float:
         return float(self._terrain(float(xy[0]), float(xy[1]))) + self.c.body_height_m
