@@ -11,7 +11,7 @@ Styles (:class:`OverlayStyle`), all on RGB uint8 camera frames of the rendered s
     ``edges``   only the model's edges: object boundaries in the id buffer, creases and depth jumps
                 (where 1/z stops being affine in the image, i.e. the surface plane changes);
     ``xray``    the hull (:data:`XRAY_OCCLUDER_CLASSES`) as a faint tint plus edges, the other
-                objects (rooms, doors, windows, furniture, installations) shaded where visible and
+                objects (doors, windows, furniture, installations) shaded where visible and
                 *dimmed* where the hull hides them — the thesis's occlusion future work. The hidden
                 parts come from a second render of only those objects: a pixel is occluded where
                 their nearest surface lies behind the full scene's.
@@ -31,7 +31,8 @@ import numpy as np
 from cityar_render.errors import RenderError
 from cityar_render.renderer import Batch, CameraModel, Frame, Lighting, Renderer, Scene
 
-# CityGML classes that form a building's outer hull: what x-ray looks through.
+# CityGML classes that form a hull: what x-ray looks through (a building's outer shell seen from
+# outside, a room's walls, floor and ceiling from inside it).
 XRAY_OCCLUDER_CLASSES = frozenset(
     {
         "Building",
@@ -44,6 +45,10 @@ XRAY_OCCLUDER_CLASSES = frozenset(
         "OuterFloorSurface",
         "TINRelief",
         "ReliefFeature",
+        "Room",
+        "InteriorWallSurface",
+        "FloorSurface",
+        "CeilingSurface",
     }
 )
 

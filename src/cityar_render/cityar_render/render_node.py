@@ -7,7 +7,9 @@ delivers first is used), ``/phone/camera/camera_info``, ``/cityar/camera_pose`` 
 camera_optical in map), ``/cityar/doors`` (DoorDetections) and, for the uncertainty timelines,
 ``/cityar/camera_pose_with_covariance``, ``/cityar/absolute_pose`` and ``/cityar/position``.
 Asks ``/cityar/store/select_scene`` for the scene around the camera at the first pose and again
-whenever the camera moved more than ``reselect_distance_m`` from where the scene was selected.
+whenever the camera moved more than ``reselect_distance_m`` from where the scene was selected
+(``reselect_distance_indoor_m`` inside a building, so a change of room is noticed); an answer
+with the same objects keeps the uploaded scene.
 Each camera frame is composited with the pose nearest in time (at most ``max_pose_dt_s`` away)
 and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
 ``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8).
@@ -16,7 +18,8 @@ from ``/cityar/store/object_info``.
 
 Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (false),
 ``web_port`` (9090), ``grpc_port`` (9876), ``style`` (shaded | edges | xray), ``alpha`` (0.5),
-``publish_overlay`` (false), ``reselect_distance_m`` (5.0), ``scene_radius_m`` (0 = the store's
+``publish_overlay`` (false), ``reselect_distance_m`` (5.0), ``reselect_distance_indoor_m``
+(1.0), ``scene_radius_m`` (0 = the store's
 default), ``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
 
 SIGINT and SIGTERM end the node after the frame in progress; the .rrd is flushed and closed.
@@ -134,6 +137,7 @@ class OverlaySession:
         style: OverlayStyle,
         params: OverlayParams | None = None,
         reselect_distance_m: float = 5.0,
+        reselect_distance_indoor_m: float = 1.0,
         max_pose_dt_s: float = 0.25,
         use_sun: bool = True,
     ) -> None:
@@ -141,6 +145,7 @@ class OverlaySession:
         self.style = style
         self.params = params or OverlayParams()
         self.reselect_distance_m = reselect_distance_m
+        self.reselect_distance_indoor_m = reselect_distance_indoor_m
         self.max_pose_dt_ns = int(max_pose_dt_s * 1e9)
         self.use_sun = use_sun
         self.poses = PoseBuffer()
@@ -184,18 +189,33 @@ class OverlaySession:
         return "" if self._overlay is None else self._overlay.gl_renderer
 
     def wants_scene(self, position_map_m: np.ndarray) -> bool:
-        """True at the start and when the camera left the selection's neighbourhood."""
+        """True at the start and when the camera left the selection's neighbourhood (closer
+        inside a building: the next room may be a wall away)."""
         if self.scene is None:
             return True
         moved = np.linalg.norm(np.asarray(position_map_m) - self.scene.selected_at_map_m)
-        return bool(moved > self.reselect_distance_m)
+        indoor = self.scene.selection_case in ("in_room", "in_building")
+        return bool(
+            moved > (self.reselect_distance_indoor_m if indoor else self.reselect_distance_m)
+        )
 
-    def set_scene(self, scene: CityScene) -> None:
+    def set_scene(self, scene: CityScene) -> bool:
+        """Use ``scene``; False when it holds the same objects as the current one (then only
+        where it was selected is updated, nothing is uploaded or logged again)."""
+        current = self.scene
+        if (
+            current is not None
+            and current.object_ids == scene.object_ids
+            and current.triangle_count == scene.triangle_count
+        ):
+            current.selected_at_map_m = scene.selected_at_map_m
+            return False
         self.scene = scene
         self._lighting = None
         if self._overlay is not None:
             self._overlay.set_scene(scene)
         self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.meshes)
+        return True
 
     def add_pose(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
         self.poses.add(stamp_ns, t_map_from_cam)
@@ -224,17 +244,20 @@ class OverlaySession:
     ) -> np.ndarray | None:
         """Log one camera frame and, when a pose and a scene are there, its augmented frame
         (returned). ``received_ns``: monotonic clock at receipt, for the latency timeline."""
+        if self.camera is not None and (image_rgb.shape[1], image_rgb.shape[0]) != (
+            self.camera.width,
+            self.camera.height,
+        ):
+            raise RenderError(
+                f"camera frame {image_rgb.shape[1]}x{image_rgb.shape[0]} does not match "
+                f"camera_info {self.camera.width}x{self.camera.height}"
+            )
         frame_index = self.stats.frames
         self.stats.frames += 1
         self.logger.log_camera_image(stamp_ns, frame_index, jpeg if jpeg else image_rgb)
         if self.camera is None or self._overlay is None:
             self.stats.without_scene += 1
             return None
-        if (image_rgb.shape[1], image_rgb.shape[0]) != (self.camera.width, self.camera.height):
-            raise RenderError(
-                f"camera frame {image_rgb.shape[1]}x{image_rgb.shape[0]} does not match "
-                f"camera_info {self.camera.width}x{self.camera.height}"
-            )
         match = self.poses.nearest(stamp_ns, self.max_pose_dt_ns)
         if match is None:
             self.stats.without_pose += 1
@@ -382,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("alpha", 0.5),
                 ("publish_overlay", False),
                 ("reselect_distance_m", 5.0),
+                ("reselect_distance_indoor_m", 1.0),
                 ("scene_radius_m", 0.0),
                 ("max_pose_dt_s", 0.25),
                 ("use_sun", True),
@@ -404,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             style,
             replace(OverlayParams(), alpha=float(p["alpha"])),
             reselect_distance_m=float(p["reselect_distance_m"]),
+            reselect_distance_indoor_m=float(p["reselect_distance_indoor_m"]),
             max_pose_dt_s=float(p["max_pose_dt_s"]),
             use_sun=bool(p["use_sun"]),
         )
@@ -455,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
                 return
             try:
                 scene = scene_from_response(response, position_map_m)
-                session.set_scene(scene)
+                if not session.set_scene(scene):
+                    return
             except RenderError as err:
                 log.error(f"scene from the store is unusable: {err}")
                 return

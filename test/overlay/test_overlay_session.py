@@ -1,0 +1,138 @@
+"""The render node's ROS-free parts: pose matching, message conversions, the session flow."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+from overlay_scenes import DIST, K, scene_of_boxes, t_cam_from_map_looking_north
+
+from cityar_render.errors import RenderError
+from cityar_render.overlay import OverlayStyle
+from cityar_render.render_node import (
+    OverlaySession,
+    PoseBuffer,
+    camera_from_info,
+    image_from_compressed,
+    image_from_raw,
+    sigma_from_covariance,
+)
+from cityar_render.renderer import CameraModel
+from cityar_render.rerun_logger import ENTITY_AUGMENTED, ENTITY_IMAGE, RerunLogger, rrd_row_counts
+
+COLOURS = {"m": (0.8, 0.2, 0.2, 1.0)}
+
+
+def test_pose_buffer_nearest_in_time() -> None:
+    poses = PoseBuffer(horizon_ns=1_000)
+    for stamp in (100, 200, 300):
+        poses.add(stamp, np.full((4, 4), stamp))
+    assert poses.nearest(240, 50)[0] == 200
+    assert poses.nearest(260, 50)[0] == 300
+    assert poses.nearest(10, 50) is None and poses.nearest(400, 50) is None
+    poses.add(2_000, np.eye(4))  # older than the horizon falls out
+    assert poses.nearest(300, 100) is None and poses.latest()[0] == 2_000
+    poses.add(50, np.eye(4))  # a replay restarted
+    assert poses.nearest(2_000, 10) is None and poses.nearest(50, 0)[0] == 50
+
+
+def _info(width=640, height=480, model="plumb_bob", d=DIST) -> SimpleNamespace:
+    return SimpleNamespace(
+        k=K.ravel().tolist(), d=list(d), distortion_model=model, width=width, height=height
+    )
+
+
+def test_camera_from_info() -> None:
+    camera = camera_from_info(_info())
+    np.testing.assert_array_equal(camera.k, K)
+    np.testing.assert_array_equal(camera.dist, DIST)
+    assert camera_from_info(_info(d=[])).dist is None
+    with pytest.raises(RenderError, match="equidistant"):
+        camera_from_info(_info(model="equidistant", d=[0.1, 0, 0, 0]))
+    with pytest.raises(RenderError, match="not calibrated"):
+        camera_from_info(SimpleNamespace(k=[0.0] * 9, d=[], distortion_model="", width=1, height=1))
+
+
+def test_images_from_messages() -> None:
+    rgb = np.random.default_rng(2).integers(0, 255, (6, 5, 3), np.uint8)
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    padded = np.zeros((6, 16, 3), np.uint8)  # a row step larger than width * 3
+    padded[:, :5] = bgr
+    raw = SimpleNamespace(encoding="bgr8", height=6, width=5, step=48, data=padded.tobytes())
+    np.testing.assert_array_equal(image_from_raw(raw), rgb)
+    with pytest.raises(RenderError, match="yuv422"):
+        image_from_raw(SimpleNamespace(encoding="yuv422", height=1, width=1, step=2, data=b"00"))
+    ok, png = cv2.imencode(".png", bgr)
+    assert ok
+    np.testing.assert_array_equal(
+        image_from_compressed(SimpleNamespace(format="png", data=png.tobytes())), rgb
+    )
+    with pytest.raises(RenderError, match="decode"):
+        image_from_compressed(SimpleNamespace(format="jpeg", data=b"nope"))
+
+
+def test_sigma_is_the_rms_of_the_position_sigmas() -> None:
+    cov = np.zeros((6, 6))
+    cov[0, 0], cov[1, 1], cov[2, 2], cov[3, 3] = 0.04, 0.09, 0.16, 1.0
+    assert sigma_from_covariance(cov.ravel()) == pytest.approx(np.sqrt(0.29 / 3))
+
+
+def test_session_logs_frames_and_augments_once_pose_and_scene_are_there(tmp_path: Path) -> None:
+    rrd = tmp_path / "s.rrd"
+    session = OverlaySession(RerunLogger(rrd_path=rrd), OverlayStyle.EDGES, reselect_distance_m=5.0)
+    camera_rgb = np.full((480, 640, 3), 30, np.uint8)
+    stamp = 1_700_000_000_000_000_000
+    step = 33_000_000
+    t_map_from_cam = np.linalg.inv(t_cam_from_map_looking_north((0.0, -10.0, 1.5)))
+    try:
+        assert session.augment(stamp, camera_rgb, None, time.monotonic_ns()) is None  # no camera
+        session.set_camera(CameraModel(k=K, width=640, height=480, dist=DIST))
+        assert not session.set_camera(CameraModel(k=K, width=640, height=480, dist=DIST))
+        session.add_pose(stamp + step, t_map_from_cam)
+        assert session.wants_scene(t_map_from_cam[:3, 3])
+        assert (
+            session.augment(stamp + step, camera_rgb, None, time.monotonic_ns()) is None
+        )  # no scene
+        scene = scene_of_boxes([("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3))], COLOURS)
+        scene.selected_at_map_m = t_map_from_cam[:3, 3]
+        assert session.set_scene(scene)
+        assert not session.wants_scene(t_map_from_cam[:3, 3] + [3.0, 0.0, 0.0])
+        assert session.wants_scene(t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0])
+        # The same objects again: nothing re-uploaded, only the selection point moves.
+        again = scene_of_boxes([("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3))], COLOURS)
+        again.selected_at_map_m = t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0]
+        assert not session.set_scene(again)
+        assert not session.wants_scene(t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0])
+        again.selected_at_map_m = t_map_from_cam[:3, 3]
+        session.set_scene(again)
+        # Inside a building the scene is asked for again after a metre.
+        session.scene.selection_case = "in_room"
+        assert session.wants_scene(t_map_from_cam[:3, 3] + [1.5, 0.0, 0.0])
+        session.scene.selection_case = "outside"
+        with pytest.raises(RenderError, match="nothing rendered yet"):
+            session.pick(320, 240)
+        augmented = []
+        for i in range(2, 6):
+            session.add_pose(stamp + i * step, t_map_from_cam)
+            augmented.append(
+                session.augment(stamp + i * step, camera_rgb, None, time.monotonic_ns())
+            )
+        # A frame far from every pose is logged but not augmented.
+        assert session.augment(stamp + 10**9, camera_rgb, None, time.monotonic_ns()) is None
+        assert all(a is not None and (a != camera_rgb).any() for a in augmented)
+        hit, _ = session.pick(318, 242)
+        assert hit is not None and hit.object_id == "B"
+        with pytest.raises(RenderError, match="does not match camera_info"):
+            session.augment(stamp, np.zeros((10, 10, 3), np.uint8), None, time.monotonic_ns())
+    finally:
+        session.close()
+    stats = session.stats
+    assert (stats.frames, stats.augmented, stats.without_pose) == (7, 4, 1)
+    assert "4 augmented" in stats.summary()
+    counts = rrd_row_counts(rrd)
+    assert counts["/" + ENTITY_AUGMENTED] == 4
+    assert counts["/" + ENTITY_IMAGE] == 7
