@@ -71,7 +71,7 @@ class PositionConfig:
     height_std_m: float = 0.3
     step_position_std_m: float = 0.05  # per metre walked since the newest fix
     # With GNSS gone the user is indoors: particles still outside every footprint lose weight.
-    outside_weight_without_gnss: float = 0.5
+    outside_weight_without_gnss: float = 0.2
 
 
 @dataclass(frozen=True)
