@@ -34,3 +34,13 @@ def test_user_errors_exit_1_with_a_message(argv, message, tmp_path, monkeypatch,
     err = capsys.readouterr().err
     assert err.startswith("cityar bridge: ") and message in err
     assert "Traceback" not in err
+
+
+def test_pairing_prints_the_url_and_a_terminal_qr_code(capsys):
+    from cityar_tracker.bridge_command import _print_pairing
+
+    url = "https://192.168.1.20:8443/?token=abc"
+    _print_pairing(url, qr=True)
+    out = capsys.readouterr().out
+    assert f"open {url}" in out
+    assert len([line for line in out.splitlines() if "█" in line]) >= 10

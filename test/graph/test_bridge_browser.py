@@ -151,10 +151,12 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
         await _wait_page(browser, page, "document.readyState === 'complete'")
         await browser.evaluate(page, "document.getElementById('start').click()", user_gesture=True)
         await _wait_page(browser, page, "window.cityarBridge.state === 'open'")
-        await _drive(browser, page, 1.5, ACCEL, GYRO)  # warm-up: discovery, camera start
+        await _drive(browser, page, 1.0, ACCEL, GYRO)  # warm-up: discovery, camera start
         t0_ns = time.time_ns()
-        measured["ticks"] = await _drive(browser, page, 3.0, ACCEL, GYRO)
+        measured["ticks"] = await _drive(browser, page, 2.5, ACCEL, GYRO)
         measured["window"] = (t0_ns, time.time_ns())
+        await asyncio.sleep(0.5)  # no new readings: what the page sent has arrived
+        measured["phase1_end"] = time.time_ns()
         measured["page"] = await browser.evaluate(
             page,
             "({state: document.getElementById('state').textContent,"
@@ -168,9 +170,9 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
         await _wait_page(browser, page, "document.readyState === 'complete'")
         await browser.evaluate(page, "document.getElementById('start').click()", user_gesture=True)
         await _wait_page(browser, page, "window.cityarBridge.state === 'open'")
-        await _drive(browser, page, 1.0, (-0.3, 0.4, 9.7), (0.05, 0.15, -0.25))
+        await _drive(browser, page, 0.5, (-0.3, 0.4, 9.7), (0.05, 0.15, -0.25))
         t2_ns = time.time_ns()
-        await _drive(browser, page, 2.0, (-0.3, 0.4, 9.7), (0.05, 0.15, -0.25))
+        await _drive(browser, page, 1.5, (-0.3, 0.4, 9.7), (0.05, 0.15, -0.25))
         measured["motion_window"] = (t2_ns, time.time_ns())
 
     try:
@@ -188,8 +190,14 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
     imus = [s for s in probe.snapshot(IMU) if t0_ns <= s[0] <= t1_ns]
     rates = {topic: _rate(probe.snapshot(topic), t0_ns, t1_ns) for topic in (IMU, MAG, IMAGE)}
     print(f"driven at {drive_hz:.1f} Hz; received rates (Hz): {rates}")
-    # Every reading the browser produced arrives: the Imu follows the accelerometer's rate.
-    assert 0.8 * drive_hz <= rates[IMU] <= 1.1 * drive_hz
+    # Every accelerometer reading the page sent became one Imu (bar the first, before any gyro;
+    # DeviceMotion events sent before the first generic reading may add a few).
+    sent = page["status"]["sent"]
+    phase1_imus = [s for s in probe.snapshot(IMU) if s[0] <= measured["phase1_end"]]
+    assert sent["accel"] - 2 <= len(phase1_imus) <= sent["accel"] + sent.get("motion", 0)
+    assert sent.get("motion", 0) < 10, "DeviceMotion kept streaming beside the Accelerometer"
+    # The browser delivers readings at about the rate they are set (it coalesces when late).
+    assert 0.6 * drive_hz <= rates[IMU] <= 1.1 * drive_hz
     for received_ns, imu in imus:
         assert imu.header.frame_id == "phone_imu"
         assert imu.orientation_covariance[0] == -1.0

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import ipaddress
 import secrets
 import signal
 import socket
 import ssl
 import sys
+import threading
 from pathlib import Path
 
 from cityar_tracker.bridge_protocol import MotionConvention, load_calibration_yaml
@@ -47,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-message-kib", type=int, default=4096, help="per-message size cap")
     parser.add_argument(
-        "--rate-limit-hz", type=float, default=600.0, help="messages per second per client"
+        "--rate-limit-hz", type=float, default=1000.0, help="messages per second per client"
     )
     parser.add_argument("--no-qr", action="store_true", help="print the URL only")
 
@@ -99,8 +101,16 @@ def _print_pairing(url: str, qr: bool) -> None:
     sys.stdout.flush()
 
 
+def _spin(executor) -> None:
+    from rclpy.executors import ExternalShutdownException
+
+    with contextlib.suppress(ExternalShutdownException):
+        executor.spin()
+
+
 async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from cityar_tracker.bridge_publisher import PhonePublisher
@@ -132,6 +142,11 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
     rclpy.init(args=["--ros-args", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(NODE_NAME)
     server = BridgeServer(settings, PhonePublisher(node, calibration))
+    # Publishing needs no executor; spinning keeps the node's parameter services answering.
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
+    spinner.start()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGINT, signal.SIGTERM):
@@ -146,6 +161,8 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
         print("cityar bridge: stopping", flush=True)
     finally:
         await server.stop()
+        executor.shutdown()
+        spinner.join(timeout=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

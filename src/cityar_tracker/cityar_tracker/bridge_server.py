@@ -61,8 +61,8 @@ class BridgeSettings:
     token: str
     max_message_bytes: int = 4 * 1024 * 1024
     max_push_bytes: int = 16 * 1024 * 1024
-    rate_hz: float = 600.0
-    burst: float = 300.0
+    rate_hz: float = 1000.0
+    burst: float = 500.0
     push_rate_hz: float = 50.0
     motion_convention: MotionConvention | None = None
     sensorlogger_ios: bool = False

@@ -31,6 +31,7 @@
   let ws = null;
   let started = false;
   let sourcesStarted = false;
+  let lastGenericAccel = -Infinity;
 
   const phoneMs = (domTimestamp) => performance.timeOrigin + domTimestamp;
 
@@ -113,8 +114,10 @@
     const opts = { frequency: hz, referenceFrame: "device" };
     make("Gyroscope", "gyro", opts, (s) =>
       sendJson("gyro", { type: "gyro", t: phoneMs(s.timestamp), v: xyz(s) }));
-    make("Accelerometer", "accel", opts, (s) =>
-      sendJson("accel", { type: "accel", t: phoneMs(s.timestamp), v: xyz(s) }));
+    make("Accelerometer", "accel", opts, (s) => {
+      lastGenericAccel = performance.now();
+      sendJson("accel", { type: "accel", t: phoneMs(s.timestamp), v: xyz(s) });
+    });
     make("Magnetometer", "mag", { frequency: Math.min(hz, 50), referenceFrame: "device" }, (s) =>
       sendJson("mag", { type: "mag", t: phoneMs(s.timestamp), v: xyz(s) }));
     make("AbsoluteOrientationSensor", "quat", { frequency: Math.min(hz, 60),
@@ -127,6 +130,8 @@
     // DeviceMotion: accelerationIncludingGravity m/s², rotationRate deg/s (alpha x, beta y,
     // gamma z); the bridge converts, and ignores it while a generic Accelerometer streams.
     addEventListener("devicemotion", (e) => {
+      // The generic Accelerometer already streams the same data, at the asked-for rate.
+      if (performance.now() - lastGenericAccel < 1000) return;
       const a = e.accelerationIncludingGravity;
       const r = e.rotationRate;
       sendJson("motion", {
@@ -184,6 +189,15 @@
     const canvas = document.createElement("canvas");
     const ctx = canvas.getContext("2d");
     let busy = false;
+    // The camera's own capture time where the browser gives it (DOM time), else the draw time.
+    let captureTime = null;
+    if ("requestVideoFrameCallback" in video) {
+      const onFrame = (_now, meta) => {
+        captureTime = meta.captureTime ?? null;
+        video.requestVideoFrameCallback(onFrame);
+      };
+      video.requestVideoFrameCallback(onFrame);
+    }
     status.sources.push("camera");
     setInterval(() => {
       // Skip a frame rather than queue it when the link is slower than the camera.
@@ -192,7 +206,7 @@
       busy = true;
       canvas.width = video.videoWidth;
       canvas.height = video.videoHeight;
-      const t = phoneMs(performance.now());
+      const t = phoneMs(captureTime ?? performance.now());
       ctx.drawImage(video, 0, 0);
       canvas.toBlob(async (blob) => {
         busy = false;
