@@ -114,7 +114,7 @@ def test_missing_wrong_token_and_foreign_origin_are_refused_before_upgrade(start
 
 
 def test_oversize_message_closes_that_client_only(start_bridge, probe, tmp_path):
-    bridge = start_bridge("--max-message-kib", "64")
+    bridge = start_bridge("--max-message-kib", "64", "--max-push-kib", "64")
     ssl_ctx = client_ssl(tmp_path / "config")
 
     async def scenario():
@@ -127,9 +127,14 @@ def test_oversize_message_closes_that_client_only(start_bridge, probe, tmp_path)
             for _ in range(5):
                 await good.send_str(_mag(5.0))
             await good.close()
-            return closing, await _stats(http, bridge, ssl_ctx)
+            body = json.dumps({"deviceId": "d", "payload": [], "pad": "x" * 70_000})
+            async with http.post(bridge.url("/sensorlogger"), data=body, ssl=ssl_ctx) as r:
+                push_status = r.status
+            return closing, push_status, await _stats(http, bridge, ssl_ctx)
 
-    closing, stats = asyncio.run(scenario())
+    closing, push_status, stats = asyncio.run(scenario())
+    assert push_status == 413
+    assert stats["refused"] == {"oversize push": 1}
     assert closing.type is aiohttp.WSMsgType.CLOSE
     assert closing.data == aiohttp.WSCloseCode.MESSAGE_TOO_BIG
     assert len(probe.wait_for(MAG, 5, timeout_s=10)) == 5

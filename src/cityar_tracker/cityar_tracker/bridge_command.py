@@ -47,7 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="Sensor Logger runs on iOS without 'Standardise Units & Frames'",
     )
-    parser.add_argument("--max-message-kib", type=int, default=4096, help="per-message size cap")
+    parser.add_argument(
+        "--max-message-kib", type=int, default=4096, help="WebSocket per-message size cap"
+    )
+    parser.add_argument(
+        "--max-push-kib", type=int, default=16384, help="Sensor Logger per-request size cap"
+    )
     parser.add_argument(
         "--rate-limit-hz", type=float, default=1000.0, help="messages per second per client"
     )
@@ -132,6 +137,7 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
     settings = BridgeSettings(
         token=args.token or secrets.token_urlsafe(16),
         max_message_bytes=args.max_message_kib * 1024,
+        max_push_bytes=args.max_push_kib * 1024,
         rate_hz=args.rate_limit_hz,
         burst=args.rate_limit_hz / 2,
         motion_convention=convention,

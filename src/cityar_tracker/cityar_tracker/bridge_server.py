@@ -263,7 +263,8 @@ class BridgeServer:
         try:
             body = await request.read()
         except web.HTTPRequestEntityTooLarge:
-            raise self._refuse("oversize push", web.HTTPRequestEntityTooLarge) from None
+            self._refused["oversize push"] = self._refused.get("oversize push", 0) + 1
+            raise
         recv_ns = time.time_ns()
         try:
             device_id, payload = parse_sensorlogger_body(body)
