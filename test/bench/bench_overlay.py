@@ -1,12 +1,15 @@
-"""Overlay frames/s at 640×480 and 1280×720 for a 50k-triangle street scene.
+"""Overlay frames/s at 640×480 and 1280×720 for 50k-triangle street scenes.
 
 Each frame renders colour, object ids and depth, reads them back and composites the overlay on a
-camera frame. Prints a table (speed and memory); asserts nothing about time.
+camera frame. Two scenes: a street canyon (two rows of buildings with tessellated facades, what a
+city selection looks like: the front facades hide the rest) and scattered boxes (the worst case:
+many surfaces behind each other). Prints a table (speed and memory); asserts nothing about time.
 Run: ``.venv/bin/pytest test/bench/bench_overlay.py -s -o addopts=""``
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -18,12 +21,71 @@ from cityar_render.renderer import CameraModel, Lighting
 
 N_TRIANGLES = 50_000
 N_MATERIALS = 12
-FRAMES = 20
+FRAMES = 15
 WARMUP = 3
 
 
-def _street_scene(seed: int = 7) -> CityScene:
-    """Boxes (12 triangles each, one object per box) lining a street that runs north."""
+def _canyon_scene(seed: int = 7) -> CityScene:
+    """Two rows of buildings along a 16 m wide street running north; each building's six faces
+    are objects (walls, roof, ground) tessellated into n×n quads to reach ~50k triangles."""
+    rng = np.random.default_rng(seed)
+    n_per_side, n = 32, 8
+    grid = np.linspace(0.0, 1.0, n + 1)
+    u, v = np.meshgrid(grid[:-1], grid[:-1])
+    du = 1.0 / n
+    quads = np.stack(
+        [
+            np.c_[u.ravel(), v.ravel()],
+            np.c_[u.ravel() + du, v.ravel()],
+            np.c_[u.ravel() + du, v.ravel() + du],
+            np.c_[u.ravel(), v.ravel() + du],
+        ],
+        1,
+    )
+    unit_tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])  # (2n², 3, 2)
+    # Each face of the unit cube as origin + u·a + v·b.
+    faces = [
+        ((0, 0, 0), (1, 0, 0), (0, 0, 1), "WallSurface"),
+        ((0, 1, 0), (1, 0, 0), (0, 0, 1), "WallSurface"),
+        ((0, 0, 0), (0, 1, 0), (0, 0, 1), "WallSurface"),
+        ((1, 0, 0), (0, 1, 0), (0, 0, 1), "WallSurface"),
+        ((0, 0, 1), (1, 0, 0), (0, 1, 0), "RoofSurface"),
+        ((0, 0, 0), (1, 0, 0), (0, 1, 0), "GroundSurface"),
+    ]
+    face_tris = np.stack(
+        [np.asarray(o) + unit_tris[..., :1] * a + unit_tris[..., 1:] * b for o, a, b, _ in faces]
+    )  # (6, 2n², 3, 3)
+    positions, index, material, ids, classes = [], [], [], [], []
+    for side in (-1.0, 1.0):
+        y = 0.0
+        for _ in range(n_per_side):
+            width, depth, height = rng.uniform(8, 15), rng.uniform(10, 15), rng.uniform(8, 25)
+            x0 = 8.0 if side > 0 else -8.0 - depth
+            m = int(rng.integers(0, N_MATERIALS))
+            for f, (_, _, _, cls) in enumerate(faces):
+                tris = face_tris[f] * [depth, width, height] + [x0, y, 0.0]
+                positions.append(tris)
+                index.append(np.full(len(tris), len(ids)))
+                material.append(np.full(len(tris), m))
+                ids.append(f"bldg_{len(ids) // 6}_{cls}_{f}")
+                classes.append(cls)
+            y += width
+    tris = np.concatenate(positions).astype(np.float32)
+    index, material = np.concatenate(index), np.concatenate(material)
+    meshes = [
+        SceneMesh(
+            material_id=f"mat_{m}",
+            diffuse_rgba=(*rng.uniform(0.2, 1.0, 3), 1.0),
+            vertices_map_m=tris[material == m].reshape(-1, 3),
+            triangle_object_index=index[material == m].astype(np.uint32),
+        )
+        for m in range(N_MATERIALS)
+    ]
+    return CityScene(ids, classes, meshes)
+
+
+def _scattered_scene(seed: int = 7) -> CityScene:
+    """Boxes (12 triangles each, one object per box) scattered along a street running north."""
     rng = np.random.default_rng(seed)
     n_boxes = N_TRIANGLES // 12
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) / 2
@@ -86,12 +148,13 @@ def _timed(step, frames: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.timeout(1200)
 def test_bench_overlay() -> None:
-    scene = _street_scene()
-    assert scene.triangle_count == N_TRIANGLES - N_TRIANGLES % 12
     process = psutil.Process()
     light = Lighting(to_light_map=(0.3, -0.5, 0.8))
     rows = []
-    for width, height in ((640, 480), (1280, 720)):
+    scenes = {"canyon": _canyon_scene(), "scattered": _scattered_scene()}
+    for (scene_name, scene), (width, height) in itertools.product(
+        scenes.items(), ((640, 480), (1280, 720))
+    ):
         camera_rgb = np.random.default_rng(1).integers(0, 255, (height, width, 3), np.uint8)
         rss_before = process.memory_info().rss
         with OverlayRenderer(_camera(width, height)) as overlay:
@@ -99,27 +162,29 @@ def test_bench_overlay() -> None:
             gl, draws = overlay.gl_renderer, overlay.draw_calls
             covered = np.mean([np.mean(overlay.render(_pose(i), light).ids > 0) for i in range(5)])
             wall, cpu = _timed(lambda i: overlay.render(_pose(i), light), FRAMES)
-            rows.append((f"{width}x{height}", "render only", wall, cpu, covered))
+            size = f"{scene_name} {width}x{height}"
+            rows.append((size, "render only", wall, cpu, covered))
             for style in OverlayStyle:
                 wall, cpu = _timed(
                     lambda i, s=style, c=camera_rgb: overlay.overlay(c, _pose(i), s, light), FRAMES
                 )
-                rows.append((f"{width}x{height}", f"overlay {style.value}", wall, cpu, covered))
+                rows.append((size, f"overlay {style.value}", wall, cpu, covered))
             rss = process.memory_info().rss
         rows[-1] = (*rows[-1], (rss - rss_before) / 2**20, rss / 2**20)
     print(
-        f"\noverlay bench: {scene.triangle_count} triangles, {draws} draw calls (one per "
+        f"\noverlay bench: {', '.join(f'{k} {v.triangle_count}' for k, v in scenes.items())} "
+        f"triangles, {draws} draw calls (one per "
         f"material), colour + id + depth read back, GL: {gl}, {psutil.cpu_count()} CPUs, "
         f"{FRAMES} frames each, load average {psutil.getloadavg()[0]:.1f}"
     )
     print(
-        f"{'size':>9} {'pipeline':>15} {'fps':>6} {'mean ms':>8} {'p95 ms':>7} "
+        f"{'scene, size':>20} {'pipeline':>15} {'fps':>6} {'mean ms':>8} {'p95 ms':>7} "
         f"{'CPU ms':>7} {'covered':>7} {'RSS MiB':>8}"
     )
     for row in rows:
         size, name, wall, cpu, cov = row[:5]
         memory = f"{row[6]:8.0f}" if len(row) > 5 else ""
         print(
-            f"{size:>9} {name:>15} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
+            f"{size:>20} {name:>15} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
             f"{1e3 * np.percentile(wall, 95):>7.1f} {1e3 * cpu.mean():>7.1f} {cov:>7.0%} {memory}"
         )
