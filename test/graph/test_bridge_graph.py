@@ -68,13 +68,22 @@ async def _stats(http: aiohttp.ClientSession, bridge: BridgeProcess, ssl_ctx) ->
         return await response.json()
 
 
-def test_missing_wrong_token_and_foreign_origin_are_refused_before_upgrade(start_bridge, tmp_path):
-    bridge = start_bridge()
+def test_missing_wrong_token_foreign_origin_and_excess_are_refused_before_upgrade(
+    start_bridge, tmp_path
+):
+    bridge = start_bridge("--max-connections", "2")
     ssl_ctx = client_ssl(tmp_path / "config")
 
     async def scenario() -> dict:
         async with aiohttp.ClientSession() as http:
             statuses = {}
+            held = [await http.ws_connect(bridge.url("/ws"), ssl=ssl_ctx) for _ in range(2)]
+            with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+                await http.ws_connect(bridge.url("/ws"), ssl=ssl_ctx)
+            statuses["third"] = refused.value.status
+            for ws in held:
+                await ws.close()
+            await asyncio.sleep(0.2)
             for name, url, headers in [
                 ("missing", f"{bridge.base_url}/ws", {}),
                 ("wrong", bridge.url("/ws", token="guess"), {}),
@@ -100,6 +109,7 @@ def test_missing_wrong_token_and_foreign_origin_are_refused_before_upgrade(start
             return statuses
 
     statuses = asyncio.run(scenario())
+    assert statuses["third"] == 503
     assert statuses["missing"] == 401
     assert statuses["wrong"] == 403
     assert statuses["origin"] == 403
@@ -110,6 +120,7 @@ def test_missing_wrong_token_and_foreign_origin_are_refused_before_upgrade(start
         "missing token": 2,
         "wrong token": 3,
         "foreign origin": 1,
+        "too many connections": 1,
     }
 
 

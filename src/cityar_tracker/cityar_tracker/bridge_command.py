@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rate-limit-hz", type=float, default=1000.0, help="messages per second per client"
     )
+    parser.add_argument(
+        "--max-connections", type=int, default=16, help="concurrent page connections"
+    )
     parser.add_argument("--no-qr", action="store_true", help="print the URL only")
 
 
@@ -142,6 +145,7 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
         burst=args.rate_limit_hz / 2,
         motion_convention=convention,
         sensorlogger_ios=args.sensorlogger_ios,
+        max_connections=args.max_connections,
     )
     apply_to_current_process()
     # asyncio owns SIGINT/SIGTERM: rclpy's own handler would leave the server running.

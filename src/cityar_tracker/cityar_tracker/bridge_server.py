@@ -10,6 +10,7 @@ the addresses given are bound. A bad message is dropped and counted, never fatal
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import itertools
 import ssl
@@ -46,6 +47,7 @@ _SECURITY_HEADERS = {
     "Referrer-Policy": "no-referrer",
 }
 _MAX_SENSORLOGGER_DEVICES = 16
+_KEEP_CLOSED_CLIENTS = 32
 
 
 class SampleSink(Protocol):
@@ -67,6 +69,7 @@ class BridgeSettings:
     motion_convention: MotionConvention | None = None
     sensorlogger_ios: bool = False
     stats_interval_s: float = 1.0
+    max_connections: int = 16
 
 
 @dataclass
@@ -175,10 +178,16 @@ class BridgeServer:
     def _register(self, kind: str, request: web.Request, counters: SessionCounters) -> _Client:
         client = _Client(kind, str(request.remote), counters)
         self._clients[next(self._ids)] = client
+        # A page that reconnects all day must not grow the table: forget the oldest closed.
+        closed = [cid for cid, c in self._clients.items() if not c.open]
+        for cid in closed[: max(0, len(closed) - _KEEP_CLOSED_CLIENTS)]:
+            del self._clients[cid]
         return client
 
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
         self._authorize(request)
+        if len(self._sockets) >= self.settings.max_connections:
+            raise self._refuse("too many connections", web.HTTPServiceUnavailable)
         ws = web.WebSocketResponse(
             max_msg_size=self.settings.max_message_bytes, heartbeat=15.0, compress=False
         )
@@ -244,9 +253,10 @@ class BridgeServer:
             if ws.closed:
                 return
             report = client.as_json()
-            await ws.send_json(
-                {"type": "stats", "samples": report["samples"], "dropped": report["dropped"]}
-            )
+            with contextlib.suppress(ConnectionError):
+                await ws.send_json(
+                    {"type": "stats", "samples": report["samples"], "dropped": report["dropped"]}
+                )
 
     async def _close_sockets(self, _app: web.Application) -> None:
         for ws in list(self._sockets):
