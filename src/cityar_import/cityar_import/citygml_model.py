@@ -53,6 +53,7 @@ class CityObjectRecord:
     lod: int | None = None
     # Filled by the writer.
     id: int = 0
+    context: tuple[int | None, int | None, int | None, int | None] = (None, None, None, None)
     bbox: tuple[float, float, float, float, float, float] | None = None
     bbox_source: str | None = None
 

@@ -222,10 +222,19 @@ class CityGMLReader:
         self.path = Path(path)
         self._on_chunk = on_chunk
         self.version: str | None = None
-        self.srs_names: Counter[str] = Counter()
+        self._envelope_srs: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
         self.model: CityObjectRecord | None = None
         self._templates: dict[str, list[PolygonRecord]] = {}
+        # srsName spellings on geometry elements (counted once each, not per element).
+        self._srs_seen: set[str] = set()
+
+    @property
+    def srs_names(self) -> Counter[str]:
+        """srsName spellings seen: envelopes by count, geometry elements once each."""
+        names = Counter(self._envelope_srs)
+        names.update(n for n in self._srs_seen if n not in names)
+        return names
 
     def __iter__(self) -> Iterator[FeatureBatch]:
         check_prolog(self.path)
@@ -280,7 +289,7 @@ class CityGMLReader:
             elif name == "description":
                 model.description = _text(child)
             elif name == "boundedBy":
-                model.envelope = _envelope(child, self.srs_names)  # type: ignore[assignment]
+                model.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
         return model
 
     def _member(self, member: etree._Element) -> FeatureBatch:
@@ -318,7 +327,7 @@ class CityGMLReader:
                 elif name == "description":
                     obj.description = _text(child)
                 elif name == "boundedBy":
-                    obj.envelope = _envelope(child, self.srs_names)  # type: ignore[assignment]
+                    obj.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
                 else:
                     obj.attributes.setdefault(name, []).append(_value(child))
                 continue
@@ -369,18 +378,14 @@ class CityGMLReader:
         if kind in _CURVE_PROPERTIES or kind.endswith("Curve"):
             self.skipped[f"curve geometry {name}"] += 1
             return
-        out = GeometryCollector()
+        out = GeometryCollector(obj.polygons, obj.refs, self.skipped, self._srs_seen)
+        before = len(obj.polygons) + len(obj.refs)
         if kind == "ImplicitRepresentation":
             self._implicit(prop, lod, name, out)
         else:
             parse_geometry_property(prop, lod, name, out)
-        self.srs_names.update(out.srs_names)
-        self.skipped.update(out.skipped)
-        if out.polygons or out.refs:
-            obj.polygons.extend(out.polygons)
-            obj.refs.extend(out.refs)
-            if lod is not None:
-                obj.lod = lod if obj.lod is None else max(obj.lod, lod)
+        if len(obj.polygons) + len(obj.refs) > before and lod is not None:
+            obj.lod = lod if obj.lod is None else max(obj.lod, lod)
 
     def _implicit(
         self, prop: etree._Element, lod: int | None, name: str, out: GeometryCollector
@@ -410,7 +415,7 @@ class CityGMLReader:
                         if template is None:
                             self.skipped["dangling ImplicitGeometry template"] += 1
                     else:
-                        collected = GeometryCollector()
+                        collected = GeometryCollector([], [], self.skipped, self._srs_seen)
                         for geom in part:
                             parse_geometry(geom, lod, name, collected)
                             gid = geom.get(GML_ID) if type(geom.tag) is str else None

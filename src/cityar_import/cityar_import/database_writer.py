@@ -49,6 +49,8 @@ _TYPED_BY_TABLE = {
     "building_furniture": _CODED_TYPED,
     "rooms": _CODED_TYPED,
 }
+_WKB_POLYGON_HEADER = struct.Struct("<BII")
+_WKB_COUNT = struct.Struct("<I")
 _COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
 
 
@@ -89,6 +91,22 @@ def _typed(table: str, obj: CityObjectRecord) -> dict[str, object]:
     return out
 
 
+def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None, int | None]:
+    """(city model, building, building part, room) ids from the parent's context and obj's class."""
+    parent = obj.parent
+    model, building, part, room = parent.context if parent is not None else (None,) * 4
+    cls = obj.cls
+    if cls == "CityModel":
+        model = obj.id
+    elif cls == "Building" and building is None:
+        building = obj.id
+    elif cls == "BuildingPart":
+        part = obj.id
+    elif cls == "Room":
+        room = obj.id
+    return model, building, part, room
+
+
 def _rgb(text: str) -> tuple[float | None, float | None, float | None]:
     values = text.split()
     try:
@@ -112,14 +130,17 @@ def _flag(fields: dict[str, object], key: str) -> int | None:
 
 def polygon_wkb(rings: list[np.ndarray]) -> bytes | None:
     """ISO WKB POLYGON Z (type 1003) with each ring closed; None when a ring is unusable."""
-    parts = [struct.pack("<BII", 1, 1003, len(rings))]
+    parts = [_WKB_POLYGON_HEADER.pack(1, 1003, len(rings))]
     for ring in rings:
-        if len(ring) < 3 or not np.isfinite(ring).all():
+        n = len(ring)
+        if n < 3:
             return None
-        if not np.array_equal(ring[0], ring[-1]):
+        first, last = ring[0], ring[-1]
+        if first[0] != last[0] or first[1] != last[1] or first[2] != last[2]:
             ring = np.vstack([ring, ring[:1]])
-        parts.append(struct.pack("<I", len(ring)))
-        parts.append(np.ascontiguousarray(ring, dtype="<f8").tobytes())
+            n += 1
+        parts.append(_WKB_COUNT.pack(n))
+        parts.append(ring.tobytes())
     return b"".join(parts)
 
 
@@ -178,6 +199,7 @@ class DatabaseWriter:
         for obj in objects:
             obj.id = self._next_id
             self._next_id += 1
+            obj.context = _context(obj)
             if not obj.gml_id:
                 self._generated += 1
                 obj.gml_id = f"cityar-f{self.source_file_id}-{self._generated}"
@@ -321,7 +343,7 @@ class DatabaseWriter:
         rtree_rows = []
         for obj in objects:
             table = schema.TABLE_OF_CLASS[obj.cls]
-            model, building, part, room = self._context(obj)
+            model, building, part, room = obj.context
             bbox = obj.bbox or (None,) * 6
             common = (
                 obj.id,
@@ -338,8 +360,10 @@ class DatabaseWriter:
                 obj.bbox_source,
                 " | ".join(obj.names) if obj.names else None,
                 obj.description,
-                json.dumps(obj.attributes, ensure_ascii=False),
-                json.dumps(obj.generic_attributes, ensure_ascii=False),
+                json.dumps(obj.attributes, ensure_ascii=False) if obj.attributes else "{}",
+                json.dumps(obj.generic_attributes, ensure_ascii=False)
+                if obj.generic_attributes
+                else "{}",
                 self.source_file_id,
             )
             typed = _typed(table, obj)
@@ -382,6 +406,7 @@ class DatabaseWriter:
         tri_areas = batch.triangulated_area_m2.tolist()
         valid = batch.valid.tolist()
         n_points = batch.n_points.tolist()
+        finite = [r is None or "NaN" not in r for r in batch.reasons]
         geometry_rows = []
         render_rows = []
         member_rows = []
@@ -404,7 +429,7 @@ class DatabaseWriter:
                 continue
             gid = self._next_geometry_id
             self._next_geometry_id += 1
-            model, building, part, room = self._context(obj)
+            model, building, part, room = obj.context
             geometry_rows.append(
                 (
                     gid,
@@ -431,7 +456,7 @@ class DatabaseWriter:
                     None,
                     self.source_file_id,
                     None,
-                    polygon_wkb(poly.rings),
+                    polygon_wkb(poly.rings) if finite[i] else None,
                     self.srid,
                 )
             )
@@ -475,20 +500,3 @@ class DatabaseWriter:
                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, GeomFromWKB(?, ?))",
                 terrain_rows,
             )
-
-    @staticmethod
-    def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None, int | None]:
-        model = building = part = room = None
-        node: CityObjectRecord | None = obj
-        while node is not None:
-            cls = node.cls
-            if cls == "CityModel" and model is None:
-                model = node.id
-            elif cls == "Building" and building is None:
-                building = node.id
-            elif cls == "BuildingPart" and part is None:
-                part = node.id
-            elif cls == "Room" and room is None:
-                room = node.id
-            node = node.parent
-        return model, building, part, room

@@ -77,7 +77,7 @@ def href_id(href: str) -> str:
 
 @dataclass
 class GeometryCollector:
-    """Where one geometry property's polygons, references and skipped elements go."""
+    """Where geometry's polygons, references, skipped elements and srsNames go."""
 
     polygons: list[PolygonRecord] = field(default_factory=list)
     refs: list[GeometryRef] = field(default_factory=list)

@@ -93,6 +93,12 @@ class _Session:
         self.srid: int | None = schema.get_metadata(conn, "srid")  # type: ignore[assignment]
         origin = schema.get_metadata(conn, "origin")
         self.origin = None if origin is None else np.array(origin, dtype=np.float64)
+        self.suspended_triggers: list[str] = []
+        if self.srid is not None:
+            self._tables_ready()
+
+    def _tables_ready(self) -> None:
+        self.suspended_triggers = schema.suspend_geometry_triggers(self.conn)
 
     def _source_file(self, path: Path, kind: str) -> int:
         cur = self.conn.execute(
@@ -127,6 +133,7 @@ class _Session:
         if self.srid is None:
             self.srid = srid
             schema.create_tables(self.conn, srid)
+            self._tables_ready()
             schema.set_metadata(self.conn, "srid", srid)
             schema.set_metadata(self.conn, "srs_name", fs.srs_name)
         elif srid != self.srid:
@@ -250,6 +257,7 @@ class _Session:
         if self.srid is None:
             self.srid = 0
             schema.create_tables(self.conn, 0)
+            self._tables_ready()
             schema.set_metadata(self.conn, "srid", 0)
             fs.warnings["terrain imported before any CityGML: SRID 0 (CRS unknown)"] += 1
         file_id = self._source_file(path, "terrain")
@@ -323,6 +331,7 @@ def import_files(
                 summary.files.append(fs)
                 if on_file is not None:
                     on_file(fs)
+            schema.restore_triggers(conn, session.suspended_triggers)
             summary.warnings = finish_database(conn)
             conn.executemany(
                 "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",

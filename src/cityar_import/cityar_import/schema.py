@@ -344,3 +344,29 @@ def get_metadata(conn: sqlite3.Connection, key: str, default: object = None) -> 
     except sqlite3.OperationalError:
         return default
     return default if row is None else json.loads(row[0])
+
+
+def suspend_geometry_triggers(conn: sqlite3.Connection) -> list[str]:
+    """Drop SpatiaLite's per-row geometry triggers for a bulk load; returns their DDL.
+
+    Each insert otherwise re-checks the geometry constraint and rewrites
+    ``geometry_columns_time`` (3× the insert's cost). The importer builds the WKB itself with the
+    column's type and SRID, inside a temporary file, and restores the triggers at the end.
+    """
+    tables = [t for t, _, _ in GEOMETRY_COLUMNS]
+    marks = ", ".join("?" * len(tables))
+    rows = conn.execute(
+        f"SELECT name, sql FROM sqlite_master WHERE type = 'trigger' AND tbl_name IN ({marks}) "
+        "AND (name LIKE 'ggi_%' OR name LIKE 'ggu_%' OR name LIKE 'tmi_%' OR name LIKE 'tmu_%' "
+        "OR name LIKE 'tmd_%')",
+        tables,
+    ).fetchall()
+    for name, _ in rows:
+        conn.execute(f'DROP TRIGGER "{name}"')
+    return [sql for _, sql in rows]
+
+
+def restore_triggers(conn: sqlite3.Connection, ddl: list[str]) -> None:
+    """Recreate triggers dropped by :func:`suspend_geometry_triggers`."""
+    for sql in ddl:
+        conn.execute(sql)

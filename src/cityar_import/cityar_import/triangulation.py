@@ -151,7 +151,7 @@ def triangulate_polygons(
     rings_per_polygon = np.asarray(rings_per_polygon, dtype=np.intp)
     n_poly = len(rings_per_polygon)
     n_ring = len(ring_sizes)
-    reasons: list[list[str]] = [[] for _ in range(n_poly)]
+    reasons: dict[int, list[str]] = {}
     if n_poly == 0 or len(points) == 0:
         return TriangulatedBatch(
             np.zeros((0, 3, 3)), np.zeros(n_poly, np.intp), np.zeros(n_poly), np.zeros(n_poly),
@@ -279,32 +279,34 @@ def triangulate_polygons(
     attention = skip | non_planar | hole_defect | has_holes | mismatch
     for p in np.flatnonzero(attention).tolist():
         if bad_poly[p]:
-            reasons[p].append("NaN or infinite coordinate")
+            reasons.setdefault(p, []).append("NaN or infinite coordinate")
         elif too_few[p]:
-            reasons[p].append("too few points")
+            reasons.setdefault(p, []).append("too few points")
         elif degenerate[p]:
-            reasons[p].append("zero area")
+            reasons.setdefault(p, []).append("zero area")
         else:
             if non_planar[p]:
-                reasons[p].append(f"non-planar ({deviation[p] * 1000:.0f} mm)")
+                reasons.setdefault(p, []).append(f"non-planar ({deviation[p] * 1000:.0f} mm)")
             if hole_defect[p]:
-                reasons[p].append("hole with fewer than 3 points")
+                reasons.setdefault(p, []).append("hole with fewer than 3 points")
             elif has_holes[p] or mismatch[p]:
                 r0, r1 = poly_first_ring[p], poly_first_ring[p] + rings_per_polygon[p]
                 a, b = poly_point_start[p], poly_point_end[p]
                 reason = _geos_reason(xy[a:b], ring_ends_local[r0:r1])
                 if reason is not None:
-                    reasons[p].append(reason)
+                    reasons.setdefault(p, []).append(reason)
     triangles = (
         tris_centred + origin[tri_poly][:, None, :] if len(tri_poly) else np.zeros((0, 3, 3))
     )
-    joined = ["; ".join(r) or None for r in reasons]
+    joined: list[str | None] = [None] * n_poly
+    for p, found in reasons.items():
+        joined[p] = "; ".join(found)
     return TriangulatedBatch(
         triangles=triangles,
         triangle_counts=counts,
         area_m2=np.where(skip, 0.0, area),
         triangulated_area_m2=tri_area,
-        valid=np.array([r is None for r in joined]),
+        valid=np.array([r is None for r in joined], dtype=bool),
         reasons=joined,
         n_points=n_points,
     )

@@ -1,0 +1,132 @@
+"""Import benchmark: the shared NRW tile tiled 50×/150×/300× (ids and coordinates offset).
+
+For each size, in fresh subprocesses: a bare lxml iterparse pass over the file (every element's
+end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS and the time
+ratio import / bare pass. Targets (issue 3): peak RSS ≤ 150 MB at every size, ratio ≤ 3.
+Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
+e.g. ``BENCH_TILES=5,20``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+TILE = "LoD2_32_280_5657_1_NW.gml"
+SIZES = [int(n) for n in os.environ.get("BENCH_TILES", "50,150,300").split(",")]
+
+_BARE = """
+import json, resource, sys, time
+from lxml import etree
+t = time.perf_counter()
+n = 0
+for _, el in etree.iterparse(sys.argv[1], events=("end",)):
+    el.clear()
+    n += 1
+print(json.dumps({"s": time.perf_counter() - t, "elements": n,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+_IMPORT = """
+import json, resource, sys, time
+from pathlib import Path
+from cityar_import.importer import import_files
+t = time.perf_counter()
+s = import_files([Path(sys.argv[1])], Path(sys.argv[2]), replace=True, progress=False)
+f = s.files[0]
+print(json.dumps({"s": time.perf_counter() - t, "objects": sum(f.classes.values()),
+                  "polygons": f.polygons, "triangles": f.triangles,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def _template(text: str) -> tuple[str, str, str]:
+    """Split the tile into header / member body / footer; make the body a str.format template.
+
+    Coordinates are offset by whole kilometres, so only the thousands of each x (279–281 km) and
+    y (5656–5658 km) change: they become ``{x279}``… / ``{y5657}``… fields; gml:ids and
+    xlink:hrefs get a ``{s}`` suffix field.
+    """
+    first = text.index("<core:cityObjectMember>")
+    last = text.rindex("</core:cityObjectMember>") + len("</core:cityObjectMember>")
+    header, body, footer = text[:first], text[first:last], text[last:]
+    body = body.replace("{", "{{").replace("}", "}}")
+    body = re.sub(r'gml:id="([^"]+)"', r'gml:id="\1{s}"', body)
+    body = re.sub(r'xlink:href="#([^"]+)"', r'xlink:href="#\1{s}"', body)
+
+    def coords(m: re.Match[str]) -> str:
+        values = m.group(2).split()
+        out = []
+        for i, v in enumerate(values):
+            axis = i % 3
+            if axis == 0:
+                out.append("{x" + v[:3] + "}" + v[3:])
+            elif axis == 1:
+                out.append("{y" + v[:4] + "}" + v[4:])
+            else:
+                out.append(v)
+        return m.group(1) + " ".join(out) + m.group(3)
+
+    body = re.sub(r"(<gml:posList[^>]*>)([^<]*)(</gml:posList>)", coords, body)
+    return header, body, footer
+
+
+def make_tiled(src: Path, dst: Path, n: int) -> None:
+    """Write ``n`` copies of the tile's buildings in a grid of 1 km cells."""
+    header, body, footer = _template(src.read_text(encoding="utf-8"))
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    header = re.sub(
+        r"<gml:upperCorner([^>]*)>281000\.0 5658000\.0",
+        rf"<gml:upperCorner\1>{280000 + cols * 1000}.0 {5657000 + rows * 1000}.0",
+        header,
+    )
+    with dst.open("w", encoding="utf-8") as f:
+        f.write(header)
+        for k in range(n):
+            dx, dy = k % cols, k // cols
+            fields = {f"x{x}": str(x + dx) for x in (279, 280, 281)}
+            fields.update({f"y{y}": str(y + dy) for y in (5656, 5657, 5658)})
+            f.write(body.format(s=f"_{k}", **fields))
+        f.write(footer)
+
+
+def _run(script: str, *args: str) -> dict[str, float]:
+    out = subprocess.run(
+        [sys.executable, "-c", script, *args], capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
+    src = shared_citygml / TILE
+    rows = []
+    for n in SIZES:
+        gml = tmp_path / f"tiled_{n}.gml"
+        db = tmp_path / f"tiled_{n}.sqlite"
+        make_tiled(src, gml, n)
+        mb = gml.stat().st_size / 1e6
+        bare = _run(_BARE, str(gml))
+        full = _run(_IMPORT, str(gml), str(db))
+        rows.append((n, mb, bare, full, db.stat().st_size / 1e6))
+        gml.unlink()
+        db.unlink()
+    print()
+    print(
+        f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'bare MB/s':>9} {'import s':>8} "
+        f"{'MB/s':>6} {'objects':>8} {'obj/s':>7} {'polygons':>8} {'ratio':>6} "
+        f"{'RSS MB':>7} {'bare RSS':>8} {'DB MB':>7}"
+    )
+    for n, mb, bare, full, db_mb in rows:
+        print(
+            f"{n:>5} {mb:>8.1f} {bare['s']:>7.2f} {mb / bare['s']:>9.1f} {full['s']:>8.2f} "
+            f"{mb / full['s']:>6.1f} {full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
+            f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} {full['rss_mb']:>7.1f} "
+            f"{bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
+        )
+    per_tile = {(full["objects"] - 1) / n for n, _, _, full, _ in rows}
+    assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"
