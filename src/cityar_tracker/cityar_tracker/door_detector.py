@@ -104,15 +104,14 @@ class DoorDetector:
         """Doors in ``image`` (H×W or H×W×3 uint8, BGR), best first."""
         start = time.perf_counter()
         cfg = self.config
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        height, width = gray.shape
+        height, width = image.shape[:2]
         scale = min(1.0, cfg.working_max_side_px / max(height, width))
         small = (
             cv2.resize(
-                gray, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA
+                image, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA
             )
             if scale < 1.0
-            else gray
+            else image
         )
         # The scale actually used per axis after rounding, so corners map back exactly.
         sx = small.shape[1] / width
@@ -128,17 +127,24 @@ class DoorDetector:
             # Working pixel centres map to input pixel centres with this half-pixel shift.
             corners += 0.5 / np.array([sx, sy]) - 0.5
             if cfg.refine:
-                corners = refine_corners(gray, corners, cfg.refine_search_px / min(sx, sy), cfg)
+                corners = refine_corners(image, corners, cfg.refine_search_px / min(sx, sy), cfg)
             doors.append(Door(corners_px=corners, score=float(score)))
         return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
 
 
 def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Canny edges and, per gradient-direction bin, the dilated edges whose gradient lies in that
+    """Canny edges of a grey or BGR image and, per gradient-direction bin, the dilated edges whose gradient lies in that
     bin or its neighbours (``oriented``: bins×H×W bool), for the direction-aware fill ratio."""
     gx = cv2.Sobel(blurred, cv2.CV_16S, 1, 0, ksize=3)
     gy = cv2.Sobel(blurred, cv2.CV_16S, 0, 1, ksize=3)
     magnitude = np.abs(gx).astype(np.float32) + np.abs(gy)
+    if blurred.ndim == 3:
+        # Colour edges: per pixel the channel with the strongest gradient, so a door as bright
+        # as its wall but of another hue still has edges.
+        strongest = np.argmax(magnitude, axis=2)[..., None]
+        gx = np.take_along_axis(gx, strongest, axis=2)[..., 0]
+        gy = np.take_along_axis(gy, strongest, axis=2)[..., 0]
+        magnitude = np.take_along_axis(magnitude, strongest, axis=2)[..., 0]
     high = max(
         float(np.percentile(magnitude[::2, ::2], cfg.canny_high_percentile)), cfg.canny_min_high
     )
@@ -399,18 +405,18 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def refine_corners(
-    gray: np.ndarray,
+    image: np.ndarray,
     corners_px: np.ndarray,
     search_px: float,
     cfg: DoorDetectorConfig | None = None,
 ) -> np.ndarray:
     """Sub-pixel corners: each side of the quadrilateral (4×2, input pixels) is moved onto the
-    strongest intensity step along its normal within ``search_px`` (parabolic peak of the
-    directional derivative), fitted as a line robustly, and adjacent sides are intersected.
+    strongest intensity or colour step along its normal within ``search_px`` (parabolic peak of
+    the squared directional derivative summed over channels), fitted as a line robustly, and adjacent sides are intersected.
     A side without a clear step keeps its coarse position."""
     cfg = cfg or DoorDetectorConfig()
     corners = np.asarray(corners_px, dtype=np.float64)
-    gray_f = gray.astype(np.float32)
+    image_f = image.astype(np.float32)
     radius = max(2, math.ceil(search_px))
     offsets = np.arange(-radius, radius + 1, dtype=np.float64)
     sides = []
@@ -427,11 +433,15 @@ def refine_corners(
         map_x = sample[..., 0].astype(np.float32)
         map_y = sample[..., 1].astype(np.float32)
         profile = cv2.remap(
-            gray_f, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            image_f, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         ).astype(np.float64)
+        if profile.ndim == 2:
+            profile = profile[..., None]
         derivative = 0.5 * (profile[:, 2:] - profile[:, :-2])
-        sign = 1.0 if np.sum(derivative) >= 0 else -1.0
-        response = sign * derivative
+        # Project the colour derivative on the side's dominant colour step, keeping its
+        # polarity: a nearby step of the opposite sense (a frame's other edge) does not attract.
+        step = derivative.sum(axis=(0, 1))
+        response = derivative @ (step / max(float(np.linalg.norm(step)), 1e-9))
         peak = np.argmax(response, axis=1)
         rows = np.arange(n)
         valid = (peak > 0) & (peak < response.shape[1] - 1)
