@@ -24,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the scores as one JSON object")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("--keep", type=Path, help="keep the recorded outputs in this directory")
+    parser.add_argument("--rrd", type=Path, help="also run the renderer, logging to this .rrd file")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph")
 
 
@@ -73,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
         else:
             tmp = tempfile.mkdtemp(prefix="cityar-eval-")
             workdir = Path(tmp)
-        result = evaluate(args.bag, args.db, workdir, rate=args.rate, domain_id=args.domain_id)
+        rrd = args.rrd.resolve() if args.rrd else None
+        result = evaluate(
+            args.bag, args.db, workdir, rate=args.rate, rrd_path=rrd, domain_id=args.domain_id
+        )
     except TrackerError as err:
         print(f"cityar eval: {err}", file=sys.stderr)
         return 1
