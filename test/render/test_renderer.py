@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from render_truth_check import misclassified_far_from_edge
 
 from cityar_render.errors import RenderError
 from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer
@@ -82,51 +83,6 @@ def test_undistorted_silhouette_matches_project_points():
     assert inside.sum() > 5000
 
 
-def edge_corners(mask: np.ndarray, camera: CameraModel, truth_px: np.ndarray) -> np.ndarray:
-    """Corners of a quad's id mask: boundary points undistorted, one line fitted per edge."""
-    m = mask.astype(np.int8)
-    pts = []
-    dv, du = np.nonzero(np.diff(m, axis=1))
-    pts.append(np.c_[du + 0.5, dv])
-    dv, du = np.nonzero(np.diff(m, axis=0))
-    pts.append(np.c_[du, dv + 0.5])
-    boundary = np.concatenate(pts).astype(np.float64)
-    und = cv2.undistortPoints(
-        boundary.reshape(-1, 1, 2),
-        camera.k,
-        camera.dist,
-        P=camera.k,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12),
-    ).reshape(-1, 2)
-    truth_und = cv2.undistortPoints(
-        truth_px.reshape(-1, 1, 2),
-        camera.k,
-        camera.dist,
-        P=camera.k,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12),
-    ).reshape(-1, 2)
-    lines = []
-    for i in range(4):
-        a, b = truth_und[i], truth_und[(i + 1) % 4]
-        d = (b - a) / np.linalg.norm(b - a)
-        nrm = np.array([-d[1], d[0]])
-        s = (und - a) @ d
-        off = np.abs((und - a) @ nrm)
-        length = np.linalg.norm(b - a)
-        sel = (off < 2.0) & (s > 4.0) & (s < length - 4.0)
-        assert sel.sum() > 20
-        vx, vy, x0, y0 = cv2.fitLine(
-            und[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01
-        ).ravel()
-        lines.append(np.cross([x0, y0, 1.0], [x0 + vx, y0 + vy, 1.0]))
-    corners_und = []
-    for i in range(4):
-        p = np.cross(lines[i - 1], lines[i])
-        corners_und.append(p[:2] / p[2])
-    norm = np.c_[np.array(corners_und), np.ones(4)] @ np.linalg.inv(camera.k).T
-    return camera.project(norm)
-
-
 @pytest.mark.parametrize(
     ("target", "supersample"),
     [
@@ -143,9 +99,9 @@ def test_distorted_corners_within_half_pixel(target, supersample):
     with Renderer(camera, supersample=supersample) as renderer:
         frame = renderer.render(door_scene(renderer), t)
     truth = camera.project(transform(t, DOOR_MAP))
-    measured = edge_corners(frame.ids == 4, camera, truth)
-    err = np.linalg.norm(measured - truth, axis=1)
-    assert err.max() < 0.5, err
+    far, area = misclassified_far_from_edge(frame.ids == 4, camera, t, DOOR_MAP)
+    assert area > 5000 and far == 0, far
+    assert np.all((truth > 0) & (truth < [639, 479]))
     # The distortion is large enough here that ignoring it would fail the check.
     pinhole = CameraModel(k=K, width=640, height=480).project(transform(t, DOOR_MAP))
     assert np.linalg.norm(pinhole - truth, axis=1).max() > 1.0

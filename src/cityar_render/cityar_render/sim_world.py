@@ -218,9 +218,10 @@ def box_room_world(
 def load_sim_world(db_path: Path) -> SimWorld:
     """The simulator's view of a city database (read through ``cityar_store``).
 
-    Object ids are the indices of ``CityStore.all_triangles().object_ids``. A door that CityGML
-    models twice — an exterior door and a room's door whose geometry is an xlink to it — is one
-    physical door here: its triangles belong to the owner of the geometry, and the other's
+    Object ids are the indices of ``CityStore.all_triangles().object_ids``. Repeated triangles
+    (xlinked geometry copied to several objects) are kept once, under the first object. A door
+    that CityGML models twice — an exterior door and a room's door whose geometry is an xlink
+    to it — is one physical door here: its triangles belong to the first, and the other's
     gml:id becomes ``back_gml_id``, reported when the door is seen from its back (the room).
     """
     from cityar_store.city_store import CityStore, connect_read_only
@@ -250,10 +251,13 @@ def load_sim_world(db_path: Path) -> SimWorld:
         raise RenderError(f"cannot read the city database: {err}") from None
     if triangles.vertices_map_m.shape[0] == 0:
         raise RenderError(f"{db} has no render triangles; import a CityGML model first")
-    index_of = {gml: i for i, gml in enumerate(triangles.object_ids)}
-    classes = np.asarray(triangles.object_classes)[triangles.triangle_object_index]
+    keep = _first_of_duplicates(triangles.vertices_map_m)
+    object_ids = triangles.triangle_object_index[keep].astype(np.int64)
+    present = set(np.unique(object_ids).tolist())
+    index_of = {gml: i for i, gml in enumerate(triangles.object_ids) if i in present}
+    classes = np.asarray(triangles.object_classes)[object_ids]
     rgba = np.asarray([m[1] for m in triangles.materials], np.float32)
-    rgba = rgba[triangles.triangle_material_index]
+    rgba = rgba[triangles.triangle_material_index[keep]]
     rooms = tuple(
         SimRoom(int(r[0]), str(r[1]), np.asarray(r[2:5]) - origin, np.asarray(r[5:8]) - origin)
         for r in room_rows
@@ -266,8 +270,8 @@ def load_sim_world(db_path: Path) -> SimWorld:
     else:
         lo = hi = np.zeros((0, 3))
     return SimWorld(
-        triangles_map_m=np.ascontiguousarray(triangles.vertices_map_m, np.float32),
-        object_ids=triangles.triangle_object_index.astype(np.int64),
+        triangles_map_m=np.ascontiguousarray(triangles.vertices_map_m[keep], np.float32),
+        object_ids=object_ids,
         classes=classes,
         rgba=rgba,
         doors=doors,
@@ -278,6 +282,20 @@ def load_sim_world(db_path: Path) -> SimWorld:
         origin_crs_m=origin,
         name=db.stem,
     )
+
+
+def _first_of_duplicates(vertices_map_m: np.ndarray) -> np.ndarray:
+    """Indices (sorted) of the triangles left when repeated ones are dropped: the importer copies
+    xlinked geometry to each semantic object (a room's door is the exterior door's polygon), and
+    two coplanar copies would fight over the depth buffer."""
+    mm = np.round(np.asarray(vertices_map_m, np.float64).reshape(-1, 3, 3) * 1000.0)
+    mm = np.ascontiguousarray(mm.astype(np.int64))
+    # Sorting each triangle's vertices (as (x, y, z) records) makes the key independent of the
+    # vertex order and winding.
+    records = np.sort(mm.view([("x", np.int64), ("y", np.int64), ("z", np.int64)])[..., 0], axis=1)
+    key = records.view(np.int64).reshape(len(mm), 9)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return np.sort(first)
 
 
 def _physical_doors(store_doors, index_of: dict[str, int], room_key: dict[str, int]):
