@@ -214,17 +214,6 @@ def _rgb(colour_rgba: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(colour_rgba, cv2.COLOR_RGBA2RGB)
 
 
-def _second_difference_edges(inv: np.ndarray, kernel: np.ndarray, tol: np.ndarray) -> np.ndarray:
-    d2 = np.abs(cv2.filter2D(inv, -1, kernel, borderType=cv2.BORDER_REPLICATE))
-    edges = d2 > tol
-    # The image border has no second neighbour: no crease can be seen there.
-    if kernel.shape[1] == 3:
-        edges[:, [0, -1]] = False
-    else:
-        edges[[0, -1], :] = False
-    return edges
-
-
 _D2_U = np.array([[1.0, -2.0, 1.0]], np.float32)
 _D2_V = _D2_U.T.copy()
 
@@ -232,21 +221,24 @@ _D2_V = _D2_U.T.copy()
 def edge_mask(ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams) -> np.ndarray:
     """(H, W) bool on model pixels: object boundaries (id changes), creases and depth jumps.
 
-    On one plane 1/z is affine in (u, v), so its second difference vanishes inside a face and
+    On one plane 1/z is affine in (u, v), so its second differences vanish inside a face and
     not where the surface plane changes (a crease) or jumps (an occluding contour).
     """
     ids = np.asarray(ids)
     edges = np.zeros(ids.shape, bool)
-    edges[:, :-1] |= ids[:, :-1] != ids[:, 1:]
+    edges[:, :-1] = ids[:, :-1] != ids[:, 1:]
     edges[:-1, :] |= ids[:-1, :] != ids[1:, :]
     inv = np.divide(1.0, np.asarray(depth_m, np.float32), dtype=np.float32)  # 0 on background
-    tol = inv * np.float32(params.crease)
-    edges |= _second_difference_edges(inv, _D2_U, tol)
-    edges |= _second_difference_edges(inv, _D2_V, tol)
+    d2 = cv2.absdiff(cv2.filter2D(inv, -1, _D2_U, borderType=cv2.BORDER_REPLICATE), 0.0)
+    d2 += cv2.absdiff(cv2.filter2D(inv, -1, _D2_V, borderType=cv2.BORDER_REPLICATE), 0.0)
+    # The image border has no second neighbour: no crease can be seen there.
+    d2[[0, -1], :] = 0.0
+    d2[:, [0, -1]] = 0.0
+    edges |= d2 > inv * np.float32(params.crease)
     edges &= ids > 0
     if params.edge_px > 1:
         kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
-        edges = cv2.dilate(edges.view(np.uint8), kernel).astype(bool)
+        edges = cv2.dilate(edges.view(np.uint8), kernel).view(bool)
     return edges
 
 
@@ -255,13 +247,21 @@ def _draw_edges(
 ) -> None:
     """In place: edges in the material colour brought to full brightness (visible on dark
     shading), blended with ``weight``."""
-    if weight <= 0.0:
+    mask = edges.view(np.uint8)
+    x, y, w, h = cv2.boundingRect(mask)
+    if weight <= 0.0 or w == 0 or h == 0:
         return
-    rows, cols = np.nonzero(edges)
-    rgb = colour_rgba[rows, cols, :3].astype(np.float32)
-    rgb *= 255.0 / np.maximum(rgb.max(axis=1, keepdims=True), 1.0)
-    dst = dst_rgb[rows, cols].astype(np.float32)
-    dst_rgb[rows, cols] = np.rint(dst + (rgb - dst) * weight).astype(np.uint8)
+    roi = (slice(y, y + h), slice(x, x + w))
+    rgb = cv2.cvtColor(colour_rgba[roi], cv2.COLOR_RGBA2RGB)
+    peak = cv2.max(cv2.max(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+    gain = cv2.LUT(peak, _BRIGHTEN_GAIN)
+    bright = cv2.multiply(rgb, cv2.merge([gain, gain, gain]), dtype=cv2.CV_8U)
+    blended = cv2.addWeighted(dst_rgb[roi], 1.0 - weight, bright, weight, 0.0)
+    cv2.copyTo(blended, mask[roi], dst_rgb[roi])
+
+
+# Gain that brings a colour whose largest channel is the index to 255.
+_BRIGHTEN_GAIN = (255.0 / np.maximum(np.arange(256), 1)).astype(np.float32)
 
 
 def _check(camera_rgb: np.ndarray, frame: Frame) -> None:
@@ -319,9 +319,10 @@ def composite_xray(
     _blend_where(out, front_rgb, front_is_hull.view(np.uint8), params.xray_hull_alpha)
     visible_inner = (frame.ids > 0) & ~front_is_hull
     _blend_where(out, front_rgb, visible_inner.view(np.uint8), params.xray_visible_alpha)
-    _blend_where(out, _rgb(inner.colour_rgba), hidden.view(np.uint8), params.xray_hidden_alpha)
-    inner_edges = edge_mask(inner.ids, inner.depth_m, params) & hidden
-    _draw_edges(out, inner_edges, inner.colour_rgba, params.xray_hidden_alpha)
+    if hidden.any():
+        _blend_where(out, _rgb(inner.colour_rgba), hidden.view(np.uint8), params.xray_hidden_alpha)
+        inner_edges = edge_mask(inner.ids, inner.depth_m, params) & hidden
+        _draw_edges(out, inner_edges, inner.colour_rgba, params.xray_hidden_alpha)
     hull_edges = edge_mask(frame.ids, frame.depth_m, params) & front_is_hull
     _draw_edges(out, hull_edges, frame.colour_rgba, params.edge_alpha)
     return out
