@@ -26,7 +26,7 @@ bench: setup
 	$(PY) -m pytest test/bench -s -p no:cacheprovider -o addopts="" -o python_files="bench_*.py" --timeout 3600 -W ignore::DeprecationWarning
 
 bags: setup
-	$(VENV)/bin/cityar simulate-shipped-bags
+	rm -rf bags/door_approach_lod4 && mkdir -p build && $(VENV)/bin/cityar import data/citygml/lod4_building_v2.gml --db build/bags_lod4.sqlite --replace && $(VENV)/bin/cityar simulate build/bags_lod4.sqlite --scenario door-approach --out bags/door_approach_lod4 --seed 7 --width 640 --height 480 --fps 10 --light good
 
 clean:
 	rm -rf build out .pytest_cache
