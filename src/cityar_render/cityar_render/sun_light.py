@@ -24,10 +24,11 @@ _GEOD = pyproj.Geod(ellps="WGS84")
 # Geodesic step used to find the grid bearing of an azimuth: short enough that the convergence
 # does not change along it, long enough to stay far above float rounding at UTM magnitudes.
 _BEARING_STEP_M = 10.0
-# Diffuse strength of the sun while it is above the horizon, and the ambient term always present
-# (so the model stays readable at dusk and at night, when the sun light is off).
+# Diffuse strength of the sun while it is above the horizon, and the ambient term beside it; with
+# the sun below the horizon only a brighter ambient lights the model, so it stays readable.
 SUN_DIFFUSE = 0.75
 SUN_AMBIENT = 0.35
+NIGHT_AMBIENT = 0.7
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def sun_light(lat_deg: float, lon_deg: float, stamp_ns: int, srid: int) -> SunLi
         azimuth_deg=azimuth_deg,
         elevation_deg=elevation_deg,
         diffuse=SUN_DIFFUSE if elevation_deg > 0.0 else 0.0,
-        ambient=SUN_AMBIENT,
+        ambient=SUN_AMBIENT if elevation_deg > 0.0 else NIGHT_AMBIENT,
     )
 
 
