@@ -90,12 +90,12 @@ def reprojection_errors_px(
     """Per-point reprojection error (px)."""
     rvec = cv2.Rodrigues(t_cam_from_map[:3, :3])[0]
     projected, _ = cv2.projectPoints(
-        np.asarray(points_map_m, np.float64), rvec, t_cam_from_map[:3, 3], k, _dist(dist)
+        np.asarray(points_map_m, np.float64), rvec, t_cam_from_map[:3, 3], k, dist_coeffs(dist)
     )
     return np.linalg.norm(projected.reshape(-1, 2) - np.asarray(points_px).reshape(-1, 2), axis=1)
 
 
-def _dist(dist: np.ndarray | None) -> np.ndarray:
+def dist_coeffs(dist: np.ndarray | None) -> np.ndarray:
     return np.zeros(5) if dist is None else np.asarray(dist, dtype=np.float64).ravel()
 
 
@@ -128,7 +128,7 @@ def solve_pnp(
     if len(obj) != len(img) or len(obj) < 4:
         raise TrackerError(f"PnP needs at least 4 matching points, got {len(obj)} and {len(img)}")
     k = np.asarray(k, np.float64)
-    d = _dist(dist)
+    d = dist_coeffs(dist)
     flag = PNP_METHODS[method]
     inliers = np.arange(len(obj))
     candidates: list[np.ndarray] = []
@@ -212,7 +212,7 @@ class PoseProblem:
         self.obj = np.asarray(points_map_m, np.float64).reshape(-1, 3)
         self.img = np.asarray(points_px, np.float64).reshape(-1, 2)
         self.k = k
-        self.dist = _dist(dist)
+        self.dist = dist_coeffs(dist)
         self.pixel_sigma_px = pixel_sigma_px
         self.gravity = (
             None

@@ -1,0 +1,173 @@
+"""The absolute camera pose from one image (thesis 4.3.2, extended): detect doors, associate a
+detection with a model door using gravity and the coarse pose, PnP, optionally refine against the
+model edges around the door, and report the pose of camera_optical in map with a covariance.
+
+Pure core: numpy/OpenCV; the node shell (absolute_pose_node) feeds it messages and the store.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cityar_tracker.door_association import Association, CandidateDoor, CoarsePose, associate
+from cityar_tracker.door_detector import Door, DoorDetector
+from cityar_tracker.edge_refinement import edge_support, refine_with_edges
+from cityar_tracker.errors import TrackerError
+from cityar_tracker.pnp import PoseProblem, reprojection_errors_px, solve_pnp
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Intrinsics of the image: ``k`` 3×3 (px), plumb_bob ``dist`` (5), image size (px)."""
+
+    k: np.ndarray
+    dist: np.ndarray
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class AbsolutePoseConfig:
+    """``corner_sigma_px``: the detector's corner accuracy assumed in the PnP weights;
+    ``refine_edges``: refine with the model edges when given; ``use_support``: score the model
+    neighbourhood of each hypothesis in the association."""
+
+    corner_sigma_px: float = 0.7
+    refine_edges: bool = True
+    use_support: bool = True
+
+
+@dataclass
+class AbsolutePose:
+    """Result of one estimate. On success ``t_map_from_cam`` (4×4, camera_optical → map) and
+    ``covariance`` (6×6: x y z m, rx ry rz rad about map axes); ``door_id`` and the detection
+    index it came from; ``n_points`` the correspondences that carried the pose (4 corners plus
+    edge samples). ``message`` says what happened either way."""
+
+    success: bool
+    message: str
+    detections: list[Door] = field(default_factory=list)
+    detect_ms: float = 0.0
+    t_map_from_cam: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    door_id: str = ""
+    detection_index: int = -1
+    reprojection_error_px: float = float("nan")
+    n_points: int = 0
+    latency_ms: float = 0.0
+
+
+class AbsolutePoseEstimator:
+    """Holds the detector and the configuration; ``estimate`` is the whole pipeline."""
+
+    def __init__(
+        self, detector: DoorDetector | None = None, config: AbsolutePoseConfig | None = None
+    ) -> None:
+        self.detector = detector or DoorDetector()
+        self.config = config or AbsolutePoseConfig()
+
+    def estimate(
+        self,
+        image: np.ndarray,
+        camera: CameraModel,
+        doors: list[CandidateDoor],
+        coarse: CoarsePose | None = None,
+        door_id: str | None = None,
+        edges_map_m: dict[str, np.ndarray] | None = None,
+    ) -> AbsolutePose:
+        """Pose from ``image`` (BGR or grey uint8, distorted as ``camera`` says).
+
+        ``doors`` are the candidate model doors (the store's selection), ``coarse`` the sensor
+        prior, ``door_id`` an explicit door (a tap), ``edges_map_m`` per door id the model
+        segments (S×2×3, map) visible around it for support and refinement.
+        """
+        start = time.perf_counter()
+        coarse = coarse or CoarsePose()
+        detection = self.detector.detect(image)
+        result = AbsolutePose(False, "", detection.doors, detection.ms)
+        cfg = self.config
+        edges_map_m = edges_map_m or {}
+
+        def support(door: CandidateDoor, t_cam_from_map: np.ndarray) -> float:
+            segments = edges_map_m.get(door.door_id)
+            if segments is None or len(segments) == 0:
+                return 0.0
+            return edge_support(image, segments, t_cam_from_map, camera.k, camera.dist)
+
+        try:
+            chosen: Association = associate(
+                detection.doors,
+                doors,
+                camera.k,
+                camera.dist,
+                coarse,
+                door_id=door_id,
+                support=support if cfg.use_support and edges_map_m else None,
+                pixel_sigma_px=cfg.corner_sigma_px,
+            )
+            corners_px = detection.doors[chosen.detection_index].corners_px
+            solution = solve_pnp(
+                chosen.door.corners_map_m,
+                corners_px,
+                camera.k,
+                camera.dist,
+                method="ippe",
+                gravity_down_cam=coarse.gravity_down_cam,
+                gravity_sigma_rad=coarse.gravity_sigma_rad,
+                pixel_sigma_px=cfg.corner_sigma_px,
+            )
+        except TrackerError as err:
+            result.message = str(err)
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
+        t_cam_from_map = solution.t_cam_from_map
+        covariance = solution.covariance
+        n_points = 4
+        segments = edges_map_m.get(chosen.door.door_id)
+        message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
+        if cfg.refine_edges and segments is not None and len(segments):
+            refined = refine_with_edges(
+                image,
+                camera.k,
+                camera.dist,
+                t_cam_from_map,
+                chosen.door.corners_map_m,
+                corners_px,
+                segments,
+                coarse.gravity_down_cam,
+                coarse.gravity_sigma_rad,
+                corner_sigma_px=cfg.corner_sigma_px,
+            )
+            if refined.n_edge_points:
+                t_cam_from_map = refined.t_cam_from_map
+                n_points += refined.n_edge_points
+                covariance = PoseProblem(
+                    chosen.door.corners_map_m,
+                    corners_px,
+                    camera.k,
+                    camera.dist,
+                    cfg.corner_sigma_px,
+                    coarse.gravity_down_cam,
+                    coarse.gravity_sigma_rad,
+                ).covariance(t_cam_from_map)
+                # The edge samples tighten the pose; their share of information is not in the
+                # corner-only covariance, so scale it by the point count (conservatively, √).
+                covariance = covariance * np.sqrt(4.0 / n_points)
+                message += f", refined with {refined.n_edge_points} edge samples"
+        errors = reprojection_errors_px(
+            t_cam_from_map, chosen.door.corners_map_m, corners_px, camera.k, camera.dist
+        )
+        rms = float(np.sqrt(np.mean(errors**2)))
+        result.success = True
+        result.message = message
+        result.t_map_from_cam = np.linalg.inv(t_cam_from_map)
+        result.covariance = covariance
+        result.door_id = chosen.door.door_id
+        result.detection_index = chosen.detection_index
+        result.reprojection_error_px = rms
+        result.n_points = n_points
+        result.latency_ms = (time.perf_counter() - start) * 1000.0
+        return result

@@ -1,0 +1,154 @@
+"""Which model door is the door in the image — without the user touching it (thesis 4.3.2 let
+the user tap the door; here the system decides).
+
+Every detection × candidate model door gives a PnP pose (IPPE, branch by gravity). A hypothesis
+is kept when the camera it implies stands on the door's viewing side, in front of it, and near
+the coarse position; among those, the lowest cost wins: the reprojection error of the four
+corners, the distance to the coarse position, the disagreement with gravity and with the coarse
+heading (each over its σ), less the support of the door's model neighbourhood in the image
+(projected model edges landing on image edges). An explicit door id restricts the candidates to
+that door.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cityar_tracker.door_detector import Door
+from cityar_tracker.errors import TrackerError
+from cityar_tracker.pnp import PnPSolution, gravity_error_rad, solve_pnp
+
+
+@dataclass(frozen=True)
+class CandidateDoor:
+    """A model door: gml:id and its corners (4×3, map, m; TL, TR, BR, BL seen from the side
+    ``normal_map`` points to)."""
+
+    door_id: str
+    corners_map_m: np.ndarray
+    normal_map: np.ndarray
+
+
+@dataclass(frozen=True)
+class CoarsePose:
+    """What the sensors say before the image: gravity's down in camera_optical (unit), the
+    coarse camera position in map (m) with its σ, and the coarse camera-to-map rotation (its
+    heading from the magnetometer) with its heading σ (rad). Any part may be None."""
+
+    gravity_down_cam: np.ndarray | None = None
+    gravity_sigma_rad: float = math.radians(2.0)
+    position_map_m: np.ndarray | None = None
+    position_sigma_m: float = 3.0
+    r_map_from_cam: np.ndarray | None = None
+    heading_sigma_rad: float = math.radians(20.0)
+
+
+@dataclass(frozen=True)
+class Association:
+    """The chosen detection and model door, its PnP pose and the cost terms (σ-normalised)."""
+
+    detection_index: int
+    door: CandidateDoor
+    solution: PnPSolution
+    cost: float
+    terms: dict[str, float]
+
+
+# Cost weight of full neighbourhood support (support is in [0, 1]).
+SUPPORT_WEIGHT = 4.0
+# A hypothesis whose camera is this many σ from the coarse position is not considered.
+POSITION_GATE_SIGMA = 4.0
+# Nor one whose reprojection RMS exceeds this (px): the quad cannot be that door.
+MAX_RMS_PX = 8.0
+
+
+def heading_of(r_map_from_cam: np.ndarray) -> float:
+    """Azimuth of the camera's optical axis in map (rad, from +x East counter-clockwise)."""
+    forward = r_map_from_cam[:, 2]
+    return math.atan2(float(forward[1]), float(forward[0]))
+
+
+def associate(
+    detections: Sequence[Door],
+    doors: Sequence[CandidateDoor],
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    coarse: CoarsePose,
+    door_id: str | None = None,
+    support: Callable[[CandidateDoor, np.ndarray], float] | None = None,
+    pixel_sigma_px: float = 1.0,
+) -> Association:
+    """The best (detection, door) pair under ``coarse``; ``support(door, t_cam_from_map)`` in
+    [0, 1] scores the door's neighbourhood in the image. Raises TrackerError when nothing fits
+    (the message says why)."""
+    if not detections:
+        raise TrackerError("no door detected in the image")
+    pool = [d for d in doors if door_id is None or d.door_id == door_id]
+    if not pool:
+        raise TrackerError(
+            f"door {door_id!r} is not among the candidate doors"
+            if door_id
+            else "no candidate model doors (is the selection empty?)"
+        )
+    best: Association | None = None
+    rejected: dict[str, int] = {}
+    for index, detection in enumerate(detections):
+        for door in pool:
+            try:
+                solution = solve_pnp(
+                    door.corners_map_m,
+                    detection.corners_px,
+                    k,
+                    dist,
+                    method="ippe",
+                    gravity_down_cam=coarse.gravity_down_cam,
+                    gravity_sigma_rad=coarse.gravity_sigma_rad,
+                    refine=False,
+                    pixel_sigma_px=pixel_sigma_px,
+                )
+            except TrackerError:
+                rejected["no pose"] = rejected.get("no pose", 0) + 1
+                continue
+            terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
+            if reason:
+                rejected[reason] = rejected.get(reason, 0) + 1
+                continue
+            if support is not None:
+                terms["support"] = -SUPPORT_WEIGHT * support(door, solution.t_cam_from_map)
+            cost = float(sum(terms.values()))
+            if best is None or cost < best.cost:
+                best = Association(index, door, solution, cost, terms)
+    if best is None:
+        why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
+        raise TrackerError(f"no detection fits a candidate door ({why})")
+    return best
+
+
+def _terms(
+    solution: PnPSolution, door: CandidateDoor, coarse: CoarsePose, pixel_sigma_px: float
+) -> tuple[dict[str, float], str | None]:
+    t_map_from_cam = solution.t_map_from_cam
+    position = t_map_from_cam[:3, 3]
+    centre = door.corners_map_m.mean(axis=0)
+    if float((position - centre) @ door.normal_map) <= 0.0:
+        return {}, "camera behind the door"
+    if solution.rms_px > MAX_RMS_PX:
+        return {}, "corners do not fit the door's shape"
+    terms = {"reprojection": (solution.rms_px / pixel_sigma_px) ** 2}
+    if coarse.gravity_down_cam is not None:
+        g = gravity_error_rad(solution.t_cam_from_map, coarse.gravity_down_cam)
+        terms["gravity"] = (g / coarse.gravity_sigma_rad) ** 2
+    if coarse.position_map_m is not None:
+        offset = float(np.linalg.norm(position - np.asarray(coarse.position_map_m)))
+        if offset > POSITION_GATE_SIGMA * coarse.position_sigma_m:
+            return {}, "far from the coarse position"
+        terms["position"] = (offset / coarse.position_sigma_m) ** 2
+    if coarse.r_map_from_cam is not None:
+        delta = heading_of(t_map_from_cam[:3, :3]) - heading_of(coarse.r_map_from_cam)
+        delta = math.atan2(math.sin(delta), math.cos(delta))
+        terms["heading"] = (delta / coarse.heading_sigma_rad) ** 2
+    return terms, None
