@@ -16,6 +16,7 @@ from cityar_render.rerun_logger import (
     ENTITY_MODEL,
     RerunLogger,
     rrd_row_counts,
+    rrd_scalars,
 )
 
 K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
@@ -40,7 +41,7 @@ def test_rrd_reads_back_with_the_logged_frames(tmp_path: Path) -> None:
             logger.log_doors(stamp, i, [np.array([[1, 1], [9, 1], [9, 20], [1, 20]])], ["door"])
             logger.log_pose(stamp, np.array([1.0, 2.0, 3.0]))
             logger.log_sigma(stamp, "absolute", 0.2)
-            logger.log_latency(stamp, "augment", 12.5)
+            logger.log_latency(stamp, "augment", 10.0 + i)
     counts = rrd_row_counts(rrd)
     assert counts["/" + ENTITY_AUGMENTED] == 4
     assert counts["/" + ENTITY_IMAGE] == n_frames
@@ -50,6 +51,10 @@ def test_rrd_reads_back_with_the_logged_frames(tmp_path: Path) -> None:
     assert counts["/pose/position/x"] == n_frames
     assert counts["/pose/sigma_m/absolute"] == n_frames
     assert counts["/latency/augment_ms"] == n_frames
+    stamps, latencies = rrd_scalars(rrd, "/latency/augment_ms")
+    np.testing.assert_array_equal(latencies, 10.0 + np.arange(n_frames))
+    assert stamps[0] == 1_560_000_000_000_000_000 and np.all(np.diff(stamps) == 33_333_333)
+    assert rrd_scalars(rrd, "/latency/nothing")[1].size == 0
 
 
 def test_jpeg_bytes_are_logged_as_they_are(tmp_path: Path) -> None:

@@ -249,3 +249,28 @@ def rrd_row_counts(rrd_path: str | Path) -> dict[str, int]:
     for chunk in chunks:
         counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
     return counts
+
+
+def rrd_scalars(rrd_path: str | Path, entity_path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps_ns int64, values float64) of a scalar timeline, e.g. ``/latency/augment_ms``,
+    in stamp order: how reports read latencies and uncertainties back."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    stamps: list[np.ndarray] = []
+    values: list[np.ndarray] = []
+    try:
+        chunks = list(RrdReader(str(rrd_path)).stream())
+    except (OSError, ValueError, RuntimeError) as err:
+        raise RenderError(f"Could not read the rerun recording {rrd_path}: {err}") from None
+    for chunk in chunks:
+        if chunk.entity_path != entity_path:
+            continue
+        batch = chunk.to_record_batch()
+        stamps.append(batch.column("stamp").cast(pa.int64()).to_numpy())
+        values.append(np.array([v[0] for v in batch.column("Scalars:scalars").to_pylist()]))
+    if not stamps:
+        return np.zeros(0, np.int64), np.zeros(0)
+    t, v = np.concatenate(stamps), np.concatenate(values)
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
