@@ -175,3 +175,30 @@ def test_lod4_room_and_openings(imported: dict[str, Path]) -> None:
     assert holes > 0
     tin = conn.execute("SELECT count(*) FROM terrain_triangles").fetchone()[0]
     assert tin == 9
+
+
+def test_city_model_bbox_holds_its_buildings(imported: dict[str, Path]) -> None:
+    conn = sqlite3.connect(imported["LoD2_32_280_5657_1_NW.gml"])
+    outside = conn.execute(
+        "SELECT count(*) FROM buildings b JOIN city_models m ON m.id = b.city_model_id "
+        "WHERE b.min_x < m.min_x OR b.max_x > m.max_x OR b.min_y < m.min_y OR b.max_y > m.max_y "
+        "OR b.min_z < m.min_z OR b.max_z > m.max_z"
+    ).fetchone()[0]
+    assert outside == 0
+
+
+def test_info_json_has_the_contract_keys(
+    imported: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from cityar_tracker.cli import main
+
+    assert main(["info", str(imported["lod4_building_v2.gml"]), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert set(info) == {
+        "counts", "srid", "bbox", "origin", "triangles", "polygon_area_m2",
+        "triangulated_area_m2", "invalid_polygons",
+    }  # fmt: skip
+    assert len(info["bbox"]) == 6 and len(info["origin"]) == 3
+    assert info["counts"]["Door"] == 2 and info["counts"]["Room"] == 1
+    assert main(["info", str(imported["lod4_building_v2.gml"])]) == 0
+    assert "Window" in capsys.readouterr().out

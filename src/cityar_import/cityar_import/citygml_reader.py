@@ -47,7 +47,7 @@ _FEATURE_PROPERTIES = {
     "address",
     "reliefComponent",
 }
-_CURVE_PROPERTIES = {"MultiCurve", "TerrainIntersection", "RoofEdge"}
+_CURVE_PROPERTIES = {"MultiCurve", "TerrainIntersection"}
 _LOD_PROPERTY = re.compile(r"^lod([0-4])(\w+)$")
 _MEMBER_TAGS = (
     "{*}cityObjectMember",

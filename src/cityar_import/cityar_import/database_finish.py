@@ -183,20 +183,37 @@ def _city_model_bboxes(conn: sqlite3.Connection) -> None:
         f"SELECT city_model_id, min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), "
         f"max(max_z) FROM ({parts}) GROUP BY city_model_id"
     ).fetchall()
-    for model_id, *bbox in rows:
+    for model_id, *content in rows:
         if model_id is None:
             continue
-        updated = conn.execute(
+        row = conn.execute(
+            "SELECT min_x, min_y, min_z, max_x, max_y, max_z, bbox_source FROM city_models "
+            "WHERE id = ?",
+            (model_id,),
+        ).fetchone()
+        if row is None:
+            continue
+        *own, source = row
+        if source is None:
+            bbox, source = content, "computed"
+        else:
+            # An envelope that does not hold all features (a tile's buildings reaching over its
+            # edge, a wrong envelope) is widened so "which model holds P" still finds them.
+            bbox = [min(a, b) for a, b in zip(own[:3], content[:3], strict=True)] + [
+                max(a, b) for a, b in zip(own[3:], content[3:], strict=True)
+            ]
+            if bbox != own:
+                source = "envelope+computed"
+        conn.execute(
             "UPDATE city_models SET min_x = ?, min_y = ?, min_z = ?, max_x = ?, max_y = ?, "
-            "max_z = ?, bbox_source = 'computed' WHERE id = ? AND bbox_source IS NULL",
-            (*bbox, model_id),
-        ).rowcount
-        if updated:
-            conn.execute("DELETE FROM object_bbox_rtree WHERE id = ?", (model_id,))
-            conn.execute(
-                "INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (model_id, bbox[0], bbox[3], bbox[1], bbox[4], bbox[2], bbox[5]),
-            )
+            "max_z = ?, bbox_source = ? WHERE id = ?",
+            (*bbox, source, model_id),
+        )
+        conn.execute("DELETE FROM object_bbox_rtree WHERE id = ?", (model_id,))
+        conn.execute(
+            "INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (model_id, bbox[0], bbox[3], bbox[1], bbox[4], bbox[2], bbox[5]),
+        )
 
 
 def finish_database(conn: sqlite3.Connection) -> Counter[str]:
@@ -210,8 +227,6 @@ def finish_database(conn: sqlite3.Connection) -> Counter[str]:
             f"e.g. {duplicates[0]!r}"
         ] += 1
     dangling = _resolve_refs(conn)
-    if _materialise_refs(conn):
-        _bboxes_from_copies(conn)
     if dangling:
         warnings[
             f"dangling xlink:href to {len(dangling)} unknown gml:id(s), e.g. #{dangling[0]}"
@@ -219,6 +234,9 @@ def finish_database(conn: sqlite3.Connection) -> Counter[str]:
     theme = _resolve_appearances(conn)
     if theme is not None:
         schema.set_metadata(conn, "appearance_theme", theme)
+    # After the appearances, so the copies inherit their source polygon's material.
+    if _materialise_refs(conn):
+        _bboxes_from_copies(conn)
     _city_model_bboxes(conn)
     bbox = conn.execute(
         "SELECT min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), max(max_z) "
