@@ -17,6 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 TILE = "LoD2_32_280_5657_1_NW.gml"
 SIZES = [int(n) for n in os.environ.get("BENCH_TILES", "50,150,300").split(",")]
 
@@ -102,6 +104,7 @@ def _run(script: str, *args: str) -> dict[str, float]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.timeout(3600)
 def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
     src = shared_citygml / TILE
     rows = []
