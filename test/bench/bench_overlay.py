@@ -188,3 +188,48 @@ def test_bench_overlay() -> None:
             f"{size:>20} {name:>15} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
             f"{1e3 * np.percentile(wall, 95):>7.1f} {1e3 * cpu.mean():>7.1f} {cov:>7.0%} {memory}"
         )
+
+
+@pytest.mark.timeout(1200)
+def test_bench_frame_latency(tmp_path) -> None:
+    """Camera frame (JPEG) → augmented frame logged to an .rrd, as the render node does it
+    (decode, render with the phone's distortion, composite, log both frames), p50/p95."""
+    import cv2
+
+    from cityar_render.phone_camera import nexus5_camera
+    from cityar_render.render_node import OverlaySession, image_from_compressed
+    from cityar_render.rerun_logger import RerunLogger
+
+    scene = _canyon_scene()
+    scene.selected_at_map_m = np.array([0.0, -20.0, 1.6])
+    rows = []
+    for (width, height), style in itertools.product(((640, 480), (1280, 960)), OverlayStyle):
+        camera = nexus5_camera(width, height)
+        session = OverlaySession(RerunLogger(rrd_path=tmp_path / f"{width}_{style}.rrd"), style)
+        session.set_camera(camera)
+        session.set_scene(scene)
+        rgb = np.random.default_rng(3).integers(0, 255, (height, width, 3), np.uint8)
+        ok, jpeg = cv2.imencode(".jpg", rgb)
+        assert ok
+        msg = type("CompressedImage", (), {"format": "jpeg", "data": jpeg.tobytes()})
+        latencies = []
+        try:
+            for i in range(WARMUP + FRAMES):
+                stamp = i * 33_333_333
+                session.add_pose(stamp, np.linalg.inv(_pose(i)))
+                received = time.monotonic_ns()
+                out = session.augment(stamp, image_from_compressed(msg), msg.data, received)
+                assert out is not None
+                if i >= WARMUP:
+                    latencies.append((time.monotonic_ns() - received) / 1e6)
+        finally:
+            session.close()
+        rows.append((f"{width}x{height}", style.value, np.percentile(latencies, [50, 95])))
+    print(
+        f"\nframe latency (JPEG in → augmented frame in the .rrd), Nexus 5 camera with "
+        f"distortion, canyon scene {scene.triangle_count} triangles, load average "
+        f"{psutil.getloadavg()[0]:.1f}"
+    )
+    print(f"{'size':>9} {'style':>6} {'p50 ms':>7} {'p95 ms':>7}")
+    for size, style, (p50, p95) in rows:
+        print(f"{size:>9} {style:>6} {p50:>7.1f} {p95:>7.1f}")
