@@ -17,6 +17,7 @@ import pytest
 from lxml import etree
 
 from cityar_import.database_info import database_info
+from cityar_import.errors import CityImportError
 from cityar_import.importer import import_files
 from cityar_import.schema import TABLE_OF_CLASS
 from cityar_import.spatialite import connect_spatialite
@@ -202,3 +203,24 @@ def test_info_json_has_the_contract_keys(
     assert info["counts"]["Door"] == 2 and info["counts"]["Room"] == 1
     assert main(["info", str(imported["lod4_building_v2.gml"])]) == 0
     assert "Window" in capsys.readouterr().out
+
+
+def test_append_keeps_origin_and_adds_up(shared_citygml: Path, tmp_path: Path) -> None:
+    db = tmp_path / "two.sqlite"
+    import_files([shared_citygml / "lod4_building_v2.gml"], db, progress=False)
+    first = database_info(db)
+    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    second = database_info(db)
+    assert second["origin"] == first["origin"]
+    assert second["counts"]["Building"] == 2
+    assert second["counts"]["Polygon"] == first["counts"]["Polygon"] + 7
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT count(*) FROM geometries WHERE copy_of IS NOT NULL").fetchone() == (
+        3,
+    )
+    ids = [r[0] for r in conn.execute("SELECT id FROM objects ORDER BY id")]
+    assert ids == list(range(1, len(ids) + 1))
+    other_crs = shared_citygml / "berlin_open_data_sample_data.citygml"
+    with pytest.raises(CityImportError, match="differs from the database"):
+        import_files([other_crs], db, progress=False)
+    assert database_info(db) == second

@@ -93,6 +93,12 @@ def _materialise_refs(conn: sqlite3.Connection) -> int:
             (target, object_id, target, object_id),
         ).fetchall()
         for (source_id,) in targets:
+            done = conn.execute(
+                "SELECT 1 FROM geometries WHERE copy_of = ? AND object_id = ?",
+                (source_id, object_id),
+            ).fetchone()
+            if done:  # copied by an earlier import into this database
+                continue
             geom = "ST_Reverse(geom)" if reversed_ else "geom"
             cur = conn.execute(
                 f"INSERT INTO geometries (object_id, object_gml_id, object_class, city_model_id, "

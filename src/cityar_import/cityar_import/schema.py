@@ -261,6 +261,7 @@ _PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("objects", ("gml_id",)),
     ("geometries", ("object_id",)),
     ("geometries", ("gml_id",)),
+    ("geometries", ("copy_of",)),
     ("geometries", ("building_id",)),
     ("geometries", ("room_id",)),
     ("geometry_members", ("aggregate_gml_id",)),
