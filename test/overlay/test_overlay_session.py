@@ -136,3 +136,15 @@ def test_session_logs_frames_and_augments_once_pose_and_scene_are_there(tmp_path
     counts = rrd_row_counts(rrd)
     assert counts["/" + ENTITY_AUGMENTED] == 4
     assert counts["/" + ENTITY_IMAGE] == 7
+
+
+def test_pose_timeline_is_thinned_to_50_hz(tmp_path: Path) -> None:
+    rrd = tmp_path / "p.rrd"
+    session = OverlaySession(RerunLogger(rrd_path=rrd), OverlayStyle.SHADED)
+    try:
+        for i in range(200):  # 1 s of poses at 200 Hz
+            session.add_pose(1_000_000_000 + i * 5_000_000, np.eye(4))
+        assert session.poses.nearest(1_000_000_000 + 995_000_000, 0) is not None
+    finally:
+        session.close()
+    assert rrd_row_counts(rrd)["/pose/position/x"] == 50

@@ -56,6 +56,10 @@ from cityar_render.sun_light import sun_light_at_map_position
 POSE_HORIZON_NS = 3_000_000_000
 # The sun moves ~0.25° a minute: relight at most this often (ns).
 SUN_REFRESH_NS = 60_000_000_000
+# Poses arrive at IMU rate; the position timeline keeps at most one per this interval (ns).
+POSE_LOG_INTERVAL_NS = 20_000_000
+# After the store refused a selection, wait this long (s) before asking again nearby.
+SELECT_RETRY_S = 5.0
 
 
 class PoseBuffer:
@@ -156,6 +160,7 @@ class OverlaySession:
         self._overlay: OverlayRenderer | None = None
         self._lighting: Lighting | None = None
         self._lighting_ns = 0
+        self._pose_logged_ns = 0
         self.sun_note = ""
 
     def set_camera(self, camera: CameraModel) -> bool:
@@ -218,8 +223,11 @@ class OverlaySession:
         return True
 
     def add_pose(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
+        latest = self.poses.latest()
         self.poses.add(stamp_ns, t_map_from_cam)
-        self.logger.log_pose(stamp_ns, t_map_from_cam[:3, 3])
+        if latest is None or not 0 <= stamp_ns - self._pose_logged_ns < POSE_LOG_INTERVAL_NS:
+            self.logger.log_pose(stamp_ns, t_map_from_cam[:3, 3])
+            self._pose_logged_ns = stamp_ns
 
     def _light(self, stamp_ns: int, position_map_m: np.ndarray) -> Lighting | None:
         if not self.use_sun or self.scene is None or self.scene.srid <= 0:
@@ -451,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         if p["publish_overlay"]
         else None
     )
-    pending: dict[str, Any] = {"select": None, "source": None, "warned": set()}
+    pending: dict[str, Any] = {"select": None, "source": None, "warned": set(), "failed": None}
 
     def warn_once(key: str, text: str) -> None:
         if key not in pending["warned"]:
@@ -461,6 +469,12 @@ def main(argv: list[str] | None = None) -> int:
     def request_scene(position_map_m: np.ndarray) -> None:
         if pending["select"] is not None:
             return
+        if pending["failed"] is not None:
+            # Poses come at IMU rate: after a refusal, ask again only later or farther away.
+            failed_s, failed_at = pending["failed"]
+            moved = np.linalg.norm(position_map_m - failed_at)
+            if time.monotonic() - failed_s < SELECT_RETRY_S and moved < session.reselect_distance_m:
+                return
         if not select_client.service_is_ready():
             warn_once("store", "waiting for /cityar/store/select_scene: no overlay until then")
             return
@@ -475,9 +489,11 @@ def main(argv: list[str] | None = None) -> int:
             pending["select"] = None
             response = f.result()
             if response is None or not response.success:
+                pending["failed"] = (time.monotonic(), position_map_m)
                 message = "no response" if response is None else response.message
                 log.error(f"select_scene at {np.round(position_map_m, 2).tolist()}: {message}")
                 return
+            pending["failed"] = None
             try:
                 scene = scene_from_response(response, position_map_m)
                 if not session.set_scene(scene):
