@@ -73,6 +73,37 @@ _SCALAR_FIELDS = {
 }
 _PROLOG_LIMIT_BYTES = 1 << 20
 
+# What a child element of a city object is, decided once per distinct tag.
+_GML, _GEOMETRY, _FEATURES, _APPEARANCE, _GENERIC, _XAL, _TIN, _SKIP, _ATTRIBUTE = range(9)
+_TAG_KINDS: dict[str, tuple[int, str, int | None]] = {}
+
+
+def _classify(tag: str) -> tuple[int, str, int | None]:
+    ns, _, name = tag[1:].partition("}")
+    lod_match = _LOD_PROPERTY.match(name)
+    kind: tuple[int, str, int | None]
+    if ns.startswith("http://www.opengis.net/gml"):
+        kind = (_GML, name, None)
+    elif lod_match:
+        kind = (_GEOMETRY, name, int(lod_match.group(1)))
+    elif name in _FEATURE_PROPERTIES:
+        kind = (_FEATURES, name, None)
+    elif name == "appearance":
+        kind = (_APPEARANCE, name, None)
+    elif "/generics/" in ns:
+        kind = (_GENERIC, name, None)
+    elif name == "xalAddress":
+        kind = (_XAL, name, None)
+    elif name == "tin":
+        kind = (_TIN, name, None)
+    elif name in ("multiPoint", "extent"):
+        kind = (_SKIP, name, None)
+    else:
+        kind = (_ATTRIBUTE, name, None)
+    if len(_TAG_KINDS) < 10_000:
+        _TAG_KINDS[tag] = kind
+    return kind
+
 
 @dataclass
 class FeatureBatch:
@@ -320,8 +351,20 @@ class CityGMLReader:
             tag = child.tag
             if type(tag) is not str:
                 continue
-            ns, _, name = tag[1:].partition("}")
-            if ns.startswith("http://www.opengis.net/gml"):
+            kind, name, lod = _TAG_KINDS.get(tag) or _classify(tag)
+            if kind == _GEOMETRY:
+                self._geometry_property(child, obj, lod, name)
+            elif kind == _ATTRIBUTE:
+                if len(child):
+                    obj.attributes.setdefault(name, []).append(_flatten(child))
+                else:
+                    value = _value(child)
+                    obj.attributes.setdefault(name, []).append(value)
+                    if name == "lod" and isinstance(value, str) and value.isdigit():
+                        obj.lod = int(value)
+            elif kind == _FEATURES:
+                self._children(child, obj, batch)
+            elif kind == _GML:
                 if name == "name":
                     obj.names.append(_text(child))
                 elif name == "description":
@@ -330,32 +373,18 @@ class CityGMLReader:
                     obj.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
                 else:
                     obj.attributes.setdefault(name, []).append(_value(child))
-                continue
-            lod_match = _LOD_PROPERTY.match(name)
-            if lod_match:
-                self._geometry_property(child, obj, int(lod_match.group(1)), name)
-                continue
-            if name in _FEATURE_PROPERTIES:
-                self._children(child, obj, batch)
-            elif name == "appearance":
+            elif kind == _GENERIC:
+                self._generic(child, obj.generic_attributes, "")
+            elif kind == _APPEARANCE:
                 for app in child:
                     if type(app.tag) is str and local_name(app.tag) == "Appearance":
                         self._appearance(app, obj, batch)
-            elif "/generics/" in ns:
-                self._generic(child, obj.generic_attributes, "")
-            elif name == "xalAddress":
+            elif kind == _XAL:
                 self._xal(child, obj)
-            elif name == "tin":
+            elif kind == _TIN:
                 self._geometry_property(child, obj, obj.lod, "tin")
-            elif name == "multiPoint" or name == "extent":
-                self.skipped[f"{name} of {cls}"] += 1
-            elif len(child):
-                obj.attributes.setdefault(name, []).append(_flatten(child))
             else:
-                value = _value(child)
-                obj.attributes.setdefault(name, []).append(value)
-                if name == "lod" and isinstance(value, str) and value.isdigit():
-                    obj.lod = int(value)
+                self.skipped[f"{name} of {cls}"] += 1
 
     def _children(self, prop: etree._Element, obj: CityObjectRecord, batch: FeatureBatch) -> None:
         if prop.get(XLINK_HREF) is not None and not len(prop):

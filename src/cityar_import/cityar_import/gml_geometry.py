@@ -65,9 +65,17 @@ _NON_SURFACES = {
 }
 
 
+_LOCAL_NAMES: dict[str, str] = {}
+
+
 def local_name(tag: str) -> str:
-    """``{namespace}name`` -> ``name``."""
-    return tag.rpartition("}")[2]
+    """``{namespace}name`` -> ``name`` (cached: a file has few distinct tags)."""
+    name = _LOCAL_NAMES.get(tag)
+    if name is None:
+        name = tag.rpartition("}")[2]
+        if len(_LOCAL_NAMES) < 10_000:
+            _LOCAL_NAMES[tag] = name
+    return name
 
 
 def href_id(href: str) -> str:
