@@ -70,6 +70,7 @@ def test_select_in_the_lod4_room(lod4_db: Path, lod4_tree: etree._ElementTree) -
     assert "WallSurface" not in classes and "RoofSurface" not in classes
     assert EXTERIOR_DOOR not in scene.object_ids  # the room's own door object instead
     _check_render_ready(scene)
+    _check_triangles_per_object(scene, lod4_db)
 
 
 def test_select_outside_the_lod4_building(lod4_db: Path, lod4_tree: etree._ElementTree) -> None:
@@ -87,6 +88,7 @@ def test_select_outside_the_lod4_building(lod4_db: Path, lod4_tree: etree._Eleme
     # The TIN relief around the building comes along, as its own batch.
     assert "TINRelief" in scene.object_classes
     _check_render_ready(scene)
+    _check_triangles_per_object(scene, lod4_db)
 
 
 def _lod2_interior_point(b: XmlBuilding) -> tuple[float, float, float]:
@@ -134,6 +136,7 @@ def test_select_outside_among_lod2_buildings(nrw_db: Path, nrw_xml: list[XmlBuil
     expected -= sum(_untriangulated(nrw_db, b) for b in near)
     assert scene.polygon_count == expected
     _check_render_ready(scene)
+    _check_triangles_per_object(scene, nrw_db)
 
 
 def test_select_far_away_is_an_error(lod4_db: Path) -> None:
@@ -146,6 +149,30 @@ def test_select_in_map_frame_matches_model_crs(lod4_db: Path) -> None:
         a = store.select(IN_ROOM)
         b = store.select(store.to_map(IN_ROOM), in_map_frame=True)
     assert (a.case, a.room_id, a.polygon_count) == (b.case, b.room_id, b.polygon_count)
+
+
+def _check_triangles_per_object(scene, db: Path) -> None:
+    """Each object's triangles in the batches are exactly its render triangles in the DB (the
+    room's door: those of the polygon it references)."""
+    got: dict[str, list[np.ndarray]] = {}
+    for batch in scene.batches:
+        tris = batch.vertices_map_m.reshape(-1, 3, 3)
+        for i in np.unique(batch.triangle_object_index):
+            got.setdefault(scene.object_ids[i], []).append(tris[batch.triangle_object_index == i])
+    for gml_id, chunks in got.items():
+        rows = _sql(
+            db,
+            "SELECT t.vertices_map FROM render_triangles t JOIN objects o ON o.id = t.object_id "
+            "WHERE o.gml_id = ? ORDER BY t.geometry_id",
+            (gml_id,),
+        )
+        if not rows:
+            continue
+        expected = np.frombuffer(b"".join(r[0] for r in rows), np.float32).reshape(-1, 3, 3)
+        mine = np.concatenate(chunks)
+        assert mine.shape == expected.shape, gml_id
+        key = lambda a: a.reshape(len(a), -1).tolist()  # noqa: E731
+        assert sorted(key(mine)) == sorted(key(expected)), gml_id
 
 
 def _check_render_ready(scene) -> None:

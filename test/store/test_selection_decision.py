@@ -26,8 +26,8 @@ class ListSource:
     rooms: dict[str, list[Candidate]] = field(default_factory=dict)
     footprints: dict[str, Polygon] = field(default_factory=dict)
 
-    def city_models_at(self, x: float, y: float) -> Sequence[Candidate]:
-        return [m for m in self.models if m.box.holds_xy(x, y)]
+    def city_models_near(self, x: float, y: float, radius_m: float) -> Sequence[Candidate]:
+        return list(self.models)
 
     def buildings_near(
         self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
@@ -100,3 +100,20 @@ def test_above_the_roof_is_outside() -> None:
 def test_far_away_is_an_error() -> None:
     with pytest.raises(StoreError, match="in no city model"):
         decide(_source(), 5000, 5000, 0, 100)
+
+
+def test_buildings_of_a_neighbouring_tile_are_in_the_radius() -> None:
+    source = ListSource(
+        models=[
+            Candidate("west", Box(0, 0, 0, 1000, 1000, 100)),
+            Candidate("east", Box(1000, 0, 0, 2000, 1000, 100)),
+            Candidate("far", Box(5000, 0, 0, 6000, 1000, 100)),
+        ],
+        buildings={
+            "west": [Candidate("w1", Box(950, 500, 0, 960, 510, 10))],
+            "east": [Candidate("e1", Box(1040, 500, 0, 1050, 510, 10))],
+            "far": [Candidate("f1", Box(5000, 500, 0, 5010, 510, 10))],
+        },
+    )
+    d = decide(source, 990, 505, 1.6, 100)
+    assert d.city_model_id == "west" and set(d.buildings_in_radius) == {"w1", "e1"}

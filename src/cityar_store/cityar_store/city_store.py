@@ -278,32 +278,40 @@ class CityStore:
         scene = self._scene(d, rows, terrain_rows, self._terrain_points_near(p_model, radius_m))
         return replace(scene, query_ms=1000.0 * (time.perf_counter() - t0))
 
+    # Render rows are (object id, object gml_id, class, material id, n_triangles, float32 BLOB,
+    # building id, building part id, lod); the last three only matter for hulls.
+    _ROW_COLUMNS = (
+        "t.object_id, o.gml_id, t.object_class, t.material_id, t.n_triangles, t.vertices_map, "
+        "t.building_id, t.building_part_id, t.lod"
+    )
+
     def _hull_rows(self, building_keys: Sequence[int]) -> list[tuple]:
         if not building_keys:
             return []
         marks = ",".join("?" * len(INTERIOR_CLASSES))
         return self._query(
-            "SELECT object_id, object_class, material_id, n_triangles, vertices_map, "
-            "building_id, building_part_id, lod FROM render_triangles "
-            "WHERE building_id IN (SELECT value FROM json_each(?)) AND room_id IS NULL "
-            f"AND object_class NOT IN ({marks})",
+            f"SELECT {self._ROW_COLUMNS} FROM render_triangles t "
+            "JOIN objects o ON o.id = t.object_id "
+            "WHERE t.building_id IN (SELECT value FROM json_each(?)) AND t.room_id IS NULL "
+            f"AND t.object_class NOT IN ({marks})",
             (json.dumps(list(building_keys)), *INTERIOR_CLASSES),
         )
 
     def _room_rows(self, room_key: int) -> list[tuple]:
         own = self._query(
-            "SELECT object_id, object_class, material_id, n_triangles, vertices_map "
-            "FROM render_triangles WHERE room_id = ? AND object_class != 'Room'",
+            f"SELECT {self._ROW_COLUMNS} FROM render_triangles t "
+            "JOIN objects o ON o.id = t.object_id WHERE t.room_id = ? AND t.object_class != 'Room'",
             (room_key,),
         )
         # Openings (and furniture) of a room often only reference a polygon defined elsewhere
         # (the exterior door's surface): their triangles are that polygon's, under their own id.
         referenced = self._query(
-            "SELECT o.id, o.class, t.material_id, t.n_triangles, t.vertices_map FROM ("
-            "  SELECT id, class FROM openings WHERE room_id = ?1"
-            "  UNION ALL SELECT id, class FROM building_furniture WHERE room_id = ?1"
-            "  UNION ALL SELECT id, class FROM building_installations WHERE room_id = ?1) o "
-            "JOIN geometry_refs r ON r.object_id = o.id "
+            "SELECT o.id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, "
+            "t.building_id, t.building_part_id, t.lod FROM ("
+            "  SELECT id, gml_id, class FROM openings WHERE room_id = ?1"
+            "  UNION ALL SELECT id, gml_id, class FROM building_furniture WHERE room_id = ?1"
+            "  UNION ALL SELECT id, gml_id, class FROM building_installations WHERE room_id = ?1"
+            ") o JOIN geometry_refs r ON r.object_id = o.id "
             "JOIN geometries g ON g.id IN ("
             "  SELECT id FROM geometries WHERE gml_id = r.target_gml_id"
             "  UNION SELECT geometry_id FROM geometry_members"
@@ -345,11 +353,14 @@ class CityStore:
         terrain_rows: list[tuple],
         terrain_points: np.ndarray,
     ) -> Scene:
-        object_keys = list(dict.fromkeys([r[0] for r in rows] + [r[0] for r in terrain_rows]))
-        names = self._gml_ids(object_keys)
-        index_of = {k: i for i, k in enumerate(object_keys)}
-        batches = self._batches(rows, index_of)
+        object_ids, object_classes, batches = self._batches(rows)
         if terrain_rows:
+            reliefs = list(dict.fromkeys(r[0] for r in terrain_rows))
+            names = self._gml_ids(reliefs)
+            first = len(object_ids)
+            object_ids += [names.get(k, (f"relief:{k}", ""))[0] for k in reliefs]
+            object_classes += [names.get(k, ("", "TINRelief"))[1] for k in reliefs]
+            index_of = {k: first + i for i, k in enumerate(reliefs)}
             tri = np.asarray([r[1:] for r in terrain_rows], dtype=np.float32).reshape(-1, 3)
             obj = np.asarray([index_of[r[0]] for r in terrain_rows], dtype=np.uint32)
             batches.append(MeshBatch("default:TINRelief", DEFAULT_RGBA["TINRelief"], tri, obj))
@@ -360,34 +371,69 @@ class CityStore:
             room_id=d.room_id,
             origin_model_m=self.origin_model_m.copy(),
             srid=self.srid,
-            object_ids=[names.get(k, (str(k), ""))[0] for k in object_keys],
-            object_classes=[names.get(k, ("", "TINRelief"))[1] for k in object_keys],
+            object_ids=object_ids,
+            object_classes=object_classes,
             batches=batches,
             polygon_count=len(rows),
             terrain_points_map_m=terrain_points,
             buildings_in_radius=list(d.buildings_in_radius),
         )
 
-    def _batches(self, rows: list[tuple], index_of: dict[int, int]) -> list[MeshBatch]:
-        """Rows (object_id, class, material_id, n_triangles, blob, …) → one batch per material
-        (objects without a material: one batch per class)."""
-        groups: dict[Any, list[tuple]] = {}
-        for r in rows:
-            groups.setdefault(r[2] if r[2] is not None else r[1], []).append(r)
-        materials = self._materials([k for k in groups if isinstance(k, int)])
-        out = []
-        for key, members in groups.items():
-            vertices = np.frombuffer(b"".join(m[4] for m in members), np.float32).reshape(-1, 3)
-            objects = np.repeat(
-                np.fromiter((index_of[m[0]] for m in members), np.uint32, len(members)),
-                np.fromiter((m[3] for m in members), np.int64, len(members)),
+    def _batches(self, rows: list[tuple]) -> tuple[list[str], list[str], list[MeshBatch]]:
+        """Render rows → (object gml_ids, their classes, one batch per material); objects
+        without a material are batched per class. Column-wise numpy: a 45k-polygon selection
+        spends its time in SQLite, not here."""
+        if not rows:
+            return [], [], []
+        keys, gml_ids, classes, materials, counts, blobs = list(zip(*rows, strict=True))[:6]
+        key_arr = np.fromiter(keys, np.int64, len(rows))
+        _, first, inverse = np.unique(key_arr, return_index=True, return_inverse=True)
+        order = np.argsort(first, kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        row_object = rank[inverse].astype(np.uint32)
+        object_ids = [gml_ids[i] for i in first[order]]
+        object_classes = [classes[i] for i in first[order]]
+
+        code_of: dict[Any, int] = {}
+        if materials.count(None) == len(materials):
+            # Unstyled models (the common case): batches by class, grouped in numpy.
+            names, first_of, codes = np.unique(
+                np.asarray(classes), return_index=True, return_inverse=True
             )
+            order_of = np.argsort(first_of)
+            remap = np.empty_like(order_of)
+            remap[order_of] = np.arange(len(order_of))
+            codes = remap[codes.reshape(-1)]
+            code_of = {str(names[i]): k for k, i in enumerate(order_of.tolist())}
+        else:
+            codes = np.fromiter(
+                (
+                    code_of.setdefault(m if m is not None else c, len(code_of))
+                    for m, c in zip(materials, classes, strict=True)
+                ),
+                np.int64,
+                len(rows),
+            )
+        by_code = np.argsort(codes, kind="stable")
+        n_tri = np.asarray(counts, dtype=np.int64)[by_code]
+        vertices = np.frombuffer(b"".join([blobs[i] for i in by_code]), np.float32).reshape(-1, 3)
+        tri_object = np.repeat(row_object[by_code], n_tri)
+        rows_per_code = np.bincount(codes, minlength=len(code_of))
+        tri_end = np.cumsum(np.add.reduceat(n_tri, np.r_[0, np.cumsum(rows_per_code)[:-1]]))
+        looked_up = self._materials([k for k in code_of if isinstance(k, int)])
+        out = []
+        start = 0
+        for (key, _), end in zip(code_of.items(), tri_end.tolist(), strict=True):
             if isinstance(key, int):
-                material_id, rgba = materials.get(key, (f"material:{key}", FALLBACK_RGBA))
+                material_id, rgba = looked_up.get(key, (f"material:{key}", FALLBACK_RGBA))
             else:
                 material_id, rgba = f"default:{key}", DEFAULT_RGBA.get(key, FALLBACK_RGBA)
-            out.append(MeshBatch(material_id, rgba, vertices, objects))
-        return out
+            out.append(
+                MeshBatch(material_id, rgba, vertices[3 * start : 3 * end], tri_object[start:end])
+            )
+            start = end
+        return object_ids, object_classes, out
 
     def _materials(self, keys: Sequence[int]) -> dict[int, tuple[str, tuple[float, ...]]]:
         if not keys:
@@ -797,13 +843,13 @@ class _SqlSelectionSource:
     def __init__(self, store: CityStore) -> None:
         self._store = store
 
-    def city_models_at(self, x: float, y: float) -> list[Candidate]:
+    def city_models_near(self, x: float, y: float, radius_m: float) -> list[Candidate]:
         rows = self._store._query(
             f"SELECT id, gml_id, {_BOX_COLUMNS} FROM city_models "
-            "WHERE min_x <= ?1 AND max_x >= ?1 AND min_y <= ?2 AND max_y >= ?2",
-            (x, y),
+            "WHERE min_x <= ?1 + ?3 AND max_x >= ?1 - ?3 AND min_y <= ?2 + ?3 AND max_y >= ?2 - ?3",
+            (x, y, radius_m),
         )
-        return [_candidate(r) for r in rows]
+        return [_candidate(r) for r in rows if None not in r[2:]]
 
     def buildings_near(
         self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
@@ -855,10 +901,17 @@ def _box_centre(box: np.ndarray) -> np.ndarray:
 def _highest_lod(rows: list[tuple]) -> list[tuple]:
     """Keep, per building (part), only the rows of its highest LOD, so a building modelled at
     LOD1 and LOD2 is drawn once."""
-    best: dict[tuple[Any, Any], int] = {}
-    for r in rows:
-        k = (r[5], r[6])
-        lod = -1 if r[7] is None else r[7]
-        if lod > best.get(k, -2):
-            best[k] = lod
-    return [r for r in rows if (-1 if r[7] is None else r[7]) == best[(r[5], r[6])]]
+    if not rows:
+        return rows
+    _, _, _, _, _, _, buildings, parts, lods = zip(*rows, strict=True)
+    if len(set(lods)) == 1:
+        return rows
+    lod = np.fromiter((-1 if v is None else v for v in lods), np.int64, len(rows))
+    building = np.fromiter((-1 if v is None else v for v in buildings), np.int64, len(rows))
+    part = np.fromiter((-1 if v is None else v for v in parts), np.int64, len(rows))
+    _, group = np.unique(np.stack([building, part], axis=1), axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    best = np.full(group.max() + 1, -2, np.int64)
+    np.maximum.at(best, group, lod)
+    keep = lod == best[group]
+    return [r for r, k in zip(rows, keep.tolist(), strict=True) if k]

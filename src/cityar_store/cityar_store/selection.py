@@ -1,7 +1,8 @@
 """The thesis's selection decision (Fig 4.5) over any source of bounding boxes.
 
-Semantic hierarchy first, geometric tests last: the position picks the city models whose box
-holds it, their buildings near the position, the building whose box holds it, that building's
+Semantic hierarchy first, geometric tests last: the position must lie in a city model's box;
+the buildings of the city models near the position (a tiled city has one model per tile) within
+the radius are the candidates, the building whose box holds it, that building's
 rooms, the room whose box holds it. Only then is a building's footprint tested (a box is coarse
 for L-shaped buildings). The source behind :class:`SelectionSource` answers from indices; this
 module holds the decision, so it reads like the activity diagram and is tested on plain data.
@@ -65,8 +66,8 @@ class Candidate:
 class SelectionSource(Protocol):
     """What the decision asks of a city database (all in one frame, metres)."""
 
-    def city_models_at(self, x: float, y: float) -> Sequence[Candidate]:
-        """City models whose box holds (x, y)."""
+    def city_models_near(self, x: float, y: float, radius_m: float) -> Sequence[Candidate]:
+        """City models whose box is within ``radius_m`` of (x, y) (a superset is fine)."""
         ...
 
     def buildings_near(
@@ -116,13 +117,17 @@ def decide(
     source: SelectionSource, x: float, y: float, z: float, radius_m: float
 ) -> SelectionDecision:
     """Fig 4.5: which case a position (x, y, z) is in, within ``radius_m``."""
-    models = sorted(source.city_models_at(x, y), key=lambda c: _area(c.box))
+    around = [
+        m for m in source.city_models_near(x, y, radius_m) if m.box.distance_xy(x, y) <= radius_m
+    ]
+    models = tuple(sorted((m for m in around if m.box.holds_xy(x, y)), key=lambda c: _area(c.box)))
     if not models:
         raise StoreError(
             f"position ({x:.3f}, {y:.3f}, {z:.3f}) is in no city model of the database"
         )
-    chosen = tuple(models)
-    near = tuple(source.buildings_near(chosen, x, y, radius_m))
+    # A city split into tiles (one CityModel per file) still shows the neighbouring tile's
+    # buildings within the radius: the models near the position give the candidates.
+    near = tuple(source.buildings_near(around, x, y, radius_m))
     holding = sorted(
         (b for b in near if b.box.holds(x, y, z, below_m=BELOW_BUILDING_TOLERANCE_M)),
         key=lambda b: b.box.volume,
@@ -135,9 +140,9 @@ def decide(
             key=lambda r: r.box.volume,
         )
         return SelectionDecision(
-            IN_ROOM if rooms else IN_BUILDING, chosen, building, rooms[0] if rooms else None, near
+            IN_ROOM if rooms else IN_BUILDING, models, building, rooms[0] if rooms else None, near
         )
-    return SelectionDecision(OUTSIDE, chosen, None, None, near)
+    return SelectionDecision(OUTSIDE, models, None, None, near)
 
 
 def _area(box: Box) -> float:
