@@ -40,13 +40,13 @@ class DoorScene:
     dark: bool
 
 
-def door_corners_map_m(centre_x_m: float = 0.0) -> np.ndarray:
+def door_corners_map_m(
+    centre_x_m: float = 0.0, width_m: float = DOOR_WIDTH_M, height_m: float = DOOR_HEIGHT_M
+) -> np.ndarray:
     """The door opening's corners in the scene frame (TL, TR, BR, BL seen from +y, where the
     viewer's right is −x)."""
-    x1, x0 = centre_x_m - DOOR_WIDTH_M / 2, centre_x_m + DOOR_WIDTH_M / 2
-    return np.array(
-        [[x0, 0.0, DOOR_HEIGHT_M], [x1, 0.0, DOOR_HEIGHT_M], [x1, 0.0, 0.0], [x0, 0.0, 0.0]]
-    )
+    x1, x0 = centre_x_m - width_m / 2, centre_x_m + width_m / 2
+    return np.array([[x0, 0.0, height_m], [x1, 0.0, height_m], [x1, 0.0, 0.0], [x0, 0.0, 0.0]])
 
 
 def camera_matrix(width: int, height: int, hfov_deg: float = 64.0) -> np.ndarray:
@@ -76,7 +76,9 @@ def _noise_texture(rng: np.random.Generator, h: int, w: int, scale: int, amp: fl
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
 
 
-def _wall_texture(rng: np.random.Generator, kind: str | None, dark: bool) -> np.ndarray:
+def _wall_texture(
+    rng: np.random.Generator, kind: str | None, dark: bool, size_m: tuple[float, float]
+) -> np.ndarray:
     ppm = TEXTURE_PX_PER_M
     w = int((WALL_X_M[1] - WALL_X_M[0]) * ppm)
     h = int((WALL_Z_M[1] - WALL_Z_M[0]) * ppm)
@@ -126,20 +128,23 @@ def _wall_texture(rng: np.random.Generator, kind: str | None, dark: bool) -> np.
                 tex[row : row + int(rng.integers(40, 60)), u : u + bw] = rng.uniform(20, 250, 3)
                 u += bw + 1
     if kind is not None:
-        _draw_door(rng, tex, kind, px)
+        _draw_door(rng, tex, kind, px, size_m)
     if dark:
         tex *= rng.uniform(0.15, 0.3)
     return np.clip(tex, 0, 255).astype(np.uint8)
 
 
-def _draw_door(rng: np.random.Generator, tex: np.ndarray, kind: str, px) -> None:
-    half = DOOR_WIDTH_M / 2
-    u0, v0 = px(-half, DOOR_HEIGHT_M)
+def _draw_door(
+    rng: np.random.Generator, tex: np.ndarray, kind: str, px, size_m: tuple[float, float]
+) -> None:
+    half = size_m[0] / 2
+    door_height_m = size_m[1]
+    u0, v0 = px(-half, door_height_m)
     u1, v1 = px(half, 0.0)
     h, w = v1 - v0, u1 - u0
     frame_m = 0.07
     if kind in ("framed", "wood", "painted") or rng.random() < 0.4:
-        fu0, fv0 = px(-half - frame_m, DOOR_HEIGHT_M + frame_m)
+        fu0, fv0 = px(-half - frame_m, door_height_m + frame_m)
         fu1, _ = px(half + frame_m, 0.0)
         tex[fv0:v1, fu0:fu1] = rng.uniform(30, 250, 3)
     if kind == "wood":
@@ -197,6 +202,7 @@ def render_scene(
     distance_m: float = 4.0,
     angle_deg: float = 0.0,
     dark: bool = False,
+    door_size_m: tuple[float, float] = (DOOR_WIDTH_M, DOOR_HEIGHT_M),
 ) -> DoorScene:
     """A door (``kind``, or None for a door-free image) seen from ``distance_m`` at
     ``angle_deg`` off its normal."""
@@ -211,7 +217,7 @@ def render_scene(
     t_cam_from_map = look_at(position, target, roll_deg=rng.uniform(-3, 3))
     r, t = t_cam_from_map[:3, :3], t_cam_from_map[:3, 3]
 
-    wall = _wall_texture(rng, kind, dark)
+    wall = _wall_texture(rng, kind, dark, door_size_m)
     floor = _floor_texture(rng, dark)
     ppm = TEXTURE_PX_PER_M
     # Texture pixel (s, t) centre → wall point (x, 0, z).
@@ -258,7 +264,7 @@ def render_scene(
     assert ok
     img = cv2.imdecode(jpg, cv2.IMREAD_COLOR)
 
-    corners_map = door_corners_map_m()
+    corners_map = door_corners_map_m(0.0, *door_size_m)
     k = camera_matrix(width, height)
     corners_px = None
     if kind is not None:

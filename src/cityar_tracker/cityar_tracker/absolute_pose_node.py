@@ -1,0 +1,374 @@
+"""Absolute pose node: camera image + CameraInfo + gravity + coarse position + city DB →
+`/cityar/absolute_pose` (PoseWithCovarianceStamped, camera_optical in map) and `/cityar/doors`.
+
+Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz, 0 = off) and
+whenever the fused pose's position σ on `/cityar/camera_pose_with_covariance` grows past
+``max_position_sigma`` (m; 0 = off), at most every ``min_interval`` s. The algorithm is
+``absolute_pose.AbsolutePoseEstimator``; this shell converts messages, parameters and the store's
+doors into its inputs.
+
+Parameters: ``db`` (city DB path, required), ``screen_orientation`` (portrait | landscape: the
+fixed phone_imu → camera_optical rotation), ``fixed_frame`` (map), ``door_radius`` (m: candidate
+doors around the coarse position), ``gravity_sigma`` and ``heading_sigma`` (rad),
+``use_heading`` (the orientation's heading is absolute, 9D), ``position_sigma`` (m, used when
+the coarse position carries no covariance), ``edge_refinement`` (bool), ``edge_radius`` (m:
+model edges around the door used to refine).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+
+import numpy as np
+
+from cityar_tracker.absolute_pose import AbsolutePose, CameraModel
+from cityar_tracker.door_association import CandidateDoor
+from cityar_tracker.errors import TrackerError
+
+IMAGE_COMPRESSED = "/phone/camera/image_raw/compressed"
+IMAGE_RAW = "/phone/camera/image_raw"
+CAMERA_INFO = "/phone/camera/camera_info"
+IMU = "/cityar/imu/data"
+POSITION = "/cityar/position"
+FUSED = "/cityar/camera_pose_with_covariance"
+POSE_OUT = "/cityar/absolute_pose"
+DOORS_OUT = "/cityar/doors"
+SERVICE = "/cityar/estimate_absolute_pose"
+
+
+class DoorCandidates:
+    """Model doors from the city store near a position, with the corners facing the camera."""
+
+    def __init__(self, db: str, radius_m: float) -> None:
+        from cityar_store.city_store import CityStore
+        from cityar_store.errors import StoreError
+
+        try:
+            self.store = CityStore(db)
+            # One physical door may be two model doors (a room's door referencing the
+            # building's exterior door): keep one per place, the room's.
+            self.doors = []
+            for door in sorted(self.store.doors(), key=lambda d: d.room_id is None):
+                centre = door.corners.corners_map_m.mean(axis=0)
+                if all(
+                    np.linalg.norm(centre - kept.corners.corners_map_m.mean(axis=0)) > 0.05
+                    for kept in self.doors
+                ):
+                    self.doors.append(door)
+            openings = self.store.doors(("Door", "Window"))
+        except StoreError as err:
+            raise TrackerError(f"city database {db}: {err}") from None
+        self.radius_m = radius_m
+        self.openings = openings
+        self._cache: dict[tuple[str, int], CandidateDoor] = {}
+
+    def near(self, position_map_m: np.ndarray | None) -> list[CandidateDoor]:
+        out = []
+        for door in self.doors:
+            centre = door.corners.corners_map_m.mean(axis=0)
+            if position_map_m is None:
+                out.append(
+                    CandidateDoor(door.gml_id, door.corners.corners_map_m, door.corners.normal_map)
+                )
+                continue
+            if float(np.linalg.norm(centre - position_map_m)) > self.radius_m:
+                continue
+            side = 1 if float((position_map_m - centre) @ door.corners.normal_map) >= 0 else -1
+            key = (door.gml_id, side)
+            if key not in self._cache:
+                corners = self.store.opening_corners(door.gml_id, position_map_m)
+                self._cache[key] = CandidateDoor(
+                    door.gml_id, corners.corners_map_m, corners.normal_map
+                )
+            out.append(self._cache[key])
+        return out
+
+    def edges_around(self, door: CandidateDoor, radius_m: float) -> np.ndarray:
+        """Model segments (S×2×3, map) near a door: its own outline and the outlines of the
+        other openings (doors, windows) within ``radius_m`` in walls parallel to it, facing the
+        same side."""
+        centre = door.corners_map_m.mean(axis=0)
+        outlines = [door.corners_map_m]
+        for opening in self.openings:
+            c = opening.corners.corners_map_m
+            if opening.gml_id == door.door_id or np.allclose(c.mean(axis=0), centre, atol=0.05):
+                continue
+            if float(np.linalg.norm(c.mean(axis=0) - centre)) > radius_m:
+                continue
+            if float(opening.corners.normal_map @ door.normal_map) < 0.5:
+                continue
+            outlines.append(c)
+        return np.concatenate([np.stack([o, np.roll(o, -1, axis=0)], axis=1) for o in outlines])
+
+
+def _image_from_raw(msg) -> np.ndarray:
+    channels = {"mono8": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}
+    if msg.encoding not in channels:
+        raise TrackerError(f"image encoding {msg.encoding!r} not supported (mono8/rgb8/bgr8)")
+    n = channels[msg.encoding]
+    data = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)
+    image = data[:, : msg.width * n].reshape(msg.height, msg.width, n)
+    import cv2
+
+    if msg.encoding == "rgb8":
+        return cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    if msg.encoding == "rgba8":
+        return cv2.cvtColor(image, cv2.COLOR_RGBA2BGR)
+    if msg.encoding == "bgra8":
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    return image[..., 0] if n == 1 else image
+
+
+def _image_from_compressed(msg) -> np.ndarray:
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise TrackerError(f"compressed image ({msg.format!r}) could not be decoded")
+    return image
+
+
+def _camera_from_info(msg) -> CameraModel:
+    k = np.array(msg.k, dtype=np.float64).reshape(3, 3)
+    if k[0, 0] <= 0:
+        raise TrackerError("camera_info has no intrinsics (K is zero)")
+    dist = np.zeros(5)
+    d = np.array(msg.d, dtype=np.float64)
+    dist[: min(5, len(d))] = d[:5]
+    return CameraModel(k, dist, int(msg.width), int(msg.height))
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from scipy.spatial.transform import Rotation
+    from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
+
+    from cityar_msgs.msg import DoorDetection, DoorDetections
+    from cityar_msgs.srv import EstimateAbsolutePose
+    from cityar_render.errors import RenderError
+    from cityar_render.phone_camera import t_cam_from_imu
+    from cityar_tracker.absolute_pose import AbsolutePoseEstimator
+    from cityar_tracker.door_association import CoarsePose
+    from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
+    from cityar_tracker.ros_env import apply_to_current_process
+
+    apply_to_current_process()
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = rclpy.create_node("absolute_pose")
+    log = node.get_logger()
+    db = node.declare_parameter("db", "").value
+    screen = node.declare_parameter("screen_orientation", "portrait").value
+    fixed_frame = node.declare_parameter("fixed_frame", "map").value
+    rate_hz = float(node.declare_parameter("rate", 0.0).value)
+    max_sigma_m = float(node.declare_parameter("max_position_sigma", 0.0).value)
+    min_interval_s = float(node.declare_parameter("min_interval", 1.0).value)
+    door_radius_m = float(node.declare_parameter("door_radius", 30.0).value)
+    gravity_sigma = float(node.declare_parameter("gravity_sigma", math.radians(2.0)).value)
+    heading_sigma = float(node.declare_parameter("heading_sigma", math.radians(25.0)).value)
+    use_heading = bool(node.declare_parameter("use_heading", False).value)
+    position_sigma = float(node.declare_parameter("position_sigma", 3.0).value)
+    use_edges = bool(node.declare_parameter("edge_refinement", True).value)
+    edge_radius_m = float(node.declare_parameter("edge_radius", 6.0).value)
+    if not db:
+        log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
+        rclpy.try_shutdown()
+        return 2
+    try:
+        candidates = DoorCandidates(db, door_radius_m)
+        r_imu_from_cam = t_cam_from_imu(screen)[:3, :3].T
+    except (TrackerError, RenderError) as err:
+        log.error(str(err))
+        rclpy.try_shutdown()
+        return 2
+    estimator = AbsolutePoseEstimator()
+    state: dict = {"image": None, "stamp": None, "camera": None, "position": None, "sigma": None}
+    imu_buffer: deque[tuple[int, np.ndarray]] = deque(maxlen=400)
+    last_run = [0.0]
+
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pose_pub = node.create_publisher(PoseWithCovarianceStamped, POSE_OUT, reliable)
+    doors_pub = node.create_publisher(DoorDetections, DOORS_OUT, reliable)
+
+    def r_map_from_cam_at(stamp_ns: int) -> np.ndarray | None:
+        if not imu_buffer:
+            return None
+        _, q = min(imu_buffer, key=lambda s: abs(s[0] - stamp_ns))
+        r_map_from_imu = Rotation.from_quat(q, scalar_first=True).as_matrix()
+        return r_map_from_imu @ r_imu_from_cam
+
+    def run_estimate(image, header, camera: CameraModel, door_id: str) -> AbsolutePose:
+        stamp_ns = stamp_to_ns(header.stamp)
+        r_map_from_cam = r_map_from_cam_at(stamp_ns)
+        position = state["position"]
+        coarse = CoarsePose(
+            gravity_down_cam=None
+            if r_map_from_cam is None
+            else r_map_from_cam.T @ np.array([0.0, 0.0, -1.0]),
+            gravity_sigma_rad=gravity_sigma,
+            position_map_m=position,
+            position_sigma_m=state["sigma"] or position_sigma,
+            r_map_from_cam=r_map_from_cam if use_heading else None,
+            heading_sigma_rad=heading_sigma,
+        )
+        doors = candidates.near(position)
+        edges = (
+            {d.door_id: candidates.edges_around(d, edge_radius_m) for d in doors}
+            if use_edges
+            else None
+        )
+        result = estimator.estimate(image, camera, doors, coarse, door_id or None, edges)
+        detections = DoorDetections()
+        detections.header = header
+        detections.detect_ms = float(result.detect_ms)
+        for i, door in enumerate(result.detections):
+            out = DoorDetection()
+            out.corners_px = [Point32(x=float(u), y=float(v), z=0.0) for u, v in door.corners_px]
+            out.score = float(door.score)
+            out.door_id = result.door_id if i == result.detection_index else ""
+            detections.doors.append(out)
+        doors_pub.publish(detections)
+        if result.success:
+            pose = PoseWithCovarianceStamped()
+            pose.header.stamp = header.stamp
+            pose.header.frame_id = fixed_frame
+            pose.pose.pose = rt_to_pose_msg(
+                result.t_map_from_cam[:3, :3], result.t_map_from_cam[:3, 3]
+            )
+            pose.pose.covariance = result.covariance.ravel().tolist()
+            pose_pub.publish(pose)
+        last_run[0] = time.monotonic()
+        return result
+
+    def on_compressed(msg: CompressedImage) -> None:
+        state["image"] = ("compressed", msg)
+
+    def on_raw(msg: Image) -> None:
+        state["image"] = ("raw", msg)
+
+    def on_info(msg: CameraInfo) -> None:
+        try:
+            state["camera"] = _camera_from_info(msg)
+        except TrackerError as err:
+            log.warning(str(err), throttle_duration_sec=10.0)
+
+    def on_imu(msg: Imu) -> None:
+        q = quat_msg_to_wxyz(msg.orientation)
+        if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
+            imu_buffer.append((stamp_to_ns(msg.header.stamp), q))
+
+    def on_position(msg: PoseWithCovarianceStamped) -> None:
+        p = msg.pose.pose.position
+        state["position"] = np.array([p.x, p.y, p.z])
+        cov = np.array(msg.pose.covariance).reshape(6, 6)
+        variance = float(np.mean(np.diag(cov)[:3]))
+        state["sigma"] = math.sqrt(variance) if variance > 0 else None
+
+    def latest() -> tuple | None:
+        if state["image"] is None or state["camera"] is None:
+            return None
+        kind, msg = state["image"]
+        image = _image_from_compressed(msg) if kind == "compressed" else _image_from_raw(msg)
+        return image, msg.header
+
+    def on_request(request, response):
+        t0 = time.perf_counter()
+        try:
+            if request.use_latest_image:
+                got = latest()
+                if got is None:
+                    raise TrackerError("no camera image and camera_info received yet")
+                image, header = got
+                camera = state["camera"]
+            else:
+                if request.compressed_image.data:
+                    image = _image_from_compressed(request.compressed_image)
+                    header = request.compressed_image.header
+                elif request.image.data:
+                    image = _image_from_raw(request.image)
+                    header = request.image.header
+                else:
+                    raise TrackerError("the request carries no image (set use_latest_image)")
+                camera = (
+                    _camera_from_info(request.camera_info)
+                    if request.camera_info.k[0] > 0
+                    else state["camera"]
+                )
+                if camera is None:
+                    raise TrackerError("no camera_info in the request nor received")
+            result = run_estimate(image, header, camera, request.door_id)
+        except TrackerError as err:
+            response.success = False
+            response.message = str(err)
+            response.latency_ms = (time.perf_counter() - t0) * 1000.0
+            return response
+        response.success = result.success
+        response.message = result.message
+        response.door_id = result.door_id
+        response.reprojection_error_px = float(result.reprojection_error_px)
+        response.n_points = int(result.n_points)
+        if result.success:
+            response.pose.header.stamp = header.stamp
+            response.pose.header.frame_id = fixed_frame
+            response.pose.pose.pose = rt_to_pose_msg(
+                result.t_map_from_cam[:3, :3], result.t_map_from_cam[:3, 3]
+            )
+            response.pose.pose.covariance = result.covariance.ravel().tolist()
+        response.detections.header = header
+        response.detections.detect_ms = float(result.detect_ms)
+        for i, door in enumerate(result.detections):
+            out = DoorDetection()
+            out.corners_px = [Point32(x=float(u), y=float(v), z=0.0) for u, v in door.corners_px]
+            out.score = float(door.score)
+            out.door_id = result.door_id if i == result.detection_index else ""
+            response.detections.doors.append(out)
+        response.latency_ms = (time.perf_counter() - t0) * 1000.0
+        return response
+
+    def run_on_latest(reason: str) -> None:
+        try:
+            got = latest()
+            if got is None:
+                return
+            result = run_estimate(got[0], got[1], state["camera"], "")
+            if not result.success:
+                log.info(f"{reason}: {result.message}", throttle_duration_sec=5.0)
+        except TrackerError as err:
+            log.warning(f"{reason}: {err}", throttle_duration_sec=5.0)
+
+    def on_fused(msg: PoseWithCovarianceStamped) -> None:
+        cov = np.array(msg.pose.covariance).reshape(6, 6)
+        sigma = math.sqrt(max(float(np.mean(np.diag(cov)[:3])), 0.0))
+        if sigma > max_sigma_m and time.monotonic() - last_run[0] >= min_interval_s:
+            run_on_latest(f"fused position sigma {sigma:.2f} m")
+
+    node.create_subscription(
+        CompressedImage, IMAGE_COMPRESSED, on_compressed, qos_profile_sensor_data
+    )
+    node.create_subscription(Image, IMAGE_RAW, on_raw, qos_profile_sensor_data)
+    node.create_subscription(CameraInfo, CAMERA_INFO, on_info, qos_profile_sensor_data)
+    node.create_subscription(Imu, IMU, on_imu, qos_profile_sensor_data)
+    node.create_subscription(PoseWithCovarianceStamped, POSITION, on_position, reliable)
+    if max_sigma_m > 0:
+        node.create_subscription(PoseWithCovarianceStamped, FUSED, on_fused, reliable)
+    if rate_hz > 0:
+        node.create_timer(1.0 / rate_hz, lambda: run_on_latest("timer"))
+    node.create_service(EstimateAbsolutePose, SERVICE, on_request)
+    log.info(f"absolute pose from {len(candidates.doors)} model doors in {db}")
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
