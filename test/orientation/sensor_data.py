@@ -1,5 +1,5 @@
 """Simulated phone recordings for the orientation tests: the simulator's sensor models on a truth
-trajectory, with each magnetometer reading on the first IMU row at or after it."""
+trajectory, with each magnetometer reading on the first IMU row after it."""
 
 from __future__ import annotations
 
@@ -35,8 +35,9 @@ class Recording:
 
 
 def hold_onto(imu_stamp_ns: np.ndarray, mag_stamp_ns: np.ndarray, field_t: np.ndarray):
-    """Each IMU row gets the newest magnetometer reading at or before it, NaN when none is new."""
-    idx = np.searchsorted(mag_stamp_ns, imu_stamp_ns, side="right") - 1
+    """Each IMU row gets the newest magnetometer reading stamped before it (as the orientation
+    node pairs them), NaN when none is new."""
+    idx = np.searchsorted(mag_stamp_ns, imu_stamp_ns, side="left") - 1
     rows = np.full((imu_stamp_ns.size, 3), np.nan)
     new = np.concatenate(([True], np.diff(idx) > 0)) & (idx >= 0)
     rows[new] = field_t[idx[new]]
@@ -92,3 +93,46 @@ def relative_error_deg(est: np.ndarray, truth: np.ndarray, i0: int, i1: np.ndarr
     d_est = e[i1] * e[i0].inv()
     d_true = t[i1] * t[i0].inv()
     return np.degrees((d_est * d_true.inv()).magnitude())
+
+
+def write_sensor_bag(
+    path,
+    traj: Trajectory,
+    seed: int,
+    origin_crs_m: np.ndarray,
+    indoor=None,
+) -> tuple[Recording, int]:
+    """A phone recording as the simulator writes it (IMU 200 Hz, magnetometer 50 Hz, GNSS 1 Hz
+    with satellite counts), through the simulator's own bag writer. Returns the recording (as
+    the orientation filter sees it) and the number of fixes."""
+    from cityar_render.phone_sensors import simulate_gnss
+    from cityar_render.sim_bag import BagBuilder
+
+    rng = np.random.default_rng(seed)
+    field = geomagnetic_field_map_t(AACHEN_LAT_DEG, AACHEN_LON_DEG, AACHEN_ALT_M, DAY, CRS)
+    imu = simulate_imu(traj, rng)
+    mag = simulate_magnetometer(traj, rng, field, indoor=indoor)
+    gnss = simulate_gnss(traj, rng, CRS, origin_crs_m, indoor=indoor)
+    bag = BagBuilder()
+    for k in range(imu.stamp_ns.size):
+        bag.add_imu(int(imu.stamp_ns[k]), imu.accel_mps2[k], imu.gyro_radps[k], 1e-4, 1e-6)
+    for k in range(mag.stamp_ns.size):
+        bag.add_mag(int(mag.stamp_ns[k]), mag.field_t[k], 1e-13)
+    for k in range(gnss.stamp_ns.size):
+        bag.add_fix(
+            int(gnss.stamp_ns[k]),
+            float(gnss.lat_deg[k]),
+            float(gnss.lon_deg[k]),
+            float(gnss.alt_m[k]),
+            float(gnss.horizontal_std_m[k]),
+            int(gnss.satellites[k]),
+        )
+    bag.write(path)
+    rec = Recording(
+        imu.stamp_ns,
+        imu.gyro_radps,
+        imu.accel_mps2,
+        hold_onto(imu.stamp_ns, mag.stamp_ns, mag.field_t),
+        imu.quat_map_from_imu,
+    )
+    return rec, int(gnss.stamp_ns.size)
