@@ -47,13 +47,20 @@ def misclassified_far_from_edge(
     t_cam_from_map: np.ndarray,
     quad_map_m: np.ndarray,
     tol_px: float = 0.5,
+    count: str = "both",
 ) -> tuple[int, int]:
-    """(pixels wrong by more than ``tol_px``, pixels of the true quad) for a rendered mask."""
+    """(pixels wrong by more than ``tol_px``, pixels of the true quad) for a rendered mask;
+    ``count``: ``both``, ``missing`` (true pixels not in the mask) or ``extra`` (the reverse)."""
     h, w = mask.shape
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     centres = np.c_[u.ravel(), v.ravel()]
     truth = inside_quad(camera, t_cam_from_map, quad_map_m, centres)
-    wrong = np.flatnonzero(truth != mask.ravel())
+    selected = {
+        "both": truth != mask.ravel(),
+        "missing": truth & ~mask.ravel(),
+        "extra": ~truth & mask.ravel(),
+    }[count]
+    wrong = np.flatnonzero(selected)
     angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     ring = tol_px * np.c_[np.cos(angles), np.sin(angles)]
     far = 0

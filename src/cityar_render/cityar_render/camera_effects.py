@@ -36,6 +36,14 @@ GOOD_LIGHT = ExposureModel()
 POOR_LIGHT = ExposureModel(gain=0.45, exposure_s=0.05, read_noise=4.0, shot_noise=6.0)
 
 
+def _tone_curve(levels_per_unit: float = 4.0, top: float = 1024.0) -> np.ndarray:
+    x = np.arange(int(top * levels_per_unit), dtype=np.float32) / levels_per_unit
+    return (255.0 * (1.0 - np.exp(-x / 255.0 * 1.6)) / (1.0 - np.exp(-1.6))).astype(np.float32)
+
+
+_TONE_LUT = _tone_curve()
+
+
 def blur_kernel(flow_px: np.ndarray) -> np.ndarray | None:
     """A line kernel for an image motion of ``flow_px`` (du, dv) during the exposure; None when
     it moves under half a pixel."""
@@ -90,10 +98,16 @@ def expose(
     if vignette is None:
         vignette = vignette_map(w, h, model.vignetting)
     img *= vignette[..., None] * model.gain
-    # Soft shoulder instead of a hard clip: highlights roll off like a tone curve.
-    img = 255.0 * (1.0 - np.exp(-img / 255.0 * 1.6)) / (1.0 - np.exp(-1.6))
-    sigma = np.sqrt(model.read_noise**2 + model.shot_noise**2 * np.clip(img, 0, None) / 255.0)
-    img += rng.standard_normal(img.shape, dtype=np.float32) * sigma
+    # Soft shoulder instead of a hard clip: highlights roll off like a tone curve (a LUT over
+    # quarter levels is ~5× cheaper than exp per pixel).
+    levels = np.clip(img * 4.0, 0, _TONE_LUT.size - 1).astype(np.uint16)
+    img = _TONE_LUT[levels]
+    sigma = np.sqrt(model.read_noise**2 + (model.shot_noise**2 / 255.0) * img)
+    # OpenCV's generator, seeded from the caller's: ~5× faster than numpy's for a frame.
+    cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
+    noise = np.empty(img.shape, np.float32)
+    cv2.randn(noise, 0.0, 1.0)
+    img += noise * sigma
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 

@@ -158,8 +158,9 @@ def _lighting(rng: np.random.Generator, indoor: bool, poor: bool, world: SimWorl
     return Lighting(tuple(sun.direction_map), sun.ambient, sun.diffuse)
 
 
-class _Camera:
-    """The rendering + sensor chain for one recording."""
+class PhoneCamera:
+    """The rendering and sensor chain of one recording: a renderer with the dressed scene on
+    the GPU, the exposure model applied per frame (see the module docstring)."""
 
     def __init__(self, world: SimWorld, dressed: DressedScene, camera: CameraModel) -> None:
         self.world = world
@@ -298,7 +299,7 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     frame_stamps = START_NS + np.round(frame_t * NS_PER_S).astype(np.int64)
     poses = path.t_map_from_cam(frame_t)
     poses_end = path.t_map_from_cam(frame_t + exposure.exposure_s)
-    cam = _Camera(world, dressed, camera)
+    cam = PhoneCamera(world, dressed, camera)
     t_render = time.perf_counter()
     still = request.scenario == "rest"
     cached: Frame | None = None
@@ -364,7 +365,7 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
     camera = nexus5_camera(width, height)
     images: list[dict] = []
     out.mkdir(parents=True)
-    per_view: dict[int, tuple[traj.DoorView, _Camera]] = {}
+    per_view: dict[int, tuple[traj.DoorView, PhoneCamera]] = {}
     n_free = max(request.count // 4, 1)
     try:
         for i in range(request.count + n_free):
@@ -375,7 +376,7 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
                 region = (view.room.min_map_m, view.room.max_map_m) if view.room else None
                 facing = view.door.centre_map_m + 3.0 * view.side_normal_map
                 dressed = dress_world(world, rng, facing, region, distractors=10)
-                per_view[vi] = (view, _Camera(world, dressed, camera))
+                per_view[vi] = (view, PhoneCamera(world, dressed, camera))
             cam = per_view[vi][1]
             poor = bool(rng.random() < 0.5) if request.light is None else request.light == "poor"
             lighting = _lighting(rng, view.room is not None, poor, world)
