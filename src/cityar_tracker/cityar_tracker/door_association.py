@@ -109,6 +109,7 @@ def associate(
                     gravity_sigma_rad=coarse.gravity_sigma_rad,
                     refine=False,
                     pixel_sigma_px=pixel_sigma_px,
+                    with_covariance=False,
                 )
             except TrackerError:
                 rejected["no pose"] = rejected.get("no pose", 0) + 1

@@ -199,15 +199,19 @@ def refine_with_edges(
         target = uv[good] + offset[good, None] * normals[good]
         p_good, n_good = p3[good], normals[good]
 
-        def edge_residuals(t, p_good=p_good, n_good=n_good, target=target):
-            projected, _ = _project(p_good, t, k, d)
-            distance = np.sum((projected - target) * n_good, axis=1)
+        def edge_residuals(rvec, tvec, p_good=p_good, n_good=n_good, target=target):
+            projected, jac = cv2.projectPoints(p_good, rvec, tvec, k, d)
+            distance = np.sum((projected.reshape(-1, 2) - target) * n_good, axis=1)
+            # d distance / d x: the normal-projected rows of the projection Jacobian.
+            j = jac[:, :6].reshape(-1, 2, 6)
+            j_distance = np.einsum("nk,nkj->nj", n_good, j)
             # Huber-like: beyond 2σ the residual grows with the square root, so a wrong match
             # (an edge of furniture beside the wall line) pulls less.
             scaled = distance / edge_sigma_px
+            weight = np.ones_like(scaled)
             big = np.abs(scaled) > 2.0
-            scaled[big] = np.sign(scaled[big]) * np.sqrt(4.0 * np.abs(scaled[big]) - 4.0)
-            return scaled
+            weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
+            return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
 
         problem = PoseProblem(
             corners_map_m,
@@ -220,7 +224,8 @@ def refine_with_edges(
             extra=edge_residuals,
         )
         current, _ = problem.solve(current)
-        final = edge_residuals(current) * edge_sigma_px
+        rvec = cv2.Rodrigues(current[:3, :3])[0].ravel()
+        final = edge_residuals(rvec, current[:3, 3])[0] * edge_sigma_px
         n_used = len(p_good)
         rms = float(np.sqrt(np.mean(np.minimum(np.abs(final), 3 * edge_sigma_px) ** 2)))
     return EdgeRefinement(current, n_used, rms, cost_before, base.cost(current))

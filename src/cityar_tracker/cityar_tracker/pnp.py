@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from cityar_tracker.errors import TrackerError
 
@@ -112,6 +111,7 @@ def solve_pnp(
     pixel_sigma_px: float = 1.0,
     ransac_threshold_px: float = 3.0,
     seed: int = 0,
+    with_covariance: bool = True,
 ) -> PnPSolution:
     """Pose of the camera from N ≥ 4 correspondences (N×3 map m, N×2 px).
 
@@ -172,7 +172,7 @@ def solve_pnp(
             chosen = transform_from_rvec(rvec, tvec)
     errors = reprojection_errors_px(chosen, obj_in, img_in, k, d)
     rms = float(np.sqrt(np.mean(errors**2)))
-    covariance = problem.covariance(chosen)
+    covariance = problem.covariance(chosen) if with_covariance else np.full((6, 6), np.nan)
     g_err = (
         float("nan") if gravity_down_cam is None else gravity_error_rad(chosen, gravity_down_cam)
     )
@@ -183,20 +183,18 @@ def _in_front(t_cam_from_map: np.ndarray, obj: np.ndarray) -> bool:
     return bool(np.all((t_cam_from_map[:3, :3] @ obj.T)[2] + t_cam_from_map[2, 3] > 0))
 
 
-def perturb(t_cam_from_map: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """The pose moved by x = (camera position offset in map (m), rotation vector about map axes
-    (rad)) — the parametrisation of the covariance (PoseWithCovariance convention)."""
-    t_map_from_cam = invert_transform(t_cam_from_map)
-    out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(x[3:]).as_matrix() @ t_map_from_cam[:3, :3]
-    out[:3, 3] = t_map_from_cam[:3, 3] + x[:3]
-    return invert_transform(out)
+def _x_of(t_cam_from_map: np.ndarray) -> np.ndarray:
+    return np.concatenate([cv2.Rodrigues(t_cam_from_map[:3, :3])[0].ravel(), t_cam_from_map[:3, 3]])
 
 
 class PoseProblem:
     """Weighted least squares on a camera pose: point reprojection residuals (px / σ), an optional
-    gravity prior (the cross product of predicted and measured down / σ_g) and optional extra
-    residual blocks (e.g. edge distances) given as functions of t_cam_from_map."""
+    gravity prior (the cross product of predicted and measured down / σ_g) and an optional extra
+    residual block (e.g. edge distances). Solved by Levenberg–Marquardt in OpenCV's (rvec, tvec)
+    with the analytic projection Jacobian of ``cv2.projectPoints``.
+
+    ``extra(rvec, tvec)`` returns (residuals R, Jacobian R×6 with respect to rvec, tvec).
+    """
 
     def __init__(
         self,
@@ -222,63 +220,88 @@ class PoseProblem:
         self.gravity_sigma_rad = gravity_sigma_rad
         self.extra = extra
 
-    def residuals(self, t_cam_from_map: np.ndarray) -> np.ndarray:
-        rvec = cv2.Rodrigues(t_cam_from_map[:3, :3])[0]
-        projected, _ = cv2.projectPoints(self.obj, rvec, t_cam_from_map[:3, 3], self.k, self.dist)
+    def _gravity(self, rvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gravity residual (3) and its Jacobian (3×3) with respect to rvec."""
+        r, d_r = cv2.Rodrigues(rvec.reshape(3, 1))
+        predicted = r @ DOWN_MAP
+        # d_r (3×9): row i is dR/drvec_i, row-major.
+        d_predicted = d_r.reshape(3, 3, 3) @ DOWN_MAP
+        residual = np.cross(predicted, self.gravity) / self.gravity_sigma_rad
+        jacobian = np.cross(d_predicted, self.gravity).T / self.gravity_sigma_rad
+        return residual, jacobian
+
+    def evaluate(self, x: np.ndarray, with_jacobian: bool = True):
+        """Residuals (and their Jacobian with respect to x = rvec, tvec)."""
+        rvec, tvec = x[:3], x[3:]
+        projected, jac = cv2.projectPoints(self.obj, rvec, tvec, self.k, self.dist)
         parts = [((projected.reshape(-1, 2) - self.img) / self.pixel_sigma_px).ravel()]
+        jacs = [jac[:, :6] / self.pixel_sigma_px]
         if self.gravity is not None:
-            predicted = t_cam_from_map[:3, :3] @ DOWN_MAP
-            parts.append(np.cross(predicted, self.gravity) / self.gravity_sigma_rad)
+            g, jg = self._gravity(rvec)
+            parts.append(g)
+            jacs.append(np.hstack([jg, np.zeros((3, 3))]))
         if self.extra is not None:
-            parts.append(self.extra(t_cam_from_map))
-        return np.concatenate(parts)
+            r_extra, j_extra = self.extra(rvec, tvec)
+            parts.append(r_extra)
+            jacs.append(j_extra)
+        r = np.concatenate(parts)
+        return (r, np.vstack(jacs)) if with_jacobian else (r, None)
+
+    def residuals(self, t_cam_from_map: np.ndarray) -> np.ndarray:
+        return self.evaluate(_x_of(t_cam_from_map), with_jacobian=False)[0]
 
     def cost(self, t_cam_from_map: np.ndarray) -> float:
         return float(np.sum(self.residuals(t_cam_from_map) ** 2))
 
-    def jacobian(self, t_cam_from_map: np.ndarray, step: float = 1e-6) -> np.ndarray:
-        columns = []
-        for i in range(6):
-            dx = np.zeros(6)
-            dx[i] = step
-            plus = self.residuals(perturb(t_cam_from_map, dx))
-            minus = self.residuals(perturb(t_cam_from_map, -dx))
-            columns.append((plus - minus) / (2 * step))
-        return np.stack(columns, axis=1)
-
-    def solve(self, t_cam_from_map: np.ndarray, iterations: int = 20) -> tuple[np.ndarray, float]:
+    def solve(self, t_cam_from_map: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, float]:
         """Levenberg–Marquardt from ``t_cam_from_map``; the refined pose and its cost."""
-        current = t_cam_from_map
-        r = self.residuals(current)
+        x = _x_of(t_cam_from_map)
+        r, j = self.evaluate(x)
         cost = float(r @ r)
         damping = 1e-3
         for _ in range(iterations):
-            j = self.jacobian(current)
             jtj = j.T @ j
             g = j.T @ r
-            improved = False
-            for _ in range(8):
-                step = -np.linalg.solve(jtj + damping * np.diag(np.diag(jtj) + 1e-9), g)
-                candidate = perturb(current, step)
-                r_new = self.residuals(candidate)
+            improved = converged = False
+            for _ in range(10):
+                step = -np.linalg.solve(jtj + damping * np.diag(np.diag(jtj) + 1e-12), g)
+                r_new, j_new = self.evaluate(x + step)
                 new_cost = float(r_new @ r_new)
                 if new_cost < cost:
-                    current, r, damping, improved = candidate, r_new, damping * 0.3, True
-                    done = cost - new_cost < 1e-10 * max(cost, 1e-12)
-                    cost = new_cost
+                    converged = cost - new_cost < 1e-9 * max(cost, 1e-12)
+                    x, r, j, cost = x + step, r_new, j_new, new_cost
+                    damping = max(damping * 0.3, 1e-9)
+                    improved = True
                     break
                 damping *= 10.0
-            if not improved or done:
+            if not improved or converged:
                 break
-        return current, cost
+        return transform_from_rvec(x[:3], x[3:]), cost
 
     def covariance(self, t_cam_from_map: np.ndarray) -> np.ndarray:
         """6×6 covariance of the camera pose in map (x y z m, rx ry rz rad about map axes):
-        (JᵀJ)⁻¹ of the weighted residuals, scaled up by the residual variance when the fit is
-        worse than the σ assumed."""
-        j = self.jacobian(t_cam_from_map)
-        r = self.residuals(t_cam_from_map)
+        (JᵀJ)⁻¹ of the weighted residuals in (rvec, tvec), scaled up by the residual variance
+        when the fit is worse than the σ assumed, propagated to the camera's position and
+        map-frame rotation."""
+        x0 = _x_of(t_cam_from_map)
+        r, j = self.evaluate(x0)
         dof = len(r) - 6
         scale = max(1.0, float(r @ r) / dof) if dof > 0 else 1.0
-        covariance = scale * np.linalg.pinv(j.T @ j)
+        cov_x = scale * np.linalg.pinv(j.T @ j)
+        r0_map_from_cam = t_cam_from_map[:3, :3].T
+
+        def pose_of(x: np.ndarray) -> np.ndarray:
+            r_cam_from_map = cv2.Rodrigues(x[:3].reshape(3, 1))[0]
+            position = -r_cam_from_map.T @ x[3:]
+            # The steps are tiny: the rotation's log is the skew part (OpenCV rounds it to 0).
+            rd = r_cam_from_map.T @ r0_map_from_cam.T
+            delta = 0.5 * np.array([rd[2, 1] - rd[1, 2], rd[0, 2] - rd[2, 0], rd[1, 0] - rd[0, 1]])
+            return np.concatenate([position, delta])
+
+        jac_pose = np.empty((6, 6))
+        for i in range(6):
+            step = np.zeros(6)
+            step[i] = 1e-6
+            jac_pose[:, i] = (pose_of(x0 + step) - pose_of(x0 - step)) / 2e-6
+        covariance = jac_pose @ cov_x @ jac_pose.T
         return 0.5 * (covariance + covariance.T)
