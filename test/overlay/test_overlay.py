@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from overlay_scenes import scene_of_boxes, t_cam_from_map_looking_north
@@ -162,3 +163,28 @@ def test_shaded_matches_a_per_pixel_blend_with_distortion(distorted_camera: Came
     expected = camera_rgb + (frame.colour_rgba[..., :3] - camera_rgb.astype(float)) * alpha
     got = composite_shaded(camera_rgb, frame, params)
     assert np.abs(got - expected).max() <= 1.0
+
+
+def test_no_false_creases_on_a_plane_through_the_distortion_warp(
+    distorted_camera: CameraModel,
+) -> None:
+    # A long wall to the right of the camera and the ground: two planes, seen at grazing angles
+    # where the warp's nearest-sampled depth steps most.
+    boxes = [
+        ("WALL", "WallSurface", "m_wall", (4.0, 20.0, 5.0), (0.5, 60.0, 10.0)),
+        ("GROUND", "GroundSurface", "m_roof", (0.0, 20.0, -0.05), (30.0, 60.0, 0.1)),
+    ]
+    scene = scene_of_boxes(boxes, COLOURS)
+    with OverlayRenderer(distorted_camera) as overlay:
+        assert overlay.warped
+        overlay.set_scene(scene)
+        frame = overlay.render(t_cam_from_map_looking_north(CAMERA_AT))
+    interior = np.zeros(frame.ids.shape, bool)
+    for label in (1, 2):
+        inside = cv2.erode((frame.ids == label).view(np.uint8), np.ones((9, 9), np.uint8))
+        interior |= inside.astype(bool)
+    assert interior.sum() > 20_000
+    edges = edge_mask(frame.ids, frame.depth_m, OverlayParams(), warped=True)
+    assert edges[interior].sum() == 0
+    # Without the allowance the sampling staircase shows up as creases.
+    assert edge_mask(frame.ids, frame.depth_m, OverlayParams())[interior].sum() > 50

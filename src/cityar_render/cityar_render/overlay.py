@@ -67,8 +67,9 @@ class OverlayParams:
 
     ``alpha``: shaded model; ``edge_alpha``: edges; ``xray_hull_alpha``: the hull's tint in x-ray;
     ``xray_visible_alpha`` / ``xray_hidden_alpha``: x-ray objects where visible / where hidden
-    (the dimming); ``edge_px``: edge width (px); ``crease``: second difference of 1/z, relative
-    to 1/z, that counts as a crease or depth jump; ``occlusion_tol_m``: depth margin before a surface counts as hidden.
+    (the dimming); ``edge_px``: edge width (px); ``crease``: change of the 1/z gradient per px,
+    relative to 1/z, that counts as a crease or depth jump; ``occlusion_tol_m``: depth margin
+    before a surface counts as hidden.
     """
 
     alpha: float = 0.5
@@ -214,28 +215,73 @@ def _rgb(colour_rgba: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(colour_rgba, cv2.COLOR_RGBA2RGB)
 
 
-_D2_U = np.array([[1.0, -2.0, 1.0]], np.float32)
-_D2_V = _D2_U.T.copy()
+# Creases are found where the gradient of 1/z left and right of a pixel (over this many px)
+# differs: on one plane 1/z is affine in the undistorted image, so the difference vanishes.
+_CREASE_SPAN_PX = 3
+_D2_U = np.zeros((1, 2 * _CREASE_SPAN_PX + 1), np.float32)
+_D2_U[0, [0, -1]], _D2_U[0, _CREASE_SPAN_PX] = 1.0, -2.0
+_D1_U = np.zeros_like(_D2_U)
+_D1_U[0, 0], _D1_U[0, -1] = -0.5, 0.5
+# After the distortion warp the depth is sampled at the nearest undistorted pixel, which puts a
+# staircase of up to ±½ px times the gradient (in any direction: the warp bends rows and
+# columns) into 1/z; a crease must stand out of it by this factor of the local gradient.
+_WARP_STAIRCASE_GAIN = 0.8
 
 
-def edge_mask(ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams) -> np.ndarray:
+def _crease_edges(
+    inv: np.ndarray, ids: np.ndarray, threshold: np.ndarray, vertical: bool
+) -> np.ndarray:
+    """Creases and self-occlusions along rows (or columns): thin, local maxima of the 1/z
+    second difference over ±_CREASE_SPAN_PX above ``threshold``, where the stencil stays on
+    one object."""
+    d2_kernel = _D2_U.T if vertical else _D2_U
+    d2 = cv2.absdiff(cv2.filter2D(inv, -1, d2_kernel, borderType=cv2.BORDER_REPLICATE), 0.0)
+    s = _CREASE_SPAN_PX
+    same = np.zeros(ids.shape, bool)
+    if vertical:
+        same[s:-s] = (ids[: -2 * s] == ids[s:-s]) & (ids[2 * s :] == ids[s:-s])
+    else:
+        same[:, s:-s] = (ids[:, : -2 * s] == ids[:, s:-s]) & (ids[:, 2 * s :] == ids[:, s:-s])
+    d2[~(same & (d2 > threshold))] = 0.0
+    window = np.ones((2 * s + 1, 1) if vertical else (1, 2 * s + 1), np.uint8)
+    return (d2 > 0.0) & (d2 >= cv2.dilate(d2, window))
+
+
+def _gradient_span(inv: np.ndarray) -> np.ndarray:
+    """|∂(1/z)/∂u| + |∂(1/z)/∂v| times _CREASE_SPAN_PX (central differences over the span)."""
+    du = cv2.filter2D(inv, -1, _D1_U, borderType=cv2.BORDER_REPLICATE)
+    dv = cv2.filter2D(inv, -1, _D1_U.T, borderType=cv2.BORDER_REPLICATE)
+    return cv2.absdiff(du, 0.0) + cv2.absdiff(dv, 0.0)
+
+
+def edge_mask(
+    ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams, warped: bool = False
+) -> np.ndarray:
     """(H, W) bool on model pixels: object boundaries (id changes), creases and depth jumps.
 
-    On one plane 1/z is affine in (u, v), so its second differences vanish inside a face and
-    not where the surface plane changes (a crease) or jumps (an occluding contour).
+    On one plane 1/z is affine in (u, v) of the undistorted image, so its second differences
+    vanish inside a face and not where the surface plane changes (a crease) or jumps (an
+    occluding contour). ``warped``: the rendering went through the distortion warp (its depth
+    is nearest-sampled), so the test allows for the sampling staircase.
     """
     ids = np.asarray(ids)
+    # A boundary is drawn one pixel wide: on the first object, or on the model side of the
+    # silhouette where the background comes first.
     edges = np.zeros(ids.shape, bool)
-    edges[:, :-1] = ids[:, :-1] != ids[:, 1:]
-    edges[:-1, :] |= ids[:-1, :] != ids[1:, :]
+    first = ids > 0
+    change = ids[:, :-1] != ids[:, 1:]
+    edges[:, :-1] = change & first[:, :-1]
+    edges[:, 1:] |= change & ~first[:, :-1]
+    change = ids[:-1, :] != ids[1:, :]
+    edges[:-1, :] |= change & first[:-1, :]
+    edges[1:, :] |= change & ~first[:-1, :]
     inv = np.divide(1.0, np.asarray(depth_m, np.float32), dtype=np.float32)  # 0 on background
-    d2 = cv2.absdiff(cv2.filter2D(inv, -1, _D2_U, borderType=cv2.BORDER_REPLICATE), 0.0)
-    d2 += cv2.absdiff(cv2.filter2D(inv, -1, _D2_V, borderType=cv2.BORDER_REPLICATE), 0.0)
-    # The image border has no second neighbour: no crease can be seen there.
-    d2[[0, -1], :] = 0.0
-    d2[:, [0, -1]] = 0.0
-    edges |= d2 > inv * np.float32(params.crease)
-    edges &= ids > 0
+    threshold = inv * np.float32(params.crease * _CREASE_SPAN_PX)
+    if warped:
+        threshold += np.float32(_WARP_STAIRCASE_GAIN) * _gradient_span(inv)
+    edges |= _crease_edges(inv, ids, threshold, vertical=False)
+    edges |= _crease_edges(inv, ids, threshold, vertical=True)
+    edges &= first
     if params.edge_px > 1:
         kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
         edges = cv2.dilate(edges.view(np.uint8), kernel).view(bool)
@@ -287,14 +333,17 @@ def composite_shaded(
 
 
 def composite_edges(
-    camera_rgb: np.ndarray, frame: Frame, params: OverlayParams = OverlayParams()
+    camera_rgb: np.ndarray,
+    frame: Frame,
+    params: OverlayParams = OverlayParams(),
+    warped: bool = False,
 ) -> np.ndarray:
-    """Only the model's edges over the camera frame (RGB uint8, a new array)."""
+    """Only the model's edges over the camera frame (RGB uint8, a new array); ``warped`` as in
+    :func:`edge_mask`."""
     _check(camera_rgb, frame)
     out = camera_rgb.copy()
-    _draw_edges(
-        out, edge_mask(frame.ids, frame.depth_m, params), frame.colour_rgba, params.edge_alpha
-    )
+    edges = edge_mask(frame.ids, frame.depth_m, params, warped)
+    _draw_edges(out, edges, frame.colour_rgba, params.edge_alpha)
     return out
 
 
@@ -304,9 +353,11 @@ def composite_xray(
     inner: Frame,
     hull_object: np.ndarray,
     params: OverlayParams = OverlayParams(),
+    warped: bool = False,
 ) -> np.ndarray:
     """X-ray (RGB uint8, a new array): ``frame`` is the full scene, ``inner`` the render of the
-    non-hull objects only, ``hull_object`` (bool per object index) says which form the hull."""
+    non-hull objects only, ``hull_object`` (bool per object index) says which form the hull;
+    ``warped`` as in :func:`edge_mask`."""
     _check(camera_rgb, frame)
     if inner.ids.shape != frame.ids.shape:
         raise RenderError("x-ray: the inner rendering differs in size from the full one")
@@ -321,9 +372,9 @@ def composite_xray(
     _blend_where(out, front_rgb, visible_inner.view(np.uint8), params.xray_visible_alpha)
     if hidden.any():
         _blend_where(out, _rgb(inner.colour_rgba), hidden.view(np.uint8), params.xray_hidden_alpha)
-        inner_edges = edge_mask(inner.ids, inner.depth_m, params) & hidden
+        inner_edges = edge_mask(inner.ids, inner.depth_m, params, warped) & hidden
         _draw_edges(out, inner_edges, inner.colour_rgba, params.xray_hidden_alpha)
-    hull_edges = edge_mask(frame.ids, frame.depth_m, params) & front_is_hull
+    hull_edges = edge_mask(frame.ids, frame.depth_m, params, warped) & front_is_hull
     _draw_edges(out, hull_edges, frame.colour_rgba, params.edge_alpha)
     return out
 
@@ -357,6 +408,11 @@ class OverlayRenderer:
     @property
     def gl_renderer(self) -> str:
         return self._renderer.gl_renderer
+
+    @property
+    def warped(self) -> bool:
+        """True when renderings go through the distortion (or supersampling) warp."""
+        return self._renderer.internal_size != (self.camera.width, self.camera.height)
 
     @property
     def draw_calls(self) -> int:
@@ -399,10 +455,12 @@ class OverlayRenderer:
         if style is OverlayStyle.SHADED:
             out = composite_shaded(camera_rgb, frame, self.params)
         elif style is OverlayStyle.EDGES:
-            out = composite_edges(camera_rgb, frame, self.params)
+            out = composite_edges(camera_rgb, frame, self.params, self.warped)
         else:
             inner = self._renderer.render(self._inner_scene(), t_cam_from_map, lighting)
-            out = composite_xray(camera_rgb, frame, inner, self._hull_object, self.params)
+            out = composite_xray(
+                camera_rgb, frame, inner, self._hull_object, self.params, self.warped
+            )
         return Overlay(augmented_rgb=out, frame=frame)
 
     def _release_scene(self) -> None:
