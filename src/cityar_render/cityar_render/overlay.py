@@ -242,7 +242,8 @@ def _crease_edges(
         same[s:-s] = (ids[: -2 * s] == ids[s:-s]) & (ids[2 * s :] == ids[s:-s])
     else:
         same[:, s:-s] = (ids[:, : -2 * s] == ids[:, s:-s]) & (ids[:, 2 * s :] == ids[:, s:-s])
-    d2[~(same & (d2 > threshold))] = 0.0
+    same &= d2 > threshold
+    np.multiply(d2, same, out=d2)
     window = np.ones((2 * s + 1, 1) if vertical else (1, 2 * s + 1), np.uint8)
     return (d2 > 0.0) & (d2 >= cv2.dilate(d2, window))
 
