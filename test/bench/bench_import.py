@@ -30,8 +30,9 @@ n = 0
 for _, el in etree.iterparse(sys.argv[1], events=("end",)):
     el.clear()
     n += 1
-print(json.dumps({"s": time.perf_counter() - t, "elements": n,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+u = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"s": time.perf_counter() - t, "elements": n, "cpu_s": u.ru_utime + u.ru_stime,
+                  "rss_mb": u.ru_maxrss / 1024}))
 """
 _IMPORT = """
 import json, resource, sys, time
@@ -40,9 +41,10 @@ from cityar_import.importer import import_files
 t = time.perf_counter()
 s = import_files([Path(sys.argv[1])], Path(sys.argv[2]), replace=True, progress=False)
 f = s.files[0]
+u = resource.getrusage(resource.RUSAGE_SELF)
 print(json.dumps({"s": time.perf_counter() - t, "objects": sum(f.classes.values()),
-                  "polygons": f.polygons, "triangles": f.triangles,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                  "polygons": f.polygons, "triangles": f.triangles, "cpu_s": u.ru_utime + u.ru_stime,
+                  "rss_mb": u.ru_maxrss / 1024}))
 """
 
 
@@ -113,22 +115,28 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
         db = tmp_path / f"tiled_{n}.sqlite"
         make_tiled(src, gml, n)
         mb = gml.stat().st_size / 1e6
+        # The machine is shared: the bare pass runs before and after the import and the faster
+        # one counts; CPU seconds (user + sys) are reported beside wall time, being less
+        # sensitive to other load.
         bare = _run(_BARE, str(gml))
         full = _run(_IMPORT, str(gml), str(db))
+        again = _run(_BARE, str(gml))
+        bare = min(bare, again, key=lambda r: r["s"])
         rows.append((n, mb, bare, full, db.stat().st_size / 1e6))
         gml.unlink()
         db.unlink()
     print()
     print(
-        f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'bare MB/s':>9} {'import s':>8} "
-        f"{'MB/s':>6} {'objects':>8} {'obj/s':>7} {'polygons':>8} {'ratio':>6} "
-        f"{'RSS MB':>7} {'bare RSS':>8} {'DB MB':>7}"
+        f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
+        f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'cpu ratio':>9} {'RSS MB':>7} "
+        f"{'bare RSS':>8} {'DB MB':>7}"
     )
     for n, mb, bare, full, db_mb in rows:
         print(
-            f"{n:>5} {mb:>8.1f} {bare['s']:>7.2f} {mb / bare['s']:>9.1f} {full['s']:>8.2f} "
-            f"{mb / full['s']:>6.1f} {full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
-            f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} {full['rss_mb']:>7.1f} "
+            f"{n:>5} {mb:>8.1f} {bare['s']:>7.2f} {full['s']:>8.2f} {mb / full['s']:>6.1f} "
+            f"{full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
+            f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} "
+            f"{full['cpu_s'] / bare['cpu_s']:>9.2f} {full['rss_mb']:>7.1f} "
             f"{bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
         )
     per_tile = {(full["objects"] - 1) / n for n, _, _, full, _ in rows}

@@ -317,7 +317,7 @@ def import_files(
         try:
             conn.execute("PRAGMA synchronous = OFF")
             conn.execute("PRAGMA journal_mode = MEMORY")
-            conn.execute("PRAGMA cache_size = -32000")
+            conn.execute("PRAGMA cache_size = -8000")
             if db.exists() and not replace:
                 _check_existing(conn, db)
             session = _Session(conn, summary, progress)
