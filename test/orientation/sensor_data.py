@@ -101,6 +101,7 @@ def write_sensor_bag(
     seed: int,
     origin_crs_m: np.ndarray,
     indoor=None,
+    lat_lon_deg: tuple[float, float] = (AACHEN_LAT_DEG, AACHEN_LON_DEG),
 ) -> tuple[Recording, int]:
     """A phone recording as the simulator writes it (IMU 200 Hz, magnetometer 50 Hz, GNSS 1 Hz
     with satellite counts), through the simulator's own bag writer. Returns the recording (as
@@ -109,7 +110,7 @@ def write_sensor_bag(
     from cityar_render.sim_bag import BagBuilder
 
     rng = np.random.default_rng(seed)
-    field = geomagnetic_field_map_t(AACHEN_LAT_DEG, AACHEN_LON_DEG, AACHEN_ALT_M, DAY, CRS)
+    field = geomagnetic_field_map_t(*lat_lon_deg, float(origin_crs_m[2]), DAY, CRS)
     imu = simulate_imu(traj, rng)
     mag = simulate_magnetometer(traj, rng, field, indoor=indoor)
     gnss = simulate_gnss(traj, rng, CRS, origin_crs_m, indoor=indoor)

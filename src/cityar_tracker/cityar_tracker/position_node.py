@@ -64,7 +64,10 @@ def estimator_from_store(store, config, rng):
 
     def room_at(x: float, y: float) -> str | None:
         z = terrain(x, y) + config.body_height_m
-        decision = store.decide((x, y, z), in_map_frame=True)
+        try:
+            decision = store.decide((x, y, z), in_map_frame=True)
+        except StoreError:
+            return None  # outside every city model: in no room
         return decision.room.gml_id if decision.room is not None else None
 
     estimator = PositionEstimator(
