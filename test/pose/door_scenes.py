@@ -227,31 +227,31 @@ def render_scene(
         [[1 / ppm_f, 0, WALL_X_M[0]], [0, 1 / ppm_f, FLOOR_Y_M[0]], [0, 0, 0], [0, 0, 1]]
     )
     rt = np.hstack([r, t[:, None]])
-    h_wall = k_big @ rt @ m_wall
-    h_floor = k_big @ rt @ m_floor
     ceiling = np.clip(rng.uniform(180, 250, 3) * (0.25 if dark else 1.0), 0, 255)
     out = np.empty((big_h, big_w, 3), np.uint8)
     out[:] = ceiling.astype(np.uint8)
-    # Homographies also map points behind the camera: keep each plane only where a pixel's ray
-    # hits it in front of the camera (the wall, nearer, over the floor).
-    uu, vv = np.meshgrid(np.arange(big_w), np.arange(big_h))
-    rays_cam = np.stack([uu, vv, np.ones_like(uu)], -1).reshape(-1, 3) @ np.linalg.inv(k_big).T
-    rays_map = rays_cam @ r
-    centre = -r.T @ t
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_wall = -centre[1] / rays_map[:, 1]
-        t_floor = -centre[2] / rays_map[:, 2]
-    hit_wall = centre + t_wall[:, None] * rays_map
-    wall_mask = (t_wall > 0) & (hit_wall[:, 0] >= WALL_X_M[0]) & (hit_wall[:, 0] <= WALL_X_M[1])
-    wall_mask &= (hit_wall[:, 2] >= WALL_Z_M[0]) & (hit_wall[:, 2] <= WALL_Z_M[1])
-    floor_mask = (t_floor > 0) & ~wall_mask
-    layer = np.zeros_like(out)
-    cv2.warpPerspective(
-        floor, h_floor, (big_w, big_h), layer, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE
-    )
-    out.reshape(-1, 3)[floor_mask] = layer.reshape(-1, 3)[floor_mask]
-    cv2.warpPerspective(wall, h_wall, (big_w, big_h), layer, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE)
-    out.reshape(-1, 3)[wall_mask] = layer.reshape(-1, 3)[wall_mask]
+    # Homographies also map points behind the camera: each texture keeps an alpha mask of its
+    # part in front of the camera (depth is affine in texture coordinates), warped alike; the
+    # wall, nearer, is drawn over the floor.
+    for texture, m in ((floor, m_floor), (wall, m_wall)):
+        th, tw = texture.shape[:2]
+        ss_, tt_ = np.meshgrid(np.arange(tw), np.arange(th))
+        depth_coeff = (rt @ m)[2]
+        alpha = ((depth_coeff[0] * ss_ + depth_coeff[1] * tt_ + depth_coeff[2]) > 0.05).astype(
+            np.uint8
+        )
+        homography = k_big @ rt @ m
+        layer = cv2.warpPerspective(
+            texture,
+            homography,
+            (big_w, big_h),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        mask = cv2.warpPerspective(
+            alpha, homography, (big_w, big_h), flags=cv2.INTER_NEAREST, borderValue=0
+        )
+        cv2.copyTo(layer, mask, out)
 
     img = cv2.resize(out, (width, height), interpolation=cv2.INTER_AREA).astype(np.float32)
     # Lighting gradient, sensor noise, slight blur, JPEG.

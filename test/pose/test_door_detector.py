@@ -1,0 +1,135 @@
+"""Door detector on synthetic, labelled photographs (door_scenes): detection, rejection of
+door-free scenes, sub-pixel corners, corner order, and the `cityar detect-doors` contract."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from door_scenes import DOOR_KINDS, render_scene
+
+from cityar_tracker.door_detector import DoorDetector
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+    union = cv2.contourArea(a.astype(np.float32)) + cv2.contourArea(b.astype(np.float32)) - inter
+    return float(inter / union)
+
+
+@pytest.fixture(scope="module")
+def door_scenes():
+    rng = np.random.default_rng(20)
+    scenes = []
+    for i, kind in enumerate(DOOR_KINDS * 2):
+        near = i < len(DOOR_KINDS)
+        scenes.append(
+            render_scene(
+                rng,
+                kind=kind,
+                distance_m=rng.uniform(3, 4) if near else rng.uniform(6, 9),
+                angle_deg=rng.uniform(-10, 10)
+                if i % 2
+                else rng.uniform(30, 60) * rng.choice([-1, 1]),
+                dark=i % 5 == 4,
+            )
+        )
+    return scenes
+
+
+@pytest.fixture(scope="module")
+def detections(door_scenes):
+    detector = DoorDetector()
+    return [detector.detect(s.image) for s in door_scenes]
+
+
+def test_finds_doors_of_every_kind(door_scenes, detections):
+    found = [
+        any(_iou(d.corners_px, s.corners_px) > 0.75 for d in r.doors)
+        for s, r in zip(door_scenes, detections, strict=True)
+    ]
+    assert sum(found) >= 0.8 * len(found), [
+        s.kind for s, f in zip(door_scenes, found, strict=True) if not f
+    ]
+
+
+def test_corners_are_sub_pixel_and_ordered(door_scenes, detections):
+    errors = []
+    for s, r in zip(door_scenes, detections, strict=True):
+        for d in r.doors:
+            if _iou(d.corners_px, s.corners_px) > 0.9:
+                errors.extend(np.linalg.norm(d.corners_px - s.corners_px, axis=1))
+                tl, tr, br, bl = d.corners_px
+                assert tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]
+    assert len(errors) >= 20
+    assert np.median(errors) < 0.6
+
+
+def test_door_free_scenes_give_few_detections():
+    rng = np.random.default_rng(21)
+    detector = DoorDetector()
+    false_positives = 0
+    for i in range(8):
+        scene = render_scene(
+            rng,
+            kind=None,
+            distance_m=rng.uniform(3, 9),
+            angle_deg=rng.uniform(-60, 60),
+            dark=i == 3,
+        )
+        false_positives += bool(detector.detect(scene.image).doors)
+    assert false_positives <= 1
+
+
+def test_flat_image_has_no_door():
+    assert DoorDetector().detect(np.full((480, 640, 3), 128, np.uint8)).doors == []
+
+
+def test_cli_json_contract(tmp_path: Path, door_scenes, detections):
+    # A scene whose door the detector gets right, so the check is about pixel coordinates.
+    scene = next(
+        s
+        for s, r in zip(door_scenes, detections, strict=True)
+        if r.doors and _iou(r.doors[0].corners_px, s.corners_px) > 0.9
+    )
+    big = cv2.resize(scene.image, (1280, 960), interpolation=cv2.INTER_LINEAR)
+    path = tmp_path / "door.png"
+    cv2.imwrite(str(path), big)
+    flat = tmp_path / "flat.png"
+    cv2.imwrite(str(flat), np.full((240, 320, 3), 90, np.uint8))
+    cityar = Path(sys.executable).parent / "cityar"
+    out = subprocess.run(
+        [str(cityar), "detect-doors", str(path), str(flat), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    lines = [json.loads(line) for line in out.stdout.strip().splitlines()]
+    assert [line["image"] for line in lines] == [str(path), str(flat)]
+    assert lines[1]["doors"] == [] and lines[0]["ms"] > 0
+    corners = np.array(lines[0]["doors"][0]["corners"])
+    assert corners.shape == (4, 2) and 0 <= lines[0]["doors"][0]["score"] <= 1
+    # The command reports the detector's corners in the input image's pixels.
+    expected = DoorDetector().detect(cv2.imread(str(path))).doors[0].corners_px
+    assert np.max(np.abs(corners - expected)) < 2e-3
+    assert np.all(corners[:, 0] > 0) and np.all(corners[:, 0] < 1280) and corners[:, 1].max() < 960
+
+
+def test_cli_unreadable_image_is_a_user_error(tmp_path: Path):
+    bad = tmp_path / "not_an_image.jpg"
+    bad.write_text("hello")
+    cityar = Path(sys.executable).parent / "cityar"
+    out = subprocess.run(
+        [str(cityar), "detect-doors", str(bad), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 1
+    assert "cannot read as an image" in out.stderr and "Traceback" not in out.stderr
