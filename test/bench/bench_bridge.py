@@ -32,6 +32,7 @@ from bridge_harness import (
     override_sensors,
     set_readings,
     stamp_ns,
+    unique_prefix,
     write_door_clip,
 )
 
@@ -44,11 +45,14 @@ def _xyz(x: float, y: float, z: float) -> dict:
     return {"xyz": {"x": x, "y": y, "z": z}}
 
 
+PREFIX = unique_prefix()
+
+
 @pytest.fixture
 def probe(ros_env, monkeypatch):
     for key in PROBE_ENV_KEYS:
         monkeypatch.setenv(key, ros_env[key])
-    ros_probe = RosProbe(ros_env)
+    ros_probe = RosProbe(ros_env, PREFIX)
     yield ros_probe
     ros_probe.close()
 
@@ -64,7 +68,7 @@ def _row(name: str, latencies_ms: list[float]) -> str:
 def test_bench_browser_to_ros_latency(ros_env, probe, tmp_path):
     clip = tmp_path / "door.y4m"
     write_door_clip(clip, 640, 480)
-    bridge = BridgeProcess(ros_env, tmp_path / "config")
+    bridge = BridgeProcess(ros_env, tmp_path / "config", prefix=PREFIX)
     bridge_ps = psutil.Process(bridge.proc.pid)
     browser = Chromium(tmp_path / "chromium", clip)
     injected_ms: list[float] = []

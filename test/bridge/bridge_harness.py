@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import itertools
 import json
+import os
 import re
 import shutil
 import signal
@@ -28,12 +29,41 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 _URL_LINE = re.compile(r"cityar bridge: open (https://\S+?):(\d+)/\?token=(\S+)")
 
 
-class BridgeProcess:
-    """``python -m cityar_tracker.bridge_command`` on loopback, started and stopped by the test."""
+PHONE_TOPICS = (
+    "/phone/imu/data_raw",
+    "/phone/imu/mag",
+    "/phone/imu/orientation",
+    "/phone/fix",
+    "/phone/camera/image_raw/compressed",
+    "/phone/camera/camera_info",
+)
+_prefixes = itertools.count()
 
-    def __init__(self, env: dict[str, str], config_home: Path, *extra: str) -> None:
+
+def unique_prefix() -> str:
+    """A topic prefix no other test run uses: ROS domains are shared by concurrent runs (the
+    conftest's ids repeat across processes), so each bridge publishes under its own prefix."""
+    return f"/bridge_test_{os.getpid()}_{next(_prefixes)}"
+
+
+def remap_args(prefix: str) -> list[str]:
+    """ROS remapping of every ``/phone/*`` topic under ``prefix`` (standard ``-r`` rules)."""
+    rules = [f"{topic}:={prefix}{topic}" for topic in PHONE_TOPICS]
+    return ["--ros-args", *(arg for rule in rules for arg in ("-r", rule))]
+
+
+class BridgeProcess:
+    """``python -m cityar_tracker.bridge_command`` on loopback, started and stopped by the test.
+
+    With ``prefix`` its topics are remapped under it (see :func:`unique_prefix`).
+    """
+
+    def __init__(
+        self, env: dict[str, str], config_home: Path, *extra: str, prefix: str = ""
+    ) -> None:
         self.token = "pairing-token-for-tests"
         env = dict(env, XDG_CONFIG_HOME=str(config_home))
+        extra = (*extra, *(remap_args(prefix) if prefix else ()))
         self.proc = subprocess.Popen(
             [
                 sys.executable,
@@ -106,11 +136,12 @@ PROBE_ENV_KEYS = (
 class RosProbe:
     """An rclpy node in the test process, on the test's domain, recording the ``/phone/*`` topics.
 
-    ``received[topic]`` is a list of (receive time ns, message). The caller puts the discovery
+    ``received[topic]`` is a list of (receive time ns, message), keyed by the ``/phone/*`` name
+    also when it listens under a ``prefix``. The caller puts the discovery
     variables of ``env`` into this process's environment first (see :data:`PROBE_ENV_KEYS`).
     """
 
-    def __init__(self, env: dict[str, str]) -> None:
+    def __init__(self, env: dict[str, str], prefix: str = "") -> None:
         import rclpy
         from geometry_msgs.msg import QuaternionStamped
         from rclpy.executors import SingleThreadedExecutor
@@ -138,7 +169,7 @@ class RosProbe:
             "/phone/camera/camera_info": CameraInfo,
         }
         for topic, msg_type in topics.items():
-            self.node.create_subscription(msg_type, topic, self._callback(topic), qos)
+            self.node.create_subscription(msg_type, prefix + topic, self._callback(topic), qos)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -29,6 +29,7 @@ from bridge_harness import (
     override_sensors,
     set_readings,
     stamp_ns,
+    unique_prefix,
     write_door_clip,
 )
 
@@ -101,11 +102,14 @@ def _rate(samples: list, t0_ns: int, t1_ns: int) -> float:
     return len(inside) / ((t1_ns - t0_ns) * 1e-9)
 
 
+PREFIX = unique_prefix()
+
+
 @pytest.fixture
 def probe(ros_env, monkeypatch):
     for key in PROBE_ENV_KEYS:
         monkeypatch.setenv(key, ros_env[key])
-    ros_probe = RosProbe(ros_env)
+    ros_probe = RosProbe(ros_env, PREFIX)
     yield ros_probe
     ros_probe.close()
 
@@ -113,7 +117,7 @@ def probe(ros_env, monkeypatch):
 def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, tmp_path):
     clip = tmp_path / "door.y4m"
     write_door_clip(clip, 640, 480)
-    bridge = BridgeProcess(ros_env, tmp_path / "config")
+    bridge = BridgeProcess(ros_env, tmp_path / "config", prefix=PREFIX)
     browser = Chromium(tmp_path / "chromium", clip)
     measured: dict = {}
 
@@ -151,12 +155,18 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
         await _wait_page(browser, page, "document.readyState === 'complete'")
         await browser.evaluate(page, "document.getElementById('start').click()", user_gesture=True)
         await _wait_page(browser, page, "window.cityarBridge.state === 'open'")
-        await _drive(browser, page, 1.0, ACCEL, GYRO)  # warm-up: discovery, camera start
+        # Warm-up until the probe is matched (DDS discovery) and the camera streams.
+        deadline = time.monotonic() + 20
+        while not (probe.snapshot(IMU) and probe.snapshot(IMAGE)) and time.monotonic() < deadline:
+            await _drive(browser, page, 0.5, ACCEL, GYRO)
+        sent_before = await browser.evaluate(page, "window.cityarBridge.sent.accel")
         t0_ns = time.time_ns()
         measured["ticks"] = await _drive(browser, page, 2.5, ACCEL, GYRO)
         measured["window"] = (t0_ns, time.time_ns())
         await asyncio.sleep(0.5)  # no new readings: what the page sent has arrived
         measured["phase1_end"] = time.time_ns()
+        sent_after = await browser.evaluate(page, "window.cityarBridge.sent.accel")
+        measured["sent_accel"] = sent_after - sent_before
         measured["page"] = await browser.evaluate(
             page,
             "({state: document.getElementById('state').textContent,"
@@ -190,11 +200,10 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
     imus = [s for s in probe.snapshot(IMU) if t0_ns <= s[0] <= t1_ns]
     rates = {topic: _rate(probe.snapshot(topic), t0_ns, t1_ns) for topic in (IMU, MAG, IMAGE)}
     print(f"driven at {drive_hz:.1f} Hz; received rates (Hz): {rates}")
-    # Every accelerometer reading the page sent became one Imu (bar the first, before any gyro;
-    # DeviceMotion events sent before the first generic reading may add a few).
+    # Every accelerometer reading the page sent became one Imu (± one in flight at the start).
+    arrived = [s for s in probe.snapshot(IMU) if t0_ns <= s[0] <= measured["phase1_end"]]
+    assert abs(len(arrived) - measured["sent_accel"]) <= 2
     sent = page["status"]["sent"]
-    phase1_imus = [s for s in probe.snapshot(IMU) if s[0] <= measured["phase1_end"]]
-    assert sent["accel"] - 2 <= len(phase1_imus) <= sent["accel"] + sent.get("motion", 0)
     assert sent.get("motion", 0) < 10, "DeviceMotion kept streaming beside the Accelerometer"
     # The browser delivers readings at about the rate they are set (it coalesces when late).
     assert 0.6 * drive_hz <= rates[IMU] <= 1.1 * drive_hz

@@ -29,6 +29,7 @@ from bridge_harness import (
     RosProbe,
     client_ssl,
     stamp_ns,
+    unique_prefix,
     warm_up,
 )
 
@@ -37,20 +38,25 @@ MAG = "/phone/imu/mag"
 
 
 @pytest.fixture
-def probe(ros_env, monkeypatch):
+def prefix() -> str:
+    return unique_prefix()
+
+
+@pytest.fixture
+def probe(ros_env, monkeypatch, prefix):
     for key in PROBE_ENV_KEYS:
         monkeypatch.setenv(key, ros_env[key])
-    ros_probe = RosProbe(ros_env)
+    ros_probe = RosProbe(ros_env, prefix)
     yield ros_probe
     ros_probe.close()
 
 
 @pytest.fixture
-def start_bridge(ros_env, tmp_path):
+def start_bridge(ros_env, tmp_path, prefix):
     started: list[BridgeProcess] = []
 
     def start(*extra: str) -> BridgeProcess:
-        bridge = BridgeProcess(ros_env, tmp_path / "config", *extra)
+        bridge = BridgeProcess(ros_env, tmp_path / "config", *extra, prefix=prefix)
         started.append(bridge)
         return bridge
 
@@ -324,18 +330,23 @@ def test_bridge_stops_cleanly_on_sigterm(start_bridge):
     assert any("stopping" in line for line in bridge.lines)
 
 
-def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, ros_env, tmp_path):
+def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(
+    start_bridge, ros_env, tmp_path, prefix
+):
     from rosbags.highlevel import AnyReader
 
     bridge = start_bridge()
     ssl_ctx = client_ssl(tmp_path / "config")
     bag = tmp_path / "session"
     topics = [
-        "/phone/imu/data_raw",
-        "/phone/imu/mag",
-        "/phone/fix",
-        "/phone/camera/image_raw/compressed",
-        "/phone/camera/camera_info",
+        prefix + topic
+        for topic in (
+            "/phone/imu/data_raw",
+            "/phone/imu/mag",
+            "/phone/fix",
+            "/phone/camera/image_raw/compressed",
+            "/phone/camera/camera_info",
+        )
     ]
     recorder = subprocess.Popen(
         [
@@ -396,7 +407,7 @@ def test_cityar_record_of_a_bridge_session_gives_a_replayable_bag(start_bridge, 
         imu = next(
             reader.deserialize(raw, c.msgtype)
             for c, _, raw in reader.messages()
-            if c.topic == "/phone/imu/data_raw"
+            if c.topic == prefix + "/phone/imu/data_raw"
         )
     assert set(counts) == set(topics)
     assert counts == dict.fromkeys(topics, 40)
