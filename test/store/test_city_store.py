@@ -374,3 +374,14 @@ def test_missing_and_foreign_databases(tmp_path: Path) -> None:
     junk.write_bytes(b"not a database at all" * 100)
     with pytest.raises(StoreError, match="not a city database"):
         CityStore(junk)
+
+
+def test_highest_lod_per_building_part() -> None:
+    from cityar_store.city_store import _highest_lod
+
+    def row(object_id: int, lod: int | None, building: int, part: int | None) -> tuple:
+        return (object_id, f"g{object_id}", "WallSurface", None, 1, b"", lod, building, part)
+
+    rows = [row(1, 1, 10, None), row(2, 2, 10, None), row(3, 1, 10, 11), row(4, None, 12, None)]
+    assert [r[0] for r in _highest_lod(rows)] == [2, 3, 4]
+    assert all(len(r) == 7 for r in _highest_lod(rows))

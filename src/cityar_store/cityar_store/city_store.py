@@ -273,41 +273,49 @@ class CityStore:
             rows = self._room_rows(d.room.key)  # type: ignore[union-attr]
         else:
             keys = [b.key for b in d.near] if d.case == OUTSIDE else [d.building.key]  # type: ignore[union-attr]
-            rows = _highest_lod(self._hull_rows(keys))
+            rows = self._hull_rows(keys)
         terrain_rows = self._terrain_triangle_rows(p_model, radius_m)
         scene = self._scene(d, rows, terrain_rows, self._terrain_points_near(p_model, radius_m))
         return replace(scene, query_ms=1000.0 * (time.perf_counter() - t0))
 
-    # Render rows are (object id, object gml_id, class, material id, n_triangles, float32 BLOB,
-    # building id, building part id, lod); the last three only matter for hulls.
+    # Render rows: (object id, gml_id, class, material id, n_triangles, float32 BLOB, lod). The
+    # gml_id comes by join: cheaper than a second lookup of tens of thousands of ids.
     _ROW_COLUMNS = (
-        "t.object_id, o.gml_id, t.object_class, t.material_id, t.n_triangles, t.vertices_map, "
-        "t.building_id, t.building_part_id, t.lod"
+        "t.object_id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod"
     )
+    _ROW_FROM = "render_triangles t JOIN objects o ON o.id = t.object_id"
 
     def _hull_rows(self, building_keys: Sequence[int]) -> list[tuple]:
         if not building_keys:
             return []
         marks = ",".join("?" * len(INTERIOR_CLASSES))
-        return self._query(
-            f"SELECT {self._ROW_COLUMNS} FROM render_triangles t "
-            "JOIN objects o ON o.id = t.object_id "
+        where = (
             "WHERE t.building_id IN (SELECT value FROM json_each(?)) AND t.room_id IS NULL "
-            f"AND t.object_class NOT IN ({marks})",
-            (json.dumps(list(building_keys)), *INTERIOR_CLASSES),
+            f"AND t.object_class NOT IN ({marks})"
         )
+        params = (json.dumps(list(building_keys)), *INTERIOR_CLASSES)
+        rows = self._query(f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} {where}", params)
+        if len({r[6] for r in rows}) <= 1:
+            return rows
+        # Several LODs: keep, per building (part), only its highest, so it is drawn once.
+        tagged = self._query(
+            f"SELECT {self._ROW_COLUMNS}, t.building_id, t.building_part_id "
+            f"FROM {self._ROW_FROM} {where}",
+            params,
+        )
+        return _highest_lod(tagged)
 
     def _room_rows(self, room_key: int) -> list[tuple]:
         own = self._query(
-            f"SELECT {self._ROW_COLUMNS} FROM render_triangles t "
-            "JOIN objects o ON o.id = t.object_id WHERE t.room_id = ? AND t.object_class != 'Room'",
+            f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} "
+            "WHERE t.room_id = ? AND t.object_class != 'Room'",
             (room_key,),
         )
         # Openings (and furniture) of a room often only reference a polygon defined elsewhere
         # (the exterior door's surface): their triangles are that polygon's, under their own id.
         referenced = self._query(
-            "SELECT o.id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, "
-            "t.building_id, t.building_part_id, t.lod FROM ("
+            "SELECT o.id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod "
+            "FROM ("
             "  SELECT id, gml_id, class FROM openings WHERE room_id = ?1"
             "  UNION ALL SELECT id, gml_id, class FROM building_furniture WHERE room_id = ?1"
             "  UNION ALL SELECT id, gml_id, class FROM building_installations WHERE room_id = ?1"
@@ -381,56 +389,56 @@ class CityStore:
 
     def _batches(self, rows: list[tuple]) -> tuple[list[str], list[str], list[MeshBatch]]:
         """Render rows → (object gml_ids, their classes, one batch per material); objects
-        without a material are batched per class. Column-wise numpy: a 45k-polygon selection
-        spends its time in SQLite, not here."""
+        without a material are batched per class. Column-wise (numpy, C-level transposes) so
+        that a 45k-polygon selection spends its time in SQLite, not in Python loops."""
         if not rows:
             return [], [], []
-        keys, gml_ids, classes, materials, counts, blobs = list(zip(*rows, strict=True))[:6]
-        key_arr = np.fromiter(keys, np.int64, len(rows))
-        _, first, inverse = np.unique(key_arr, return_index=True, return_inverse=True)
+        object_keys, gml_ids, classes, materials, counts, blobs, _ = zip(*rows, strict=True)
+        keys = np.asarray(object_keys, dtype=np.int64)
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
         order = np.argsort(first, kind="stable")
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
-        row_object = rank[inverse].astype(np.uint32)
-        object_ids = [gml_ids[i] for i in first[order]]
-        object_classes = [classes[i] for i in first[order]]
+        row_object = rank[inverse.reshape(-1)]
+        first_rows = first[order].tolist()
+        object_ids = [gml_ids[i] for i in first_rows]
+        object_classes = [classes[i] for i in first_rows]
 
-        code_of: dict[Any, int] = {}
+        class_names, class_of_object = np.unique(np.asarray(object_classes), return_inverse=True)
+        row_class = class_of_object.reshape(-1)[row_object]
         if materials.count(None) == len(materials):
-            # Unstyled models (the common case): batches by class, grouped in numpy.
-            names, first_of, codes = np.unique(
-                np.asarray(classes), return_index=True, return_inverse=True
-            )
-            order_of = np.argsort(first_of)
-            remap = np.empty_like(order_of)
-            remap[order_of] = np.arange(len(order_of))
-            codes = remap[codes.reshape(-1)]
-            code_of = {str(names[i]): k for k, i in enumerate(order_of.tolist())}
+            batch_keys: list[Any] = class_names.tolist()
+            codes = row_class
         else:
-            codes = np.fromiter(
-                (
-                    code_of.setdefault(m if m is not None else c, len(code_of))
-                    for m, c in zip(materials, classes, strict=True)
-                ),
-                np.int64,
-                len(rows),
+            code_of: dict[Any, int] = {}
+            codes = np.asarray(
+                [
+                    code_of.setdefault(m if m is not None else str(class_names[c]), len(code_of))
+                    for m, c in zip(materials, row_class.tolist(), strict=True)
+                ],
+                dtype=np.int64,
             )
-        by_code = np.argsort(codes, kind="stable")
-        n_tri = np.asarray(counts, dtype=np.int64)[by_code]
-        vertices = np.frombuffer(b"".join([blobs[i] for i in by_code]), np.float32).reshape(-1, 3)
-        tri_object = np.repeat(row_object[by_code], n_tri)
-        rows_per_code = np.bincount(codes, minlength=len(code_of))
-        tri_end = np.cumsum(np.add.reduceat(n_tri, np.r_[0, np.cumsum(rows_per_code)[:-1]]))
-        looked_up = self._materials([k for k in code_of if isinstance(k, int)])
+            batch_keys = list(code_of)
+        n_tri = np.asarray(counts, dtype=np.int64)
+        triangles = np.frombuffer(b"".join(blobs), np.float32).reshape(-1, 9)
+        tri_code = np.repeat(codes, n_tri)
+        by_code = np.argsort(tri_code, kind="stable")
+        triangles = triangles[by_code].reshape(-1, 3)
+        tri_object = np.repeat(row_object.astype(np.uint32), n_tri)[by_code]
+        tri_per_code = np.bincount(tri_code, minlength=len(batch_keys)).tolist()
+        looked_up = self._materials([k for k in batch_keys if isinstance(k, int)])
         out = []
         start = 0
-        for (key, _), end in zip(code_of.items(), tri_end.tolist(), strict=True):
+        for key, n in zip(batch_keys, tri_per_code, strict=True):
+            if n == 0:
+                continue
+            end = start + n
             if isinstance(key, int):
                 material_id, rgba = looked_up.get(key, (f"material:{key}", FALLBACK_RGBA))
             else:
                 material_id, rgba = f"default:{key}", DEFAULT_RGBA.get(key, FALLBACK_RGBA)
             out.append(
-                MeshBatch(material_id, rgba, vertices[3 * start : 3 * end], tri_object[start:end])
+                MeshBatch(material_id, rgba, triangles[3 * start : 3 * end], tri_object[start:end])
             )
             start = end
         return object_ids, object_classes, out
@@ -867,8 +875,14 @@ class _SqlSelectionSource:
                 json.dumps([m.key for m in city_models]),
             ),
         )
-        found = [_candidate(r) for r in rows if None not in r[2:]]
-        return [b for b in found if b.box.distance_xy(x, y) <= radius_m]
+        rows = [r for r in rows if None not in r[2:]]
+        if not rows:
+            return []
+        box = np.asarray([r[2:] for r in rows], dtype=np.float64)
+        dx = np.maximum.reduce([box[:, 0] - x, np.zeros(len(box)), x - box[:, 3]])
+        dy = np.maximum.reduce([box[:, 1] - y, np.zeros(len(box)), y - box[:, 4]])
+        keep = np.flatnonzero(np.hypot(dx, dy) <= radius_m).tolist()
+        return [Candidate(rows[i][1], Box._make(rows[i][2:]), rows[i][0]) for i in keep]
 
     def rooms_of(self, building: Candidate) -> list[Candidate]:
         rows = self._store._query(
@@ -890,8 +904,8 @@ class _SqlSelectionSource:
 
 
 def _candidate(row: Sequence[Any]) -> Candidate:
-    key, gml_id, *box = row
-    return Candidate(gml_id, Box(*map(float, box)), int(key))
+    """(id, gml_id, 6 box values) → Candidate."""
+    return Candidate(row[1], Box._make(row[2:8]), row[0])
 
 
 def _box_centre(box: np.ndarray) -> np.ndarray:
@@ -899,19 +913,10 @@ def _box_centre(box: np.ndarray) -> np.ndarray:
 
 
 def _highest_lod(rows: list[tuple]) -> list[tuple]:
-    """Keep, per building (part), only the rows of its highest LOD, so a building modelled at
-    LOD1 and LOD2 is drawn once."""
-    if not rows:
-        return rows
-    _, _, _, _, _, _, buildings, parts, lods = zip(*rows, strict=True)
-    if len(set(lods)) == 1:
-        return rows
-    lod = np.fromiter((-1 if v is None else v for v in lods), np.int64, len(rows))
-    building = np.fromiter((-1 if v is None else v for v in buildings), np.int64, len(rows))
-    part = np.fromiter((-1 if v is None else v for v in parts), np.int64, len(rows))
-    _, group = np.unique(np.stack([building, part], axis=1), axis=0, return_inverse=True)
-    group = group.reshape(-1)
-    best = np.full(group.max() + 1, -2, np.int64)
-    np.maximum.at(best, group, lod)
-    keep = lod == best[group]
-    return [r for r, k in zip(rows, keep.tolist(), strict=True) if k]
+    """Render rows tagged with (building, part) → the plain rows of each group's highest LOD."""
+    best: dict[tuple, int] = {}
+    for r in rows:
+        lod = -1 if r[6] is None else r[6]
+        if lod > best.get(r[7:], -2):
+            best[r[7:]] = lod
+    return [r[:7] for r in rows if (-1 if r[6] is None else r[6]) == best[r[7:]]]

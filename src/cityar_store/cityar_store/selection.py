@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from cityar_store.errors import StoreError
 
@@ -25,9 +25,9 @@ IN_BUILDING = "in_building"
 IN_ROOM = "in_room"
 
 
-@dataclass(frozen=True)
-class Box:
-    """Axis-aligned box in one frame (m): (xmin, ymin, zmin, xmax, ymax, zmax)."""
+class Box(NamedTuple):
+    """Axis-aligned box in one frame (m): (xmin, ymin, zmin, xmax, ymax, zmax). A tuple: a
+    wide selection makes thousands of them."""
 
     xmin: float
     ymin: float
@@ -53,8 +53,7 @@ class Box:
         return (self.xmax - self.xmin) * (self.ymax - self.ymin) * max(self.zmax - self.zmin, 1e-9)
 
 
-@dataclass(frozen=True)
-class Candidate:
+class Candidate(NamedTuple):
     """An object a selection step considers: its gml:id, bounding box and the source's own key
     for it (a row id; -1 when the source has none)."""
 
