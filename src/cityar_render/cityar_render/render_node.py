@@ -18,9 +18,10 @@ from ``/cityar/store/object_info``.
 
 Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (false),
 ``web_port`` (9090), ``grpc_port`` (9876), ``style`` (shaded | edges | xray), ``alpha`` (0.5),
-``publish_overlay`` (false), ``reselect_distance_m`` (5.0), ``reselect_distance_indoor_m``
-(1.0), ``scene_radius_m`` (0 = the store's
-default), ``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
+``publish_overlay`` (false), ``pose_topic`` (/cityar/camera_pose; a simulated bag's
+/ground_truth/camera_pose draws the overlay from the truth), ``reselect_distance_m`` (5.0),
+``reselect_distance_indoor_m`` (1.0), ``scene_radius_m`` (0 = the store's default),
+``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
 
 SIGINT and SIGTERM end the node after the frame in progress; the .rrd is flushed and closed.
 """
@@ -412,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("style", "shaded"),
                 ("alpha", 0.5),
                 ("publish_overlay", False),
+                ("pose_topic", "/cityar/camera_pose"),
                 ("reselect_distance_m", 5.0),
                 ("reselect_distance_indoor_m", 1.0),
                 ("scene_radius_m", 0.0),
@@ -588,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         response.message = f"{info.object_class} {hit.object_id}"
         return response
 
-    node.create_subscription(PoseStamped, "/cityar/camera_pose", on_pose, qos)
+    node.create_subscription(PoseStamped, str(p["pose_topic"]), on_pose, qos)
     node.create_subscription(CameraInfo, "/phone/camera/camera_info", on_camera_info, qos)
     node.create_subscription(
         CompressedImage,
