@@ -17,6 +17,8 @@ absolute_pose:
   launch: {node: cityar_tracker.absolute_pose_node}
   ros__parameters:
     db: out/demo.sqlite
+    rate: 2.0                 # Hz: re-detect the door to correct drift (thesis 6.4 future work)
+    max_position_sigma: 0.3   # m: also re-detect when the fused pose's uncertainty grows past this
 fusion:
   launch: {node: cityar_tracker.fusion_node}
   ros__parameters:
