@@ -155,3 +155,32 @@ def test_textured_batch_and_bad_input():
         Batch(pos[:4], [0])
     with pytest.raises(RenderError):
         Batch(pos, [0, 0], uv=uv)
+
+
+def test_renderers_side_by_side_do_not_mix():
+    """Each Renderer has its own GL context; interleaved use must give what each gives alone."""
+    tex_a = np.zeros((4, 4, 3), np.uint8)
+    tex_a[:] = (255, 0, 0)
+    tex_b = np.zeros((4, 4, 3), np.uint8)
+    tex_b[:] = (0, 0, 255)
+    camera = CameraModel(
+        k=np.array([[100.0, 0, 63.5], [0, 100, 63.5], [0, 0, 1]]), width=128, height=128
+    )
+    pos = quad(np.array([[-1, -1, 5.0], [1, -1, 5], [1, 1, 5], [-1, 1, 5]]))
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 0], [1, 1], [0, 1]], float)
+    light = Lighting(ambient=1.0, diffuse=0.0)
+    with Renderer(camera) as a:
+        scene_a = a.upload([Batch(pos, [0, 0], uv=uv, texture_rgb=tex_a)])
+        alone = a.render(scene_a, np.eye(4), light)
+        with Renderer(camera) as b:
+            scene_b = b.upload([Batch(pos, [5, 5], uv=uv, texture_rgb=tex_b)])
+            mixed_a = a.render(scene_a, np.eye(4), light)
+            mixed_b = b.render(scene_b, np.eye(4), light)
+            with pytest.raises(RenderError):
+                a.render(scene_b, np.eye(4))
+        after = a.render(scene_a, np.eye(4), light)
+    assert np.array_equal(alone.colour_rgba, mixed_a.colour_rgba)
+    assert np.array_equal(alone.colour_rgba, after.colour_rgba)
+    assert tuple(mixed_a.colour_rgba[64, 64, :3]) == (255, 0, 0)
+    assert tuple(mixed_b.colour_rgba[64, 64, :3]) == (0, 0, 255)
+    assert mixed_b.ids[64, 64] == 6 and mixed_a.ids[64, 64] == 1

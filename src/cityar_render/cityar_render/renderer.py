@@ -252,6 +252,7 @@ class Scene:
     """Batches on the GPU; made by :meth:`Renderer.upload`, freed by :meth:`release`."""
 
     batches: list[_GpuBatch] = field(default_factory=list)
+    ctx: moderngl.Context | None = None
 
     @property
     def draw_calls(self) -> int:
@@ -260,11 +261,14 @@ class Scene:
 
     def release(self) -> None:
         """Free the GPU buffers."""
-        for b in self.batches:
-            b.vao.release()
-            b.vbo.release()
-            if b.texture is not None:
-                b.texture.release()
+        if self.ctx is None or not self.batches:
+            return
+        with self.ctx:
+            for b in self.batches:
+                b.vao.release()
+                b.vbo.release()
+                if b.texture is not None:
+                    b.texture.release()
         self.batches.clear()
 
 
@@ -306,24 +310,25 @@ class Renderer:
                 f"could not create an EGL OpenGL context ({err}); install libegl1 libgl1 "
                 "libegl-mesa0 libgl1-mesa-dri"
             ) from None
-        self._program = self._ctx.program(
-            vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER
-        )
-        self._internal_k, self._internal_size, self._warp = self._plan(camera, supersample)
-        w, h = self._internal_size
-        self._colour_rb = self._ctx.renderbuffer((w, h), components=4)
-        self._id_rb = self._ctx.renderbuffer((w, h), components=1, dtype="i4")
-        self._z_rb = self._ctx.renderbuffer((w, h), components=1, dtype="f4")
-        self._depth_rb = self._ctx.depth_renderbuffer((w, h))
-        self._fbo = self._ctx.framebuffer(
-            [self._colour_rb, self._id_rb, self._z_rb], self._depth_rb
-        )
-        # Cleared apart: Framebuffer.clear writes one value into every attachment, and the id
-        # and z buffers must start at 0 whatever the background colour.
-        self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
-        self._fbo_aux = self._ctx.framebuffer([self._id_rb, self._z_rb])
-        proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
-        self._program["u_proj"].write(proj.T.astype(np.float32).tobytes())
+        with self._ctx:
+            self._program = self._ctx.program(
+                vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER
+            )
+            self._internal_k, self._internal_size, self._warp = self._plan(camera, supersample)
+            w, h = self._internal_size
+            self._colour_rb = self._ctx.renderbuffer((w, h), components=4)
+            self._id_rb = self._ctx.renderbuffer((w, h), components=1, dtype="i4")
+            self._z_rb = self._ctx.renderbuffer((w, h), components=1, dtype="f4")
+            self._depth_rb = self._ctx.depth_renderbuffer((w, h))
+            self._fbo = self._ctx.framebuffer(
+                [self._colour_rb, self._id_rb, self._z_rb], self._depth_rb
+            )
+            # Cleared apart: Framebuffer.clear writes one value into every attachment, and the id
+            # and z buffers must start at 0 whatever the background colour.
+            self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
+            self._fbo_aux = self._ctx.framebuffer([self._id_rb, self._z_rb])
+            proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
+            self._program["u_proj"].write(proj.T.astype(np.float32).tobytes())
 
     @property
     def internal_size(self) -> tuple[int, int]:
@@ -371,7 +376,11 @@ class Renderer:
 
     def upload(self, batches: list[Batch]) -> Scene:
         """Put the batches on the GPU once; returns the scene to render."""
-        scene = Scene()
+        with self._ctx:
+            return self._upload(batches)
+
+    def _upload(self, batches: list[Batch]) -> Scene:
+        scene = Scene(ctx=self._ctx)
         for batch in batches:
             if batch.triangle_count == 0:
                 continue
@@ -411,7 +420,19 @@ class Renderer:
         t = np.asarray(t_cam_from_map, dtype=np.float64)
         if t.shape != (4, 4) or not np.all(np.isfinite(t)):
             raise RenderError(f"t_cam_from_map must be a finite 4x4 matrix, got shape {t.shape}")
-        lighting = lighting or Lighting()
+        if scene.ctx is not self._ctx:
+            raise RenderError("this scene was uploaded by another Renderer")
+        # Several renderers may live in one process (one GL context each): make ours current.
+        with self._ctx:
+            return self._render(scene, t, lighting or Lighting(), background_rgba)
+
+    def _render(
+        self,
+        scene: Scene,
+        t: np.ndarray,
+        lighting: Lighting,
+        background_rgba: tuple[float, float, float, float],
+    ) -> Frame:
         to_light = np.asarray(lighting.to_light_map, dtype=np.float64)
         to_light = to_light / max(np.linalg.norm(to_light), 1e-12)
         eye_map = -t[:3, :3].T @ t[:3, 3]

@@ -382,15 +382,21 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
             lighting = _lighting(rng, view.room is not None, poor, world)
             exposure = fx.POOR_LIGHT if poor else fx.GOOD_LIGHT
             far = min(traj.DOOR_DISTANCE_RANGE_M[1], view.free_m)
-            distance = rng.uniform(traj.DOOR_DISTANCE_RANGE_M[0], far)
-            angle = np.radians(rng.uniform(-MAX_VIEW_ANGLE_DEG, MAX_VIEW_ANGLE_DEG))
-            pose = _door_image_pose(view, distance, angle, rng)
-            if door_free:
-                pose = _away_from_doors(world, view, pose, rng)
             background = (0.1, 0.1, 0.1, 1.0) if view.room else (0.62, 0.72, 0.85, 1.0)
-            jpeg, frame, _ = cam.shoot(pose, None, lighting, exposure, rng, background)
-            doors = visible_doors(world, camera, pose, frame)
-            if door_free and doors:
+            # A door image must show its door whole, a door-free one no door: redraw the pose
+            # (the room's walls can clamp a position so that the door leaves the view).
+            for _ in range(20):
+                distance = rng.uniform(traj.DOOR_DISTANCE_RANGE_M[0], far)
+                angle = np.radians(rng.uniform(-MAX_VIEW_ANGLE_DEG, MAX_VIEW_ANGLE_DEG))
+                pose = _door_image_pose(view, distance, angle, rng)
+                if door_free:
+                    pose = _away_from_doors(world, view, pose, rng)
+                jpeg, frame, _ = cam.shoot(pose, None, lighting, exposure, rng, background)
+                doors = visible_doors(world, camera, pose, frame)
+                wanted = any(d is view.door for d, _ in doors)
+                if (not doors) if door_free else wanted:
+                    break
+            else:
                 continue
             name = f"{i:03d}.jpg"
             (out / name).write_bytes(jpeg)
