@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import psutil
+import pytest
 
 from cityar_store.city_store import CityStore
 
@@ -205,21 +206,25 @@ def build_tiled(shared: Path) -> tuple[Path, dict[str, Any]]:
     return tiled, facts
 
 
-def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, Any, float]:
-    """Median wall time (ms) over ``runs`` after one warm-up, the last result, peak MiB."""
+def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, float, Any, float]:
+    """Medians over ``runs`` after one warm-up: wall ms and CPU ms of this process; the last
+    result; peak traced MiB of one more run. CPU time is the figure other load on a shared
+    2-core machine disturbs least."""
     result = fn()
-    times = []
+    walls, cpus = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         result = fn()
-        times.append(1000.0 * (time.perf_counter() - t0))
+        walls.append(1000.0 * (time.perf_counter() - t0))
+        cpus.append(1000.0 * (time.process_time() - c0))
     tracemalloc.start()
     fn()
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return statistics.median(times), result, peak / 2**20
+    return statistics.median(walls), statistics.median(cpus), result, peak / 2**20
 
 
+@pytest.mark.timeout(3600)
 def test_bench_store(shared_citygml: Path) -> None:
     t0 = time.perf_counter()
     db, facts = build_tiled(shared_citygml)
@@ -227,6 +232,7 @@ def test_bench_store(shared_citygml: Path) -> None:
         f"\ntiled DB {db} ({db.stat().st_size / 2**20:.0f} MiB), facts {facts}, "
         f"ready in {time.perf_counter() - t0:.1f} s"
     )
+    mid = facts["tiles"] // 2
     with CityStore(db) as store:
         conn = store._conn()
         n_objects = conn.execute("SELECT count(*) FROM objects").fetchone()[0]
@@ -237,77 +243,72 @@ def test_bench_store(shared_citygml: Path) -> None:
         rng = np.random.default_rng(5)
         ids = [r[0] for r in conn.execute("SELECT gml_id FROM buildings").fetchall()]
         nrw_model = conn.execute(
-            "SELECT name, min_x, min_y, max_x, max_y FROM city_models WHERE name LIKE 'LoD2%' "
-            "ORDER BY id LIMIT 1 OFFSET ?",
-            (facts["tiles"] // 2,),
-        ).fetchone()
+            "SELECT name FROM city_models WHERE name LIKE ?", (f"LoD2%~t{mid}",)
+        ).fetchone()[0]
         lod4 = conn.execute(
-            "SELECT name FROM buildings WHERE name LIKE 'Example Building LOD4%' LIMIT 1 OFFSET ?",
-            (facts["tiles"] // 2,),
+            "SELECT name FROM buildings WHERE name LIKE ?", (f"Example Building LOD4~t{mid}",)
         ).fetchone()[0]
         height = conn.execute(
             "SELECT measured_height_m FROM buildings WHERE measured_height_m IS NOT NULL "
             "LIMIT 1 OFFSET ?",
             (n_buildings // 2,),
         ).fetchone()[0]
-        inside = _lod2_interior_points(store, 2, facts["tiles"] // 2)
-        room_point = _room_point(store, facts["tiles"] // 2)
-        outside = _outside_point(store, facts["tiles"] // 2)
-        rows: list[tuple[str, str, float, str, float]] = []
+        inside = _lod2_interior_points(store, 2, mid)
+        room_point = _room_point(store, mid)
+        outside = _outside_point(store, mid)
+        rows: list[tuple[str, str, float, float, str, float]] = []
 
-        def q(name: str, what: str, fn: Callable[[], Any], runs: int = 20) -> None:
-            ms, result, mib = _median_ms(fn, runs)
-            rows.append((name, what, ms, f"{len(result)} rows", mib))
+        def q(name: str, what: str, fn: Callable[[], Any], runs: int) -> None:
+            ms, cpu, result, mib = _median_ms(fn, runs)
+            n = 1 if isinstance(result, dict) else len(result)
+            rows.append((name, what, ms, cpu, f"{n} rows", mib))
 
-        q("Q1", "all buildings", store.all_buildings, runs=5)
-        picks = iter(rng.choice(ids, 1000))
-        q("Q2", "building by id", lambda: store.building(str(next(picks))), runs=50)
-        q("Q3", f"openings of {lod4!r}", lambda: store.openings_of_building(lod4), runs=50)
-        q(
-            "Q4",
-            f"surface polygons, height {height:.3f} m",
-            lambda: store.surface_polygons_of_buildings_with_height(height),
-            runs=50,
-        )
-        cx, cy = (nrw_model[1] + nrw_model[3]) / 2, (nrw_model[2] + nrw_model[4]) / 2
-        q(
-            "Q5",
-            f"buildings of {nrw_model[0]} within 100 m",
-            lambda: store.buildings_in_radius(nrw_model[0], (cx, cy), 100.0),
-            runs=50,
-        )
-
-        def s(name: str, what: str, position: np.ndarray, radius: float, runs: int) -> None:
-            ms, scene, mib = _median_ms(lambda: store.select(position, radius_m=radius), runs)
-            rows.append(
-                (
-                    name,
-                    f"{what} [{scene.case}] r={radius:.0f} m",
-                    ms,
-                    f"{scene.polygon_count} polygons, {len(scene.object_ids)} objects, "
-                    f"{scene.triangle_count} triangles, {len(scene.batches)} batches",
-                    mib,
-                )
+        def s(name: str, what: str, position: np.ndarray, radius: float, runs: int) -> Any:
+            ms, cpu, scene, mib = _median_ms(lambda: store.select(position, radius_m=radius), runs)
+            result = (
+                f"{scene.polygon_count} polygons, {len(scene.object_ids)} objects, "
+                f"{scene.triangle_count} triangles, {len(scene.batches)} batches"
             )
+            rows.append((name, f"{what} [{scene.case}] r={radius:.0f} m", ms, cpu, result, mib))
             return scene
 
+        q("Q1", "all buildings", store.all_buildings, 5)
+        picks = iter(rng.choice(ids, 1000))
+        q("Q2", "building by id", lambda: store.building(str(next(picks))), 50)
+        q("Q3", f"openings of {lod4!r}", lambda: store.openings_of_building(lod4), 50)
+        q(
+            "Q4",
+            f"surface polygons of buildings {height:.3f} m high",
+            lambda: store.surface_polygons_of_buildings_with_height(height),
+            50,
+        )
+        q(
+            "Q5",
+            f"buildings of {nrw_model} within 100 m",
+            lambda: store.buildings_in_radius(nrw_model, outside[:2], 100.0),
+            50,
+        )
         s("P1", "outside among LOD2 buildings", outside, 100.0, 20)
-        radius = 100.0
-        while True:
-            scene = store.select(outside, radius_m=radius)
-            if scene.polygon_count >= 45_000:
-                break
-            radius *= 1.25
-        big = s("P2", "outside, ≥ 45k polygons", outside, radius, 5)
+        # The smallest radius (±2 %) that returns >= 45k polygons, like the thesis's P2.
+        low, radius = 100.0, 100.0
+        while store.select(outside, radius_m=radius).polygon_count < 45_000:
+            low, radius = radius, radius * 1.5
+        while radius - low > 0.02 * radius:
+            mid_r = 0.5 * (low + radius)
+            if store.select(outside, radius_m=mid_r).polygon_count >= 45_000:
+                radius = mid_r
+            else:
+                low = mid_r
+        big = s("P2", "outside, >= 45k polygons", outside, radius, 7)
         assert big.polygon_count >= 45_000 and big.triangle_count > 0
         s("P3", "inside a LOD2 building", inside[0], 100.0, 20)
         s("P4", "inside another LOD2 building", inside[1], 100.0, 20)
         s("P5", "inside the LOD4 room", room_point, 100.0, 20)
     rss = psutil.Process().memory_info().rss / 2**20
-    print(f"\n{'':4} {'what':58} {'median ms':>10} {'peak MiB':>9}  result")
-    for name, what, ms, result, mib in rows:
-        print(f"{name:4} {what:58} {ms:10.2f} {mib:9.1f}  {result}")
-    print(f"process RSS {rss:.0f} MiB (2-core x86 Debian, no GPU)")
+    print(f"\n{'':4} {'what':62} {'wall ms':>8} {'cpu ms':>8} {'peak MiB':>8}  result")
+    for name, what, ms, cpu, result, mib in rows:
+        print(f"{name:4} {what:62} {ms:8.2f} {cpu:8.2f} {mib:8.1f}  {result}")
+    print(f"process RSS {rss:.0f} MiB; medians; 2-core x86 Debian, no GPU, shared with other work")
 
 
 def _lod2_interior_points(store: CityStore, n: int, tile: int) -> list[np.ndarray]:
