@@ -34,10 +34,13 @@ class Recording:
     truth_quat: np.ndarray  # wxyz map_from_imu at the IMU stamps
 
 
-def hold_onto(imu_stamp_ns: np.ndarray, mag_stamp_ns: np.ndarray, field_t: np.ndarray):
-    """Each IMU row gets the newest magnetometer reading stamped before it (as the orientation
-    node pairs them), NaN when none is new."""
-    idx = np.searchsorted(mag_stamp_ns, imu_stamp_ns, side="left") - 1
+def hold_onto(
+    imu_stamp_ns: np.ndarray, mag_stamp_ns: np.ndarray, field_t: np.ndarray, strict: bool = False
+):
+    """Each IMU row gets the newest magnetometer reading stamped at or before it (``strict``:
+    before it, as the orientation node pairs them), NaN when none is new."""
+    side = "left" if strict else "right"
+    idx = np.searchsorted(mag_stamp_ns, imu_stamp_ns, side=side) - 1
     rows = np.full((imu_stamp_ns.size, 3), np.nan)
     new = np.concatenate(([True], np.diff(idx) > 0)) & (idx >= 0)
     rows[new] = field_t[idx[new]]
@@ -133,7 +136,7 @@ def write_sensor_bag(
         imu.stamp_ns,
         imu.gyro_radps,
         imu.accel_mps2,
-        hold_onto(imu.stamp_ns, mag.stamp_ns, mag.field_t),
+        hold_onto(imu.stamp_ns, mag.stamp_ns, mag.field_t, strict=True),
         imu.quat_map_from_imu,
     )
     return rec, int(gnss.stamp_ns.size)

@@ -221,10 +221,7 @@ class _PostProcessor:
             self.heading_std = min(self.heading_std + drift, c.heading_std_unknown_rad)
             q_mag = None if self.offset_q is None else _qmul(self.offset_q, q6)
         q_map = q6 if q_mag is None else _qmul(self.yaw_corr_q, q_mag)
-        q_out = self._smooth(q_map)
-        var_tilt = tilt_std * tilt_std
-        cov = np.diag((var_tilt, var_tilt, self.heading_std * self.heading_std))
-        return np.asarray(q_out), cov
+        return self._smooth(q_map), tilt_std * tilt_std, self.heading_std * self.heading_std
 
     def _smooth(self, q: tuple) -> tuple:
         if self.alpha_out >= 1.0:
@@ -309,20 +306,20 @@ class OrientationFilter:
         else:
             v.update(gyr, acc, mag_ut)
         _, bias_sigma = v.getBiasEstimate()
-        q, cov = self._post.step(
-            tuple(v.getQuat6D()),
-            tuple(v.getQuat9D()),
-            acc,
-            gyr,
-            mag_ut,
+        rest, mag_dist = bool(v.getRestDetected()), bool(v.getMagDistDetected())
+        q, var_tilt, var_heading = self._post.step(
+            v.getQuat6D().tolist(),
+            v.getQuat9D().tolist(),
+            acc.tolist(),
+            gyr.tolist(),
+            None if mag_ut is None else mag_ut.tolist(),
             self._have_mag,
-            bool(v.getRestDetected()),
-            bool(v.getMagDistDetected()),
+            rest,
+            mag_dist,
             float(bias_sigma),
         )
-        return OrientationEstimate(
-            stamp_ns, q, cov, bool(v.getRestDetected()), bool(v.getMagDistDetected())
-        )
+        cov = np.diag((var_tilt, var_tilt, var_heading))
+        return OrientationEstimate(stamp_ns, np.array(q), cov, rest, mag_dist)
 
 
 def _validate_batch(stamp_ns, gyr, acc, drops: DropCounts) -> np.ndarray:
@@ -389,24 +386,22 @@ def estimate_orientation(
     out = _make_vqf(config).updateBatch(g, a, m)
 
     post = _PostProcessor(config)
-    quats = np.empty((idx.size, 4))
-    covs = np.empty((idx.size, 3, 3))
+    # Plain Python floats in the per-sample loop: numpy scalars would cost more than VQF itself.
     q6s, q9s = out["quat6D"].tolist(), out["quat9D"].tolist()
     rests, dists = out["restDetected"].tolist(), out["magDistDetected"].tolist()
     sigmas = out["biasSigma"].tolist()
     news, haves = is_new[idx].tolist(), have_mag[idx].tolist()
-    for k in range(idx.size):
-        quats[k], covs[k] = post.step(
-            tuple(q6s[k]),
-            tuple(q9s[k]),
-            a[k],
-            g[k],
-            m[k] if news[k] else None,
-            haves[k],
-            bool(rests[k]),
-            bool(dists[k]),
-            float(sigmas[k]),
-        )
+    a_list, g_list, m_list = a.tolist(), g.tolist(), m.tolist()
+    step = post.step
+    results = [
+        step(q6s[k], q9s[k], a_list[k], g_list[k], m_list[k] if news[k] else None, haves[k],
+             rests[k], dists[k], sigmas[k])
+        for k in range(idx.size)
+    ]  # fmt: skip
+    quats = np.array([r[0] for r in results], dtype=np.float64).reshape(-1, 4)
+    covs = np.zeros((idx.size, 3, 3))
+    covs[:, 0, 0] = covs[:, 1, 1] = [r[1] for r in results]
+    covs[:, 2, 2] = [r[2] for r in results]
     return OrientationTrack(
         stamp_ns=s,
         quat_map_from_imu=quats,
