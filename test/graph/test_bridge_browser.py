@@ -159,6 +159,8 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
         deadline = time.monotonic() + 20
         while not (probe.snapshot(IMU) and probe.snapshot(IMAGE)) and time.monotonic() < deadline:
             await _drive(browser, page, 0.5, ACCEL, GYRO)
+        # Quiet (no new readings, nothing in flight), so the window counts only its own sends.
+        await asyncio.sleep(0.5)
         sent_before = await browser.evaluate(page, "window.cityarBridge.sent.accel")
         t0_ns = time.time_ns()
         measured["ticks"] = await _drive(browser, page, 2.5, ACCEL, GYRO)
@@ -200,7 +202,7 @@ def test_browser_streams_imu_mag_fix_and_camera_into_the_graph(ros_env, probe, t
     imus = [s for s in probe.snapshot(IMU) if t0_ns <= s[0] <= t1_ns]
     rates = {topic: _rate(probe.snapshot(topic), t0_ns, t1_ns) for topic in (IMU, MAG, IMAGE)}
     print(f"driven at {drive_hz:.1f} Hz; received rates (Hz): {rates}")
-    # Every accelerometer reading the page sent became one Imu (± one in flight at the start).
+    # Every accelerometer reading the page sent in the window became one Imu.
     arrived = [s for s in probe.snapshot(IMU) if t0_ns <= s[0] <= measured["phase1_end"]]
     assert abs(len(arrived) - measured["sent_accel"]) <= 2
     sent = page["status"]["sent"]
