@@ -266,3 +266,25 @@ def test_terrain_points(db: Path) -> None:
 )
 def test_srs_names(name: str, epsg: int | None) -> None:
     assert horizontal_epsg(name) == epsg
+
+
+def test_curve_ring_and_geographic_crs_warning(tmp_path: Path) -> None:
+    ring = (
+        "<gml:Ring><gml:curveMember><gml:LineString><gml:posList>0 0 0 1 0 0 1 1 0</gml:posList>"
+        "</gml:LineString></gml:curveMember><gml:curveMember><gml:LineString><gml:posList>"
+        "1 1 0 0 1 0 0 0 0</gml:posList></gml:LineString></gml:curveMember></gml:Ring>"
+    )
+    doc = (
+        f'<?xml version="1.0"?><core:CityModel {NS.replace("1.0", "2.0")}><core:cityObjectMember>'
+        '<bldg:Building><bldg:lod1MultiSurface><gml:MultiSurface srsName="EPSG:4326">'
+        f"<gml:surfaceMember><gml:Polygon><gml:exterior>{ring}</gml:exterior></gml:Polygon>"
+        "</gml:surfaceMember></gml:MultiSurface></bldg:lod1MultiSurface></bldg:Building>"
+        "</core:cityObjectMember></core:CityModel>"
+    )
+    src = tmp_path / "ring.gml"
+    src.write_text(doc)
+    summary = import_files([src], tmp_path / "ring.sqlite", progress=False)
+    assert any("geographic" in w for w in summary.files[0].warnings)
+    info = database_info(tmp_path / "ring.sqlite")
+    assert info["counts"]["Polygon"] == 1 and info["triangles"] == 2
+    assert info["polygon_area_m2"] == pytest.approx(1.0)

@@ -127,7 +127,8 @@ def _gml2_coordinates(el: etree._Element) -> np.ndarray:
 
 
 def parse_ring(ring: etree._Element, dim: int) -> np.ndarray:
-    """A LinearRing (posList | pos* | coordinates | pointProperty*) -> (N, 3) float64."""
+    """A LinearRing (posList | pos* | coordinates | pointProperty*) or a Ring of curve members
+    -> (N, 3) float64."""
     dim = _dimension(ring, dim)
     parts: list[np.ndarray] = []
     for child in ring:
@@ -148,6 +149,13 @@ def parse_ring(ring: etree._Element, dim: int) -> np.ndarray:
         elif name in ("pointProperty", "pointRep"):
             for pos in child.iter("{*}pos"):
                 parts.append(parse_coordinates(pos.text or "", _dimension(pos, dim)))
+        elif name == "curveMember":
+            # gml:Ring: curve segments one after another, each starting where the last ended.
+            for seg in child.iter("{*}posList", "{*}pos"):
+                pts = parse_coordinates(seg.text or "", _dimension(seg, dim))
+                if parts and len(pts) and np.array_equal(parts[-1][-1], pts[0]):
+                    pts = pts[1:]
+                parts.append(pts)
     if not parts:
         return np.zeros((0, 3))
     return np.concatenate(parts)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyproj
 from tqdm import tqdm
 
 from cityar_import import schema
@@ -127,6 +128,10 @@ class _Session:
                 f"unknown CRS {fs.srs_name!r}: kept verbatim, SRID 0"
                 if fs.srs_name
                 else "no srsName in the file: SRID 0 (CRS unknown)"
+            ] += 1
+        if srid and pyproj.CRS.from_epsg(srid).is_geographic:
+            fs.warnings[
+                f"EPSG:{srid} is geographic: the map frame and areas are in degrees, not metres"
             ] += 1
         if len({horizontal_epsg(n) for n in names}) > 1:
             fs.warnings[f"several CRS spellings in one file: {names}; using SRID {srid}"] += 1
