@@ -34,7 +34,7 @@ MIN_OBJECTS = 1_000_000
 FILES = ("LoD2_32_280_5657_1_NW.gml", "lod4_building_v2.gml")
 # Tile spacing (m): the NRW buildings span about 157 m × 613 m, so tiles make a continuous district.
 TILE_DX_M, TILE_DY_M = 170.0, 630.0
-TILED_VERSION = 1
+TILED_VERSION = 2
 
 _ID_COLUMNS = {
     "id",
@@ -45,6 +45,7 @@ _ID_COLUMNS = {
     "room_id",
     "object_id",
     "relief_id",
+    "copy_of",
     "owner_id",
     "geometry_id",
     "material_id",

@@ -306,32 +306,17 @@ class CityStore:
         return _highest_lod(tagged)
 
     def _room_rows(self, room_key: int) -> list[tuple]:
-        own = self._query(
+        """The room's surfaces, furniture, installations and openings. Those whose geometry is
+        an xlink (the room's side of a door) have their own copy of it (the importer's xlink
+        copies); the Room's own solid only references its surfaces and is left out."""
+        return self._query(
             f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} "
             "WHERE t.room_id = ? AND t.object_class != 'Room'",
             (room_key,),
         )
-        # Openings (and furniture) of a room often only reference a polygon defined elsewhere
-        # (the exterior door's surface): their triangles are that polygon's, under their own id.
-        referenced = self._query(
-            "SELECT o.id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod "
-            "FROM ("
-            "  SELECT id, gml_id, class FROM openings WHERE room_id = ?1"
-            "  UNION ALL SELECT id, gml_id, class FROM building_furniture WHERE room_id = ?1"
-            "  UNION ALL SELECT id, gml_id, class FROM building_installations WHERE room_id = ?1"
-            ") o JOIN geometry_refs r ON r.object_id = o.id "
-            "JOIN geometries g ON g.id IN ("
-            "  SELECT id FROM geometries WHERE gml_id = r.target_gml_id"
-            "  UNION SELECT geometry_id FROM geometry_members"
-            "  WHERE aggregate_gml_id = r.target_gml_id) "
-            "JOIN render_triangles t ON t.geometry_id = g.id "
-            "WHERE NOT EXISTS (SELECT 1 FROM render_triangles s WHERE s.object_id = o.id)",
-            (room_key,),
-        )
-        return own + referenced
 
-    def _terrain_triangle_rows(self, p_model: np.ndarray, radius_m: float) -> np.ndarray:
-        """Terrain triangles (T×3×3 float64, map) whose bbox is within the radius."""
+    def _terrain_triangle_rows(self, p_model: np.ndarray, radius_m: float) -> list[tuple]:
+        """Terrain triangles whose bbox is within the radius: (relief id, 9 map coordinates)."""
         x, y = float(p_model[0]), float(p_model[1])
         rows = self._query(
             "SELECT t.relief_id, x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
@@ -564,18 +549,13 @@ class CityStore:
 
     def _opening_rows(self, keys: Sequence[int]) -> dict[int, dict[str, Any]]:
         """Per opening: its polygons (WKB, model CRS), triangles (float32 blobs), and the
-        bboxes of its room and building (model CRS) — own geometry or referenced by xlink."""
+        bboxes of its room and building (model CRS). A room's door whose geometry is an xlink
+        to the exterior door has its own copy of that polygon (the importer's xlink copies)."""
         rows = self._query(
-            "WITH o AS (SELECT id, room_id, building_id, "
-            f"{_BOX_COLUMNS} FROM openings WHERE id IN (SELECT value FROM json_each(?1))), "
-            "g AS (SELECT o.id AS oid, g.id AS gid FROM o JOIN geometries g ON g.object_id = o.id "
-            "  UNION SELECT o.id, x.id FROM o JOIN geometry_refs r ON r.object_id = o.id "
-            "  JOIN geometries x ON x.gml_id = r.target_gml_id "
-            "  UNION SELECT o.id, m.geometry_id FROM o JOIN geometry_refs r ON r.object_id = o.id "
-            "  JOIN geometry_members m ON m.aggregate_gml_id = r.target_gml_id) "
-            "SELECT g.oid, AsBinary(geo.geom), t.vertices_map, o.room_id, o.building_id "
-            "FROM g JOIN geometries geo ON geo.id = g.gid JOIN o ON o.id = g.oid "
-            "LEFT JOIN render_triangles t ON t.geometry_id = g.gid",
+            "SELECT o.id, AsBinary(g.geom), t.vertices_map, o.room_id, o.building_id "
+            "FROM openings o JOIN geometries g ON g.object_id = o.id "
+            "LEFT JOIN render_triangles t ON t.geometry_id = g.id "
+            "WHERE o.id IN (SELECT value FROM json_each(?))",
             (json.dumps(list(keys)),),
         )
         out: dict[int, dict[str, Any]] = {}
@@ -619,9 +599,9 @@ class CityStore:
         points_model = shapely.get_coordinates(geoms, include_z=True)
         points_map = points_model - self.origin_model_m
         centre_map = 0.5 * (points_map.min(axis=0) + points_map.max(axis=0))
-        # Which side an opening is seen from: into its room for a room's opening (its xlink to
-        # the exterior door's polygon keeps that polygon's outward winding), else the winding
-        # of its own triangles, else away from its building.
+        # Which side an opening is seen from: into its room for a room's opening (that is where
+        # its viewer stands), else the winding of its triangles (CityGML: the front faces out),
+        # else away from its building.
         hint = None
         if entry["room_box"] is not None:
             hint = _box_centre(entry["room_box"]) - self.origin_model_m - centre_map
