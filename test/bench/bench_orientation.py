@@ -68,7 +68,15 @@ def _offline_rows(rec) -> list[tuple[str, str, str]]:
     return rows
 
 
-def _node_latency(rec, domain_id: int) -> tuple[np.ndarray, int, float]:
+ORIENTATION_NODE = ["cityar_tracker.orientation_node", "--ros-args", "-p", "use_mag:=false"]
+# The same two hops with no work between: a raw-bytes relay, the floor under the node's figure.
+RELAY_NODE = [
+    "cityar_tracker.topic_relay", "--ros-args", "-p", "input:=/phone/imu/data_raw",
+    "-p", "output:=/cityar/imu/data", "-p", "type:=sensor_msgs/msg/Imu",
+]  # fmt: skip
+
+
+def _node_latency(rec, domain_id: int, node_cmd: list[str]) -> tuple[np.ndarray, int, float]:
     """Publish the recording's IMU samples at 200 Hz, stamped with the send time; measure when
     the node's orientation for each comes back. Returns latencies (ms), count, node RSS (MiB)."""
     import rclpy
@@ -79,10 +87,11 @@ def _node_latency(rec, domain_id: int) -> tuple[np.ndarray, int, float]:
 
     env = node_env(domain_id=domain_id, localhost_only=True)
     node_proc = subprocess.Popen(
-        [sys.executable, "-m", "cityar_tracker.orientation_node", "--ros-args",
-         "-p", "use_mag:=false"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        [sys.executable, "-m", *node_cmd],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     saved = dict(os.environ)
     os.environ.update(env)
     ctx = Context()
@@ -152,17 +161,25 @@ def test_orientation_speed_table() -> None:
     traj, _ = horizontal_turns(n_turns=6)
     rec = record(traj, seed=1)
     rows = _offline_rows(rec)
-    lat, n, rss = _node_latency(rec, domain_id=97)
-    rows.append(
-        (
-            "node IMU -> orientation",
-            f"p50 {np.percentile(lat, 50):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, "
-            f"max {lat.max():.2f} ms",
-            f"{n}/{LATENCY_SAMPLES} back at 200 Hz, node RSS {rss:.0f} MiB",
+    for name, cmd, domain in (
+        ("node IMU -> orientation", ORIENTATION_NODE, 97),
+        ("relay (DDS floor)", RELAY_NODE, 98),
+    ):
+        lat, n, rss = _node_latency(rec, domain, cmd)
+        rows.append(
+            (
+                name,
+                f"p50 {np.percentile(lat, 50):.2f} ms, p95 {np.percentile(lat, 95):.2f} ms, "
+                f"max {lat.max():.2f} ms",
+                f"{n}/{LATENCY_SAMPLES} back at 200 Hz, RSS {rss:.0f} MiB",
+            )
         )
-    )
+        assert n > 0.9 * LATENCY_SAMPLES
+    load = os.getloadavg()[0]
     print("\nOrientation filter (target: offline >= 50,000 samples/s; node p95 <= 2 ms)")
-    print("node latency = publisher -> node -> subscriber, two DDS hops, separate processes")
+    print(
+        "node latency = publisher -> node -> subscriber, two DDS hops, separate processes; "
+        f"{os.cpu_count()} cores, load average {load:.1f}"
+    )
     for what, speed, memory in rows:
         print(f"{what:>26} | {speed:<44} | {memory}")
-    assert n > 0.9 * LATENCY_SAMPLES
