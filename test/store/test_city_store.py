@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import sqlite3
+import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -385,3 +387,28 @@ def test_highest_lod_per_building_part() -> None:
     rows = [row(1, 1, 10, None), row(2, 2, 10, None), row(3, 1, 10, 11), row(4, None, 12, None)]
     assert [r[0] for r in _highest_lod(rows)] == [2, 3, 4]
     assert all(len(r) == 7 for r in _highest_lod(rows))
+
+
+# A minimal styled building written for this test: an X3DMaterial on the roof polygon only.
+STYLED_GML = Path(__file__).parent / "data" / "styled_building.gml"
+
+
+def test_material_batches(tmp_path: Path) -> None:
+    db = tmp_path / "styled.sqlite"
+    done = subprocess.run(
+        [str(Path(sys.executable).parent / "cityar"), "import", str(STYLED_GML), "--db", str(db)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    with CityStore(db) as store:
+        scene = store.select((500050.0, 5600050.0, 101.0))
+    batches = {b.material_id: b for b in scene.batches}
+    assert set(batches) == {"MAT_RED", "default:WallSurface"}
+    red = batches["MAT_RED"]
+    assert red.diffuse_rgba == pytest.approx((1.0, 0.0, 0.0, 0.75))
+    assert {scene.object_ids[i] for i in red.triangle_object_index} == {"R1"}
+    walls = batches["default:WallSurface"]
+    assert {scene.object_ids[i] for i in walls.triangle_object_index} == {"W1"}
+    assert walls.triangle_count == 4 and red.triangle_count == 2
