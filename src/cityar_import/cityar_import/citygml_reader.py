@@ -263,8 +263,8 @@ class CityGMLReader:
     @property
     def srs_names(self) -> Counter[str]:
         """srsName spellings seen: envelopes by count, geometry elements once each."""
-        names = Counter(self._envelope_srs)
-        names.update(n for n in self._srs_seen if n not in names)
+        names = Counter(dict(self._envelope_srs))  # copies: the reader may run in another thread
+        names.update(n for n in set(self._srs_seen) if n not in names)
         return names
 
     def __iter__(self) -> Iterator[FeatureBatch]:
