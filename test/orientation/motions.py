@@ -17,9 +17,11 @@ def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
 
 
-def resting(duration_s: float, yaw_deg: float = 30.0, tilt_deg: float = 10.0) -> Trajectory:
-    """The phone on a tripod, upright, still for ``duration_s``."""
-    t = np.arange(0.0, duration_s, 1.0 / TRUTH_RATE_HZ)
+def resting(
+    duration_s: float, yaw_deg: float = 30.0, tilt_deg: float = 10.0, rate_hz: float = 200.0
+) -> Trajectory:
+    """The phone on a tripod, upright, still for ``duration_s`` (truth at ``rate_hz``)."""
+    t = np.arange(0.0, duration_s, 1.0 / rate_hz)
     rot = (
         Rotation.from_euler("z", yaw_deg, degrees=True)
         * Rotation.from_euler("x", tilt_deg, degrees=True)

@@ -179,14 +179,9 @@ def test_indoor_absolute_heading_error_against_the_thesis_magnetometer():
     last = np.maximum.accumulate(np.where(~np.isnan(mag[:, 0]), np.arange(mag.shape[0]), 0))
     mag = mag[last]
     yaw = Rotation.from_euler("z", config.heading.yaw_map_from_magnetic_rad)
-    base = np.array(
-        [
-            (yaw * Rotation.from_quat(accel_mag_quat(a, m), scalar_first=True)).as_quat(
-                scalar_first=True
-            )
-            for a, m in zip(rec.accel_mps2, mag, strict=True)
-        ]
-    )
+    base = (
+        yaw * Rotation.from_quat(accel_mag_quat(rec.accel_mps2, mag), scalar_first=True)
+    ).as_quat(scalar_first=True)
     err_base = heading_deg(base) - heading_deg(rec.truth_quat)
     err_base = np.abs((err_base + 180.0) % 360.0 - 180.0)
     print(

@@ -115,3 +115,65 @@ def test_pdr_room_is_right_on_a_walk_through_the_floor_plan():
     print(f"\nPDR room correctness, synthetic 3-room plan: {[round(s, 3) for s in scores]}")
     assert np.mean(scores) >= 0.9
     assert min(scores) >= 0.75
+
+
+def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, shared_citygml):
+    """The same walk logic on the real LOD4 sample through the store: walls from its wall
+    surfaces with its doors cut out, footprint, room lookup by the store's selection."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pyproj
+
+    from cityar_store.city_store import CityStore
+    from cityar_tracker.position_estimator import PositionConfig
+    from cityar_tracker.position_node import estimator_from_store
+
+    db = tmp_path / "lod4.sqlite"
+    cityar = Path(sys.executable).parent / "cityar"
+    done = subprocess.run(
+        [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    with CityStore(db) as store:
+        _, n_fp, n_walls, n_doors = estimator_from_store(store, PositionConfig(), None)
+        assert (n_fp, n_doors) == (1, 2) and n_walls > 20
+        footprints = [(f.building_id, f.polygon_map) for f in store.footprints()]
+        from cityar_tracker.pedestrian_dead_reckoning import cut_openings
+        from cityar_tracker.position_node import door_sills_xy
+
+        walls = cut_openings(
+            store.wall_segments(footprints[0][0]),
+            door_sills_xy([d.corners.corners_map_m for d in store.doors()]),
+        )
+
+        def store_room(x, y):
+            from cityar_store.errors import StoreError
+
+            try:
+                room = store.decide((x, y, 1.6), in_map_frame=True).room
+            except StoreError:
+                return None
+            return room.gml_id if room is not None else None
+
+        origin = store.origin_model_m
+        lon, lat = pyproj.Transformer.from_crs(25832, 4326, always_xy=True).transform(*origin[:2])
+        # In through the east door (x 16.9, y 9..10), a loop round the room, back to the door.
+        route = [[24.0, 9.5], [15.0, 9.5], [9.0, 9.5], [9.0, 8.2], [15.0, 8.2], [15.0, 10.8],
+                 [9.0, 10.8], [9.0, 9.5]]  # fmt: skip
+        result = run_walk(
+            route,
+            footprints,
+            walls,
+            store_room,
+            seed=4,
+            origin_crs_m=origin,
+            lat_lon_deg=(lat, lon),
+        )
+        score, n = room_score(result, store_room)
+    print(f"\nPDR room correctness, LOD4 sample building (1 room): {score:.3f} over {n} estimates")
+    assert n > 20 and score >= 0.9

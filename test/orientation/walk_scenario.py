@@ -3,7 +3,7 @@ the position estimator, with the true room at every estimate."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -16,6 +16,7 @@ from cityar_render.phone_sensors import (
     simulate_imu,
     simulate_magnetometer,
 )
+from cityar_tracker.magnetic_model import HeadingCorrection, magnetic_reference
 from cityar_tracker.orientation_filter import estimate_orientation
 from cityar_tracker.position_estimator import GnssFix, PositionEstimate, PositionEstimator
 
@@ -31,7 +32,14 @@ class WalkResult:
 
 
 def run_walk(
-    waypoints_xy_m, footprints, walls, room_at, seed: int, start_pause_s: float = 15.0
+    waypoints_xy_m,
+    footprints,
+    walls,
+    room_at,
+    seed: int,
+    start_pause_s: float = 15.0,
+    origin_crs_m: np.ndarray = ORIGIN_CRS_M,
+    lat_lon_deg: tuple[float, float] = (AACHEN_LAT_DEG, AACHEN_LON_DEG),
 ) -> WalkResult:
     traj, _ = walk(np.asarray(waypoints_xy_m, float), start_pause_s=start_pause_s)
     polygons = [g for _, g in footprints]
@@ -40,17 +48,22 @@ def run_walk(
         return np.any([shapely.contains_xy(g, p[:, 0], p[:, 1]) for g in polygons], axis=0)
 
     rng = np.random.default_rng(seed)
-    field = geomagnetic_field_map_t(AACHEN_LAT_DEG, AACHEN_LON_DEG, 200.0, DAY, CRS)
+    field = geomagnetic_field_map_t(*lat_lon_deg, float(origin_crs_m[2]), DAY, CRS)
     imu = simulate_imu(traj, rng)
     mag = simulate_magnetometer(traj, rng, field, indoor=indoor)
-    gnss = simulate_gnss(traj, rng, CRS, ORIGIN_CRS_M, indoor=indoor)
+    gnss = simulate_gnss(traj, rng, CRS, origin_crs_m, indoor=indoor)
     mag_rows = hold_onto(imu.stamp_ns, mag.stamp_ns, mag.field_t)
-    track = estimate_orientation(
-        imu.stamp_ns, imu.gyro_radps, imu.accel_mps2, mag_rows, aachen_config("9d")
-    )
+    config = aachen_config("9d")
+    if lat_lon_deg != (AACHEN_LAT_DEG, AACHEN_LON_DEG):
+        config = replace(
+            config,
+            heading=HeadingCorrection.at(*lat_lon_deg, CRS, DAY, float(origin_crs_m[2])),
+            mag_reference=magnetic_reference(*lat_lon_deg, float(origin_crs_m[2]), DAY),
+        )
+    track = estimate_orientation(imu.stamp_ns, imu.gyro_radps, imu.accel_mps2, mag_rows, config)
     est = PositionEstimator(
         CRS,
-        ORIGIN_CRS_M,
+        origin_crs_m,
         lambda x, y: 0.0,
         footprints,
         walls,

@@ -114,18 +114,20 @@ class OrientationTrack:
 
 def accel_mag_quat(accel: np.ndarray, mag: np.ndarray) -> np.ndarray:
     """The thesis's accelerometer + magnetometer orientation (eq 2.19-2.24, Android's
-    getRotationMatrix): Up from the specific force, East = m × a, North = Up × East. Returns wxyz
-    rotating ``phone_imu`` into magnetic-north ENU. Raises on a degenerate input."""
+    getRotationMatrix): Up from the specific force, East = m × a, North = Up × East. Takes (3,)
+    or (N, 3) readings, returns wxyz (4,) or (N, 4) rotating ``phone_imu`` into magnetic-north
+    ENU. Raises on a degenerate input (zero, or acceleration parallel to the field)."""
     a = np.asarray(accel, np.float64)
     m = np.asarray(mag, np.float64)
     east = np.cross(m, a)
-    norm_e, norm_a = np.linalg.norm(east), np.linalg.norm(a)
-    if not (norm_e > 1e-12 and norm_a > 1e-12):
+    norm_e = np.linalg.norm(east, axis=-1, keepdims=True)
+    norm_a = np.linalg.norm(a, axis=-1, keepdims=True)
+    if not (np.all(norm_e > 1e-12) and np.all(norm_a > 1e-12)):
         raise TrackerError("accel_mag_quat: acceleration parallel to the field or zero")
-    east /= norm_e
+    east = east / norm_e
     up = a / norm_a
     north = np.cross(up, east)
-    r_enu_from_imu = np.stack([east, north, up])
+    r_enu_from_imu = np.stack([east, north, up], axis=-2)
     return _quat_from_matrix(r_enu_from_imu)
 
 
