@@ -63,10 +63,7 @@ def misclassified_far_from_edge(
     wrong = np.flatnonzero(selected)
     angles = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     ring = tol_px * np.c_[np.cos(angles), np.sin(angles)]
-    far = 0
-    for i in wrong:
-        probes = centres[i] + ring
-        flipped = inside_quad(camera, t_cam_from_map, quad_map_m, probes)
-        if not np.any(flipped != truth[i]):
-            far += 1
-    return far, int(truth.sum())
+    probes = (centres[wrong][:, None, :] + ring[None]).reshape(-1, 2)
+    flipped = inside_quad(camera, t_cam_from_map, quad_map_m, probes).reshape(len(wrong), -1)
+    near_edge = np.any(flipped != truth[wrong][:, None], axis=1)
+    return int(np.count_nonzero(~near_edge)), int(truth.sum())

@@ -16,6 +16,7 @@ from render_truth_check import misclassified_far_from_edge
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 
+from cityar_render.errors import RenderError
 from cityar_render.phone_camera import nexus5_camera
 from cityar_render.renderer import Batch, Renderer
 from cityar_render.sim_world import load_sim_world
@@ -264,7 +265,7 @@ def test_door_images_labels(world, tmp_path):
             assert np.all(c >= 0) and np.all(c[:, 0] <= 239) and np.all(c[:, 1] <= 179)
 
 
-def test_command_line_errors_are_messages(lod4_db, tmp_path):
+def test_command_line_errors_are_messages(lod4_db, world, tmp_path):
     def cityar(*args):
         return subprocess.run(
             [sys.executable, "-m", "cityar_tracker.cli", "simulate", *args],
@@ -276,21 +277,12 @@ def test_command_line_errors_are_messages(lod4_db, tmp_path):
     bad = cityar(str(tmp_path / "none.sqlite"), "--scenario", "rest", "--out", str(tmp_path / "o"))
     assert bad.returncode == 2 and "no city database" in bad.stderr
     assert "Traceback" not in bad.stderr
-    size = cityar(
-        str(lod4_db),
-        "--scenario",
-        "rest",
-        "--out",
-        str(tmp_path / "o"),
-        "--width",
-        "300",
-        "--height",
-        "300",
-    )
-    assert size.returncode == 2 and "4:3" in size.stderr
+    # The same checks without a process: an existing --out and a non-4:3 size.
     (tmp_path / "exists").mkdir()
-    ex = cityar(str(lod4_db), "--scenario", "rest", "--out", str(tmp_path / "exists"))
-    assert ex.returncode == 2 and "exists" in ex.stderr
+    with pytest.raises(RenderError, match="exists"):
+        simulate_bag(world, SimulationRequest("rest", duration_s=1.0), tmp_path / "exists")
+    with pytest.raises(RenderError, match="4:3"):
+        simulate_bag(world, SimulationRequest("rest", width=300, height=300), tmp_path / "o")
     ok = cityar(
         str(lod4_db),
         "--scenario",

@@ -230,7 +230,8 @@ def look_around(
 
 
 def rest(view: DoorView, rng: np.random.Generator, duration_s: float = 600.0):
-    """A tripod 4 m from a door, perfectly still for ``duration_s`` (thesis 5.4.2)."""
+    """A tripod 4 m from a door, perfectly still for ``duration_s`` (thesis 5.4.2). The truth is
+    sampled at 10 Hz only: the pose is constant, so the sensor models' splines are exact."""
     distance = min(4.0, view.free_m)
     angle = np.radians(rng.uniform(-20, 20))
     pos = view.position(np.array([distance]), np.array([angle]), rng.uniform(1.2, 1.5))

@@ -250,6 +250,9 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     if request.phone not in ps.PHONES:
         raise RenderError(f"unknown phone {request.phone!r}; choose one of {', '.join(ps.PHONES)}")
     phone = ps.PHONES[request.phone]
+    camera = nexus5_camera(width, height)
+    if Path(out).exists():
+        raise RenderError(f"{out} exists; choose a new --out path or remove it")
     rng = np.random.default_rng(request.seed)
     (path, info), view = _path(world, request, rng)
     indoor = SCENARIOS[request.scenario].indoor
@@ -258,7 +261,6 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     region = (view.room.min_map_m, view.room.max_map_m) if view and view.room else None
     facing = path.position_map_m.mean(axis=0)
     dressed = dress_world(world, rng, facing_map_m=facing, region=region, distractors=8)
-    camera = nexus5_camera(width, height)
     lighting = _lighting(rng, indoor, poor, world)
     exposure = fx.POOR_LIGHT if poor else fx.GOOD_LIGHT
     background = (0.62, 0.72, 0.85, 1.0) if not indoor else (0.1, 0.1, 0.1, 1.0)
