@@ -151,6 +151,7 @@ def test_bench_overlay() -> None:
     process = psutil.Process()
     light = Lighting(to_light_map=(0.3, -0.5, 0.8))
     rows = []
+    gl = ""
     scenes = {"canyon": _canyon_scene(), "scattered": _scattered_scene()}
     for (scene_name, scene), (width, height) in itertools.product(
         scenes.items(), ((640, 480), (1280, 720))
@@ -159,7 +160,7 @@ def test_bench_overlay() -> None:
         rss_before = process.memory_info().rss
         with OverlayRenderer(_camera(width, height)) as overlay:
             overlay.set_scene(scene)
-            gl, draws = overlay.gl_renderer, overlay.draw_calls
+            gl, draws = gl or overlay.gl_renderer, overlay.draw_calls
             covered = np.mean([np.mean(overlay.render(_pose(i), light).ids > 0) for i in range(5)])
             wall, cpu = _timed(lambda i: overlay.render(_pose(i), light), FRAMES)
             size = f"{scene_name} {width}x{height}"
