@@ -188,25 +188,21 @@
     await video.play();
     const canvas = document.createElement("canvas");
     const ctx = canvas.getContext("2d");
+    const period = 1000 / fps;
     let busy = false;
-    // The camera's own capture time where the browser gives it (DOM time), else the draw time.
-    let captureTime = null;
-    if ("requestVideoFrameCallback" in video) {
-      const onFrame = (_now, meta) => {
-        captureTime = meta.captureTime ?? null;
-        video.requestVideoFrameCallback(onFrame);
-      };
-      video.requestVideoFrameCallback(onFrame);
-    }
     status.sources.push("camera");
-    setInterval(() => {
+
+    // domTime: when the frame was captured (DOM time), the draw time where the browser has none.
+    function capture(domTime) {
       // Skip a frame rather than queue it when the link is slower than the camera.
-      if (busy || !ws || ws.readyState !== WebSocket.OPEN || ws.bufferedAmount > 1 << 20) return;
-      if (video.videoWidth === 0) return;
+      if (busy || !ws || ws.readyState !== WebSocket.OPEN || ws.bufferedAmount > 1 << 20) {
+        return false;
+      }
+      if (video.videoWidth === 0) return false;
       busy = true;
       canvas.width = video.videoWidth;
       canvas.height = video.videoHeight;
-      const t = phoneMs(captureTime ?? performance.now());
+      const t = phoneMs(domTime);
       ctx.drawImage(video, 0, 0);
       canvas.toBlob(async (blob) => {
         busy = false;
@@ -218,7 +214,24 @@
         frame.set(jpeg, 12);
         send("camera", frame.buffer);
       }, "image/jpeg", 0.8);
-    }, 1000 / fps);
+      return true;
+    }
+
+    if ("requestVideoFrameCallback" in video) {
+      // Encode each new camera frame as it is presented (at most `fps`), stamped with the
+      // camera's capture time: no waiting on a timer that is out of step with the camera.
+      // A frame is due every `period` on average, whatever the camera's own rate.
+      let due = -Infinity;
+      const onFrame = (now, meta) => {
+        if (now >= due - 5 && capture(meta.captureTime ?? now)) {
+          due = Math.max(due + period, now - period);
+        }
+        video.requestVideoFrameCallback(onFrame);
+      };
+      video.requestVideoFrameCallback(onFrame);
+    } else {
+      setInterval(() => capture(performance.now()), period);
+    }
   }
 
   function showRates() {
