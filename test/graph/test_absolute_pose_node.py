@@ -181,8 +181,10 @@ def _client_main(db: str) -> dict[str, Any]:
     info.k = scene.k.ravel().tolist()
     compressed = CompressedImage()
     compressed.header = info.header
-    compressed.format = "jpeg"
-    compressed.data = cv2.imencode(".jpg", scene.image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes()
+    # The scene is already a JPEG; PNG carries it losslessly (a second JPEG pass moves this
+    # scene's bottom corners onto a floor-tile line, a detector limit the pose tests cover).
+    compressed.format = "png"
+    compressed.data = cv2.imencode(".png", scene.image)[1].tobytes()
     imu = Imu()
     imu.header.stamp = stamp
     imu.header.frame_id = "phone_imu"

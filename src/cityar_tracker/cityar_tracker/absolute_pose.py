@@ -108,7 +108,7 @@ class AbsolutePoseEstimator:
                 support=support if cfg.use_support and edges_map_m else None,
                 pixel_sigma_px=cfg.corner_sigma_px,
             )
-            corners_px = detection.doors[chosen.detection_index].corners_px
+            corners_px = chosen.corners_px
             solution = solve_pnp(
                 chosen.door.corners_map_m,
                 corners_px,

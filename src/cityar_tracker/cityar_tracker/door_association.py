@@ -49,9 +49,11 @@ class CoarsePose:
 
 @dataclass(frozen=True)
 class Association:
-    """The chosen detection and model door, its PnP pose and the cost terms (σ-normalised)."""
+    """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
+    its PnP pose and the cost terms (σ-normalised)."""
 
     detection_index: int
+    corners_px: np.ndarray
     door: CandidateDoor
     solution: PnPSolution
     cost: float
@@ -60,6 +62,8 @@ class Association:
 
 # Cost weight of full neighbourhood support (support is in [0, 1]).
 SUPPORT_WEIGHT = 4.0
+# Cost of using a detection's lower-scored quadrilateral instead of its best one.
+ALTERNATIVE_PENALTY = 3.0
 # A hypothesis whose camera is this many σ from the coarse position is not considered.
 POSITION_GATE_SIGMA = 4.0
 # Nor one whose reprojection RMS exceeds this (px): the quad cannot be that door.
@@ -96,12 +100,17 @@ def associate(
         )
     best: Association | None = None
     rejected: dict[str, int] = {}
-    for index, detection in enumerate(detections):
+    hypotheses = [
+        (index, quad, rank)
+        for index, detection in enumerate(detections)
+        for rank, quad in enumerate((detection.corners_px, *detection.alternatives))
+    ]
+    for index, quad, rank in hypotheses:
         for door in pool:
             try:
                 solution = solve_pnp(
                     door.corners_map_m,
-                    detection.corners_px,
+                    quad,
                     k,
                     dist,
                     method="ippe",
@@ -120,9 +129,11 @@ def associate(
                 continue
             if support is not None:
                 terms["support"] = -SUPPORT_WEIGHT * support(door, solution.t_cam_from_map)
+            if rank:
+                terms["alternative"] = ALTERNATIVE_PENALTY
             cost = float(sum(terms.values()))
             if best is None or cost < best.cost:
-                best = Association(index, door, solution, cost, terms)
+                best = Association(index, quad, door, solution, cost, terms)
     if best is None:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")

@@ -70,6 +70,7 @@ class DoorDetectorConfig:
     fill_samples: int = 40
     min_score: float = 0.62
     max_doors: int = 4
+    max_alternatives: int = 4
     overlap_iou: float = 0.25
     # Sub-pixel refinement on the input image.
     refine: bool = True
@@ -80,10 +81,15 @@ class DoorDetectorConfig:
 @dataclass(frozen=True)
 class Door:
     """A door found in an image: ``corners_px`` 4×2 float64 (input-image pixels, order
-    top-left, top-right, bottom-right, bottom-left) and ``score`` in [0, 1]."""
+    top-left, top-right, bottom-right, bottom-left) and ``score`` in [0, 1].
+
+    ``alternatives`` are other quadrilaterals of the same door that scored lower (a frame's
+    outer edge around its leaf, a glazed leaf's pane): which of them is the model's opening is
+    not decidable from the image alone, so the association tries them against the model."""
 
     corners_px: np.ndarray
     score: float
+    alternatives: tuple[np.ndarray, ...] = ()
 
 
 @dataclass
@@ -122,13 +128,16 @@ class DoorDetector:
         candidates = _door_candidates(posts, lintels, oriented, edges.shape, cfg)
         kept = _suppress(candidates, cfg)
         doors = []
-        for corners_small, score in kept:
-            corners = corners_small / np.array([sx, sy])
-            # Working pixel centres map to input pixel centres with this half-pixel shift.
-            corners += 0.5 / np.array([sx, sy]) - 0.5
-            if cfg.refine:
-                corners = refine_corners(image, corners, cfg.refine_search_px / min(sx, sy), cfg)
-            doors.append(Door(corners_px=corners, score=float(score)))
+        for corners_small, score, alternatives_small in kept:
+            quads = []
+            for quad in (corners_small, *alternatives_small):
+                # Working pixel centres map to input pixel centres with this half-pixel shift.
+                corners = quad / np.array([sx, sy]) + 0.5 / np.array([sx, sy]) - 0.5
+                if cfg.refine:
+                    search_px = cfg.refine_search_px / min(sx, sy)
+                    corners = refine_corners(image, corners, search_px, cfg)
+                quads.append(corners)
+            doors.append(Door(quads[0], float(score), tuple(quads[1:])))
         return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
 
 
@@ -325,16 +334,36 @@ def _door_candidates(
             option_pair = np.arange(len(i))
             ca_all, cb_all = a, b
         fill = _fill_ratios(ca_all, cb_all, oriented, cfg)
-        # Best option per pair: highest fill (first option, the join line, on ties).
-        best = np.full(len(i), -1.0)
-        best_idx = np.zeros(len(i), np.int64)
-        order = np.lexsort((-np.arange(len(fill)), fill))
-        best[option_pair[order]] = fill[order]
-        best_idx[option_pair[order]] = order
-        ends[end] = (best, ca_all[best_idx], cb_all[best_idx])
-    top_fill, tl, tr = ends["top"]
-    bottom_fill, bl, br = ends["bottom"]
+        # An end line is judged with the posts it cuts: the posts must run on edges up to it
+        # (a floor-tile line below a door crosses the posts' extensions, which are not edges).
+        far_a = (la1 if end == "top" else la0)[option_pair]
+        far_b = (ra1 if end == "top" else ra0)[option_pair]
+        posts_fill = 0.5 * (
+            _fill_ratios(ca_all, far_a, oriented, cfg) + _fill_ratios(cb_all, far_b, oriented, cfg)
+        )
+        rank_score = fill + posts_fill
+        # The best and the second-best option per pair (a frame's top above its leaf's top both
+        # fill well, and which is the model's opening is decided later).
+        order = np.lexsort((-rank_score, option_pair))
+        group_start = np.searchsorted(option_pair[order], np.arange(len(i)))
+        counts = np.bincount(option_pair, minlength=len(i))
+        first = order[group_start]
+        second = order[np.minimum(group_start + 1, group_start + counts - 1)]
+        ends[end] = (first, second, fill, ca_all, cb_all)
+    top_first, top_second, top_fills, top_a, top_b = ends["top"]
+    bottom_first, bottom_second, bottom_fills, bottom_a, bottom_b = ends["bottom"]
+    combos = [(top_first, bottom_first), (top_second, bottom_first), (top_first, bottom_second)]
+    t_idx = np.concatenate([c[0] for c in combos])
+    b_idx = np.concatenate([c[1] for c in combos])
+    top_fill, tl, tr = top_fills[t_idx], top_a[t_idx], top_b[t_idx]
+    bottom_fill, bl, br = bottom_fills[b_idx], bottom_a[b_idx], bottom_b[b_idx]
     ok = (top_fill >= cfg.min_top_fill) & (bottom_fill >= cfg.min_bottom_fill)
+    # The second-best options duplicate the best where a pair has only one.
+    pair_of = np.tile(np.arange(len(i)), len(combos))
+    _, unique = np.unique(np.stack([pair_of, t_idx, b_idx], axis=1), axis=0, return_index=True)
+    keep_unique = np.zeros(len(ok), bool)
+    keep_unique[unique] = True
+    ok &= keep_unique
     if not ok.any():
         return []
     tl, tr, bl, br = tl[ok], tr[ok], bl[ok], br[ok]
@@ -386,15 +415,22 @@ def _score(
 
 def _suppress(
     candidates: list[tuple[np.ndarray, float]], cfg: DoorDetectorConfig
-) -> list[tuple[np.ndarray, float]]:
-    """Keep the best of overlapping candidates (a door's leaf, frame and their halves overlap)."""
-    kept: list[tuple[np.ndarray, float]] = []
+) -> list[tuple[np.ndarray, float, list[np.ndarray]]]:
+    """Keep the best of overlapping candidates (a door's leaf, frame and their halves overlap);
+    distinct quadrilaterals that nearly coincide with a kept one (IoU ≥ 0.6: frame vs leaf)
+    become its alternatives."""
+    kept: list[tuple[np.ndarray, float, list[np.ndarray]]] = []
     for corners, score in sorted(candidates, key=lambda c: -c[1]):
-        if any(_iou(corners, k) > cfg.overlap_iou for k, _ in kept):
+        overlaps = [(_iou(corners, k), alts, k) for k, _, alts in kept]
+        if any(iou > cfg.overlap_iou for iou, _, _ in overlaps):
+            for iou, alts, k in overlaps:
+                distinct = all(np.abs(corners - other).max() > 1.5 for other in (k, *alts))
+                if iou >= 0.6 and distinct and len(alts) < cfg.max_alternatives:
+                    alts.append(corners)
+                    break
             continue
-        kept.append((corners, score))
-        if len(kept) >= cfg.max_doors:
-            break
+        if len(kept) < cfg.max_doors:
+            kept.append((corners, score, []))
     return kept
 
 

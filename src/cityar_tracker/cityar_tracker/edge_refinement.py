@@ -170,7 +170,7 @@ def refine_with_edges(
     gravity_sigma_rad: float = np.radians(1.0),
     corner_sigma_px: float = 0.5,
     edge_sigma_px: float = 1.0,
-    radii_px: tuple[float, ...] = (4.0, 2.5, 1.5),
+    radii_px: tuple[float, ...] = (10.0, 6.0, 3.0, 1.5),
     min_step: float = 8.0,
 ) -> EdgeRefinement:
     """Refine ``t_cam_from_map`` with the door corners (4×3 ↔ 4×2) and the model edges
