@@ -514,11 +514,6 @@ class SensorLoggerSession:
         if name == "magnetometer":
             field_ut = _xyz(values, name, _MAX_MAG_T / _MICROTESLA)
             return [MagSample(stamp_ns, tuple(v * _MICROTESLA for v in field_ut))]
-        if name == "orientation":
-            if not isinstance(values, dict):
-                raise TrackerError("orientation: 'values' must be an object")
-            q = _unit_quaternion_wxyz(*(_number(values, k) for k in ("qw", "qx", "qy", "qz")))
-            return [OrientationSample(stamp_ns, q)]
         if name == "location":
             if not isinstance(values, dict):
                 raise TrackerError("location: 'values' must be an object")
@@ -541,7 +536,9 @@ class SensorLoggerSession:
                 raise TrackerError("camera: image is not base64") from None
             width_px, height_px = jpeg_size(jpeg)
             return [ImageSample(stamp_ns, jpeg, width_px, height_px)]
-        return []  # a sensor the graph does not use (battery, barometer, ...)
+        # Not used: battery, barometer, ... and "orientation", whose reference frame is
+        # x-north (not ENU) with yaw conventions that differ between iOS and Android.
+        return []
 
 
 @dataclass(frozen=True)
