@@ -195,3 +195,19 @@ def test_command_line_reports_position_without_traceback(tmp_path: Path) -> None
     assert "Traceback" not in proc.stderr
     assert f"{bad}:" in proc.stderr
     assert not (tmp_path / "t.sqlite").exists()
+
+
+def test_unknown_crs_is_kept_verbatim_with_a_warning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = tmp_path / "local.gml"
+    src.write_text(GOOD.replace("srsDimension", 'srsName="urn:x-local:site-grid" srsDimension'))
+    db = tmp_path / "local.sqlite"
+    code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0
+    assert "unknown CRS 'urn:x-local:site-grid'" in err
+    assert database_info(db)["srid"] == 0
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT value FROM metadata WHERE key = 'srs_name'").fetchone() == (
+        '"urn:x-local:site-grid"',
+    )
