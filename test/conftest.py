@@ -13,7 +13,8 @@ SHARED_DATA = REPO.parent / "shared" / "data" / "citygml"
 
 # Each test run gets its own block of ROS domain ids (derived from the pid) so concurrent runs on
 # one machine never see each other's graphs; tests in one run take the next id of the block.
-_DOMAIN_BASE = 10 + (os.getpid() % 9) * 10  # ids 10..99: FastDDS's safe port range
+# 22 blocks of ten ids in 10..229 (FastDDS's port formula stays below 65535 up to id 232).
+_DOMAIN_BASE = 10 + (os.getpid() % 22) * 10
 _domain_ids = itertools.count()
 
 
