@@ -126,7 +126,7 @@ def _gml2_coordinates(el: etree._Element) -> np.ndarray:
     return parse_coordinates(" ".join(v for t in tuples for v in t), dim)
 
 
-def parse_ring(ring: etree._Element, dim: int) -> np.ndarray:
+def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None) -> np.ndarray:
     """A LinearRing (posList | pos* | coordinates | pointProperty*) or a Ring of curve members
     -> (N, 3) float64."""
     dim = _dimension(ring, dim)
@@ -137,6 +137,10 @@ def parse_ring(ring: etree._Element, dim: int) -> np.ndarray:
             continue
         name = local_name(tag)
         if name == "posList":
+            if srs_names is not None:
+                srs = child.get("srsName")
+                if srs:
+                    srs_names.add(srs)
             return parse_coordinates(child.text or "", _dimension(child, dim))
         if name in ("pos", "coord"):
             if name == "coord":
@@ -187,7 +191,7 @@ def _polygon(
             if type(ring_el.tag) is not str:
                 continue
             try:
-                ring = parse_ring(ring_el, dim)
+                ring = parse_ring(ring_el, dim, out.srs_names)
             except ValueError as err:
                 error = f"unreadable coordinates: {err}"
                 ring = np.zeros((0, 3))
