@@ -103,7 +103,10 @@ class SimulationSummary:
 
 def _geographic(world: SimWorld) -> tuple[float, float, float]:
     to_wgs = pyproj.Transformer.from_crs(world.srid, 4326, always_xy=True)
-    centre = 0.5 * (world.buildings_min_map_m.min(0) + world.buildings_max_map_m.max(0))
+    if world.buildings_min_map_m.shape[0]:
+        centre = 0.5 * (world.buildings_min_map_m.min(0) + world.buildings_max_map_m.max(0))
+    else:
+        centre = world.triangles_map_m.reshape(-1, 3).mean(axis=0)
     crs = centre + world.origin_crs_m
     lon, lat = to_wgs.transform(crs[0], crs[1])
     return float(lat), float(lon), float(crs[2])
