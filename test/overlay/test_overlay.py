@@ -15,6 +15,7 @@ from cityar_render.overlay import (
     batches_per_material,
     composite_edges,
     composite_shaded,
+    composite_xray,
     edge_mask,
     parse_style,
 )
@@ -188,3 +189,20 @@ def test_no_false_creases_on_a_plane_through_the_distortion_warp(
     assert edges[interior].sum() == 0
     # Without the allowance the sampling staircase shows up as creases.
     assert edge_mask(frame.ids, frame.depth_m, OverlayParams())[interior].sum() > 50
+
+
+def test_xray_of_a_hull_only_scene_needs_no_second_render(pinhole_camera: CameraModel) -> None:
+    scene = scene_of_boxes([("W", "WallSurface", "m_wall", (0.0, 0.0, 1.5), (4, 1, 3))], COLOURS)
+    camera_rgb = np.full((480, 640, 3), 50, np.uint8)
+    t = t_cam_from_map_looking_north(CAMERA_AT)
+    with OverlayRenderer(pinhole_camera) as overlay:
+        overlay.set_scene(scene)
+        out = overlay.overlay(camera_rgb, t, "xray", FLAT)
+        assert overlay._inner is None
+    expected = composite_xray(camera_rgb, out.frame, None, np.array([True]))
+    np.testing.assert_array_equal(out.augmented_rgb, expected)
+    # The hull is tinted, not hidden: its interior got the faint hull opacity only.
+    centre = out.augmented_rgb[242, 318].astype(float)
+    assert centre[0] == pytest.approx(
+        50 + (0.9 * 255 - 50) * OverlayParams().xray_hull_alpha, abs=2
+    )

@@ -351,27 +351,30 @@ def composite_edges(
 def composite_xray(
     camera_rgb: np.ndarray,
     frame: Frame,
-    inner: Frame,
+    inner: Frame | None,
     hull_object: np.ndarray,
     params: OverlayParams = OverlayParams(),
     warped: bool = False,
 ) -> np.ndarray:
     """X-ray (RGB uint8, a new array): ``frame`` is the full scene, ``inner`` the render of the
-    non-hull objects only, ``hull_object`` (bool per object index) says which form the hull;
-    ``warped`` as in :func:`edge_mask`."""
+    non-hull objects only (None when there are none), ``hull_object`` (bool per object index)
+    says which form the hull; ``warped`` as in :func:`edge_mask`."""
     _check(camera_rgb, frame)
-    if inner.ids.shape != frame.ids.shape:
+    if inner is not None and inner.ids.shape != frame.ids.shape:
         raise RenderError("x-ray: the inner rendering differs in size from the full one")
     lookup = np.concatenate([[False], np.asarray(hull_object, bool)])
     front_is_hull = lookup[frame.ids]
-    hidden = (inner.ids > 0) & (inner.depth_m > frame.depth_m + params.occlusion_tol_m)
+    if inner is None:
+        hidden = np.zeros(frame.ids.shape, bool)
+    else:
+        hidden = (inner.ids > 0) & (inner.depth_m > frame.depth_m + params.occlusion_tol_m)
 
     out = camera_rgb.copy()
     front_rgb = _rgb(frame.colour_rgba)
     _blend_where(out, front_rgb, front_is_hull.view(np.uint8), params.xray_hull_alpha)
     visible_inner = (frame.ids > 0) & ~front_is_hull
     _blend_where(out, front_rgb, visible_inner.view(np.uint8), params.xray_visible_alpha)
-    if hidden.any():
+    if inner is not None and hidden.any():
         _blend_where(out, _rgb(inner.colour_rgba), hidden.view(np.uint8), params.xray_hidden_alpha)
         inner_edges = edge_mask(inner.ids, inner.depth_m, params, warped) & hidden
         _draw_edges(out, inner_edges, inner.colour_rgba, params.xray_hidden_alpha)
@@ -429,9 +432,9 @@ class OverlayRenderer:
         )
         self._full = self._renderer.upload(batches_per_material(scene))
 
-    def _inner_scene(self) -> Scene:
-        if self._inner is None:
-            assert self.scene is not None
+    def _inner_scene(self) -> Scene | None:
+        """The non-hull objects on the GPU (uploaded on first use), None when there are none."""
+        if self._inner is None and self.scene is not None and not self._hull_object.all():
             self._inner = self._renderer.upload(
                 batches_per_material(self.scene, keep_object=~self._hull_object)
             )
@@ -451,14 +454,19 @@ class OverlayRenderer:
         lighting: Lighting | None = None,
     ) -> Overlay:
         """Render from ``t_cam_from_map`` and composite on ``camera_rgb`` in ``style``."""
-        style = OverlayStyle(style)
+        style = parse_style(style) if isinstance(style, str) else style
         frame = self.render(t_cam_from_map, lighting)
         if style is OverlayStyle.SHADED:
             out = composite_shaded(camera_rgb, frame, self.params)
         elif style is OverlayStyle.EDGES:
             out = composite_edges(camera_rgb, frame, self.params, self.warped)
         else:
-            inner = self._renderer.render(self._inner_scene(), t_cam_from_map, lighting)
+            inner_scene = self._inner_scene()
+            inner = (
+                None
+                if inner_scene is None
+                else self._renderer.render(inner_scene, t_cam_from_map, lighting)
+            )
             out = composite_xray(
                 camera_rgb, frame, inner, self._hull_object, self.params, self.warped
             )
