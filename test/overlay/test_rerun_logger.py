@@ -73,3 +73,21 @@ def test_unreadable_recording_is_a_render_error(tmp_path: Path) -> None:
     bad.write_bytes(b"not a recording")
     with pytest.raises(RenderError, match=r"bad\.rrd"):
         rrd_row_counts(bad)
+
+
+def test_rgb_frames_are_logged_as_rgb_jpeg(tmp_path: Path) -> None:
+    import cv2
+    from rerun.chunk import RrdReader
+
+    red = np.zeros((16, 16, 3), np.uint8)
+    red[..., 0] = 220
+    rrd = tmp_path / "red.rrd"
+    with RerunLogger(rrd_path=rrd) as logger:
+        logger.log_augmented_image(1, 0, red)
+    (blob,) = [
+        bytes(c.to_record_batch().column("EncodedImage:blob").to_pylist()[0][0])
+        for c in RrdReader(str(rrd)).stream()
+        if c.entity_path == "/" + ENTITY_AUGMENTED
+    ]
+    decoded_bgr = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR)
+    np.testing.assert_allclose(decoded_bgr[8, 8], [0, 0, 220], atol=4)

@@ -21,6 +21,7 @@ import threading
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -169,9 +170,18 @@ class RerunLogger:
 
     def _log_image(self, entity: str, stamp_ns: int, frame: int, image: np.ndarray | bytes) -> None:
         if isinstance(image, bytes | bytearray | memoryview):
-            archetype = rr.EncodedImage(contents=bytes(image), media_type="image/jpeg")
+            jpeg = bytes(image)
         else:
-            archetype = rr.Image(image, color_model="RGB").compress(jpeg_quality=self.jpeg_quality)
+            # OpenCV's libjpeg-turbo encodes ~1.5x faster than rerun's own compress().
+            ok, encoded = cv2.imencode(
+                ".jpg",
+                cv2.cvtColor(np.asarray(image, np.uint8), cv2.COLOR_RGB2BGR),
+                [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality],
+            )
+            if not ok:
+                raise RenderError(f"could not JPEG-encode a {image.shape} frame for {entity}")
+            jpeg = encoded.tobytes()
+        archetype = rr.EncodedImage(contents=jpeg, media_type="image/jpeg")
         with self._lock:
             self._at(stamp_ns, frame)
             self._rec.log(entity, archetype)
