@@ -40,7 +40,8 @@ START_NS = int(START_TIME.timestamp()) * NS_PER_S
 
 @dataclass(frozen=True)
 class ScenarioDefaults:
-    """Default image size (px), camera rate (Hz) and whether it happens indoors."""
+    """Default image size (px), camera rate (Hz) and whether it may happen indoors (the door
+    scenarios are indoors when the chosen door side is a room)."""
 
     width: int
     height: int
@@ -258,7 +259,9 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
         raise RenderError(f"{out} exists; choose a new --out path or remove it")
     rng = np.random.default_rng(request.seed)
     (path, info), view = _path(world, request, rng)
-    indoor = SCENARIOS[request.scenario].indoor
+    # Lit and backed like a room only when the camera stands in one (an exterior door's free
+    # side is outdoors: sky and sun).
+    indoor = SCENARIOS[request.scenario].indoor and view is not None and view.room is not None
     poor = (rng.random() < 0.5) if request.light is None else request.light == "poor"
     info["light"] = "poor" if poor else "good"
     region = (view.room.min_map_m, view.room.max_map_m) if view and view.room else None
