@@ -194,7 +194,10 @@ def _text(el: etree._Element) -> str:
 
 def _value(el: etree._Element) -> object:
     text = _text(el)
-    extra = {local_name(k): v for k, v in el.attrib.items() if not k.startswith("{http://www.w")}
+    items = el.items()
+    if not items:
+        return text
+    extra = {local_name(k): v for k, v in items if not k.startswith("{http://www.w")}
     if extra:
         return {"value": text, **extra}
     return text

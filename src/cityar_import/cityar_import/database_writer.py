@@ -49,6 +49,8 @@ _TYPED_BY_TABLE = {
     "building_furniture": _CODED_TYPED,
     "rooms": _CODED_TYPED,
 }
+# One encoder for all rows: json.dumps with options builds a new encoder on every call.
+_JSON = json.JSONEncoder(ensure_ascii=False)
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
 _WKB_COUNT = struct.Struct("<I")
 _COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
@@ -105,6 +107,14 @@ def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None,
     elif cls == "Room":
         room = obj.id
     return model, building, part, room
+
+
+def _union(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    """Union of two ``(min_x, min_y, min_z, max_x, max_y, max_z)`` boxes."""
+    return (
+        min(a[0], b[0]), min(a[1], b[1]), min(a[2], b[2]),
+        max(a[3], b[3]), max(a[4], b[4]), max(a[5], b[5]),
+    )  # fmt: skip
 
 
 def _rgb(text: str) -> tuple[float | None, float | None, float | None]:
@@ -293,49 +303,36 @@ class DatabaseWriter:
         ok = ~np.isnan(finite).any(axis=1)
         np.minimum.at(poly_min, point_poly[ok], finite[ok])
         np.maximum.at(poly_max, point_poly[ok], finite[ok])
-        own_min: dict[int, np.ndarray] = {}
-        own_max: dict[int, np.ndarray] = {}
-        for i, obj in enumerate(owners):
-            if np.isfinite(poly_min[i]).all():
-                if obj.id in own_min:
-                    own_min[obj.id] = np.minimum(own_min[obj.id], poly_min[i])
-                    own_max[obj.id] = np.maximum(own_max[obj.id], poly_max[i])
-                else:
-                    own_min[obj.id] = poly_min[i]
-                    own_max[obj.id] = poly_max[i]
-        self._bboxes(objects, own_min, own_max)
+        # Plain tuples from here: numpy's per-call cost dwarfs 3-element min/max.
+        own: dict[int, tuple[float, ...]] = {}
+        for obj, lo, hi in zip(owners, poly_min.tolist(), poly_max.tolist(), strict=True):
+            if lo[0] == math.inf:
+                continue
+            box = own.get(obj.id)
+            own[obj.id] = (*lo, *hi) if box is None else _union(box, (*lo, *hi))
+        self._bboxes(objects, own)
         self._insert_objects(objects)
         self._insert_polygons(owners, polygons, batch)
 
     @staticmethod
-    def _bboxes(
-        objects: list[CityObjectRecord],
-        own_min: dict[int, np.ndarray],
-        own_max: dict[int, np.ndarray],
-    ) -> None:
-        child_min: dict[int, np.ndarray] = {}
-        child_max: dict[int, np.ndarray] = {}
+    def _bboxes(objects: list[CityObjectRecord], own: dict[int, tuple[float, ...]]) -> None:
+        """Each object's bbox: its envelope, else its own polygons' and its children's bboxes."""
+        below: dict[int, tuple[float, ...]] = {}
         for obj in reversed(objects):
-            lo = own_min.get(obj.id)
-            hi = own_max.get(obj.id)
-            if obj.id in child_min:
-                lo = child_min[obj.id] if lo is None else np.minimum(lo, child_min[obj.id])
-                hi = child_max[obj.id] if hi is None else np.maximum(hi, child_max[obj.id])
+            box = own.get(obj.id)
+            child = below.get(obj.id)
+            if child is not None:
+                box = child if box is None else _union(box, child)
             if obj.envelope is not None:
                 obj.bbox = obj.envelope
                 obj.bbox_source = "envelope"
-            elif lo is not None and hi is not None:
-                obj.bbox = (*lo.tolist(), *hi.tolist())  # type: ignore[assignment]
+            elif box is not None:
+                obj.bbox = box  # type: ignore[assignment]
                 obj.bbox_source = "computed"
             parent = obj.parent
             if parent is not None and obj.bbox is not None and parent.cls != "CityModel":
-                b = np.array(obj.bbox)
-                pid = parent.id
-                if pid in child_min:
-                    child_min[pid] = np.minimum(child_min[pid], b[:3])
-                    child_max[pid] = np.maximum(child_max[pid], b[3:])
-                else:
-                    child_min[pid], child_max[pid] = b[:3], b[3:]
+                prev = below.get(parent.id)
+                below[parent.id] = obj.bbox if prev is None else _union(prev, obj.bbox)
 
     def _insert_objects(self, objects: list[CityObjectRecord]) -> None:
         rows_by_table: dict[str, list[tuple]] = {}
@@ -360,10 +357,8 @@ class DatabaseWriter:
                 obj.bbox_source,
                 " | ".join(obj.names) if obj.names else None,
                 obj.description,
-                json.dumps(obj.attributes, ensure_ascii=False) if obj.attributes else "{}",
-                json.dumps(obj.generic_attributes, ensure_ascii=False)
-                if obj.generic_attributes
-                else "{}",
+                _JSON.encode(obj.attributes) if obj.attributes else "{}",
+                _JSON.encode(obj.generic_attributes) if obj.generic_attributes else "{}",
                 self.source_file_id,
             )
             typed = _typed(table, obj)

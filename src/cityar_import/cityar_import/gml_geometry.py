@@ -105,8 +105,12 @@ def parse_coordinates(text: str, dim: int) -> np.ndarray:
 
 
 def _dimension(el: etree._Element, inherited: int) -> int:
-    dim = el.get("srsDimension") or el.get("dimension")
-    return int(dim) if dim and dim.isdigit() else inherited
+    dim = el.get("srsDimension")
+    if dim is None:
+        dim = el.get("dimension")
+        if dim is None:
+            return inherited
+    return int(dim) if dim.isdigit() else inherited
 
 
 def _gml2_coordinates(el: etree._Element) -> np.ndarray:
@@ -135,7 +139,7 @@ def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None
         tag = child.tag
         if type(tag) is not str:
             continue
-        name = local_name(tag)
+        name = _LOCAL_NAMES.get(tag) or local_name(tag)
         if name == "posList":
             if srs_names is not None:
                 srs = child.get("srsName")
@@ -183,7 +187,7 @@ def _polygon(
         tag = child.tag
         if type(tag) is not str:
             continue
-        boundary = local_name(tag)
+        boundary = _LOCAL_NAMES.get(tag) or local_name(tag)
         if boundary not in ("exterior", "interior", "outerBoundaryIs", "innerBoundaryIs"):
             continue
         is_outer = boundary in ("exterior", "outerBoundaryIs")
@@ -233,7 +237,7 @@ def parse_geometry(
     tag = el.tag
     if type(tag) is not str:
         return
-    name = local_name(tag)
+    name = _LOCAL_NAMES.get(tag) or local_name(tag)
     srs = el.get("srsName")
     if srs:
         out.srs_names.add(srs)
@@ -254,7 +258,7 @@ def parse_geometry(
         mtag = member.tag
         if type(mtag) is not str:
             continue
-        mname = local_name(mtag)
+        mname = _LOCAL_NAMES.get(mtag) or local_name(mtag)
         if mname not in _MEMBER_PROPERTIES:
             continue
         href = member.get(XLINK_HREF)
