@@ -13,7 +13,9 @@ API
     accelerometer (specific force in ``phone_imu``, m/s², +g on z when lying face up at rest) and
     gyroscope (rad/s in ``phone_imu``) at ``rate_hz`` with timestamp jitter, white noise, turn-on
     bias, bias instability (Gauss-Markov) and random walk, scale and axis misalignment, and
-    quantisation at the phone's resolution (thesis Tables 3.4-3.6).
+    saturation and quantisation at the phone's range and resolution (thesis Tables 3.4-3.6).
+    The accelerometer differentiates the positions twice: a trajectory with a kink in position
+    or orientation gives spikes (up to the range), so give it a smooth one.
 ``simulate_magnetometer(traj, rng, field_map_t, phone=NEXUS_5, rate_hz=50.0, indoor=None,
 ideal=False) -> MagSamples``
     the magnetic field (Tesla, ``phone_imu`` axes) with hard and soft iron, white noise,
@@ -64,6 +66,8 @@ class PhoneModel:
     accel_resolution_mps2: float
     gyro_resolution_radps: float
     mag_resolution_ut: float
+    accel_range_mps2: float
+    gyro_range_radps: float
     accel_noise_density_mps2_rthz: float = 2.9e-3  # 300 ug/sqrt(Hz)
     gyro_noise_density_radps_rthz: float = 1.75e-4  # 0.01 deg/s/sqrt(Hz)
     mag_noise_ut: float = 0.3
@@ -82,9 +86,13 @@ class PhoneModel:
     timestamp_jitter_s: float = 2.0e-4
 
 
-NEXUS_5 = PhoneModel("Google Nexus 5", 5.950928e-4, 1.0681152e-3, 0.14953613)
-XPERIA_Z2 = PhoneModel("Sony Xperia Z2", 0.0191497803, 1.0681152e-3, 0.5996704102)
-PIXEL_2_XL = PhoneModel("Google Pixel 2 XL", 0.0023956299, 1.2207031e-3, 0.1495361328)
+NEXUS_5 = PhoneModel("Google Nexus 5", 5.950928e-4, 1.0681152e-3, 0.14953613, 19.613297, 34.906586)
+XPERIA_Z2 = PhoneModel(
+    "Sony Xperia Z2", 0.0191497803, 1.0681152e-3, 0.5996704102, 39.2265930176, 34.9065856934
+)
+PIXEL_2_XL = PhoneModel(
+    "Google Pixel 2 XL", 0.0023956299, 1.2207031e-3, 0.1495361328, 156.9064025879, 17.4532928467
+)
 PHONES: dict[str, PhoneModel] = {"nexus5": NEXUS_5, "xperia_z2": XPERIA_Z2, "pixel2xl": PIXEL_2_XL}
 
 
@@ -214,6 +222,9 @@ def simulate_imu(
         walk = rng.normal(0.0, phone.gyro_bias_random_walk_radps_rts * np.sqrt(dt_s), (n, 3))
         gyro += np.cumsum(walk, axis=0)
         gyro += rng.normal(0.0, phone.gyro_noise_density_radps_rthz * np.sqrt(rate_hz), (n, 3))
+        # Saturation at the chip's range (Tables 3.4-3.6), then quantisation.
+        accel = np.clip(accel, -phone.accel_range_mps2, phone.accel_range_mps2)
+        gyro = np.clip(gyro, -phone.gyro_range_radps, phone.gyro_range_radps)
         accel = _quantise(accel, phone.accel_resolution_mps2)
         gyro = _quantise(gyro, phone.gyro_resolution_radps)
     return ImuSamples(
