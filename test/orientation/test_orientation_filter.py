@@ -217,3 +217,16 @@ def test_trajectory_of_a_relative_filter_without_magnetometer_starts_at_identity
     )
     assert track.covariance_rad2[10, 2, 2] < 1e-4
     assert isinstance(Trajectory, type)
+
+
+def test_all_bad_input_gives_an_empty_track_and_counts():
+    n = 5
+    track = estimate_orientation(
+        np.arange(n) * 5_000_000,
+        np.full((n, 3), np.nan),
+        np.zeros((n, 3)),
+        None,
+        OrientationFilterConfig(mode="6d"),
+    )
+    assert track.quat_map_from_imu.shape == (0, 4)
+    assert track.drops.non_finite == n

@@ -382,6 +382,9 @@ def estimate_orientation(
         dt_s[1:] = np.diff(s) * _NS
     drops.gap += int(np.sum(dt_s > 3.0 * ts))
     scale = np.minimum(dt_s, config.max_gap_s) / ts
+    if idx.size == 0:
+        empty = np.zeros(0, bool)
+        return OrientationTrack(s, np.zeros((0, 4)), np.zeros((0, 3, 3)), empty, empty, drops)
     g = np.ascontiguousarray(gyr[idx] * scale[:, None])
     a = np.ascontiguousarray(acc[idx])
     m = np.ascontiguousarray(mag_new[idx])

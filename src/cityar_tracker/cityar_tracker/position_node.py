@@ -19,6 +19,7 @@ import contextlib
 import math
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -139,9 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(PoseWithCovarianceStamped, POSITION_OUT, reliable)
     room_pub = node.create_publisher(String, ROOM_OUT, reliable)
-    state: dict = {"quat": None, "qcov": None, "sats": None, "room": None}
+    state: dict = {"quat": None, "qcov": None, "sats": None, "room": None, "last": None}
 
     def publish(est) -> None:
+        state["last"] = est
         out = PoseWithCovarianceStamped()
         out.header.stamp = ns_to_stamp(est.stamp_ns)
         out.header.frame_id = fixed_frame
@@ -196,9 +198,12 @@ def main(argv: list[str] | None = None) -> int:
         state["quat"] = (o.x, o.y, o.z, o.w)
         state["qcov"] = np.asarray(msg.orientation_covariance, np.float64).reshape(3, 3)
         a = msg.linear_acceleration
-        est = estimator.on_imu(
-            stamp_to_ns(msg.header.stamp), (a.x, a.y, a.z), np.array([o.w, o.x, o.y, o.z])
-        )
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        est = estimator.on_imu(stamp_ns, (a.x, a.y, a.z), np.array([o.w, o.x, o.y, o.z]))
+        last = state["last"]
+        if est is None and last is not None and stamp_ns - last.stamp_ns > 1_000_000_000:
+            # Standing still indoors brings no steps: repeat the estimate at 1 Hz (data time).
+            est = replace(last, stamp_ns=stamp_ns)
         if est is not None:
             publish(est)
 
