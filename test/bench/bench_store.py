@@ -197,6 +197,8 @@ def build_tiled(shared: Path) -> tuple[Path, dict[str, Any]]:
         "stride": stride,
         "build_s": time.perf_counter() - t0,
     }
+    # Fresh planner statistics, as after a real import of this size.
+    conn.execute("ANALYZE")
     conn.execute(
         "INSERT OR REPLACE INTO metadata(key, value) VALUES ('bench_tiles', ?)",
         (json.dumps(facts),),

@@ -832,6 +832,8 @@ class _SqlSelectionSource:
         self._store = store
 
     def city_models_near(self, x: float, y: float, radius_m: float) -> list[Candidate]:
+        # A database holds one city model per source file: a scan of that small table is
+        # cheaper than an R*Tree window that may hold thousands of buildings.
         rows = self._store._query(
             f"SELECT id, gml_id, {_BOX_COLUMNS} FROM city_models "
             "WHERE min_x <= ?1 + ?3 AND max_x >= ?1 - ?3 AND min_y <= ?2 + ?3 AND max_y >= ?2 - ?3",
