@@ -203,10 +203,11 @@ def render_scene(
     angle_deg: float = 0.0,
     dark: bool = False,
     door_size_m: tuple[float, float] = (DOOR_WIDTH_M, DOOR_HEIGHT_M),
+    supersample: int = 2,
 ) -> DoorScene:
     """A door (``kind``, or None for a door-free image) seen from ``distance_m`` at
     ``angle_deg`` off its normal."""
-    ss = 2
+    ss = supersample
     big_w, big_h = width * ss, height * ss
     k_big = camera_matrix(big_w, big_h)
     angle = np.radians(angle_deg)

@@ -50,6 +50,9 @@ class DoorDetectorConfig:
     min_segment_px: float = 6.0
     merge_distance_px: float = 2.0
     merge_angle_deg: float = 4.0
+    # Collinear pieces join across gaps up to this many px plus this share of the line's length.
+    merge_gap_px: float = 4.0
+    merge_gap_ratio: float = 0.1
     # eq 4.5: posts within this of the image vertical; top/bottom within this of the horizontal.
     post_max_tilt_deg: float = 12.0
     lintel_max_tilt_deg: float = 55.0
@@ -224,6 +227,23 @@ def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
         near &= np.abs((seg[:, 2:] - p0) @ normal) <= cfg.merge_distance_px
         near[i] = True
         members = np.flatnonzero(near)
+        # Chain along the line from the seed only across small gaps: a door post must not
+        # swallow a collinear edge far above or below it (a roof line, a floor-tile joint).
+        a0 = (seg[members, :2] - p0) @ direction
+        a1 = (seg[members, 2:] - p0) @ direction
+        lo, hi = np.minimum(a0, a1), np.maximum(a0, a1)
+        start, end = 0.0, float(length[i])
+        chained = np.zeros(len(members), bool)
+        chained[members == i] = True
+        grew = True
+        while grew:
+            gap = cfg.merge_gap_px + cfg.merge_gap_ratio * (end - start)
+            reach = ~chained & (lo <= end + gap) & (hi >= start - gap)
+            grew = bool(reach.any())
+            if grew:
+                chained |= reach
+                start, end = min(start, float(lo[reach].min())), max(end, float(hi[reach].max()))
+        members = members[chained]
         used[members] = True
         points = np.vstack([seg[members, :2], seg[members, 2:]])
         along = (points - p0) @ direction

@@ -1,0 +1,216 @@
+"""Bench: the door detector on labelled images, as the thesis measured it (5.3: Table 5.6,
+Figs 5.15–5.17, 5.19).
+
+Run: ``.venv/bin/pytest test/bench/bench_door_detector.py -s -o addopts=""``. Prints tables;
+asserts nothing about time.
+
+Images: the simulator's ``door-images`` set (``CITYAR_DOOR_IMAGES=DIR`` with its labels.json, or
+generated here at 1280×960 from the LOD4 sample: ``cityar import`` + ``cityar simulate``), and
+this project's synthetic door photographs (test/pose/door_scenes.py: wooden, glass, metal,
+framed, open and painted doors, clutter, poor light). Each image is area-downscaled to the
+thesis's resolutions 240×180 … 1280×960. A door counts as detected (TP) when a detection overlaps a
+true door with IoU > 0.75; a door-free image with a detection is an FP. Corner error: distance of
+the matched detection's corners to the truth (px of that resolution). Time: per image, one
+thread, wall and CPU (the machine is shared, CPU time is the steadier figure).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cityar_tracker.door_detector import DoorDetector, DoorDetectorConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pose"))
+from door_scenes import DOOR_KINDS, render_scene
+
+RESOLUTIONS = [(240, 180), (320, 240), (480, 360), (640, 480), (800, 600), (1024, 768), (1280, 960)]
+THESIS_480 = "thesis (480×360, Pixel 2 XL): TP 84 %, TN 80 %, corner error 1.3 px, 215 ms"
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+    union = cv2.contourArea(a.astype(np.float32)) + cv2.contourArea(b.astype(np.float32)) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def simulated_set(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> list[dict]:
+    folder = os.environ.get("CITYAR_DOOR_IMAGES")
+    if folder:
+        root = Path(folder)
+    else:
+        work = tmp_path_factory.mktemp("door_images")
+        cityar = Path(sys.executable).parent / "cityar"
+        db = work / "lod4.sqlite"
+        subprocess.run(
+            [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+            check=True,
+            capture_output=True,
+        )
+        root = work / "images"
+        subprocess.run(
+            [
+                *(str(cityar), "simulate", str(db), "--scenario", "door-images"),
+                *("--out", str(root), "--count", "80", "--seed", "7"),
+                *("--width", "1280", "--height", "960"),
+            ],
+            check=True,
+            capture_output=True,
+        )
+    labels = json.loads((root / "labels.json").read_text())
+    out = []
+    for entry in labels["images"]:
+        image = cv2.imread(str(root / entry["image"]), cv2.IMREAD_COLOR)
+        doors = [np.array(d["corners"], np.float64) for d in entry["doors"]]
+        out.append({"image": image, "doors": doors, "tags": entry["tags"]})
+    return out
+
+
+@pytest.fixture(scope="module")
+def synthetic_set() -> list[dict]:
+    rng = np.random.default_rng(31)
+    out = []
+    for i in range(100):
+        kind = None if i % 5 == 0 else DOOR_KINDS[i % len(DOOR_KINDS)]
+        distance = rng.uniform(3, 9)
+        angle = rng.uniform(-70, 70) if i % 2 else rng.uniform(-15, 15)
+        dark = i % 4 == 3
+        scene = render_scene(
+            rng,
+            1280,
+            960,
+            kind=kind,
+            distance_m=distance,
+            angle_deg=angle,
+            dark=dark,
+            supersample=1,
+        )
+        tags = []
+        if kind is not None:
+            tags.append(
+                ("M1" if abs(angle) < 20 else "M3")
+                if distance < 5.5
+                else ("M2" if abs(angle) < 20 else "M4")
+            )
+        tags.append("M6" if dark else "M5")
+        doors = [] if scene.corners_px is None else [scene.corners_px]
+        out.append({"image": scene.image, "doors": doors, "tags": tags, "kind": kind or "none"})
+    return out
+
+
+def _resize(entry: dict, size: tuple[int, int]) -> tuple[np.ndarray, list[np.ndarray]]:
+    h, w = entry["image"].shape[:2]
+    image = cv2.resize(entry["image"], size, interpolation=cv2.INTER_AREA)
+    sx, sy = size[0] / w, size[1] / h
+    # Pixel centres: u' = (u + 0.5) s − 0.5.
+    doors = [(d + 0.5) * np.array([sx, sy]) - 0.5 for d in entry["doors"]]
+    return image, doors
+
+
+def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfig) -> dict:
+    detector = DoorDetector(config)
+    tp = fn = tn = fp = 0
+    corner_errors: list[float] = []
+    wall_ms: list[float] = []
+    cpu_ms: list[float] = []
+    per_tag: dict[str, list[bool]] = {}
+    for entry in dataset:
+        image, truth = _resize(entry, size)
+        c0 = time.process_time()
+        result = detector.detect(image)
+        cpu_ms.append(1000.0 * (time.process_time() - c0))
+        wall_ms.append(result.ms)
+        if not truth:
+            tn += not result.doors
+            fp += bool(result.doors)
+            ok = not result.doors
+        else:
+            best = max(
+                ((_iou(d.corners_px, t), d.corners_px, t) for d in result.doors for t in truth),
+                default=(0.0, None, None),
+                key=lambda x: x[0],
+            )
+            ok = best[0] > 0.75
+            tp += ok
+            fn += not ok
+            if ok:
+                corner_errors.extend(np.linalg.norm(best[1] - best[2], axis=1))
+        for tag in entry["tags"]:
+            per_tag.setdefault(tag, []).append(ok)
+    e = np.array(corner_errors) if corner_errors else np.array([np.nan])
+    return {
+        "tp": tp,
+        "fn": fn,
+        "tn": tn,
+        "fp": fp,
+        "corner_median": float(np.median(e)),
+        "corner_mean": float(np.mean(e)),
+        "corner_p90": float(np.percentile(e, 90)),
+        "wall_median": float(np.median(wall_ms)),
+        "wall_p90": float(np.percentile(wall_ms, 90)),
+        "cpu_median": float(np.median(cpu_ms)),
+        "per_tag": {k: (sum(v), len(v)) for k, v in sorted(per_tag.items())},
+    }
+
+
+def _rate(a: int, b: int) -> str:
+    return f"{100.0 * a / max(a + b, 1):5.1f} %"
+
+
+def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> None:
+    print(f"\n== {name}: {len(dataset)} images ({sum(not d['doors'] for d in dataset)} door-free)")
+    print(
+        "resolution | TP      TN      | TP FN TN FP     | corner px med/mean/p90 | "
+        "ms wall med/p90 | ms CPU med"
+    )
+    results = {}
+    for size in RESOLUTIONS:
+        r = results[size] = _score(dataset, size, config)
+        print(
+            f"{size[0]:>4}×{size[1]:<5} | {_rate(r['tp'], r['fn'])} {_rate(r['tn'], r['fp'])} | "
+            f"{r['tp']:>2} {r['fn']:>2} {r['tn']:>2} {r['fp']:>2}     | "
+            f"{r['corner_median']:5.2f} {r['corner_mean']:5.2f} {r['corner_p90']:6.2f}     | "
+            f"{r['wall_median']:6.1f} {r['wall_p90']:6.1f}   | {r['cpu_median']:6.1f}"
+        )
+    for size in [(480, 360), (640, 480)]:
+        r = results[size]
+        tags = "  ".join(f"{k} {a}/{n}" for k, (a, n) in r["per_tag"].items())
+        print(f"by case at {size[0]}×{size[1]} (correct/all): {tags}")
+    print(THESIS_480)
+
+
+def test_detector_bench(simulated_set: list[dict], synthetic_set: list[dict]) -> None:
+    cv2.setNumThreads(1)
+    config = DoorDetectorConfig()
+    _print_table("simulator door-images", simulated_set, config)
+    _print_table("synthetic door photographs", synthetic_set, config)
+
+    print("\n== working resolution (the detector's downsampling), 640×480 input")
+    print("working px | set        | TP      TN      | corner px med | ms wall med | ms CPU med")
+    for working in (240, 320, 480, 640):
+        cfg = DoorDetectorConfig(working_max_side_px=working)
+        for name, dataset in (("simulated", simulated_set), ("synthetic", synthetic_set)):
+            r = _score(dataset, (640, 480), cfg)
+            print(
+                f"{working:>10} | {name:<10} | {_rate(r['tp'], r['fn'])} {_rate(r['tn'], r['fp'])} "
+                f"| {r['corner_median']:13.2f} | {r['wall_median']:11.1f} | {r['cpu_median']:9.1f}"
+            )
+
+    image, _ = _resize(simulated_set[0], (1280, 960))
+    detector = DoorDetector(config)
+    detector.detect(image)
+    tracemalloc.start()
+    detector.detect(image)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(f"\nmemory: peak Python allocations per 1280×960 detection {peak / 2**20:.1f} MiB")
