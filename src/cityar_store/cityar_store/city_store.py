@@ -379,31 +379,22 @@ class CityStore:
         if not rows:
             return [], [], []
         object_keys, gml_ids, classes, materials, counts, blobs, _ = zip(*rows, strict=True)
-        keys = np.asarray(object_keys, dtype=np.int64)
-        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-        order = np.argsort(first, kind="stable")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        row_object = rank[inverse.reshape(-1)]
-        first_rows = first[order].tolist()
+        # Objects in ascending id order; row_object maps each row to its object's index.
+        _, first, row_object = np.unique(
+            np.asarray(object_keys, dtype=np.int64), return_index=True, return_inverse=True
+        )
+        row_object = row_object.reshape(-1)
+        first_rows = first.tolist()
         object_ids = [gml_ids[i] for i in first_rows]
         object_classes = [classes[i] for i in first_rows]
 
-        class_names, class_of_object = np.unique(np.asarray(object_classes), return_inverse=True)
-        row_class = class_of_object.reshape(-1)[row_object]
         if materials.count(None) == len(materials):
-            batch_keys: list[Any] = class_names.tolist()
-            codes = row_class
+            row_keys: Sequence[Any] = classes
         else:
-            code_of: dict[Any, int] = {}
-            codes = np.asarray(
-                [
-                    code_of.setdefault(m if m is not None else str(class_names[c]), len(code_of))
-                    for m, c in zip(materials, row_class.tolist(), strict=True)
-                ],
-                dtype=np.int64,
-            )
-            batch_keys = list(code_of)
+            row_keys = [m if m is not None else c for m, c in zip(materials, classes, strict=True)]
+        code_of = {k: i for i, k in enumerate(dict.fromkeys(row_keys))}
+        codes = np.fromiter(map(code_of.__getitem__, row_keys), np.int64, len(row_keys))
+        batch_keys = list(code_of)
         n_tri = np.asarray(counts, dtype=np.int64)
         triangles = np.frombuffer(b"".join(blobs), np.float32).reshape(-1, 9)
         tri_code = np.repeat(codes, n_tri)
