@@ -785,8 +785,10 @@ class CityStore:
     def surface_polygons_of_buildings_with_height(
         self, height_m: float, tolerance_m: float = 0.005
     ) -> list[tuple[int, str | None, str, str]]:
-        """Q4: polygons of boundary surfaces of buildings whose measured height is ``height_m``
-        (± ``tolerance_m``): (geometry id, polygon gml_id, surface gml_id, surface class)."""
+        """Q4: polygons of the boundary surfaces (their parts' included) of the buildings whose
+        measured height is ``height_m`` (± ``tolerance_m``): (geometry id, polygon gml_id,
+        surface gml_id, surface class), by geometry id. A BuildingPart's own measured height is
+        not searched: the schema indexes the height of buildings only."""
         return self._query(
             "SELECT g.id, g.gml_id, g.object_gml_id, g.object_class FROM buildings b "
             "JOIN geometries g ON g.building_id = b.id "
