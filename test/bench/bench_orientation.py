@@ -34,11 +34,14 @@ def _offline_rows(rec) -> list[tuple[str, str, str]]:
         config = aachen_config(mode)
         estimate_orientation(rec.stamp_ns[:1000], rec.gyro_radps[:1000], rec.accel_mps2[:1000],
                              rec.mag_t[:1000], config)  # fmt: skip
-        best = np.inf
+        # Wall time (best of 3) and this process's CPU time: on a shared machine the CPU figure
+        # is the one that does not depend on what else runs.
+        best = best_cpu = np.inf
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             estimate_orientation(rec.stamp_ns, rec.gyro_radps, rec.accel_mps2, rec.mag_t, config)
             best = min(best, time.perf_counter() - t0)
+            best_cpu = min(best_cpu, time.process_time() - c0)
         tracemalloc.start()
         estimate_orientation(rec.stamp_ns, rec.gyro_radps, rec.accel_mps2, rec.mag_t, config)
         _, peak = tracemalloc.get_traced_memory()
@@ -46,7 +49,8 @@ def _offline_rows(rec) -> list[tuple[str, str, str]]:
         rows.append(
             (
                 f"offline batch {mode}",
-                f"{rec.stamp_ns.size / best:,.0f} samples/s",
+                f"{rec.stamp_ns.size / best:,.0f} samples/s wall, "
+                f"{rec.stamp_ns.size / best_cpu:,.0f} per CPU-s",
                 f"peak {peak / 2**20:.1f} MiB for {rec.stamp_ns.size} samples",
             )
         )
