@@ -249,7 +249,17 @@ class CityStore:
     ) -> SelectionDecision:
         """Only the Fig 4.5 decision (case, city model, building, room) for a position."""
         p = self.to_model(position) if in_map_frame else np.asarray(position, dtype=np.float64)
-        return decide(_SqlSelectionSource(self), float(p[0]), float(p[1]), float(p[2]), radius_m)
+        return self._decide(p, radius_m)
+
+    def _decide(self, p_model: np.ndarray, radius_m: float) -> SelectionDecision:
+        try:
+            return decide(_SqlSelectionSource(self), *map(float, p_model[:3]), radius_m)
+        except StoreError as err:
+            b = self.bbox_model_m
+            raise StoreError(
+                f"{err}: the models cover x {b[0]:.1f}..{b[3]:.1f}, y {b[1]:.1f}..{b[4]:.1f} "
+                f"(model CRS, EPSG:{self.srid}); a map-frame position needs in_map_frame / --map"
+            ) from None
 
     def select(
         self,
@@ -268,7 +278,7 @@ class CityStore:
         if radius_m <= 0:
             radius_m = DEFAULT_RADIUS_M
         p_model = self.to_model(position) if in_map_frame else np.asarray(position, np.float64)
-        d = decide(_SqlSelectionSource(self), *map(float, p_model[:3]), radius_m)
+        d = self._decide(p_model, radius_m)
         if d.case == IN_ROOM:
             rows = self._room_rows(d.room.key)  # type: ignore[union-attr]
         else:
