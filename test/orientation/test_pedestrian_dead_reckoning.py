@@ -113,8 +113,7 @@ def test_pdr_room_is_right_on_a_walk_through_the_floor_plan():
         assert pdr and all(np.all(np.isfinite(e.covariance_m2)) for e in pdr)
         scores.append(score)
     print(f"\nPDR room correctness, synthetic 3-room plan: {[round(s, 3) for s in scores]}")
-    assert np.mean(scores) >= 0.9
-    assert min(scores) >= 0.75
+    assert min(scores) >= 0.9
 
 
 def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, shared_citygml):
