@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import psutil
+import pytest
 
 from cityar_render import sim_trajectories as traj
 from cityar_render.camera_effects import GOOD_LIGHT
@@ -34,6 +35,7 @@ def _rss_mb() -> float:
     return psutil.Process().memory_info().rss / 2**20
 
 
+@pytest.mark.timeout(1800)
 def test_bench_simulate(shared_citygml: Path, tmp_path: Path) -> None:
     from cityar_import.importer import import_files
 
