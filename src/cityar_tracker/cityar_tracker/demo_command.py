@@ -107,12 +107,11 @@ def write_augmented_png(bag: Path, db: Path, recorded: Path, png: Path) -> str:
     """Render the model over the camera frame nearest the middle of the fused track with the fused
     pose (the overlay style the render node uses) and save it; returns a one-line description."""
     import cv2
-    from rosbags.highlevel import AnyReader
 
     from cityar_render.overlay import CityScene, OverlayRenderer, SceneMesh
     from cityar_render.renderer import CameraModel
     from cityar_store.city_store import CityStore
-    from cityar_tracker.graph_scoring import read_camera_info, read_tracks
+    from cityar_tracker.graph_scoring import open_bag, read_camera_info, read_tracks
 
     fused = read_tracks(recorded, ("/cityar/camera_pose",))["/cityar/camera_pose"]
     if len(fused) == 0:
@@ -120,7 +119,7 @@ def write_augmented_png(bag: Path, db: Path, recorded: Path, png: Path) -> str:
     k, dist, (width, height) = read_camera_info(bag)
     target_ns = int(fused.stamps_ns[len(fused) // 2])
     frame = None
-    with AnyReader([bag]) as reader:
+    with open_bag(bag) as reader:
         conns = [c for c in reader.connections if c.topic == "/phone/camera/image_raw/compressed"]
         best = None
         for conn, _, raw in reader.messages(connections=conns):

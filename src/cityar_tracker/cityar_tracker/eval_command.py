@@ -54,6 +54,8 @@ def evaluate(
     for path, what in ((bag, "bag"), (db, "database")):
         if not path.exists():
             raise TrackerError(f"no {what} at {path}")
+    # The nodes may run elsewhere than here: hand them absolute paths.
+    bag, db, workdir = bag.resolve(), db.resolve(), workdir.resolve()
     points = door_corner_points(db)
     recorded = workdir / "recorded"
     code = run_graph_on_bag(bag, db, recorded, rrd_path=rrd_path, rate=rate, domain_id=domain_id)

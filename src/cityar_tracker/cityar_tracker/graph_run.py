@@ -28,13 +28,10 @@ OUTPUT_TOPICS = (
 
 def phone_topics(bag: Path) -> list[str]:
     """The sensor topics of a bag (what the graph consumes; truth topics are never played)."""
-    from rosbags.highlevel import AnyReader
+    from cityar_tracker.graph_scoring import open_bag
 
-    try:
-        with AnyReader([bag]) as reader:
-            topics = sorted({c.topic for c in reader.connections if c.topic.startswith("/phone/")})
-    except Exception as err:  # rosbags raises several types for unreadable bags
-        raise TrackerError(f"could not read bag {bag}: {err}") from None
+    with open_bag(bag) as reader:
+        topics = sorted({c.topic for c in reader.connections if c.topic.startswith("/phone/")})
     if not topics:
         raise TrackerError(f"{bag} has no /phone/* topics to play")
     return topics

@@ -26,12 +26,22 @@ def _pose_of(msg) -> tuple[np.ndarray, np.ndarray]:
     return r, np.array([pose.position.x, pose.position.y, pose.position.z])
 
 
-def read_tracks(bag: Path, topics: tuple[str, ...]) -> dict[str, PoseTrack]:
-    """Pose-typed topics of a bag as tracks, keyed by topic (header stamps)."""
+def open_bag(bag: Path):
+    """An opened rosbags AnyReader; TrackerError naming the bag when it cannot be read."""
     from rosbags.highlevel import AnyReader
 
+    try:
+        reader = AnyReader([bag])
+        reader.open()
+    except Exception as err:  # rosbags raises several types for missing or broken bags
+        raise TrackerError(f"could not read bag {bag}: {err}") from None
+    return reader
+
+
+def read_tracks(bag: Path, topics: tuple[str, ...]) -> dict[str, PoseTrack]:
+    """Pose-typed topics of a bag as tracks, keyed by topic (header stamps)."""
     found: dict[str, tuple[list, list, list]] = {t: ([], [], []) for t in topics}
-    with AnyReader([bag]) as reader:
+    with open_bag(bag) as reader:
         conns = [c for c in reader.connections if c.topic in found]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
@@ -45,9 +55,7 @@ def read_tracks(bag: Path, topics: tuple[str, ...]) -> dict[str, PoseTrack]:
 
 def read_camera_info(bag: Path) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """K (3×3), distortion and (width, height) of the bag's first CameraInfo."""
-    from rosbags.highlevel import AnyReader
-
-    with AnyReader([bag]) as reader:
+    with open_bag(bag) as reader:
         conns = [c for c in reader.connections if c.topic == "/phone/camera/camera_info"]
         for conn, _, raw in reader.messages(connections=conns):
             info = reader.deserialize(raw, conn.msgtype)
@@ -66,11 +74,9 @@ LATENCY_PAIRS = {
 def latencies(recorded_bag: Path) -> dict[str, dict[str, float]]:
     """End-to-end latencies (ms) through the graph: the recorder's receive time of an output minus
     its receive time of the input with the same header stamp (one clock, the recorder's)."""
-    from rosbags.highlevel import AnyReader
-
     wanted = {t for pair in LATENCY_PAIRS.values() for t in pair}
     received: dict[str, dict[int, int]] = {t: {} for t in wanted}
-    with AnyReader([recorded_bag]) as reader:
+    with open_bag(recorded_bag) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
         for conn, log_ns, raw in reader.messages(connections=conns):
             stamp = reader.deserialize(raw, conn.msgtype).header.stamp
