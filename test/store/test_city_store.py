@@ -161,20 +161,25 @@ def _check_triangles_per_object(scene, db: Path) -> None:
         tris = batch.vertices_map_m.reshape(-1, 3, 3)
         for i in np.unique(batch.triangle_object_index):
             got.setdefault(scene.object_ids[i], []).append(tris[batch.triangle_object_index == i])
+    conn = sqlite3.connect(db)
+    try:
+        rows = conn.execute(
+            "SELECT o.gml_id, t.vertices_map FROM render_triangles t "
+            "JOIN objects o ON o.id = t.object_id"
+        ).fetchall()
+    finally:
+        conn.close()
+    expected: dict[str, list[bytes]] = {}
+    for gml_id, blob in rows:
+        expected.setdefault(gml_id, []).append(blob)
     for gml_id, chunks in got.items():
-        rows = _sql(
-            db,
-            "SELECT t.vertices_map FROM render_triangles t JOIN objects o ON o.id = t.object_id "
-            "WHERE o.gml_id = ? ORDER BY t.geometry_id",
-            (gml_id,),
-        )
-        if not rows:
-            continue
-        expected = np.frombuffer(b"".join(r[0] for r in rows), np.float32).reshape(-1, 3, 3)
+        if gml_id not in expected:
+            continue  # terrain: its triangles live in terrain_triangles
+        want = np.frombuffer(b"".join(expected[gml_id]), np.float32).reshape(-1, 3, 3)
         mine = np.concatenate(chunks)
-        assert mine.shape == expected.shape, gml_id
+        assert mine.shape == want.shape, gml_id
         key = lambda a: a.reshape(len(a), -1).tolist()  # noqa: E731
-        assert sorted(key(mine)) == sorted(key(expected)), gml_id
+        assert sorted(key(mine)) == sorted(key(want)), gml_id
 
 
 def _check_render_ready(scene) -> None:
