@@ -44,7 +44,8 @@ class AbsolutePoseConfig:
 class AbsolutePose:
     """Result of one estimate. On success ``t_map_from_cam`` (4×4, camera_optical → map) and
     ``covariance`` (6×6: x y z m, rx ry rz rad about map axes); ``door_id`` and the detection
-    index it came from; ``n_points`` the correspondences that carried the pose (4 corners plus
+    index it came from with the quadrilateral used (``door_corners_px``, 4×2 px: the
+    detection's or one of its alternatives); ``n_points`` the correspondences that carried the pose (4 corners plus
     edge samples). ``message`` says what happened either way."""
 
     success: bool
@@ -55,6 +56,7 @@ class AbsolutePose:
     covariance: np.ndarray | None = None
     door_id: str = ""
     detection_index: int = -1
+    door_corners_px: np.ndarray | None = None
     reprojection_error_px: float = float("nan")
     n_points: int = 0
     latency_ms: float = 0.0
@@ -167,6 +169,7 @@ class AbsolutePoseEstimator:
         result.covariance = covariance
         result.door_id = chosen.door.door_id
         result.detection_index = chosen.detection_index
+        result.door_corners_px = corners_px
         result.reprojection_error_px = rms
         result.n_points = n_points
         result.latency_ms = (time.perf_counter() - start) * 1000.0

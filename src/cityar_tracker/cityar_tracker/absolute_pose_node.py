@@ -195,6 +195,20 @@ def main(argv: list[str] | None = None) -> int:
     pose_pub = node.create_publisher(PoseWithCovarianceStamped, POSE_OUT, reliable)
     doors_pub = node.create_publisher(DoorDetections, DOORS_OUT, reliable)
 
+    def detection_messages(result: AbsolutePose) -> list:
+        """One DoorDetection per detected door; the associated one carries its door id and the
+        quadrilateral the pose used."""
+        out = []
+        for i, door in enumerate(result.detections):
+            chosen = i == result.detection_index and result.door_corners_px is not None
+            corners = result.door_corners_px if chosen else door.corners_px
+            msg = DoorDetection()
+            msg.corners_px = [Point32(x=float(u), y=float(v), z=0.0) for u, v in corners]
+            msg.score = float(door.score)
+            msg.door_id = result.door_id if chosen else ""
+            out.append(msg)
+        return out
+
     def r_map_from_cam_at(stamp_ns: int) -> np.ndarray | None:
         if not imu_buffer:
             return None
@@ -226,12 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         detections = DoorDetections()
         detections.header = header
         detections.detect_ms = float(result.detect_ms)
-        for i, door in enumerate(result.detections):
-            out = DoorDetection()
-            out.corners_px = [Point32(x=float(u), y=float(v), z=0.0) for u, v in door.corners_px]
-            out.score = float(door.score)
-            out.door_id = result.door_id if i == result.detection_index else ""
-            detections.doors.append(out)
+        detections.doors = detection_messages(result)
         doors_pub.publish(detections)
         if result.success:
             pose = PoseWithCovarianceStamped()
@@ -321,12 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             response.pose.pose.covariance = result.covariance.ravel().tolist()
         response.detections.header = header
         response.detections.detect_ms = float(result.detect_ms)
-        for i, door in enumerate(result.detections):
-            out = DoorDetection()
-            out.corners_px = [Point32(x=float(u), y=float(v), z=0.0) for u, v in door.corners_px]
-            out.score = float(door.score)
-            out.door_id = result.door_id if i == result.detection_index else ""
-            response.detections.doors.append(out)
+        response.detections.doors = detection_messages(result)
         response.latency_ms = (time.perf_counter() - t0) * 1000.0
         return response
 

@@ -30,6 +30,8 @@ import numpy as np
 
 # Order of the corners everywhere: top-left, top-right, bottom-right, bottom-left (image view).
 CORNER_ORDER = ("top_left", "top_right", "bottom_right", "bottom_left")
+# Offsets (working px) by which a post's end is slid along the post when joining two ends.
+JOIN_SLIDES_PX = (-3.0, -1.5, 0.0, 1.5, 3.0)
 # Gradient directions (mod 180°) are binned this finely for the direction-aware fill ratio.
 ORIENTATION_BINS = 8
 
@@ -333,8 +335,17 @@ def _door_candidates(
         # within the window of their length.
         a = la0 if end == "top" else la1
         b = ra0 if end == "top" else ra1
-        ca_all = [a]
-        cb_all = [b]
+        # The join of the posts' ends, each end also slid along its post (a post's end is
+        # uncertain by a pixel or two, and a line that misses the edge by that fills nothing).
+        ua = (la1 - la0) / np.linalg.norm(la1 - la0, axis=1, keepdims=True)
+        ub = (ra1 - ra0) / np.linalg.norm(ra1 - ra0, axis=1, keepdims=True)
+        slides = np.array(JOIN_SLIDES_PX)
+        sa_, sb_ = np.meshgrid(slides, slides, indexing="ij")
+        sa_, sb_ = sa_.ravel(), sb_.ravel()
+        join_pair = np.repeat(np.arange(len(i)), len(sa_))
+        join_a = a[join_pair] + np.tile(sa_, len(i))[:, None] * ua[join_pair]
+        join_b = b[join_pair] + np.tile(sb_, len(i))[:, None] * ub[join_pair]
+        option_pair, ca_all, cb_all = join_pair, join_a, join_b
         if len(lintels):
             l0, l1 = lintels[None, :, :2], lintels[None, :, 2:]
             sa = _line_params(la0[:, None], la1[:, None], l0, l1)
@@ -347,12 +358,9 @@ def _door_candidates(
             span = np.hypot(*(cb - ca).transpose(2, 0, 1))
             good &= seg_len >= 0.2 * span
             q, k = np.nonzero(good)
-            option_pair = np.concatenate([np.arange(len(i)), q])
-            ca_all = np.vstack([a, ca[q, k]])
-            cb_all = np.vstack([b, cb[q, k]])
-        else:
-            option_pair = np.arange(len(i))
-            ca_all, cb_all = a, b
+            option_pair = np.concatenate([join_pair, q])
+            ca_all = np.vstack([join_a, ca[q, k]])
+            cb_all = np.vstack([join_b, cb[q, k]])
         fill = _fill_ratios(ca_all, cb_all, oriented, cfg)
         # An end line is judged with the posts it cuts: the posts must run on edges up to it
         # (a floor-tile line below a door crosses the posts' extensions, which are not edges).
@@ -441,16 +449,17 @@ def _suppress(
     become its alternatives."""
     kept: list[tuple[np.ndarray, float, list[np.ndarray]]] = []
     for corners, score in sorted(candidates, key=lambda c: -c[1]):
-        overlaps = [(_iou(corners, k), alts, k) for k, _, alts in kept]
-        if any(iou > cfg.overlap_iou for iou, _, _ in overlaps):
-            for iou, alts, k in overlaps:
-                distinct = all(np.abs(corners - other).max() > 1.5 for other in (k, *alts))
-                if iou >= 0.6 and distinct and len(alts) < cfg.max_alternatives:
-                    alts.append(corners)
-                    break
+        overlaps = [(_iou(corners, k), n) for n, (k, _, _) in enumerate(kept)]
+        hit = [(iou, n) for iou, n in overlaps if iou > cfg.overlap_iou]
+        if not hit:
+            if len(kept) < cfg.max_doors:
+                kept.append((corners, score, []))
             continue
-        if len(kept) < cfg.max_doors:
-            kept.append((corners, score, []))
+        iou, n = max(hit)
+        k, _, alts = kept[n]
+        distinct = all(np.abs(corners - other).max() > 1.5 for other in (k, *alts))
+        if iou >= 0.6 and distinct and len(alts) < cfg.max_alternatives:
+            alts.append(corners)
     return kept
 
 
