@@ -194,6 +194,13 @@ class BagBuilder:
         )
         self.add("/ground_truth/doors", stamp_ns, msg)
 
+    def counts(self) -> dict[str, int]:
+        """Messages queued per topic."""
+        out: dict[str, int] = {}
+        for _, _, topic, _ in self._messages:
+            out[topic] = out.get(topic, 0) + 1
+        return out
+
     def write(self, out_dir: Path) -> None:
         """Write the bag directory (metadata.yaml + one .mcap); ``out_dir`` must not exist."""
         out_dir = Path(out_dir)

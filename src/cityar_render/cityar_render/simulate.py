@@ -14,8 +14,10 @@ the visible doors' corners projected with the same camera model (``cv2.projectPo
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +38,9 @@ from cityar_render.sim_world import SimDoor, SimWorld
 # Fixed start of every recording (UTC): a late-morning in summer for sun and magnetic field.
 START_TIME = dt.datetime(2026, 6, 15, 9, 30, tzinfo=dt.UTC)
 START_NS = int(START_TIME.timestamp()) * NS_PER_S
+# Sensor rates of the phone (Android SENSOR_DELAY_FASTEST-like IMU, a typical magnetometer).
+IMU_RATE_HZ = 200.0
+MAG_RATE_HZ = 50.0
 
 
 @dataclass(frozen=True)
@@ -245,9 +250,10 @@ def _path(world: SimWorld, request: SimulationRequest, rng: np.random.Generator)
 
 
 def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> SimulationSummary:
-    """Simulate ``request.scenario`` (not door-images) over ``world`` into the bag ``out``."""
-    import time
+    """Simulate ``request.scenario`` (not door-images) over ``world`` into the bag ``out``.
 
+    A frame's stamp is the start of its exposure; its truth pose is the pose at that instant.
+    """
     width, height, fps = request.resolved()
     if request.scenario == "door-images":
         raise RenderError("door-images writes a folder of images: use simulate_door_images")
@@ -274,9 +280,9 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
 
     bag = BagBuilder()
     imu_truth = path.imu_trajectory(mounting)
-    imu = ps.simulate_imu(imu_truth, rng, phone)
-    accel_var = (phone.accel_noise_density_mps2_rthz**2) * 200.0
-    gyro_var = (phone.gyro_noise_density_radps_rthz**2) * 200.0
+    imu = ps.simulate_imu(imu_truth, rng, phone, rate_hz=IMU_RATE_HZ)
+    accel_var = (phone.accel_noise_density_mps2_rthz**2) * IMU_RATE_HZ
+    gyro_var = (phone.gyro_noise_density_radps_rthz**2) * IMU_RATE_HZ
     for i, stamp in enumerate(imu.stamp_ns):
         bag.add_imu(
             START_NS + int(stamp), imu.accel_mps2[i], imu.gyro_radps[i], accel_var, gyro_var
@@ -287,7 +293,9 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     lat, lon, alt = _geographic(world)
     crs = pyproj.CRS.from_epsg(world.srid)
     field_map = ps.geomagnetic_field_map_t(lat, lon, alt, START_TIME.date(), crs)
-    mag = ps.simulate_magnetometer(imu_truth, rng, field_map, phone, indoor=world.indoor)
+    mag = ps.simulate_magnetometer(
+        imu_truth, rng, field_map, phone, rate_hz=MAG_RATE_HZ, indoor=world.indoor
+    )
     mag_var = (phone.mag_noise_ut * 1e-6) ** 2
     for stamp, f in zip(mag.stamp_ns, mag.field_t, strict=True):
         bag.add_mag(START_NS + int(stamp), f, mag_var)
@@ -315,7 +323,8 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
         for i, t in enumerate(frame_t):
             stamp = int(frame_stamps[i])
             gain_drift = 1.0 + 0.04 * np.sin(2 * np.pi * t / 7.0 + request.seed)
-            exp_i = fx.ExposureModel(**{**exposure.__dict__, "gain": exposure.gain * gain_drift})
+            # Auto-exposure never holds the level exactly: a slow few-percent drift.
+            exp_i = dataclasses.replace(exposure, gain=exposure.gain * gain_drift)
             if still and cached is not None:
                 img = fx.expose(
                     np.ascontiguousarray(cached.colour_rgba[..., :3]),
@@ -336,9 +345,7 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     render_s = time.perf_counter() - t_render
     bag.add_poses("/ground_truth/camera_pose", frame_stamps, poses)
     bag.write(out)
-    counts: dict[str, int] = {}
-    for _, _, topic, _ in bag._messages:
-        counts[topic] = counts.get(topic, 0) + 1
+    counts = bag.counts()
     info.update(width=width, height=height, fps=fps, seed=request.seed, screen=request.screen)
     return SimulationSummary(out, request.scenario, path.duration_s, counts, info, render_s)
 
