@@ -49,6 +49,7 @@ from cityar_store.terrain_height import (
 )
 
 DEFAULT_RADIUS_M = 100.0
+MMAP_BYTES = 256 * 2**20
 SUPPORTED_SCHEMA_VERSIONS = (1,)
 
 # Classes only seen from inside a room: left out of building hulls (thesis 4.2.1).
@@ -135,6 +136,8 @@ def connect_read_only(path: str | Path) -> sqlite3.Connection:
         conn.enable_load_extension(True)
         conn.load_extension("mod_spatialite")
         conn.enable_load_extension(False)
+        # Wide selections read tens of MB of rows: memory-mapped reads skip a copy per page.
+        conn.execute(f"PRAGMA mmap_size = {MMAP_BYTES}")
     except sqlite3.Error as err:
         raise StoreError(
             f"could not open city database {db}: {err} (is libsqlite3-mod-spatialite installed?)"
