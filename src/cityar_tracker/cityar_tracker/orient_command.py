@@ -143,6 +143,11 @@ def run(args: argparse.Namespace) -> int:
         stamp_ns = np.round(data[:, 0] * 1e9).astype(np.int64)
         mag_t = new_mag_rows(data[:, 7:10])
         rate = args.rate or _rate_from_stamps(stamp_ns, "IMU")
+        if not 1.0 <= rate <= 10_000.0:
+            raise TrackerError(
+                f"{args.csv_in}: the samples come at {rate:g} Hz; column t must be in seconds "
+                "(or give --rate)"
+            )
         new = ~np.isnan(mag_t[:, 0])
         if args.mag_rate:
             mag_rate = args.mag_rate
