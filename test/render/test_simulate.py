@@ -297,3 +297,24 @@ def test_command_line_errors_are_messages(lod4_db, world, tmp_path):
     assert ok.returncode == 0, ok.stderr
     summary = json.loads(ok.stdout)
     assert summary["counts"]["/phone/camera/image_raw/compressed"] == 2
+
+
+def test_shipped_bag_is_a_small_door_approach():
+    bag = REPO / "bags" / "door_approach_lod4"
+    assert sum(f.stat().st_size for f in bag.iterdir()) <= 20 * 2**20
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        duration_s = reader.duration * 1e-9
+        info = next(
+            reader.deserialize(raw, c.msgtype)
+            for c, _, raw in reader.messages(
+                connections=[c for c in reader.connections if c.topic.endswith("camera_info")]
+            )
+        )
+    assert (info.width, info.height) == (640, 480)
+    assert 10.0 <= duration_s <= 15.0
+    assert counts["/phone/camera/image_raw/compressed"] / duration_s == pytest.approx(10, rel=0.02)
+    assert counts["/phone/imu/data_raw"] / duration_s == pytest.approx(200, rel=0.02)
+    with next(bag.glob("*.mcap")).open("rb") as f:
+        stats = make_reader(f).get_summary().statistics
+    assert stats.message_count == sum(counts.values())
