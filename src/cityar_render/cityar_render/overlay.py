@@ -395,11 +395,18 @@ class Overlay:
 class OverlayRenderer:
     """A :class:`Renderer` for one camera plus the current scene; renders and composites.
 
+    ``supersample`` 1 (the default) renders even a distorted camera's undistorted image at the
+    output focal length: a quarter of the fragment work of the renderer's own default (2 with
+    distortion) for silhouettes within a pixel (measured: 0.4 differing pixels per silhouette
+    pixel against a 4× render, 0.12 at 2×); None takes the renderer's default.
     Owns an EGL context: create, use and release it on one thread.
     """
 
     def __init__(
-        self, camera: CameraModel, params: OverlayParams = OverlayParams(), supersample: float = 1.0
+        self,
+        camera: CameraModel,
+        params: OverlayParams = OverlayParams(),
+        supersample: float | None = 1.0,
     ) -> None:
         self.camera = camera
         self.params = params
