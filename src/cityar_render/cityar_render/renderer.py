@@ -28,6 +28,11 @@ Lighting
     light in ``map`` (``to_light_map``), plus ambient; both sides of a surface are lit as the side
     facing the camera (model polygons have no reliable orientation).
 
+Contexts
+    Each :class:`Renderer` owns one standalone GL context and makes it current for every call,
+    so several renderers (the simulator's, the overlay's) can live in one process; a
+    :class:`Scene` belongs to the renderer that uploaded it.
+
 Output (:class:`Frame`)
     ``colour_rgba`` (H×W×4 uint8), ``ids`` (H×W int32: the triangle's object id + 1, 0 =
     background), ``depth_m`` (H×W float32: camera-frame z in metres, +inf = background).
