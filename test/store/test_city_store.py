@@ -417,3 +417,39 @@ def test_material_batches(tmp_path: Path) -> None:
     walls = batches["default:WallSurface"]
     assert {scene.object_ids[i] for i in walls.triangle_object_index} == {"W1"}
     assert walls.triangle_count == 4 and red.triangle_count == 2
+
+
+def test_terrain_points_from_an_xyz_file(tmp_path: Path, shared_citygml: Path) -> None:
+    # A 1 m DTM grid on the plane z = 110 + 0.01 (x - x0) + 0.02 (y - y0) around the building.
+    x0, y0 = 458860.0, 5438340.0
+    grid = np.array(
+        [(x0 + i, y0 + j, 110 + 0.01 * i + 0.02 * j) for i in range(41) for j in range(41)]
+    )
+    xyz = tmp_path / "dtm.xyz"
+    xyz.write_text("".join(f"{x:.3f} {y:.3f} {z:.3f}\n" for x, y, z in grid))
+    db = tmp_path / "with_dtm.sqlite"
+    done = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "cityar"),
+            "import",
+            str(shared_citygml / "lod4_building_v2.gml"),
+            "--terrain",
+            str(xyz),
+            "--db",
+            str(db),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    at = np.array([458895.5, 5438345.5])  # a grid cell's centre outside the TIN
+    with CityStore(db) as store:
+        o = store.origin_model_m
+        got = store.terrain_height(*(at - o[:2]))
+        scene = store.select((458890.0, 5438352.0, 113.0), radius_m=15.0)
+    # Inverse distance of the cell's 4 equidistant corners: their mean, the plane's value.
+    assert got.method == "nearest_points" and got.n_points == 4
+    assert got.terrain_z_map_m + o[2] == pytest.approx(110 + 0.01 * 35.5 + 0.02 * 5.5, abs=1e-6)
+    inside = np.hypot(grid[:, 0] - 458890.0, grid[:, 1] - 5438352.0) <= 15.0
+    assert len(scene.terrain_points_map_m) == int(inside.sum())
