@@ -189,6 +189,7 @@ def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> 
     print(THESIS_480)
 
 
+@pytest.mark.timeout(1800)
 def test_detector_bench(simulated_set: list[dict], synthetic_set: list[dict]) -> None:
     cv2.setNumThreads(1)
     config = DoorDetectorConfig()

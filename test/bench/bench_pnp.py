@@ -99,6 +99,7 @@ def _table(title: str, header: str, rows: list[str]) -> None:
     print(f"\n{title}\n{header}\n" + "\n".join(rows))
 
 
+@pytest.mark.timeout(1800)
 @pytest.mark.parametrize("seed", [0])
 def test_pnp_study(seed: int) -> None:
     rng = np.random.default_rng(seed)
