@@ -64,27 +64,56 @@ class DoorCandidates:
         self.radius_m = radius_m
         self.openings = openings
         self._cache: dict[tuple[str, int], CandidateDoor] = {}
+        self._space_boxes = {d.gml_id: self._space_box(d) for d in self.doors}
+
+    def _space_box(self, door) -> np.ndarray | None:
+        """The box (2×3, map) of the room the door belongs to, else of its building."""
+        from cityar_store.errors import StoreError
+
+        owner = door.room_id or door.building_id
+        if not owner:
+            return None
+        try:
+            info = self.store.object_info(owner).info
+            box = np.array(
+                [[info[f"min_{a}"] for a in "xyz"], [info[f"max_{a}"] for a in "xyz"]],
+                dtype=np.float64,
+            )
+        except (StoreError, KeyError, TypeError):
+            return None
+        return box - self.store.origin_model_m
 
     def near(self, position_map_m: np.ndarray | None) -> list[CandidateDoor]:
+        """Candidate doors with their corners as seen from the camera's side. Without a coarse
+        position the side is unknown: both faces of every door are candidates (a door is seen
+        from either side, mirrored) and the association decides."""
         out = []
         for door in self.doors:
             centre = door.corners.corners_map_m.mean(axis=0)
+            normal = door.corners.normal_map
             if position_map_m is None:
-                out.append(
-                    CandidateDoor(door.gml_id, door.corners.corners_map_m, door.corners.normal_map)
-                )
+                out += [self._face(door.gml_id, centre, normal, side) for side in (1, -1)]
                 continue
             if float(np.linalg.norm(centre - position_map_m)) > self.radius_m:
                 continue
-            side = 1 if float((position_map_m - centre) @ door.corners.normal_map) >= 0 else -1
-            key = (door.gml_id, side)
-            if key not in self._cache:
-                corners = self.store.opening_corners(door.gml_id, position_map_m)
-                self._cache[key] = CandidateDoor(
-                    door.gml_id, corners.corners_map_m, corners.normal_map
-                )
-            out.append(self._cache[key])
+            side = 1 if float((position_map_m - centre) @ normal) >= 0 else -1
+            out.append(self._face(door.gml_id, centre, normal, side))
         return out
+
+    def _face(
+        self, gml_id: str, centre: np.ndarray, normal: np.ndarray, side: int
+    ) -> CandidateDoor:
+        key = (gml_id, side)
+        if key not in self._cache:
+            corners = self.store.opening_corners(gml_id, centre + side * normal)
+            box = self._space_boxes.get(gml_id)
+            into_space = True
+            if box is not None:
+                into_space = float((box.mean(axis=0) - centre) @ corners.normal_map) > 0.0
+            self._cache[key] = CandidateDoor(
+                gml_id, corners.corners_map_m, corners.normal_map, box, into_space
+            )
+        return self._cache[key]
 
     def edges_around(self, door: CandidateDoor, radius_m: float) -> np.ndarray:
         """Model segments (S×2×3, map) near a door: its own outline and the outlines of the

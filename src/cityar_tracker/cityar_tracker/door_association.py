@@ -26,11 +26,19 @@ from cityar_tracker.pnp import PnPSolution, gravity_error_rad, solve_pnp
 @dataclass(frozen=True)
 class CandidateDoor:
     """A model door: gml:id and its corners (4×3, map, m; TL, TR, BR, BL seen from the side
-    ``normal_map`` points to)."""
+    ``normal_map`` points to).
+
+    ``space_box_map_m`` (2×3: min, max corner, map, m), when given, is the box of the room (or
+    building) the door belongs to, and ``camera_in_space`` says on which side of it a camera
+    seeing this face stands: inside for the face turned to the room, outside for the other. A
+    door is seen mirrored from its far side, so this free-space test is what tells the two faces
+    apart when no coarse position or absolute heading is known."""
 
     door_id: str
     corners_map_m: np.ndarray
     normal_map: np.ndarray
+    space_box_map_m: np.ndarray | None = None
+    camera_in_space: bool = True
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,18 @@ ALTERNATIVE_PENALTY = 3.0
 POSITION_GATE_SIGMA = 4.0
 # Nor one whose reprojection RMS exceeds this (px): the quad cannot be that door.
 MAX_RMS_PX = 8.0
+# Nor one tilted against gravity by more than this many σ: a false quad (a poster, a window
+# frame) seen as the door implies a camera on its side; a hand-held phone's pose agrees with the
+# accelerometer's down within a few degrees.
+GRAVITY_GATE_SIGMA = 5.0
+# Nor one whose camera is not at a hand-held height above the door's sill (m): the door stands on
+# the floor the user walks on.
+HAND_HEIGHT_ABOVE_SILL_M = (0.5, 2.5)
+# Nor one whose heading is this many σ off the orientation filter's: with the magnetometer's
+# heading (σ ≈ 25–35° indoors) this still rejects a door seen mirrored, from its other face.
+HEADING_GATE_SIGMA = 3.0
+# Slack of the free-space box test (m): a camera in a doorway is in both spaces.
+SPACE_MARGIN_M = 0.3
 
 
 def heading_of(r_map_from_cam: np.ndarray) -> float:
@@ -150,9 +170,22 @@ def _terms(
         return {}, "camera behind the door"
     if solution.rms_px > MAX_RMS_PX:
         return {}, "corners do not fit the door's shape"
+    if door.space_box_map_m is not None:
+        lo, hi = (
+            door.space_box_map_m[0, :2] - SPACE_MARGIN_M,
+            door.space_box_map_m[1, :2] + SPACE_MARGIN_M,
+        )
+        inside = bool(np.all(position[:2] >= lo) and np.all(position[:2] <= hi))
+        if inside != door.camera_in_space:
+            return {}, "camera not in the free space this face of the door is seen from"
+    height = float(position[2] - door.corners_map_m[:, 2].min())
+    if not HAND_HEIGHT_ABOVE_SILL_M[0] <= height <= HAND_HEIGHT_ABOVE_SILL_M[1]:
+        return {}, "camera not at a hand-held height above the door's sill"
     terms = {"reprojection": (solution.rms_px / pixel_sigma_px) ** 2}
     if coarse.gravity_down_cam is not None:
         g = gravity_error_rad(solution.t_cam_from_map, coarse.gravity_down_cam)
+        if g > GRAVITY_GATE_SIGMA * coarse.gravity_sigma_rad:
+            return {}, "pose disagrees with gravity"
         terms["gravity"] = (g / coarse.gravity_sigma_rad) ** 2
     if coarse.position_map_m is not None:
         offset = float(np.linalg.norm(position - np.asarray(coarse.position_map_m)))
@@ -162,5 +195,7 @@ def _terms(
     if coarse.r_map_from_cam is not None:
         delta = heading_of(t_map_from_cam[:3, :3]) - heading_of(coarse.r_map_from_cam)
         delta = math.atan2(math.sin(delta), math.cos(delta))
+        if abs(delta) > HEADING_GATE_SIGMA * coarse.heading_sigma_rad:
+            return {}, "pose disagrees with the heading"
         terms["heading"] = (delta / coarse.heading_sigma_rad) ** 2
     return terms, None

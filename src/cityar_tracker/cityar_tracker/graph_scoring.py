@@ -4,6 +4,8 @@ of ARCHITECTURE.md (means, with medians and p95 beside them)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +28,10 @@ def _pose_of(msg) -> tuple[np.ndarray, np.ndarray]:
     return r, np.array([pose.position.x, pose.position.y, pose.position.z])
 
 
-def open_bag(bag: Path):
-    """An opened rosbags AnyReader; TrackerError naming the bag when it cannot be read."""
+@contextmanager
+def open_bag(bag: Path) -> Iterator:
+    """A rosbags AnyReader, open for the ``with`` block; TrackerError naming the bag when it
+    cannot be read."""
     from rosbags.highlevel import AnyReader
 
     try:
@@ -35,7 +39,10 @@ def open_bag(bag: Path):
         reader.open()
     except Exception as err:  # rosbags raises several types for missing or broken bags
         raise TrackerError(f"could not read bag {bag}: {err}") from None
-    return reader
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 def read_tracks(bag: Path, topics: tuple[str, ...]) -> dict[str, PoseTrack]:

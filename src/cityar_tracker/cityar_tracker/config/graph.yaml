@@ -8,7 +8,9 @@ store:
 orientation:
   launch: {node: cityar_tracker.orientation_node}
   ros__parameters:
-    use_mag: false            # 6D relative orientation: what the fusion tracks with
+    use_mag: false            # 6D relative orientation: what the fusion tracks with; the
+                              # magnetometer sets only its initial heading (thesis eq 2.19-2.24)
+    db: out/demo.sqlite       # the place, for declination and meridian convergence
 position:
   launch: {node: cityar_tracker.position_node}
   ros__parameters:
@@ -19,6 +21,8 @@ absolute_pose:
     db: out/demo.sqlite
     rate: 2.0                 # Hz: re-detect the door to correct drift (thesis 6.4 future work)
     max_position_sigma: 0.3   # m: also re-detect when the fused pose's uncertainty grows past this
+    use_heading: true         # the orientation's (magnetometer) heading tells a door's two faces apart
+    heading_sigma: 0.6        # rad: indoor magnetometer headings are off by up to 25 deg (thesis 5.4.2)
 fusion:
   launch: {node: cityar_tracker.fusion_node}
   ros__parameters:
