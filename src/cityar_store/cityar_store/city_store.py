@@ -283,10 +283,10 @@ class CityStore:
         p_model = self.to_model(position) if in_map_frame else np.asarray(position, np.float64)
         d = self._decide(p_model, radius_m)
         if d.case == IN_ROOM:
-            rows = self._room_rows(d.room.key)  # type: ignore[union-attr]
+            rows = self._room_render_set(d.room.key)  # type: ignore[union-attr]
         else:
             keys = [b.key for b in d.near] if d.case == OUTSIDE else [d.building.key]  # type: ignore[union-attr]
-            rows = self._hull_rows(keys)
+            rows = self._hull_render_set(keys)
         terrain_rows = self._terrain_triangle_rows(p_model, radius_m)
         scene = self._scene(d, rows, terrain_rows, self._terrain_points_near(p_model, radius_m))
         return replace(scene, query_ms=1000.0 * (time.perf_counter() - t0))
@@ -297,35 +297,67 @@ class CityStore:
         "t.object_id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod"
     )
     _ROW_FROM = "render_triangles t JOIN objects o ON o.id = t.object_id"
+    # The same rows folded by SQLite into one row of concatenated columns: a wide selection
+    # then builds a handful of Python objects instead of seven per polygon (the row path's
+    # cost is mostly that). group_concat keeps the scan order in every column and appends a
+    # BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the separator (XML
+    # forbids U+001F). Used when no row has a material and all share one LOD.
+    _FOLDED_COLUMNS = (
+        "count(*), group_concat(t.object_id), group_concat(o.gml_id, char(31)), "
+        "group_concat(o.class, char(31)), group_concat(t.n_triangles), "
+        "CAST(group_concat(t.vertices_map, '') AS BLOB), count(t.material_id), "
+        "min(coalesce(t.lod, -1)), max(coalesce(t.lod, -1))"
+    )
 
-    def _hull_rows(self, building_keys: Sequence[int]) -> list[tuple]:
+    def _hull_render_set(self, building_keys: Sequence[int]) -> _RenderSet:
         if not building_keys:
-            return []
+            return _RenderSet.empty()
         marks = ",".join("?" * len(INTERIOR_CLASSES))
         where = (
             "WHERE t.building_id IN (SELECT value FROM json_each(?)) AND t.room_id IS NULL "
             f"AND t.object_class NOT IN ({marks})"
         )
         params = (json.dumps(list(building_keys)), *INTERIOR_CLASSES)
-        rows = self._query(f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} {where}", params)
-        if len({r[6] for r in rows}) <= 1:
-            return rows
-        # Several LODs: keep, per building (part), only its highest, so it is drawn once.
-        tagged = self._query(
+        folded = self._folded(where, params, one_lod=True)
+        if folded is not None:
+            return folded
+        rows = self._query(
             f"SELECT {self._ROW_COLUMNS}, t.building_id, t.building_part_id "
             f"FROM {self._ROW_FROM} {where}",
             params,
         )
-        return _highest_lod(tagged)
+        # Several LODs: keep, per building (part), only its highest, so it is drawn once.
+        return _RenderSet.from_rows(_highest_lod(rows))
 
-    def _room_rows(self, room_key: int) -> list[tuple]:
+    def _room_render_set(self, room_key: int) -> _RenderSet:
         """The room's surfaces, furniture, installations and openings. Those whose geometry is
         an xlink (the room's side of a door) have their own copy of it (the importer's xlink
         copies); the Room's own solid only references its surfaces and is left out."""
-        return self._query(
-            f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} "
-            "WHERE t.room_id = ? AND t.object_class != 'Room'",
-            (room_key,),
+        where = "WHERE t.room_id = ? AND t.object_class != 'Room'"
+        folded = self._folded(where, (room_key,), one_lod=False)
+        if folded is not None:
+            return folded
+        return _RenderSet.from_rows(
+            self._query(f"SELECT {self._ROW_COLUMNS} FROM {self._ROW_FROM} {where}", (room_key,))
+        )
+
+    def _folded(self, where: str, params: Sequence[Any], one_lod: bool) -> _RenderSet | None:
+        """The render rows as one folded row; None when the row path is needed (materials,
+        or several LODs where ``one_lod`` asks for one)."""
+        n, keys, gml_ids, classes, counts, blob, n_materials, low, high = self._query(
+            f"SELECT {self._FOLDED_COLUMNS} FROM {self._ROW_FROM} {where}", params
+        )[0]
+        if n == 0:
+            return _RenderSet.empty()
+        if n_materials or (one_lod and low != high):
+            return None
+        return _RenderSet(
+            object_keys=np.fromstring(keys, dtype=np.int64, sep=","),
+            gml_ids=gml_ids.split("\x1f"),
+            classes=classes.split("\x1f"),
+            material_keys=None,
+            n_triangles=np.fromstring(counts, dtype=np.int64, sep=","),
+            vertices=blob,
         )
 
     def _terrain_triangle_rows(self, p_model: np.ndarray, radius_m: float) -> list[tuple]:
@@ -355,7 +387,7 @@ class CityStore:
     def _scene(
         self,
         d: SelectionDecision,
-        rows: list[tuple],
+        rows: _RenderSet,
         terrain_rows: list[tuple],
         terrain_points: np.ndarray,
     ) -> Scene:
@@ -380,36 +412,35 @@ class CityStore:
             object_ids=object_ids,
             object_classes=object_classes,
             batches=batches,
-            polygon_count=len(rows),
+            polygon_count=len(rows.object_keys),
             terrain_points_map_m=terrain_points,
             buildings_in_radius=list(d.buildings_in_radius),
         )
 
-    def _batches(self, rows: list[tuple]) -> tuple[list[str], list[str], list[MeshBatch]]:
+    def _batches(self, rows: _RenderSet) -> tuple[list[str], list[str], list[MeshBatch]]:
         """Render rows → (object gml_ids, their classes, one batch per material); objects
-        without a material are batched per class. Column-wise (numpy, C-level transposes) so
-        that a 45k-polygon selection spends its time in SQLite, not in Python loops."""
-        if not rows:
+        without a material are batched per class. Column-wise numpy, so that a 45k-polygon
+        selection spends its time in SQLite, not in Python loops."""
+        if len(rows.object_keys) == 0:
             return [], [], []
-        object_keys, gml_ids, classes, materials, counts, blobs, _ = zip(*rows, strict=True)
         # Objects in ascending id order; row_object maps each row to its object's index.
-        _, first, row_object = np.unique(
-            np.asarray(object_keys, dtype=np.int64), return_index=True, return_inverse=True
-        )
+        _, first, row_object = np.unique(rows.object_keys, return_index=True, return_inverse=True)
         row_object = row_object.reshape(-1)
         first_rows = first.tolist()
-        object_ids = [gml_ids[i] for i in first_rows]
-        object_classes = [classes[i] for i in first_rows]
+        object_ids = [rows.gml_ids[i] for i in first_rows]
+        object_classes = [rows.classes[i] for i in first_rows]
 
-        if materials.count(None) == len(materials):
-            row_keys: Sequence[Any] = classes
-        else:
-            row_keys = [m if m is not None else c for m, c in zip(materials, classes, strict=True)]
+        row_keys: Sequence[Any] = rows.classes
+        if rows.material_keys is not None:
+            row_keys = [
+                m if m is not None else c
+                for m, c in zip(rows.material_keys, rows.classes, strict=True)
+            ]
         code_of = {k: i for i, k in enumerate(dict.fromkeys(row_keys))}
         codes = np.fromiter(map(code_of.__getitem__, row_keys), np.int64, len(row_keys))
         batch_keys = list(code_of)
-        n_tri = np.asarray(counts, dtype=np.int64)
-        triangles = np.frombuffer(b"".join(blobs), np.float32).reshape(-1, 9)
+        n_tri = rows.n_triangles
+        triangles = np.frombuffer(rows.vertices, np.float32).reshape(-1, 9)
         tri_code = np.repeat(codes, n_tri)
         by_code = np.argsort(tri_code, kind="stable")
         triangles = triangles[by_code].reshape(-1, 3)
@@ -829,6 +860,39 @@ class CityStore:
             if d <= radius_m:
                 out.append((gml_id, d))
         return sorted(out, key=lambda t: t[1])
+
+
+@dataclass(frozen=True)
+class _RenderSet:
+    """Render rows column-wise: per row (polygon) its object id, gml_id, class, material key
+    (None for all rows: none has a material), triangle count; all triangles' float32 map
+    vertices concatenated in row order."""
+
+    object_keys: np.ndarray
+    gml_ids: Sequence[str]
+    classes: Sequence[str]
+    material_keys: Sequence[int | None] | None
+    n_triangles: np.ndarray
+    vertices: bytes
+
+    @staticmethod
+    def empty() -> _RenderSet:
+        return _RenderSet(np.zeros(0, np.int64), [], [], None, np.zeros(0, np.int64), b"")
+
+    @staticmethod
+    def from_rows(rows: list[tuple]) -> _RenderSet:
+        """From rows (object id, gml_id, class, material id, n_triangles, BLOB, lod, …)."""
+        if not rows:
+            return _RenderSet.empty()
+        keys, gml_ids, classes, materials, counts, blobs = list(zip(*rows, strict=True))[:6]
+        return _RenderSet(
+            object_keys=np.asarray(keys, dtype=np.int64),
+            gml_ids=gml_ids,
+            classes=classes,
+            material_keys=None if materials.count(None) == len(materials) else materials,
+            n_triangles=np.asarray(counts, dtype=np.int64),
+            vertices=b"".join(blobs),
+        )
 
 
 class _SqlSelectionSource:
