@@ -170,6 +170,7 @@ class CityStore:
         self.origin_model_m = np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
         self.srid = int(meta.get("srid") or 0)
         self.bbox_model_m = list(meta.get("bbox") or [0.0] * 6)
+        self._utf8 = self._query("PRAGMA encoding")[0][0] == "UTF-8"
 
     # ---- resources -------------------------------------------------------------------------
     def __enter__(self) -> CityStore:
@@ -299,9 +300,9 @@ class CityStore:
     _ROW_FROM = "render_triangles t JOIN objects o ON o.id = t.object_id"
     # The same rows folded by SQLite into one row of concatenated columns: a wide selection
     # then builds a handful of Python objects instead of seven per polygon (the row path's
-    # cost is mostly that). group_concat keeps the scan order in every column and appends a
-    # BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the separator (XML
-    # forbids U+001F). Used when no row has a material and all share one LOD.
+    # cost is mostly that). group_concat keeps the scan order in every column and, in a UTF-8
+    # database, appends a BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the
+    # separator (XML forbids U+001F). Used when no row has a material and all share one LOD.
     _FOLDED_COLUMNS = (
         "count(*), group_concat(t.object_id), group_concat(o.gml_id, char(31)), "
         "group_concat(o.class, char(31)), group_concat(t.n_triangles), "
@@ -349,7 +350,7 @@ class CityStore:
         )[0]
         if n == 0:
             return _RenderSet.empty()
-        if n_materials or (one_lod and low != high):
+        if n_materials or (one_lod and low != high) or not self._utf8:
             return None
         return _RenderSet(
             object_keys=np.fromstring(keys, dtype=np.int64, sep=","),
