@@ -209,10 +209,10 @@ def build_tiled(shared: Path) -> tuple[Path, dict[str, Any]]:
     return tiled, facts
 
 
-def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, float, Any, float]:
-    """Medians over ``runs`` after one warm-up: wall ms and CPU ms of this process; the last
-    result; peak traced MiB of one more run. CPU time is the figure other load on a shared
-    2-core machine disturbs least."""
+def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, float, float, Any, float]:
+    """Over ``runs`` after one warm-up: median wall ms, best wall ms, median CPU ms of this
+    process; the last result; peak traced MiB of one more run. Best wall and CPU time are the
+    figures other load on a shared 2-core machine disturbs least."""
     result = fn()
     walls, cpus = [], []
     for _ in range(runs):
@@ -224,7 +224,7 @@ def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, float, Any, flo
     fn()
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return statistics.median(walls), statistics.median(cpus), result, peak / 2**20
+    return statistics.median(walls), min(walls), statistics.median(cpus), result, peak / 2**20
 
 
 @pytest.mark.timeout(3600)
@@ -259,20 +259,24 @@ def test_bench_store(shared_citygml: Path) -> None:
         inside = _lod2_interior_points(store, 2, mid)
         room_point = _room_point(store, mid)
         outside = _outside_point(store, mid)
-        rows: list[tuple[str, str, float, float, str, float]] = []
+        rows: list[tuple[str, str, float, float, float, str, float]] = []
 
         def q(name: str, what: str, fn: Callable[[], Any], runs: int) -> None:
-            ms, cpu, result, mib = _median_ms(fn, runs)
+            ms, best, cpu, result, mib = _median_ms(fn, runs)
             n = 1 if isinstance(result, dict) else len(result)
-            rows.append((name, what, ms, cpu, f"{n} rows", mib))
+            rows.append((name, what, ms, best, cpu, f"{n} rows", mib))
 
         def s(name: str, what: str, position: np.ndarray, radius: float, runs: int) -> Any:
-            ms, cpu, scene, mib = _median_ms(lambda: store.select(position, radius_m=radius), runs)
+            ms, best, cpu, scene, mib = _median_ms(
+                lambda: store.select(position, radius_m=radius), runs
+            )
             result = (
                 f"{scene.polygon_count} polygons, {len(scene.object_ids)} objects, "
                 f"{scene.triangle_count} triangles, {len(scene.batches)} batches"
             )
-            rows.append((name, f"{what} [{scene.case}] r={radius:.0f} m", ms, cpu, result, mib))
+            rows.append(
+                (name, f"{what} [{scene.case}] r={radius:.0f} m", ms, best, cpu, result, mib)
+            )
             return scene
 
         q("Q1", "all buildings", store.all_buildings, 5)
@@ -302,15 +306,17 @@ def test_bench_store(shared_citygml: Path) -> None:
                 radius = mid_r
             else:
                 low = mid_r
-        big = s("P2", "outside, >= 45k polygons", outside, radius, 7)
+        big = s("P2", "outside, >= 45k polygons", outside, radius, 15)
         assert big.polygon_count >= 45_000 and big.triangle_count > 0
         s("P3", "inside a LOD2 building", inside[0], 100.0, 20)
         s("P4", "inside another LOD2 building", inside[1], 100.0, 20)
         s("P5", "inside the LOD4 room", room_point, 100.0, 20)
     rss = psutil.Process().memory_info().rss / 2**20
-    print(f"\n{'':4} {'what':62} {'wall ms':>8} {'cpu ms':>8} {'peak MiB':>8}  result")
-    for name, what, ms, cpu, result, mib in rows:
-        print(f"{name:4} {what:62} {ms:8.2f} {cpu:8.2f} {mib:8.1f}  {result}")
+    print(
+        f"\n{'':4} {'what':58} {'wall ms':>8} {'best ms':>8} {'cpu ms':>8} {'peak MiB':>8}  result"
+    )
+    for name, what, ms, best, cpu, result, mib in rows:
+        print(f"{name:4} {what:58} {ms:8.2f} {best:8.2f} {cpu:8.2f} {mib:8.1f}  {result}")
     print(f"process RSS {rss:.0f} MiB; medians; 2-core x86 Debian, no GPU, shared with other work")
 
 
