@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from cityar_tracker.door_association import Association, CandidateDoor, CoarsePose, associate
@@ -62,6 +63,17 @@ class AbsolutePose:
     latency_ms: float = 0.0
 
 
+def _distort(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Undistorted pixels (same K) → pixels of the distorted input image."""
+    if not np.any(camera.dist):
+        return points_px
+    k = camera.k
+    normalised = (np.asarray(points_px, np.float64) - k[:2, 2]) / np.diag(k)[:2]
+    rays = np.hstack([normalised, np.ones((len(normalised), 1))])
+    uv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k, camera.dist)
+    return uv.reshape(-1, 2)
+
+
 class AbsolutePoseEstimator:
     """Holds the detector and the configuration; ``estimate`` is the whole pipeline."""
 
@@ -70,6 +82,21 @@ class AbsolutePoseEstimator:
     ) -> None:
         self.detector = detector or DoorDetector()
         self.config = config or AbsolutePoseConfig()
+        self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _undistort(self, image: np.ndarray, camera: CameraModel) -> tuple[np.ndarray, CameraModel]:
+        """The image without lens distortion (same K) and its camera; maps cached per camera."""
+        if not np.any(camera.dist):
+            return image, camera
+        h, w = image.shape[:2]
+        key = camera.k.tobytes() + camera.dist.tobytes() + bytes([h % 256, w % 256])
+        if key not in self._maps:
+            self._maps[key] = cv2.initUndistortRectifyMap(
+                camera.k, camera.dist, None, camera.k, (w, h), cv2.CV_16SC2
+            )
+        map1, map2 = self._maps[key]
+        undistorted = cv2.remap(image, map1, map2, cv2.INTER_LINEAR)
+        return undistorted, CameraModel(camera.k, np.zeros(5), camera.width, camera.height)
 
     def estimate(
         self,
@@ -88,8 +115,20 @@ class AbsolutePoseEstimator:
         """
         start = time.perf_counter()
         coarse = coarse or CoarsePose()
+        # Lens distortion bends a door's straight edges: detect, fit and refine on the
+        # undistorted image (same K, no distortion); report detections in input pixels.
+        distorted_camera = camera
+        image, camera = self._undistort(image, camera)
         detection = self.detector.detect(image)
-        result = AbsolutePose(False, "", detection.doors, detection.ms)
+        reported = [
+            Door(
+                _distort(d.corners_px, distorted_camera),
+                d.score,
+                tuple(_distort(a, distorted_camera) for a in d.alternatives),
+            )
+            for d in detection.doors
+        ]
+        result = AbsolutePose(False, "", reported, detection.ms)
         cfg = self.config
         edges_map_m = edges_map_m or {}
 
@@ -169,7 +208,7 @@ class AbsolutePoseEstimator:
         result.covariance = covariance
         result.door_id = chosen.door.door_id
         result.detection_index = chosen.detection_index
-        result.door_corners_px = corners_px
+        result.door_corners_px = _distort(corners_px, distorted_camera)
         result.reprojection_error_px = rms
         result.n_points = n_points
         result.latency_ms = (time.perf_counter() - start) * 1000.0
