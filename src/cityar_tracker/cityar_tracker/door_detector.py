@@ -80,7 +80,7 @@ class DoorDetectorConfig:
     # Sub-pixel refinement on the input image.
     refine: bool = True
     refine_search_px: float = 3.0
-    refine_samples: int = 48
+    refine_samples: int = 32
 
 
 @dataclass(frozen=True)
@@ -155,10 +155,13 @@ def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np
     if blurred.ndim == 3:
         # Colour edges: per pixel the channel with the strongest gradient, so a door as bright
         # as its wall but of another hue still has edges.
-        strongest = np.argmax(magnitude, axis=2)[..., None]
-        gx = np.take_along_axis(gx, strongest, axis=2)[..., 0]
-        gy = np.take_along_axis(gy, strongest, axis=2)[..., 0]
-        magnitude = np.take_along_axis(magnitude, strongest, axis=2)[..., 0]
+        m0, m1, m2 = magnitude[..., 0], magnitude[..., 1], magnitude[..., 2]
+        pick1 = m1 > m0
+        best = np.where(pick1, m1, m0)
+        pick2 = m2 > best
+        gx = np.where(pick2, gx[..., 2], np.where(pick1, gx[..., 1], gx[..., 0]))
+        gy = np.where(pick2, gy[..., 2], np.where(pick1, gy[..., 1], gy[..., 0]))
+        magnitude = np.where(pick2, m2, best)
     high = max(
         float(np.percentile(magnitude[::2, ::2], cfg.canny_high_percentile)), cfg.canny_min_high
     )
