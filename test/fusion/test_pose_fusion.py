@@ -93,8 +93,9 @@ def test_small_correction_is_blended_large_one_jumps() -> None:
         fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
     settled = fusion.current()
     assert settled is not None
+    # Two consistent anchors at one stamp: their yaws are averaged (0° and 2° → 1°).
     expected = (
-        Rotation.from_euler("z", 2.0, degrees=True)
+        Rotation.from_euler("z", 1.0, degrees=True)
         * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))
     ).as_matrix()
     assert _angle_deg(settled.r_map_from_cam, expected) < 1e-6
@@ -123,3 +124,24 @@ def test_coarse_position_moves_the_anchor() -> None:
     fusion.add_orientation(2, _imu_quat_wxyz(5.0))
     fusion.add_orientation(1, _imu_quat_wxyz(5.0))
     assert _angle_deg(fusion.current().r_map_from_cam, pose.r_map_from_cam) < 1e-9
+
+
+def test_anchors_give_yaw_only_and_their_scatter_averages_out() -> None:
+    """The IMU's gravity is kept (an anchor's tilt error is dropped) and noisy optical yaws
+    average: 20 anchors with 3° yaw and 3° tilt noise leave well under 1° of error."""
+    rng = np.random.default_rng(3)
+    fusion = PoseFusion(R_CAM_FROM_IMU, FusionConfig(jump_threshold_rad=np.deg2rad(15.0)))
+    t_ns = 0
+    errors = []
+    for k in range(2000):
+        t_ns += 5_000_000
+        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
+        if k % 100 == 50:
+            noise = Rotation.from_rotvec(np.deg2rad(rng.normal(0.0, 3.0, 3)))
+            noisy = (noise * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))).as_matrix()
+            fusion.add_anchor(t_ns, noisy, np.zeros(3), np.eye(6) * 1e-4)
+            errors.append(_angle_deg(noisy, _truth_map_from_cam(t_ns / 1e9)))
+    final = fusion.current()
+    assert final is not None
+    assert np.mean(errors) > 3.0
+    assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 1.0

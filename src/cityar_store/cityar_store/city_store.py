@@ -14,6 +14,7 @@ multi-threaded executor). The thesis's queries Q1–Q5 (5.2.1) are :meth:`CitySt
 
 from __future__ import annotations
 
+import itertools
 import json
 import sqlite3
 import threading
@@ -62,6 +63,7 @@ INTERIOR_CLASSES = (
     "IntBuildingInstallation",
 )
 WALL_CLASSES = ("WallSurface", "InteriorWallSurface")
+ROOM_EDGE_CLASSES = ("InteriorWallSurface", "FloorSurface", "CeilingSurface")
 # Search radii (m) tried in turn for the nearest terrain points.
 _TERRAIN_SEARCH_RADII_M = (10.0, 40.0, 160.0, 640.0, 2560.0)
 
@@ -781,6 +783,33 @@ class CityStore:
             return None
         xy = np.frombuffer(b"".join(b[0] for b in blobs), np.float32).reshape(-1, 3)[:, :2]
         return shapely.convex_hull(shapely.multipoints(xy.astype(np.float64)))
+
+    def room_edges(self, room_id: str, classes: Sequence[str] = ROOM_EDGE_CLASSES) -> np.ndarray:
+        """The distinct polygon edges (S×2×3 float64, map, m) of a room's surfaces: where its
+        walls, floor and ceiling meet — the lines a camera in the room sees, for edge-based pose
+        refinement."""
+        key, object_class, _ = self._object_row(room_id)
+        if object_class != "Room":
+            raise StoreError(f"{room_id!r} is a {object_class}, not a Room")
+        marks = ",".join("?" * len(classes))
+        rows = self._query(
+            f"SELECT AsBinary(geom) FROM geometries WHERE room_id = ? AND object_class IN ({marks})",
+            (key, *classes),
+        )
+        seen: set[tuple] = set()
+        edges = []
+        for (wkb,) in rows:
+            polygon = shapely.from_wkb(wkb)
+            for ring in (polygon.exterior, *polygon.interiors):
+                xyz = np.asarray(ring.coords, dtype=np.float64)[:, :3] - self.origin_model_m
+                for a, b in itertools.pairwise(xyz):
+                    if float(np.linalg.norm(b - a)) < 1e-3:
+                        continue
+                    ends = tuple(sorted((tuple(np.round(a, 3)), tuple(np.round(b, 3)))))
+                    if ends not in seen:
+                        seen.add(ends)
+                        edges.append([a, b])
+        return np.asarray(edges, dtype=np.float64).reshape(-1, 2, 3)
 
     def wall_segments(self, building_id: str) -> np.ndarray:
         """Horizontal segments (S×2×2 float64, map xy, m) of a building's walls (WallSurface and

@@ -65,6 +65,8 @@ class DoorCandidates:
         self.openings = openings
         self._cache: dict[tuple[str, int], CandidateDoor] = {}
         self._space_boxes = {d.gml_id: self._space_box(d) for d in self.doors}
+        self._rooms = {d.gml_id: d.room_id for d in self.doors if d.room_id}
+        self._room_edge_cache: dict[str, np.ndarray] = {}
 
     def _space_box(self, door) -> np.ndarray | None:
         """The box (2×3, map) of the room the door belongs to, else of its building."""
@@ -130,7 +132,18 @@ class DoorCandidates:
             if float(opening.corners.normal_map @ door.normal_map) < 0.5:
                 continue
             outlines.append(c)
-        return np.concatenate([np.stack([o, np.roll(o, -1, axis=0)], axis=1) for o in outlines])
+        segments = np.concatenate([np.stack([o, np.roll(o, -1, axis=0)], axis=1) for o in outlines])
+        room = self._rooms.get(door.door_id)
+        if room is not None and door.camera_in_space:
+            # Seen from inside its room, the room's wall/floor/ceiling lines pin the yaw that a
+            # small, far door quadrilateral leaves loose.
+            segments = np.concatenate([segments, self._room_edges(room)])
+        return segments
+
+    def _room_edges(self, room_id: str) -> np.ndarray:
+        if room_id not in self._room_edge_cache:
+            self._room_edge_cache[room_id] = self.store.room_edges(room_id)
+        return self._room_edge_cache[room_id]
 
 
 def _image_from_raw(msg) -> np.ndarray:

@@ -13,9 +13,16 @@ older than the newest IMU sample (detection latency), so orientation samples are
 ``r_world_from_imu(t_a)`` is interpolated at the image stamp. Position: the anchor's, moved by the
 coarse position's change since the anchor when a coarse source (GNSS/PDR) is given.
 
+Both ``map`` and the filter's ``world`` have z up, so ``r_map_from_world`` is a rotation about z:
+the filter's gravity (accurate to a fraction of a degree) is trusted for tilt, and each anchor only
+says the yaw offset. The optical yaw of a single door fix scatters by degrees (a small, far
+quadrilateral), while the offset itself only drifts with the gyro bias, so consistent anchors are
+averaged (circular mean, weights decaying with ``yaw_memory_s``).
+
 A new anchor close to the prediction (≤ ``jump_threshold``) is blended in over ``blend_s`` so the
-overlay does not jump; a larger disagreement replaces the pose at once. Uncertainty grows with the
-time since the anchor (gyro drift, walking). Frames and conventions: docs/CONVENTIONS.md.
+overlay does not jump; a larger disagreement restarts the average and replaces the pose at once.
+Uncertainty grows with the time since the anchor (gyro drift, walking). Frames and conventions:
+docs/CONVENTIONS.md.
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ class FusionConfig:
     position_drift_m_per_s: float = 0.3
     # Without a coarse position source the camera may walk away from the anchor.
     position_drift_no_coarse_m_per_s: float = 0.7
+    # Time constant (s) of the anchors' yaw average; 0 keeps only the newest anchor.
+    yaw_memory_s: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -75,6 +84,7 @@ class PoseFusion:
         self._blend_from: tuple[Rotation, np.ndarray] | None = None
         self._blend_start_ns = 0
         self._coarse: tuple[int, np.ndarray] | None = None
+        self._yaw_sum = np.zeros(2)
         self.anchors_accepted = 0
         self.anchors_rejected = 0
 
@@ -124,8 +134,11 @@ class PoseFusion:
             self.anchors_rejected += 1
             return False
         r_map_from_imu = Rotation.from_matrix(r_map_from_cam) * self._r_cam_from_imu
-        r_map_from_world = r_map_from_imu * r_world_from_imu.inv()
+        anchor_yaw = _yaw_of(r_map_from_imu * r_world_from_imu.inv())
         previous = self.current()
+        r_map_from_world = Rotation.from_euler(
+            "z", self._average_yaw(stamp_ns, anchor_yaw, previous)
+        )
         self._anchor = _Anchor(
             stamp_ns=stamp_ns,
             r_map_from_world=r_map_from_world,
@@ -152,6 +165,19 @@ class PoseFusion:
                 self._blend_start_ns = self._stamps[-1]
         self.anchors_accepted += 1
         return True
+
+    def _average_yaw(self, stamp_ns: int, yaw: float, previous: FusedPose | None) -> float:
+        """The yaw offset (rad) after folding in an anchor's; a jump restarts the average."""
+        a = self._anchor
+        if a is not None and previous is not None and self._cfg.yaw_memory_s > 0:
+            mean = _yaw_of(a.r_map_from_world)
+            if abs(_wrap(yaw - mean)) <= self._cfg.jump_threshold_rad:
+                decay = np.exp(-abs(stamp_ns - a.stamp_ns) / 1e9 / self._cfg.yaw_memory_s)
+                self._yaw_sum *= decay
+                self._yaw_sum += np.array([np.sin(yaw), np.cos(yaw)])
+                return float(np.arctan2(*self._yaw_sum))
+        self._yaw_sum = np.array([np.sin(yaw), np.cos(yaw)])
+        return yaw
 
     def current(self) -> FusedPose | None:
         """The fused pose at the newest orientation sample; None before the first anchor."""
@@ -189,3 +215,13 @@ class PoseFusion:
             covariance=cov,
             since_anchor_s=dt,
         )
+
+
+def _yaw_of(r: Rotation) -> float:
+    """Rotation about z (rad) of a rotation between two z-up frames (its x axis's azimuth)."""
+    m = r.as_matrix()
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def _wrap(angle_rad: float) -> float:
+    return float(np.arctan2(np.sin(angle_rad), np.cos(angle_rad)))
