@@ -90,11 +90,10 @@ def area_weighted_normal(triangles_map_m: np.ndarray) -> np.ndarray | None:
     tris = np.asarray(triangles_map_m, dtype=np.float64).reshape(-1, 3, 3)
     if len(tris) == 0:
         return None
-    total = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]).sum(axis=0)
-    norm = float(np.linalg.norm(total))
-    area = 0.5 * float(
-        np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum()
-    )
+    normals = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    total = normals.sum(axis=0)
+    norm = float(np.sqrt(total @ total))
+    area = 0.5 * float(np.sqrt((normals * normals).sum(axis=1)).sum())
     if area == 0.0 or 0.5 * norm < 1e-3 * area:
         return None
     return total / norm
@@ -122,9 +121,9 @@ def _order_as_seen(corners: np.ndarray, normal: np.ndarray) -> np.ndarray:
     up = np.array([0.0, 0.0, 1.0])
     if abs(float(normal @ up)) > 0.9:
         up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(up, normal)
-    right /= np.linalg.norm(right)
-    up_in_plane = np.cross(normal, right)
+    right = _cross(up, normal)
+    right /= np.sqrt(right @ right)
+    up_in_plane = _cross(normal, right)
     centred = corners - corners.mean(axis=0)
     u = centred @ right
     v = centred @ up_in_plane
@@ -133,3 +132,10 @@ def _order_as_seen(corners: np.ndarray, normal: np.ndarray) -> np.ndarray:
     top = top[np.argsort(u[top], kind="stable")]
     bottom = bottom[np.argsort(u[bottom], kind="stable")]
     return corners[[top[0], top[1], bottom[1], bottom[0]]]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~30× more for a single pair)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
