@@ -27,7 +27,7 @@ import numpy as np
 import psutil
 import pytest
 
-from cityar_store.city_store import CityStore
+from cityar_store.city_store import CityStore, connect_read_only
 
 BENCH_DIR = Path("/tmp/cityar_bench")
 MIN_OBJECTS = 1_000_000
@@ -236,8 +236,8 @@ def test_bench_store(shared_citygml: Path) -> None:
         f"ready in {time.perf_counter() - t0:.1f} s"
     )
     mid = facts["tiles"] // 2
+    conn = connect_read_only(db)
     with CityStore(db) as store:
-        conn = store._conn()
         n_objects = conn.execute("SELECT count(*) FROM objects").fetchone()[0]
         n_polygons = conn.execute("SELECT count(*) FROM geometries").fetchone()[0]
         n_buildings = conn.execute("SELECT count(*) FROM buildings").fetchone()[0]
@@ -256,9 +256,9 @@ def test_bench_store(shared_citygml: Path) -> None:
             "LIMIT 1 OFFSET ?",
             (n_buildings // 2,),
         ).fetchone()[0]
-        inside = _lod2_interior_points(store, 2, mid)
-        room_point = _room_point(store, mid)
-        outside = _outside_point(store, mid)
+        inside = _lod2_interior_points(store, conn, 2, mid)
+        room_point = _room_point(conn, mid)
+        outside = _outside_point(store, conn, mid)
         rows: list[tuple[str, str, float, float, float, str, float]] = []
 
         def q(name: str, what: str, fn: Callable[[], Any], runs: int) -> None:
@@ -311,6 +311,7 @@ def test_bench_store(shared_citygml: Path) -> None:
         s("P3", "inside a LOD2 building", inside[0], 100.0, 20)
         s("P4", "inside another LOD2 building", inside[1], 100.0, 20)
         s("P5", "inside the LOD4 room", room_point, 100.0, 20)
+    conn.close()
     rss = psutil.Process().memory_info().rss / 2**20
     print(
         f"\n{'':4} {'what':58} {'wall ms':>8} {'best ms':>8} {'cpu ms':>8} {'peak MiB':>8}  result"
@@ -320,20 +321,18 @@ def test_bench_store(shared_citygml: Path) -> None:
     print(f"process RSS {rss:.0f} MiB; medians; 2-core x86 Debian, no GPU, shared with other work")
 
 
-def _lod2_interior_points(store: CityStore, n: int, tile: int) -> list[np.ndarray]:
+def _lod2_interior_points(
+    store: CityStore, conn: sqlite3.Connection, n: int, tile: int
+) -> list[np.ndarray]:
     """Points 1.6 m above the ground surface centroid of LOD2 buildings of one tile."""
     import shapely
 
-    rows = (
-        store._conn()
-        .execute(
-            "SELECT b.id, AsBinary(g.geom) FROM buildings b JOIN geometries g ON g.building_id = b.id "
-            "AND g.object_class = 'GroundSurface' WHERE b.gml_id LIKE ? AND b.lod = 2 "
-            "GROUP BY b.id LIMIT ?",
-            (f"%~t{tile}", n * 5),
-        )
-        .fetchall()
-    )
+    rows = conn.execute(
+        "SELECT b.id, AsBinary(g.geom) FROM buildings b JOIN geometries g ON g.building_id = b.id "
+        "AND g.object_class = 'GroundSurface' WHERE b.gml_id LIKE ? AND b.lod = 2 "
+        "GROUP BY b.id LIMIT ?",
+        (f"%~t{tile}", n * 5),
+    ).fetchall()
     out = []
     for _, wkb in rows:
         ground = shapely.from_wkb(wkb)
@@ -347,31 +346,23 @@ def _lod2_interior_points(store: CityStore, n: int, tile: int) -> list[np.ndarra
     raise AssertionError("no LOD2 interior points found")
 
 
-def _room_point(store: CityStore, tile: int) -> np.ndarray:
-    row = (
-        store._conn()
-        .execute(
-            "SELECT min_x, min_y, min_z, max_x, max_y, max_z FROM rooms WHERE gml_id LIKE ? LIMIT 1",
-            (f"%~t{tile}",),
-        )
-        .fetchone()
-    )
+def _room_point(conn: sqlite3.Connection, tile: int) -> np.ndarray:
+    row = conn.execute(
+        "SELECT min_x, min_y, min_z, max_x, max_y, max_z FROM rooms WHERE gml_id LIKE ? LIMIT 1",
+        (f"%~t{tile}",),
+    ).fetchone()
     b = np.asarray(row, float)
     return np.array([(b[0] + b[3]) / 2, (b[1] + b[4]) / 2, b[2] + 1.6])
 
 
-def _outside_point(store: CityStore, tile: int) -> np.ndarray:
+def _outside_point(store: CityStore, conn: sqlite3.Connection, tile: int) -> np.ndarray:
     """A street point among the LOD2 buildings of a tile: the centre of its buildings, moved
     until no building box holds it."""
-    row = (
-        store._conn()
-        .execute(
-            "SELECT avg((min_x + max_x) / 2), avg((min_y + max_y) / 2), min(min_z) FROM buildings "
-            "WHERE gml_id LIKE ? AND lod = 2",
-            (f"%~t{tile}",),
-        )
-        .fetchone()
-    )
+    row = conn.execute(
+        "SELECT avg((min_x + max_x) / 2), avg((min_y + max_y) / 2), min(min_z) FROM buildings "
+        "WHERE gml_id LIKE ? AND lod = 2",
+        (f"%~t{tile}",),
+    ).fetchone()
     rng = np.random.default_rng(3)
     for _ in range(200):
         p = np.array([row[0], row[1], row[2] + 1.6]) + np.r_[rng.normal(0, 30, 2), 0.0]

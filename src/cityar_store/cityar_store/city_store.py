@@ -5,8 +5,8 @@ renderer). Layout of the database: docs/DATABASE.md. Frames: positions and bboxe
 CRS (metres, ``srid``) where a name says ``model``; everything called ``map`` is the model CRS
 minus ``origin_model_m``. Returned arrays are numpy; float32 only in ``map``.
 
-One SQLite connection per thread (a :class:`CityStore` may be shared by the threads of a
-multi-threaded executor). The thesis's queries Q1–Q5 (5.2.1) are :meth:`CityStore.all_buildings`,
+Thread-safe: each query takes an idle SQLite connection (opening one when none is idle), so a
+:class:`CityStore` may be shared by the threads of a multi-threaded executor. The thesis's queries Q1–Q5 (5.2.1) are :meth:`CityStore.all_buildings`,
 :meth:`~CityStore.building`, :meth:`~CityStore.openings_of_building`,
 :meth:`~CityStore.surface_polygons_of_buildings_with_height` and
 :meth:`~CityStore.buildings_in_radius`.
@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import itertools
 import json
+import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
@@ -159,7 +161,9 @@ class CityStore:
     def __init__(self, db_path: str | Path, body_height_m: float = BODY_HEIGHT_M) -> None:
         self.path = Path(db_path)
         self.body_height_m = float(body_height_m)
-        self._local = threading.local()
+        # Idle connections, each used by one thread at a time: a multi-threaded executor's
+        # threads share the ones already open (opening one loads SpatiaLite: tens of ms).
+        self._idle: queue.SimpleQueue[sqlite3.Connection] = queue.SimpleQueue()
         self._all_connections: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
         meta = self._metadata()
@@ -187,31 +191,47 @@ class CityStore:
         self.close()
 
     def close(self) -> None:
-        """Close every thread's connection."""
+        """Close every connection."""
         with self._lock:
             for conn in self._all_connections:
                 conn.close()
             self._all_connections.clear()
-        self._local = threading.local()
+            self._idle = queue.SimpleQueue()
 
-    def _conn(self) -> sqlite3.Connection:
-        conn = getattr(self._local, "conn", None)
-        if conn is None:
+    @contextmanager
+    def _connection(self) -> Iterator[sqlite3.Connection]:
+        try:
+            conn = self._idle.get_nowait()
+        except queue.Empty:
             conn = connect_read_only(self.path)
-            self._local.conn = conn
             with self._lock:
                 self._all_connections.append(conn)
-        return conn
+        try:
+            yield conn
+        finally:
+            self._idle.put(conn)
 
     def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
         try:
-            return self._conn().execute(sql, params).fetchall()
+            with self._connection() as conn:
+                return conn.execute(sql, params).fetchall()
+        except sqlite3.Error as err:
+            raise StoreError(f"query on {self.path} failed: {err}") from None
+
+    def _query_dicts(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        """Rows as {column: value}."""
+        try:
+            with self._connection() as conn:
+                cur = conn.execute(sql, params)
+                names = [c[0] for c in cur.description]
+                return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
         except sqlite3.Error as err:
             raise StoreError(f"query on {self.path} failed: {err}") from None
 
     def _metadata(self) -> dict[str, Any]:
         try:
-            rows = self._conn().execute("SELECT key, value FROM metadata").fetchall()
+            with self._connection() as conn:
+                rows = conn.execute("SELECT key, value FROM metadata").fetchall()
         except sqlite3.DatabaseError as err:
             raise StoreError(
                 f"{self.path} is not a city database ({err}); create one with `cityar import`"
@@ -490,11 +510,7 @@ class CityStore:
     def object_info(self, gml_id: str) -> ObjectInfo:
         """All columns, attributes, generic attributes, addresses, materials and parent chain."""
         key, object_class, table = self._object_row(gml_id)
-        conn = self._conn()
-        cur = conn.execute(f"SELECT * FROM {table} WHERE id = ?", (key,))
-        names = [c[0] for c in cur.description]
-        row = cur.fetchone()
-        info: dict[str, Any] = dict(zip(names, row, strict=True))
+        info = self._query_dicts(f"SELECT * FROM {table} WHERE id = ?", (key,))[0]
         for column in ("attributes", "generic_attributes"):
             if isinstance(info.get(column), str):
                 info[column] = json.loads(info[column])
@@ -503,23 +519,19 @@ class CityStore:
         return ObjectInfo(gml_id, object_class, info, self._parent_chain(key, table))
 
     def _addresses(self, key: int) -> list[dict[str, Any]]:
-        cur = self._conn().execute(
+        return self._query_dicts(
             "SELECT gml_id, country, locality, thoroughfare, house_number, postal_code, formatted "
             "FROM addresses WHERE parent_id = ?",
             (key,),
         )
-        names = [c[0] for c in cur.description]
-        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
     def _object_materials(self, key: int) -> list[dict[str, Any]]:
-        cur = self._conn().execute(
+        return self._query_dicts(
             "SELECT gml_id, class, theme, diffuse_r, diffuse_g, diffuse_b, transparency, "
             "shininess FROM appearances WHERE id IN "
             "(SELECT DISTINCT material_id FROM geometries WHERE object_id = ?)",
             (key,),
         )
-        names = [c[0] for c in cur.description]
-        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
     def _parent_chain(self, key: int, table: str) -> list[str]:
         chain: list[str] = []
@@ -842,11 +854,10 @@ class CityStore:
 
     def building(self, gml_id: str) -> dict[str, Any]:
         """Q2: one building by gml:id (its columns); StoreError when unknown."""
-        cur = self._conn().execute("SELECT * FROM buildings WHERE gml_id = ?", (gml_id,))
-        row = cur.fetchone()
-        if row is None:
+        rows = self._query_dicts("SELECT * FROM buildings WHERE gml_id = ?", (gml_id,))
+        if not rows:
             raise StoreError(f"no building with gml:id {gml_id!r} in {self.path}")
-        return dict(zip([c[0] for c in cur.description], row, strict=True))
+        return rows[0]
 
     def openings_of_building(self, name: str) -> list[tuple[str, str, str]]:
         """Q3: the openings of the buildings named ``name`` as (gml_id, class, building gml_id)."""
