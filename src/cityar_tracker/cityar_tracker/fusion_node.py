@@ -13,7 +13,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu
     from tf2_msgs.msg import TFMessage
 
@@ -87,7 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         p = msg.pose.pose.position
         fusion.add_coarse_position(stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z]))
 
-    node.create_subscription(Imu, "/cityar/imu/data", on_imu, qos_profile_sensor_data)
+    # Best effort matches any orientation publisher; a deep queue rides out a busy CPU without
+    # dropping samples (every sample is a fused pose).
+    imu_qos = QoSProfile(depth=400, reliability=ReliabilityPolicy.BEST_EFFORT)
+    node.create_subscription(Imu, "/cityar/imu/data", on_imu, imu_qos)
     node.create_subscription(
         PoseWithCovarianceStamped, "/cityar/absolute_pose", on_anchor, reliable
     )

@@ -17,8 +17,8 @@ from cityar_tracker.pose_scoring import PoseTrack, pose_errors, reprojection_px,
 TRUTH_TOPIC = "/ground_truth/camera_pose"
 # Truth comes at camera rate; estimates between two frames further apart are not scored.
 MAX_TRUTH_GAP_NS = 250_000_000
-# Fused poses come at IMU rate (200 Hz): one within 20 ms of a camera frame stands for it.
-MAX_FUSED_GAP_NS = 20_000_000
+# Fused poses come at IMU rate (200 Hz): two within 50 ms around a camera frame stand for it.
+MAX_FUSED_GAP_NS = 50_000_000
 
 
 def _pose_of(msg) -> tuple[np.ndarray, np.ndarray]:
