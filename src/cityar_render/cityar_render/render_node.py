@@ -23,7 +23,8 @@ Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (f
 ``reselect_distance_indoor_m`` (1.0), ``scene_radius_m`` (0 = the store's default),
 ``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
 
-SIGINT and SIGTERM end the node after the frame in progress; the .rrd is flushed and closed.
+SIGINT and SIGTERM end the node: the camera frames already queued are still rendered (at most
+2 s; a second signal skips that), then the .rrd is flushed and closed.
 """
 
 from __future__ import annotations
@@ -61,6 +62,10 @@ SUN_REFRESH_NS = 60_000_000_000
 POSE_LOG_INTERVAL_NS = 20_000_000
 # After the store refused a selection, wait this long (s) before asking again nearby.
 SELECT_RETRY_S = 5.0
+# On the first stop signal, frames still queued are rendered for at most DRAIN_S (s), until none
+# arrived for DRAIN_QUIET_S (s): within the launcher's 3 s before it sends SIGTERM.
+DRAIN_S = 2.0
+DRAIN_QUIET_S = 0.3
 
 
 class PoseBuffer:
@@ -622,6 +627,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+        # The first signal: finish the camera frames already queued (a replay's last frames),
+        # for at most DRAIN_S and while they keep coming; a second signal ends at once.
+        deadline = time.monotonic() + DRAIN_S
+        quiet_until = time.monotonic() + DRAIN_QUIET_S
+        seen = session.stats.frames
+        while len(stop) < 2 and rclpy.ok() and time.monotonic() < min(deadline, quiet_until):
+            executor.spin_once(timeout_sec=0.05)
+            if session.stats.frames != seen:
+                seen = session.stats.frames
+                quiet_until = time.monotonic() + DRAIN_QUIET_S
     finally:
         log.info(session.stats.summary() + (f"; {session.sun_note}" if session.sun_note else ""))
         session.close()
