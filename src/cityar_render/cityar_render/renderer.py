@@ -343,7 +343,9 @@ class Renderer:
     @property
     def gl_renderer(self) -> str:
         """The OpenGL renderer string (e.g. ``llvmpipe``)."""
-        return str(self._ctx.info["GL_RENDERER"])
+        # Only the current context answers glGetString: make ours current for the query.
+        with self._ctx:
+            return str(self._ctx.info["GL_RENDERER"])
 
     @staticmethod
     def _plan(
