@@ -12,7 +12,6 @@ import numpy as np
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
-    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu
     from tf2_msgs.msg import TFMessage
@@ -26,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
         rt_to_pose_msg,
         stamp_to_ns,
     )
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -99,13 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             PoseWithCovarianceStamped, "/cityar/position", on_position, reliable
         )
     log.info(f"fusing into {fixed_frame} -> {camera_frame} ({screen})")
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node)
     return 0
 
 

@@ -95,14 +95,13 @@ def heading_from_parameters(
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import TransformStamped
-    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu, MagneticField
     from tf2_msgs.msg import TFMessage
 
     from cityar_tracker.orientation_filter import OrientationFilter, OrientationFilterConfig
     from cityar_tracker.ros_conversions import stamp_to_ns
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -197,13 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{math.degrees(heading.declination_rad):.2f} deg, meridian convergence "
         f"{math.degrees(heading.meridian_convergence_rad):.2f} deg"
     )
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node)
     return 0
 
 

@@ -87,14 +87,13 @@ def estimator_from_store(store, config, rng):
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
     from std_msgs.msg import String, UInt8
 
     from cityar_tracker.position_estimator import GnssFix, PositionConfig, PositionEstimator
     from cityar_tracker.ros_conversions import ns_to_stamp, stamp_to_ns
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -211,14 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     node.create_subscription(UInt8, SATELLITES_IN, on_satellites, reliable)
     node.create_subscription(Imu, IMU_IN, on_imu, reliable)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(node)
     finally:
         if store is not None:
             store.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 

@@ -46,3 +46,18 @@ def apply_to_current_process() -> None:
     """Set the FastDDS profile for this process before rclpy.init (no-op when already set)."""
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+
+
+def spin_until_shutdown(node) -> None:
+    """Spin ``node`` until Ctrl-C, SIGTERM or the context's shutdown, then destroy it and shut
+    rclpy down: the common end of every node process."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
