@@ -186,7 +186,6 @@ def _camera_from_info(msg) -> CameraModel:
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
-    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from scipy.spatial.transform import Rotation
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
@@ -198,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     from cityar_tracker.absolute_pose import AbsolutePoseEstimator
     from cityar_tracker.door_association import CoarsePose
     from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -406,13 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         node.create_timer(1.0 / rate_hz, lambda: run_on_latest("timer"))
     node.create_service(EstimateAbsolutePose, SERVICE, on_request)
     log.info(f"absolute pose from {len(candidates.doors)} model doors in {db}")
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node)
     return 0
 
 
