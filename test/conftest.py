@@ -9,7 +9,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data" / "citygml"
+# The sample CityGML files live in the workspace's shared/ folder beside the clone (CI lays it
+# there); CITYAR_SHARED_DATA points elsewhere.
+SHARED_DATA = Path(
+    os.environ.get("CITYAR_SHARED_DATA", REPO.parent / "shared" / "data" / "citygml")
+)
 
 # Each test run gets its own block of ROS domain ids (derived from the pid) so concurrent runs on
 # one machine never see each other's graphs; tests in one run take the next id of the block.
@@ -22,7 +26,10 @@ _domain_ids = itertools.count()
 def shared_citygml() -> Path:
     """The folder of sample CityGML files beside the repository (../shared/data/citygml)."""
     if not SHARED_DATA.is_dir():
-        pytest.fail(f"sample data missing: {SHARED_DATA} (the project expects ../shared beside it)")
+        pytest.fail(
+            f"sample data missing: {SHARED_DATA} (expected ../shared beside the clone, "
+            "or set CITYAR_SHARED_DATA)"
+        )
     return SHARED_DATA
 
 
