@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import itertools
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -39,3 +41,19 @@ def ros_env() -> dict[str, str]:
     from cityar_tracker.ros_env import node_env
 
     return node_env(domain_id=_DOMAIN_BASE + next(_domain_ids) % 10, localhost_only=True)
+
+
+@pytest.fixture(scope="session")
+def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
+    """The shared LOD4 building (1 Room, 2 Door, 4 Window) imported once per test session with
+    `cityar import`; tests only read it."""
+    db = tmp_path_factory.mktemp("lod4") / "lod4.sqlite"
+    cityar = Path(sys.executable).parent / "cityar"
+    done = subprocess.run(
+        [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, f"cityar import failed:\n{done.stderr[-3000:]}"
+    return db

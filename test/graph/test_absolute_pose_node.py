@@ -17,22 +17,8 @@ import pytest
 
 pytestmark = pytest.mark.graph
 
-LOD4 = "lod4_building_v2.gml"
 DOOR_ID = "cityar-f1-12"
 POSE_DIR = Path(__file__).resolve().parents[1] / "pose"
-
-
-@pytest.fixture(scope="module")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    db = tmp_path_factory.mktemp("absolute_pose") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    subprocess.run(
-        [str(cityar), "import", str(shared_citygml / LOD4), "--db", str(db)],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    )
-    return db
 
 
 def _start(db: str, env: dict[str, str]) -> subprocess.Popen:

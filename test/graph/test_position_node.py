@@ -3,7 +3,6 @@ walk from the street through the door into the room, played in from a bag."""
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -18,25 +17,10 @@ from motions import walk
 from sensor_data import DAY, write_sensor_bag
 from test_orientation_node import start, stop
 
-LOD4 = "lod4_building_v2.gml"
 # Map frame of the LOD4 DB: the building spans x 7..17, y 7..12; its door is at x 16.9,
 # y 9..10 (east wall); the room fills the inside.
 ROUTE = [[19.5, 9.5], [11.0, 9.5], [11.0, 11.0], [14.0, 11.0]]
 SKIP_FIRST_FIXES = 3
-
-
-@pytest.fixture(scope="module")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    db = tmp_path_factory.mktemp("position_graph") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    done = subprocess.run(
-        [str(cityar), "import", str(shared_citygml / LOD4), "--db", str(db)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    return db
 
 
 @pytest.mark.graph

@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-LOD4 = "lod4_building_v2.gml"
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
 # The east door's centre (model CRS, m) and its outward normal (thesis model, see test_store_node).
 DOOR_CENTRE_MODEL_M = (458884.9, 5438352.5, 113.2)
@@ -41,20 +40,6 @@ def t_map_from_cam_facing(centre_map_m: np.ndarray, normal: np.ndarray, distance
     t[:3, :3] = np.c_[x, y, z]
     t[:3, 3] = np.asarray(centre_map_m) + distance_m * np.asarray(normal, float)
     return t
-
-
-@pytest.fixture(scope="module")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    db = tmp_path_factory.mktemp("render_graph") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    done = subprocess.run(
-        [str(cityar), "import", str(shared_citygml / LOD4), "--db", str(db)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    return db
 
 
 def _start(module: str, params: dict[str, Any], env: dict[str, str]) -> subprocess.Popen:

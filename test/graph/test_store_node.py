@@ -16,25 +16,10 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-LOD4 = "lod4_building_v2.gml"
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
 BUILDING = "GML_7b1a5a6f-ddad-4c3d-a507-3eb9ee0a8e68"
 CITY_MODEL = "GML_561a5a6f-ddad-4c3d-a507-3eb9ee0a8ecd"
 IN_ROOM_MODEL_M = (458880.0, 5438352.5, 113.6)
-
-
-@pytest.fixture(scope="module")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    db = tmp_path_factory.mktemp("store_graph") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    done = subprocess.run(
-        [str(cityar), "import", str(shared_citygml / LOD4), "--db", str(db)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    return db
 
 
 def _start_node(db: Path, env: dict[str, str]) -> subprocess.Popen:

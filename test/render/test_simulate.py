@@ -26,15 +26,6 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def lod4_db(shared_citygml: Path, tmp_path_factory) -> Path:
-    from cityar_import.importer import import_files
-
-    db = tmp_path_factory.mktemp("db") / "lod4.sqlite"
-    import_files([shared_citygml / "lod4_building_v2.gml"], db, progress=False)
-    return db
-
-
-@pytest.fixture(scope="module")
 def world(lod4_db):
     return load_sim_world(lod4_db)
 

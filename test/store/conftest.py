@@ -28,11 +28,6 @@ def _import(files: list[Path], db: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    return _import([shared_citygml / LOD4], tmp_path_factory.mktemp("store") / "lod4.sqlite")
-
-
-@pytest.fixture(scope="session")
 def nrw_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
     return _import([shared_citygml / NRW], tmp_path_factory.mktemp("store") / "nrw.sqlite")
 
