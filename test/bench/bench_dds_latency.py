@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 from rclpy.clock import Clock
-from ros_listener_bench import BenchListener
+from ros_listener import Listener
 from sensor_msgs.msg import Image
 
 from cityar_tracker.ros_env import node_env
@@ -27,12 +27,12 @@ def _measure(width: int, height: int, profile: bool, domain_id: int) -> tuple[np
     clock = Clock()
     latencies: list[float] = []
 
-    def on_image(msg: Image) -> None:
+    def on_image(_topic: str, msg: Image) -> None:
         sent = msg.header.stamp.sec * 1e9 + msg.header.stamp.nanosec
         latencies.append((clock.now().nanoseconds - sent) / 1e6)
 
     try:
-        with BenchListener(domain_id, "/probe/image_raw", Image, on_image):
+        with Listener(env, {"/probe/image_raw": Image}, on_message=on_image):
             probe = subprocess.Popen(
                 [
                     sys.executable,

@@ -1,4 +1,5 @@
-"""An in-test rclpy subscriber on the test's own ROS domain (real DDS, separate from the nodes)."""
+"""An in-test rclpy subscriber on the test's own ROS domain (real DDS, separate from the nodes);
+used by the graph tests and the benchmarks."""
 
 from __future__ import annotations
 
@@ -16,13 +17,23 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 class Listener:
     """Counts (and keeps) messages on topics; use as a context manager inside a test."""
 
-    def __init__(self, env: dict[str, str], topics: dict[str, type], raw: bool = False) -> None:
+    def __init__(
+        self,
+        env: dict[str, str],
+        topics: dict[str, type],
+        raw: bool = False,
+        on_message: Callable[[str, object], None] | None = None,
+    ) -> None:
         for key in (
             "ROS_DOMAIN_ID",
             "ROS_AUTOMATIC_DISCOVERY_RANGE",
             "FASTRTPS_DEFAULT_PROFILES_FILE",
         ):
-            os.environ[key] = env[key]
+            if key in env:
+                os.environ[key] = env[key]
+            else:
+                os.environ.pop(key, None)
+        self._on_message = on_message
         self._ctx = Context()
         rclpy.init(context=self._ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("test_listener", context=self._ctx)
@@ -39,6 +50,8 @@ class Listener:
 
     def _callback(self, topic: str) -> Callable:
         def take(msg) -> None:
+            if self._on_message is not None:
+                self._on_message(topic, msg)
             with self._lock:
                 self.messages[topic].append(msg)
                 self.arrivals[topic].append(time.monotonic())
