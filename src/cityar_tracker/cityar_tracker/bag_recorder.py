@@ -154,13 +154,9 @@ def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rclpy.utilities import remove_ros_args
+    from cityar_tracker.ros_env import command_as_node
 
-    argv = sys.argv if argv is None else argv
-    parser = argparse.ArgumentParser(prog="cityar_recorder", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(remove_ros_args(argv)[1:])
-    return run(args, ros_args=argv)
+    return command_as_node("cityar_recorder", __doc__, add_arguments, run, argv)
 
 
 if __name__ == "__main__":

@@ -61,3 +61,17 @@ def spin_until_shutdown(node) -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def command_as_node(prog: str, doc: str, add_arguments, run, argv: list[str] | None = None) -> int:
+    """Run a `cityar` subcommand as a launched node: its own arguments come before
+    ``--ros-args``, which go on to rclpy (node name, parameters, remaps)."""
+    import argparse
+
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if argv is None else argv
+    parser = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+    return run(args, ros_args=argv)
