@@ -74,7 +74,13 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
 
     traj, _ = horizontal_turns(n_turns=1, turn_s=4.0, pause_s=1.0, lead_s=1.5)
     rec, _ = write_sensor_bag(tmp_path / "bag", traj, seed=8, origin_crs_m=ORIGIN_CRS_M)
-    node = start("cityar_tracker.orientation_node", ros_env, *orientation_params(True))
+    node = start(
+        "cityar_tracker.orientation_node",
+        ros_env,
+        *orientation_params(True),
+        "-p",
+        "sync_mag:=true",
+    )
     player = None
     try:
         with Listener(ros_env, {"/cityar/imu/data": Imu}) as listener:
@@ -123,9 +129,8 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
         f"\nnode vs cityar orient (9D over DDS): max {diff.max():.3f} deg, median "
         f"{np.median(diff):.4f} deg"
     )
-    # The same core: identical when fed the same pairs (test_orientation_filter). Over DDS a
-    # magnetometer reading that arrives after the IMU sample it precedes joins the next one, so
-    # the 9D heading may differ by a few hundredths of a degree.
-    assert np.median(diff) < 0.1 and diff.max() < 0.5
+    # The same core fed the same pairs: with sync_mag the node pairs each magnetometer reading
+    # with the IMU sample the CSV pairs it with, whatever order DDS delivers them in.
+    assert diff.max() < 1e-3
     # and both track the truth (absolute, grid north)
     assert np.median(angle_deg(quat[400:], rec.truth_quat[400:])) < 5.0

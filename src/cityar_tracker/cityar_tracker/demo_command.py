@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         f"  absolute pose: {a['position_err_m'] * 100:.1f} cm, {a['rotation_err_deg']:.2f}° mean (n={a['n']})\n"
         f"  fused overlay: {result['overlay_px']:.2f} px mean, {result['overlay']['px_p95']:.2f} px p95\n"
         f"  report: {out / 'report.md'}   picture: {png}\n"
-        f"  open the recording with:  rerun {rrd}"
+        f"  open the recording with:  {_rerun_command()} {rrd}"
     )
     return 0 if result["launch_exit_code"] == 0 else 1
 
@@ -223,10 +223,19 @@ def report_markdown(result: dict, bag: Path, elapsed_s: float, png: Path, frame_
         "Thesis (Pixel 2 XL): door detection 215 ms mean at 480×360; the optical pose was the slow,",
         "intermittent part the IMU bridged (4.3.3).",
         "",
-        "Open the recording: `rerun out/demo.rrd`.",
+        f"Open the recording: `{_rerun_command()} out/demo.rrd`.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _rerun_command() -> str:
+    """The viewer shipped in this venv, as a user would type it from here."""
+    viewer = Path(sys.executable).parent / "rerun"
+    try:
+        return str(viewer.relative_to(Path.cwd()))
+    except ValueError:
+        return str(viewer)
 
 
 def _cpu_count() -> int:

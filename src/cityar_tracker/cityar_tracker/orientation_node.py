@@ -11,7 +11,8 @@ only), ``declination`` and ``meridian_convergence`` (rad; NaN: from the WMM / py
 place), the place as ``db`` (the city DB: its origin and CRS) or ``latitude``/``longitude``
 (deg) with ``crs``, ``date`` (YYYY-MM-DD, empty: today), ``rate`` and ``mag_rate`` (Hz),
 ``tau_acc``/``tau_mag`` (s, VQF's time constants), ``smoothing_tau`` (s, EWMA of eq 2.27, 0 off),
-``publish_tf`` and ``fixed_frame``.
+``publish_tf`` and ``fixed_frame``, ``sync_mag`` (false; true: each IMU sample waits for the
+magnetometer stream to pass its stamp, so a replay reproduces `cityar orient` exactly).
 
 A magnetometer reading goes with the first IMU sample stamped after it (strictly: a reading and
 a sample with one stamp may arrive in either order), which is the row it takes in a `cityar
@@ -23,6 +24,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 import sys
+import time
 from collections import deque
 
 import numpy as np
@@ -37,6 +39,10 @@ from cityar_tracker.magnetic_model import (
 )
 
 IMU_IN = "/phone/imu/data_raw"
+# How long (data time) the node waits for the first magnetometer reading before starting without,
+# and, with `sync_mag`, for the magnetometer stream to pass an IMU sample's stamp.
+FIRST_MAG_WAIT_NS = 1_000_000_000
+SYNC_MAG_WAIT_NS = 100_000_000
 MAG_IN = "/phone/imu/mag"
 IMU_OUT = "/cityar/imu/data"
 
@@ -112,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     world_frame = p("world_frame", "enu").value
     fixed_frame = p("fixed_frame", "map").value
     publish_tf = p("publish_tf", False).value
+    sync_mag = bool(p("sync_mag", False).value)
     try:
         if world_frame != "enu":
             raise TrackerError(f"world_frame {world_frame!r}: only 'enu' (map is ENU) is supported")
@@ -149,11 +156,52 @@ def main(argv: list[str] | None = None) -> int:
     tf_pub = node.create_publisher(TFMessage, "/tf", 100) if publish_tf else None
     reported = {"dropped": 0, "gap": 0}
 
+    # IMU samples wait in `held` for the magnetometer: a reading pairs with the first IMU sample
+    # stamped after it (as `cityar orient` pairs them in a CSV), and one may arrive a moment after
+    # that sample. Until the first reading is in, samples are held (at most FIRST_MAG_WAIT_NS of
+    # data time), since the first heading comes from it. With `sync_mag` every sample waits until
+    # the magnetometer stream has passed its stamp (at most SYNC_MAG_WAIT_NS): replays then give
+    # exactly the offline quaternions, at the cost of up to one magnetometer period of latency.
+    held: deque[Imu] = deque()
+    started = [False]
+    last_mag_ns = [-1]
+
+    def drain() -> None:
+        while held:
+            if started[0] and not sync_mag:
+                process(held.popleft())
+                continue
+            first_ns = stamp_to_ns(held[0].header.stamp)
+            waited_ns = stamp_to_ns(held[-1].header.stamp) - first_ns
+            limit_ns = SYNC_MAG_WAIT_NS if started[0] else FIRST_MAG_WAIT_NS
+            if last_mag_ns[0] < first_ns and waited_ns <= limit_ns:
+                return
+            started[0] = True
+            process(held.popleft())
+
+    last_input = [time.monotonic()]
+
+    def flush_stalled() -> None:
+        # The streams paused (end of a replay, a stalled magnetometer): process what waits.
+        if held and time.monotonic() - last_input[0] > SYNC_MAG_WAIT_NS / 1e9:
+            started[0] = True
+            while held:
+                process(held.popleft())
+
     def on_mag(msg: MagneticField) -> None:
+        last_input[0] = time.monotonic()
         f = msg.magnetic_field
-        pending_mag.append((stamp_to_ns(msg.header.stamp), np.array([f.x, f.y, f.z])))
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        pending_mag.append((stamp_ns, np.array([f.x, f.y, f.z])))
+        last_mag_ns[0] = max(last_mag_ns[0], stamp_ns)
+        drain()
 
     def on_imu(msg: Imu) -> None:
+        last_input[0] = time.monotonic()
+        held.append(msg)
+        drain()
+
+    def process(msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         mag = None
         while pending_mag and pending_mag[0][0] < stamp_ns:
@@ -189,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
             tf.transform.rotation = out.orientation
             tf_pub.publish(TFMessage(transforms=[tf]))
 
+    node.create_timer(0.05, flush_stalled)
     node.create_subscription(Imu, IMU_IN, on_imu, reliable)
     node.create_subscription(MagneticField, MAG_IN, on_mag, reliable)
     log.info(
