@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from node_process import start_node, stop_node
 
 pytestmark = pytest.mark.graph
 
@@ -22,31 +23,7 @@ POSE_DIR = Path(__file__).resolve().parents[1] / "pose"
 
 
 def _start(db: str, env: dict[str, str]) -> subprocess.Popen:
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "cityar_tracker.absolute_pose_node",
-            "--ros-args",
-            "-p",
-            f"db:={db}",
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
-def _stop(proc: subprocess.Popen) -> str:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.stdout.read() if proc.stdout else ""
+    return start_node("cityar_tracker.absolute_pose_node", env, "--ros-args", "-p", f"db:={db}")
 
 
 def test_pose_from_the_graph(lod4_db: Path, ros_env: dict[str, str]) -> None:
@@ -60,7 +37,7 @@ def test_pose_from_the_graph(lod4_db: Path, ros_env: dict[str, str]) -> None:
             timeout=90,
         )
     finally:
-        log = _stop(node)
+        log = stop_node(node)
     assert client.returncode == 0, client.stderr + log
     out: dict[str, Any] = json.loads(client.stdout.strip().splitlines()[-1])
     auto, tapped, wrong = out["auto"], out["tapped"], out["wrong_id"]
@@ -87,7 +64,7 @@ def test_missing_database_parameter_is_an_error(ros_env: dict[str, str]) -> None
     try:
         rc = proc.wait(timeout=30)
     finally:
-        log = _stop(proc)
+        log = stop_node(proc)
     assert rc == 2
     assert "db" in log and "required" in log
 

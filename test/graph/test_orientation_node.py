@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from node_process import start_node, stop_node
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "orientation"))
 
@@ -24,27 +25,6 @@ from sensor_data import (
 )
 
 ORIGIN_CRS_M = np.array([294000.0, 5628000.0, 180.0])
-
-
-def start(module: str, env: dict[str, str], *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
-def stop(proc: subprocess.Popen) -> str:
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
 
 
 def orientation_params(mode_9d: bool) -> list[str]:
@@ -74,7 +54,7 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
 
     traj, _ = horizontal_turns(n_turns=1, turn_s=4.0, pause_s=1.0, lead_s=1.5)
     rec, _ = write_sensor_bag(tmp_path / "bag", traj, seed=8, origin_crs_m=ORIGIN_CRS_M)
-    node = start(
+    node = start_node(
         "cityar_tracker.orientation_node",
         ros_env,
         *orientation_params(True),
@@ -88,9 +68,9 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
             matched = listener.wait_for(
                 lambda: listener.node.count_publishers("/cityar/imu/data") > 0, 30.0
             )
-            assert matched, stop(node)
+            assert matched, stop_node(node)
             time.sleep(0.5)
-            player = start(
+            player = start_node(
                 "cityar_tracker.bag_player", ros_env, str(tmp_path / "bag"),
                 "--wait-subscribers", "20", "--quiet", "--topics",
                 "/phone/imu/data_raw", "/phone/imu/mag",
@@ -100,9 +80,9 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
             assert player.wait(timeout=60) == 0
             msgs = list(listener.messages["/cityar/imu/data"])
     finally:
-        log = stop(node)
+        log = stop_node(node)
         if player is not None:
-            stop(player)
+            stop_node(player)
     assert got, f"{len(msgs)} of {n} orientations came back; node log:\n{log[-2000:]}"
     assert "9d at 200 Hz into map" in log
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs])

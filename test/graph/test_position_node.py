@@ -14,8 +14,8 @@ import shapely
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "orientation"))
 
 from motions import walk
+from node_process import start_node, stop_node
 from sensor_data import DAY, write_sensor_bag
-from test_orientation_node import start, stop
 
 # Map frame of the LOD4 DB: the building spans x 7..17, y 7..12; its door is at x 16.9,
 # y 9..10 (east wall); the room fills the inside.
@@ -47,11 +47,11 @@ def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[st
         tmp_path / "bag", traj, seed=12, origin_crs_m=origin, indoor=indoor, lat_lon_deg=(lat, lon)
     )
     common = ["--ros-args", "-p", f"db:={lod4_db}"]
-    orientation = start(
+    orientation = start_node(
         "cityar_tracker.orientation_node", ros_env, *common, "-p", "use_mag:=true",
         "-p", f"date:={DAY.isoformat()}",
     )  # fmt: skip
-    position = start(
+    position = start_node(
         "cityar_tracker.position_node", ros_env, *common,
         "-p", f"skip_first_fixes:={SKIP_FIRST_FIXES}", "-p", "seed:=3",
     )  # fmt: skip
@@ -66,9 +66,9 @@ def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[st
             ready = listener.wait_for(
                 lambda: all(listener.node.count_publishers(t) > 0 for t in topics), 30.0
             )
-            assert ready, stop(orientation) + stop(position)
+            assert ready, stop_node(orientation) + stop_node(position)
             time.sleep(0.5)
-            player = start(
+            player = start_node(
                 "cityar_tracker.bag_player", ros_env, str(tmp_path / "bag"),
                 "--wait-subscribers", "20", "--quiet", "--topics", "/phone/imu/data_raw",
                 "/phone/imu/mag", "/phone/fix", "/phone/fix/satellites",
@@ -81,9 +81,9 @@ def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[st
             poses = list(listener.messages["/cityar/position"])
             rooms = [m.data for m in listener.messages["/cityar/position/room"]]
     finally:
-        log = stop(orientation) + stop(position)
+        log = stop_node(orientation) + stop_node(position)
         if player is not None:
-            stop(player)
+            stop_node(player)
     assert len(imu) == n, log[-2000:]  # orientation at the IMU rate, nothing lost
     assert "1 buildings" in log and "doors" in log, log[-2000:]
     assert poses and len(rooms) == len(poses), log[-2000:]

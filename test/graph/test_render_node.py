@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from node_process import start_node, stop_node
 
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
 # The east door's centre (model CRS, m) and its outward normal (thesis model, see test_store_node).
@@ -43,23 +44,8 @@ def t_map_from_cam_facing(centre_map_m: np.ndarray, normal: np.ndarray, distance
 
 
 def _start(module: str, params: dict[str, Any], env: dict[str, str]) -> subprocess.Popen:
-    args = [sys.executable, "-m", module, "--ros-args"]
-    for name, value in params.items():
-        args += ["-p", f"{name}:={value}"]
-    return subprocess.Popen(
-        args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-
-
-def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> str:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, _ = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
+    args = [arg for name, value in params.items() for arg in ("-p", f"{name}:={value}")]
+    return start_node(module, env, "--ros-args", *args)
 
 
 @pytest.mark.graph
@@ -95,8 +81,8 @@ def test_render_node_overlays_picks_and_logs(
         got = json.loads(done.stdout.strip().splitlines()[-1])
         assert render.poll() is None, "the render node died"
     finally:
-        render_log = _stop(render, signal.SIGINT)
-        _stop(store)
+        render_log = stop_node(render, signal.SIGINT)
+        stop_node(store)
     assert render.returncode == 0, render_log[-3000:]
 
     # Overlays came back: the door (dark brown, shaded) at the centre, the sky untouched.

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from node_process import start_node, stop_node
 
 REPO = Path(__file__).resolve().parents[2]
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
@@ -23,23 +24,7 @@ IN_ROOM_MODEL_M = (458880.0, 5438352.5, 113.6)
 
 
 def _start_node(db: Path, env: dict[str, str]) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "cityar_store.store_node", "--ros-args", "-p", f"db:={db}"],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
-def _stop(proc: subprocess.Popen) -> str:
-    proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
+    return start_node("cityar_store.store_node", env, "--ros-args", "-p", f"db:={db}")
 
 
 def _client(spec: dict[str, Any], env: dict[str, str]) -> dict[str, Any]:
@@ -85,7 +70,7 @@ def test_every_service_from_another_process(lod4_db: Path, ros_env: dict[str, st
         # The node still answers after the failed calls.
         again = _client({"object_info": [BUILDING]}, ros_env)
     finally:
-        log = _stop(node)
+        log = stop_node(node)
 
     room, far = got["select"]
     assert room["success"], room["message"]
@@ -141,7 +126,7 @@ def test_missing_database_is_an_error_status(tmp_path: Path, ros_env: dict[str, 
         got = _client({"object_info": [BUILDING]}, ros_env)
         assert node.poll() is None
     finally:
-        log = _stop(node)
+        log = stop_node(node)
     (reply,) = got["object_info"]
     assert not reply["success"] and "no city database" in reply["message"]
     assert "no city database" in log
