@@ -154,8 +154,9 @@ def door_leaf(
 ) -> np.ndarray:
     """A door leaf covering the whole door polygon (u left→right, v top→bottom as seen).
 
-    The outer ~8 mm is the dark gap between leaf and frame, so the polygon's edge is where the
-    image shows it; styles: flush, two or four panels, glass strip; colours white, grey, wood.
+    The leaf reaches the polygon's edge (the dark gap around it is geometry outside the polygon,
+    see scene_dressing), so the polygon's edge is where the image shows the leaf's edge; styles:
+    flush, two or four panels, glass strip; colours white, grey, wood.
     """
     px_per_m = 220.0
     w, h = max(int(width_m * px_per_m), 32), max(int(height_m * px_per_m), 64)
@@ -187,8 +188,6 @@ def door_leaf(
         x0, x1 = int(0.35 * w), int(0.65 * w)
         cv2.rectangle(img, (x0, margin), (x1, int(0.55 * h)), (150, 175, 190), -1)
         cv2.rectangle(img, (x0, margin), (x1, int(0.55 * h)), (base * 0.7).tolist(), 3)
-    gap = max(2, round(0.008 * px_per_m))
-    img[:gap], img[-gap:], img[:, :gap], img[:, -gap:] = 25, 25, 25, 25
     return np.clip(img, 0, 255).astype(np.uint8)
 
 

@@ -5,9 +5,20 @@ roofs, terrain, furniture, windows, one texture per door). Around each door it a
 door has and the model does not: a dark gap and a frame on both sides, and handles. On the walls
 it adds distractors (posters, pictures, cupboards and shelves, some of them door-sized).
 
-Truth is kept exact: the door polygon itself is never moved or covered. The frame and the gap
-strip stand off the wall toward the viewer and start far enough outside the door's edge
-(``stand-off × tan 70°``) that they cannot hide the door's corners at the scenarios' angles.
+Truth is kept exact: the door polygon itself is never moved or covered, and its edge is where
+the image shows an edge. The leaf texture fills the polygon to its edge; the dark gap lies
+outside it, as a strip that starts on the polygon's edge in the door's plane and rises toward
+the viewer to ``GAP_OUTER_STANDOFF_M`` under the frame. Its slope (stand-off / width) is below
+``1 / tan 70°``, so a ray to any point of the door at up to 70° from its normal passes above it
+and the strip cannot hide the door's corners; it touches the door's edge, so no bright sliver of
+wall shows between leaf and gap. Where it meets a wall coplanar with the door, the two are closer
+than the depth buffer resolves only within ``Δz / slope`` of the edge (24-bit depth, near plane
+5 cm: Δz ≈ z² / (0.05 m · 2²⁴) ≈ 0.1 mm at 9 m, i.e. < 0.5 mm, a few hundredths of a pixel).
+The frame stands off further (``FRAME_STANDOFF_M``) and starts ``stand-off × tan 70°`` outside
+the edge, over the gap, so it cannot hide the corners either. A door set in a wall's thickness
+(the sample LOD4 model: mid-wall in a 20 cm wall) hides gap and frame inside the wall; there the
+reveal meets the leaf at the polygon's edge, and at an angle the near reveal hides the near post
+(as a real reveal does; simulate.py marks such corners as not visible).
 
 Ids: model triangles keep their object ids; added geometry gets ids from ``DressedScene.
 first_added_id`` upward, listed in ``added`` with its kind.
@@ -26,7 +37,8 @@ from cityar_render.sim_world import SimDoor, SimWorld
 # Largest angle between the view direction and a door's normal the scenarios use (thesis: 70°).
 MAX_VIEW_ANGLE_DEG = 70.0
 _TAN_MAX = float(np.tan(np.radians(MAX_VIEW_ANGLE_DEG)))
-GAP_STANDOFF_M = 0.001
+# The gap strip's stand-off at its outer end, under the frame (its inner end lies on the door).
+GAP_OUTER_STANDOFF_M = 0.004
 FRAME_STANDOFF_M = 0.005
 FRAME_WIDTH_M = 0.07
 HANDLE_HEIGHT_M = 1.02
@@ -124,6 +136,20 @@ def _rect(origin, ax_u, ax_v, u0, u1, v0, v1) -> np.ndarray:
     return np.array([p[0], p[1], p[2], p[0], p[2], p[3]])
 
 
+def _gap_strips(bl, right, up, rise, w: float, h: float, width: float) -> np.ndarray:
+    """Triangles (18×3) of the gap around a door's posts and head: three mitred strips whose
+    inner edge is the door's edge (in its plane) and whose outer edge, ``width`` out, is raised
+    by the vector ``rise``."""
+    tl, tr = bl + h * up, bl + w * right + h * up
+    br = bl + w * right
+    out_bl = bl - width * right + rise
+    out_br = br + width * right + rise
+    out_tl = tl - width * right + width * up + rise
+    out_tr = tr + width * right + width * up + rise
+    quads = ((bl, tl, out_tl, out_bl), (tl, tr, out_tr, out_tl), (tr, br, out_br, out_tr))
+    return np.array([p for q in quads for p in (q[0], q[1], q[2], q[0], q[2], q[3])])
+
+
 def _box(centre, ax_u, ax_v, ax_w, size) -> np.ndarray:
     """12 triangles (36×3) of a box around centre with half-sizes along three unit axes."""
     a, b, c = (np.asarray(s) / 2.0 for s in size)
@@ -151,20 +177,17 @@ def _door_extras(door: SimDoor, ids: _Ids, rng: np.random.Generator, out: Dresse
     """Frames, gap strips and handles of one door, both sides."""
     bl, right, up, w, h = _door_frame_axes(door)
     n = _unit(door.normal_map)
-    gap_in = GAP_STANDOFF_M * _TAN_MAX + 0.002
     frame_in = FRAME_STANDOFF_M * _TAN_MAX + 0.002
     frame_out = frame_in + FRAME_WIDTH_M
+    gap_out = frame_in + 0.001
     frames, gaps, handles = [], [], []
     lock_left = bool(rng.random() < 0.5)
     for side in (1.0, -1.0):
-        for standoff, a, b, sink in (
-            (FRAME_STANDOFF_M, frame_in, frame_out, frames),
-            (GAP_STANDOFF_M, gap_in, frame_in + 0.001, gaps),
-        ):
-            o = bl + side * standoff * n
-            sink.append(_rect(o, right, up, -b, -a, 0.0, h + a))
-            sink.append(_rect(o, right, up, w + a, w + b, 0.0, h + a))
-            sink.append(_rect(o, right, up, -b, w + b, h + a, h + b))
+        o = bl + side * FRAME_STANDOFF_M * n
+        frames.append(_rect(o, right, up, -frame_out, -frame_in, 0.0, h + frame_in))
+        frames.append(_rect(o, right, up, w + frame_in, w + frame_out, 0.0, h + frame_in))
+        frames.append(_rect(o, right, up, -frame_out, w + frame_out, h + frame_in, h + frame_out))
+        gaps.append(_gap_strips(bl, right, up, side * GAP_OUTER_STANDOFF_M * n, w, h, gap_out))
         u_handle = 0.08 if lock_left else w - 0.08
         lever_dir = right if lock_left else -right
         centre = bl + u_handle * right + HANDLE_HEIGHT_M * up + side * 0.055 * n
