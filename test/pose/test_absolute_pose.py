@@ -14,6 +14,7 @@ from cityar_tracker.door_detector import Door
 from cityar_tracker.edge_refinement import edge_support, refine_with_edges
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.pnp import invert_transform, solve_pnp
+from cityar_tracker.recessed_opening import OpeningObservation
 
 NORMAL = np.array([0.0, 1.0, 0.0])  # the scene's wall faces +y, where the camera is
 
@@ -114,8 +115,7 @@ def test_edges_refine_a_corner_pose(scene):
             scene.k,
             None,
             start,
-            scene.corners_map_m,
-            corners_px,
+            OpeningObservation(scene.corners_map_m, NORMAL, 0.0, corners_px),
             _scene_edges(),
             gravity_down_cam=_down(truth),
         )

@@ -305,6 +305,33 @@ def test_lod4_door_corners_match_the_file(lod4_db: Path, lod4_tree: etree._Eleme
     )
 
 
+def test_lod4_door_reveal_matches_the_walls_in_the_file(
+    lod4_db: Path, lod4_tree: etree._ElementTree
+) -> None:
+    """The exterior door sits in the middle of its wall: the reveal on each side is the distance
+    from the door's plane to the wall vertices that share a door corner's (y, z)."""
+    door = _door_polygon_points(lod4_tree)
+    door_x = float(door[0, 0])
+    walls = np.vstack(
+        [
+            coordinates(w)
+            for tag in ("WallSurface", "InteriorWallSurface")
+            for w in lod4_tree.iter(f"{{*}}{tag}")
+        ]
+    )
+    same_yz = np.any(np.all(np.abs(walls[:, None, 1:] - door[None, :, 1:]) < 1e-6, axis=2), axis=1)
+    offsets = walls[same_yz, 0] - door_x
+    east = float(offsets[offsets > 1e-6].min())
+    west = float(-offsets[offsets < -1e-6].max())
+    with CityStore(lod4_db) as store:
+        got_east = store.opening_reveal_m(EXTERIOR_DOOR, [1.0, 0.0, 0.0])
+        got_west = store.opening_reveal_m(EXTERIOR_DOOR, [-1.0, 0.0, 0.0])
+        with pytest.raises(StoreError, match="not a Door or Window"):
+            store.opening_reveal_m(BUILDING, [1.0, 0.0, 0.0])
+    assert got_east == pytest.approx(east, abs=1e-3) and got_west == pytest.approx(west, abs=1e-3)
+    assert 0.05 < got_east < 0.5
+
+
 # ---- terrain height (thesis 4.3.1) ------------------------------------------------------------
 def test_terrain_height_in_the_tin_and_beside_it(
     lod4_db: Path, lod4_tree: etree._ElementTree

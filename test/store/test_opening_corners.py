@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cityar_store.errors import StoreError
-from cityar_store.opening_corners import area_weighted_normal, opening_corners
+from cityar_store.opening_corners import area_weighted_normal, opening_corners, reveal_depth_m
 
 # A 1 m × 2 m door in the plane x = 5 facing east (+x): corners as an eastern viewer sees them.
 EAST_DOOR = np.array(
@@ -85,3 +85,27 @@ def test_area_weighted_normal_follows_winding_and_cancels_for_closed_meshes() ->
 def test_too_few_points_is_an_error() -> None:
     with pytest.raises(StoreError, match="at least 4"):
         opening_corners(np.vstack([EAST_DOOR[:3], EAST_DOOR[:3]]))
+
+
+def _wall_with_hole(hole: np.ndarray) -> np.ndarray:
+    """Vertices of a wall face (a 6 m × 3 m outer ring in the hole's plane) with ``hole``."""
+    x = hole[0, 0]
+    outer = np.array([[x, -1.0, 0.0], [x, 5.0, 0.0], [x, 5.0, 3.0], [x, -1.0, 3.0]])
+    return np.vstack([outer, hole])
+
+
+def test_reveal_depth_of_a_door_set_back_in_its_wall() -> None:
+    east = np.array([1.0, 0.0, 0.0])
+    # The wall's east face at x = 5.12, its hole the door's corners moved 12 cm east.
+    wall = _wall_with_hole(EAST_DOOR + 0.12 * east)
+    assert reveal_depth_m(EAST_DOOR, east, wall) == pytest.approx(0.12)
+    # Seen from the west the same face is behind the door: no reveal on that side.
+    assert reveal_depth_m(EAST_DOOR, -east, wall) == 0.0
+    # Flush (the hole in the door's own plane) and a hole that does not match the door.
+    assert reveal_depth_m(EAST_DOOR, east, _wall_with_hole(EAST_DOOR)) == 0.0
+    wider = EAST_DOOR + 0.12 * east + np.array([0.0, 0.3, 0.0]) * [[-1], [1], [1], [-1]]
+    assert reveal_depth_m(EAST_DOOR, east, _wall_with_hole(wider)) == 0.0
+    # A door on the floor: the hole's bottom corners are not in the wall face (3 of 4 suffice).
+    three = np.vstack([EAST_DOOR[:2] + 0.12 * east, EAST_DOOR[2:3] + 0.12 * east])
+    assert reveal_depth_m(EAST_DOOR, east, _wall_with_hole(three)) == pytest.approx(0.12)
+    assert reveal_depth_m(EAST_DOOR, east, np.empty((0, 3))) == 0.0

@@ -33,7 +33,13 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from cityar_store.errors import StoreError
-from cityar_store.opening_corners import OpeningCorners, area_weighted_normal, opening_corners
+from cityar_store.opening_corners import (
+    MAX_REVEAL_DEPTH_M,
+    OpeningCorners,
+    area_weighted_normal,
+    opening_corners,
+    reveal_depth_m,
+)
 from cityar_store.scene import DEFAULT_RGBA, FALLBACK_RGBA, MeshBatch, Scene
 from cityar_store.selection import (
     IN_ROOM,
@@ -558,6 +564,34 @@ class CityStore:
         if object_class not in ("Door", "Window"):
             raise StoreError(f"{gml_id!r} is a {object_class}, not a Door or Window")
         return self._corners_of(self._opening_rows([key])[key], camera_position_map_m)
+
+    def opening_reveal_m(self, gml_id: str, normal_map: Sequence[float]) -> float:
+        """Depth (m) of the reveal an opening sits in, seen from the side ``normal_map`` points
+        to (see ``opening_corners.reveal_depth_m``); 0 when flush or when its building's walls
+        do not show one."""
+        key, object_class, _ = self._object_row(gml_id)
+        if object_class not in ("Door", "Window"):
+            raise StoreError(f"{gml_id!r} is a {object_class}, not a Door or Window")
+        entry = self._opening_rows([key])[key]
+        corners = self._corners_of(entry, None)
+        normal = np.asarray(normal_map, dtype=np.float64)
+        if float(normal @ corners.normal_map) < 0.0:
+            corners = self._corners_of(entry, corners.corners_map_m.mean(axis=0) + normal)
+        if entry["building"] is None:
+            return 0.0
+        box_min = corners.corners_map_m.min(axis=0) - MAX_REVEAL_DEPTH_M + self.origin_model_m
+        box_max = corners.corners_map_m.max(axis=0) + MAX_REVEAL_DEPTH_M + self.origin_model_m
+        rows = self._query(
+            "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? "
+            "AND object_class IN (?, ?) AND MbrIntersects(geom, BuildMbr(?, ?, ?, ?))",
+            (entry["building"], *WALL_CLASSES, box_min[0], box_min[1], box_max[0], box_max[1]),
+        )
+        if not rows:
+            return 0.0
+        vertices = shapely.get_coordinates(shapely.from_wkb([r[0] for r in rows]), include_z=True)
+        return reveal_depth_m(
+            corners.corners_map_m, corners.normal_map, vertices - self.origin_model_m
+        )
 
     def doors(
         self,

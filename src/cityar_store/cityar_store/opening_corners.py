@@ -139,3 +139,38 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(
         [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
     )
+
+
+# A wall vertex this close (m) to the line through a corner along the normal is on that line.
+REVEAL_LATERAL_TOLERANCE_M = 0.01
+# Deepest reveal looked for (m): thicker than any wall.
+MAX_REVEAL_DEPTH_M = 1.0
+
+
+def reveal_depth_m(
+    corners_map_m: np.ndarray, normal_map: np.ndarray, wall_vertices_map_m: np.ndarray
+) -> float:
+    """How far (m) an opening sits back from the wall face on its ``normal_map`` side: the depth
+    of its reveal (0 when flush or unknown).
+
+    A recessed opening's wall face has a hole whose corners are the opening's corners moved
+    along the normal; the depth is the smallest such offset that at least three of the four
+    corners share (one may be missing, e.g. at a floor without a sill). Only perpendicular
+    reveals are found; a splayed one counts as flush. At an angle, the reveal's near jamb
+    hides part of the opening: the image shows the hole's edge there, not the opening's.
+    """
+    corners = np.asarray(corners_map_m, dtype=np.float64).reshape(4, 3)
+    normal = np.asarray(normal_map, dtype=np.float64) / np.linalg.norm(normal_map)
+    vertices = np.asarray(wall_vertices_map_m, dtype=np.float64).reshape(-1, 3)
+    if not len(vertices):
+        return 0.0
+    offsets = vertices[None, :, :] - corners[:, None, :]  # 4 × V × 3
+    along = offsets @ normal
+    lateral = np.linalg.norm(offsets - along[..., None] * normal, axis=2)
+    hit = (lateral < REVEAL_LATERAL_TOLERANCE_M) & (along > 1e-3) & (along <= MAX_REVEAL_DEPTH_M)
+    depths = np.unique(np.round(along[hit], 3))
+    for depth in depths:
+        near = hit & (np.abs(along - depth) < REVEAL_LATERAL_TOLERANCE_M)
+        if int(np.count_nonzero(near.any(axis=1))) >= 3:
+            return float(depth)
+    return 0.0

@@ -17,7 +17,6 @@ from cityar_tracker.door_association import Association, CandidateDoor, CoarsePo
 from cityar_tracker.door_detector import Door, DoorDetector
 from cityar_tracker.edge_refinement import edge_support, refine_with_edges
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.pnp import PoseProblem, reprojection_errors_px, solve_pnp
 
 
 @dataclass(frozen=True)
@@ -149,35 +148,34 @@ class AbsolutePoseEstimator:
                 support=support if cfg.use_support and edges_map_m else None,
                 pixel_sigma_px=cfg.corner_sigma_px,
             )
-            corners_px = chosen.corners_px
-            solution = solve_pnp(
-                chosen.door.corners_map_m,
-                corners_px,
-                camera.k,
-                camera.dist,
-                method="ippe",
-                gravity_down_cam=coarse.gravity_down_cam,
-                gravity_sigma_rad=coarse.gravity_sigma_rad,
-                pixel_sigma_px=cfg.corner_sigma_px,
-            )
         except TrackerError as err:
             result.message = str(err)
             result.latency_ms = (time.perf_counter() - start) * 1000.0
             return result
-        t_cam_from_map = solution.t_cam_from_map
-        covariance = solution.covariance
+        corners_px = chosen.corners_px
+        opening = chosen.door.observed_as(corners_px)
+        # The association's pose is its best IPPE branch (already past a reveal): refine it.
+        t_cam_from_map, problem = opening.solve(
+            chosen.solution.t_cam_from_map,
+            camera.k,
+            camera.dist,
+            cfg.corner_sigma_px,
+            coarse.gravity_down_cam,
+            coarse.gravity_sigma_rad,
+        )
+        covariance = problem.covariance(t_cam_from_map)
         n_points = 4
         segments = edges_map_m.get(chosen.door.door_id)
         message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
         if cfg.refine_edges and segments is not None and len(segments):
+            camera_map_m = np.linalg.inv(t_cam_from_map)[:3, 3]
             refined = refine_with_edges(
                 image,
                 camera.k,
                 camera.dist,
                 t_cam_from_map,
-                chosen.door.corners_map_m,
-                corners_px,
-                segments,
+                opening,
+                opening.edges_seen_with(segments, camera_map_m),
                 coarse.gravity_down_cam,
                 coarse.gravity_sigma_rad,
                 corner_sigma_px=cfg.corner_sigma_px,
@@ -185,9 +183,8 @@ class AbsolutePoseEstimator:
             if refined.n_edge_points:
                 t_cam_from_map = refined.t_cam_from_map
                 n_points += refined.n_edge_points
-                covariance = PoseProblem(
-                    chosen.door.corners_map_m,
-                    corners_px,
+                covariance = opening.problem(
+                    t_cam_from_map,
                     camera.k,
                     camera.dist,
                     cfg.corner_sigma_px,
@@ -198,10 +195,7 @@ class AbsolutePoseEstimator:
                 # corner-only covariance, so scale it by the point count (conservatively, √).
                 covariance = covariance * np.sqrt(4.0 / n_points)
                 message += f", refined with {refined.n_edge_points} edge samples"
-        errors = reprojection_errors_px(
-            t_cam_from_map, chosen.door.corners_map_m, corners_px, camera.k, camera.dist
-        )
-        rms = float(np.sqrt(np.mean(errors**2)))
+        rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist)
         result.success = True
         result.message = message
         result.t_map_from_cam = np.linalg.inv(t_cam_from_map)

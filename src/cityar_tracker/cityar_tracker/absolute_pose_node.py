@@ -113,7 +113,12 @@ class DoorCandidates:
             if box is not None:
                 into_space = float((box.mean(axis=0) - centre) @ corners.normal_map) > 0.0
             self._cache[key] = CandidateDoor(
-                gml_id, corners.corners_map_m, corners.normal_map, box, into_space
+                gml_id,
+                corners.corners_map_m,
+                corners.normal_map,
+                box,
+                into_space,
+                self.store.opening_reveal_m(gml_id, corners.normal_map),
             )
         return self._cache[key]
 

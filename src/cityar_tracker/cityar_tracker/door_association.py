@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cityar_tracker.door_detector import Door
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.pnp import PnPSolution, gravity_error_rad, solve_pnp
+from cityar_tracker.recessed_opening import OpeningObservation
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,11 @@ class CandidateDoor:
     normal_map: np.ndarray
     space_box_map_m: np.ndarray | None = None
     camera_in_space: bool = True
+    reveal_m: float = 0.0
+
+    def observed_as(self, corners_px: np.ndarray) -> OpeningObservation:
+        """This face of the door matched to an image quadrilateral (4×2 px)."""
+        return OpeningObservation(self.corners_map_m, self.normal_map, self.reveal_m, corners_px)
 
 
 @dataclass(frozen=True)
@@ -143,6 +149,9 @@ def associate(
             except TrackerError:
                 rejected["no pose"] = rejected.get("no pose", 0) + 1
                 continue
+            solution = _seen_past_the_reveal(
+                solution, door.observed_as(quad), k, dist, coarse, pixel_sigma_px
+            )
             terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
@@ -158,6 +167,40 @@ def associate(
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
     return best
+
+
+def _seen_past_the_reveal(
+    solution: PnPSolution,
+    opening: OpeningObservation,
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    coarse: CoarsePose,
+    pixel_sigma_px: float,
+) -> PnPSolution:
+    """The corner pose re-solved with the sides a recessed door shows from where it puts the
+    camera (unchanged when the door is flush or nothing of it is hidden)."""
+    camera = solution.t_map_from_cam[:3, 3]
+    if not opening.occluded_sides(camera).any():
+        return solution
+    t_cam_from_map, _ = opening.solve(
+        solution.t_cam_from_map,
+        k,
+        dist,
+        pixel_sigma_px,
+        coarse.gravity_down_cam,
+        coarse.gravity_sigma_rad,
+    )
+    g_err = (
+        float("nan")
+        if coarse.gravity_down_cam is None
+        else gravity_error_rad(t_cam_from_map, coarse.gravity_down_cam)
+    )
+    return replace(
+        solution,
+        t_cam_from_map=t_cam_from_map,
+        rms_px=opening.rms_px(t_cam_from_map, k, dist),
+        gravity_error_rad=g_err,
+    )
 
 
 def _terms(

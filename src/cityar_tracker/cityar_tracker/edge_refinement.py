@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cityar_tracker.pnp import PoseProblem, dist_coeffs
+from cityar_tracker.pnp import dist_coeffs
+from cityar_tracker.recessed_opening import OpeningObservation
 
 SAMPLE_SPACING_M = 0.05
 MIN_MATCHES = 12
@@ -163,8 +164,7 @@ def refine_with_edges(
     k: np.ndarray,
     dist: np.ndarray | None,
     t_cam_from_map: np.ndarray,
-    corners_map_m: np.ndarray,
-    corners_px: np.ndarray,
+    opening: OpeningObservation,
     segments_map_m: np.ndarray,
     gravity_down_cam: np.ndarray | None = None,
     gravity_sigma_rad: float = np.radians(1.0),
@@ -173,13 +173,13 @@ def refine_with_edges(
     radii_px: tuple[float, ...] = (10.0, 6.0, 3.0, 1.5),
     min_step: float = 8.0,
 ) -> EdgeRefinement:
-    """Refine ``t_cam_from_map`` with the door corners (4×3 ↔ 4×2) and the model edges
-    (S×2×3); the result keeps the input pose when too few edge samples match."""
+    """Refine ``t_cam_from_map`` with the door's corners as ``opening`` observes them and the
+    model edges (S×2×3); the result keeps the input pose when too few edge samples match."""
     d = dist_coeffs(dist)
     image_f = image.astype(np.float32)
     points, directions = sample_segments(segments_map_m)
-    base = PoseProblem(
-        corners_map_m, corners_px, k, d, corner_sigma_px, gravity_down_cam, gravity_sigma_rad
+    base = opening.problem(
+        t_cam_from_map, k, d, corner_sigma_px, gravity_down_cam, gravity_sigma_rad
     )
     cost_before = base.cost(t_cam_from_map)
     current = t_cam_from_map
@@ -213,17 +213,9 @@ def refine_with_edges(
             weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
             return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
 
-        problem = PoseProblem(
-            corners_map_m,
-            corners_px,
-            k,
-            d,
-            corner_sigma_px,
-            gravity_down_cam,
-            gravity_sigma_rad,
-            extra=edge_residuals,
+        current, _ = opening.solve(
+            current, k, d, corner_sigma_px, gravity_down_cam, gravity_sigma_rad, edge_residuals
         )
-        current, _ = problem.solve(current)
         rvec = cv2.Rodrigues(current[:3, :3])[0].ravel()
         final = edge_residuals(rvec, current[:3, 3])[0] * edge_sigma_px
         n_used = len(p_good)

@@ -218,24 +218,39 @@ class PoseProblem:
             else np.asarray(gravity_down_cam, np.float64) / np.linalg.norm(gravity_down_cam)
         )
         self.gravity_sigma_rad = gravity_sigma_rad
+        # a × g = −[g]ₓ a: one matrix product per evaluation instead of np.cross, which costs
+        # more than the rest of a four-point evaluation.
+        self._cross_gravity = (
+            None
+            if self.gravity is None
+            else -np.array(
+                [
+                    [0.0, -self.gravity[2], self.gravity[1]],
+                    [self.gravity[2], 0.0, -self.gravity[0]],
+                    [-self.gravity[1], self.gravity[0], 0.0],
+                ]
+            )
+            / gravity_sigma_rad
+        )
         self.extra = extra
 
     def _gravity(self, rvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gravity residual (3) and its Jacobian (3×3) with respect to rvec."""
         r, d_r = cv2.Rodrigues(rvec.reshape(3, 1))
-        predicted = r @ DOWN_MAP
-        # d_r (3×9): row i is dR/drvec_i, row-major.
-        d_predicted = d_r.reshape(3, 3, 3) @ DOWN_MAP
-        residual = np.cross(predicted, self.gravity) / self.gravity_sigma_rad
-        jacobian = np.cross(d_predicted, self.gravity).T / self.gravity_sigma_rad
-        return residual, jacobian
+        # With DOWN_MAP = −z the predicted down is −(third column of R); d_r (3×9): row i is
+        # dR/drvec_i, row-major, so its columns 2, 5, 8 hold the third column's derivatives.
+        predicted = -r[:, 2]
+        d_predicted = -d_r[:, 2::3]
+        return self._cross_gravity @ predicted, self._cross_gravity @ d_predicted.T
 
     def evaluate(self, x: np.ndarray, with_jacobian: bool = True):
         """Residuals (and their Jacobian with respect to x = rvec, tvec)."""
         rvec, tvec = x[:3], x[3:]
-        projected, jac = cv2.projectPoints(self.obj, rvec, tvec, self.k, self.dist)
-        parts = [((projected.reshape(-1, 2) - self.img) / self.pixel_sigma_px).ravel()]
-        jacs = [jac[:, :6] / self.pixel_sigma_px]
+        parts, jacs = [], []
+        if len(self.obj):
+            projected, jac = cv2.projectPoints(self.obj, rvec, tvec, self.k, self.dist)
+            parts.append(((projected.reshape(-1, 2) - self.img) / self.pixel_sigma_px).ravel())
+            jacs.append(jac[:, :6] / self.pixel_sigma_px)
         if self.gravity is not None:
             g, jg = self._gravity(rvec)
             parts.append(g)

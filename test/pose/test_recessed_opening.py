@@ -1,0 +1,102 @@
+"""A door set back in its wall: which sides the camera sees, and a pose that is exact where the
+corner-only PnP is biased. The visible quadrilateral is computed independently here, as the
+intersection of the projected door and the projected hole in the wall face (shapely)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import shapely
+from door_scenes import camera_matrix, door_corners_map_m, look_at
+
+from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
+from cityar_tracker.door_detector import Door
+from cityar_tracker.pnp import invert_transform, solve_pnp
+from cityar_tracker.recessed_opening import OpeningObservation
+
+NORMAL = np.array([0.0, 1.0, 0.0])  # the wall face is at y = REVEAL_M, the door at y = 0
+REVEAL_M = 0.1
+K = camera_matrix(640, 480)
+DOOR = door_corners_map_m()
+
+
+def _project(t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    uv, _ = cv2.projectPoints(points, cv2.Rodrigues(t[:3, :3])[0], t[:3, 3], K, None)
+    return uv.reshape(-1, 2)
+
+
+def _visible_quad_px(t_cam_from_map: np.ndarray) -> np.ndarray:
+    """Corners TL TR BR BL (px) of what the camera sees of the door through the wall's hole."""
+    door = shapely.Polygon(_project(t_cam_from_map, DOOR))
+    hole = shapely.Polygon(_project(t_cam_from_map, DOOR + REVEAL_M * NORMAL))
+    seen = shapely.intersection(door, hole).simplify(1e-6)
+    points = np.asarray(seen.exterior.coords)[:-1]
+    assert len(points) == 4, "the test views show a four-sided door"
+    # Order as the door's own projected corners: each visible corner is nearest to one.
+    own = _project(t_cam_from_map, DOOR)
+    return np.array([points[np.argmin(np.linalg.norm(points - c, axis=1))] for c in own])
+
+
+def _errors(t: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    dp = invert_transform(t)[:3, 3] - invert_transform(truth)[:3, 3]
+    r = t[:3, :3] @ truth[:3, :3].T
+    return float(np.linalg.norm(dp)), float(
+        np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+    )
+
+
+def _down(t: np.ndarray) -> np.ndarray:
+    return t[:3, :3] @ np.array([0.0, 0.0, -1.0])
+
+
+def test_sides_hidden_depend_on_where_the_camera_stands() -> None:
+    opening = OpeningObservation(DOOR, NORMAL, REVEAL_M, np.zeros((4, 2)))
+    # In front, within the door's width and below its top: both jambs face the camera.
+    assert not opening.occluded_sides(np.array([0.2, 4.0, 1.5])).any()
+    # Beyond the edge at the viewer's right (−x, side 1): that jamb turns away and hides.
+    assert opening.occluded_sides(np.array([-3.0, 3.0, 1.5])).tolist() == [0, 1, 0, 0]
+    assert opening.occluded_sides(np.array([3.0, 3.0, 1.5])).tolist() == [0, 0, 0, 1]
+    # Above the top, the lintel hides the door's top edge.
+    assert opening.occluded_sides(np.array([0.0, 2.0, 3.0])).tolist() == [1, 0, 0, 0]
+    flush = OpeningObservation(DOOR, NORMAL, 0.0, np.zeros((4, 2)))
+    assert not flush.occluded_sides(np.array([-3.0, 3.0, 1.5])).any()
+
+
+@pytest.mark.parametrize(
+    "position", [[-2.5, 3.0, 1.5], [2.0, 2.5, 1.4], [-1.5, 5.0, 1.6], [3.5, 2.0, 1.3]]
+)
+def test_pose_from_the_visible_quad_is_exact_where_corners_alone_are_biased(position) -> None:
+    truth = look_at(np.array(position, float), np.array([0.0, 0.0, 1.0]))
+    quad_px = _visible_quad_px(truth)
+    corners_only = solve_pnp(DOOR, quad_px, K, gravity_down_cam=_down(truth)).t_cam_from_map
+    biased_m, biased_deg = _errors(corners_only, truth)
+    assert biased_m > 0.02 and biased_deg > 0.5
+    opening = OpeningObservation(DOOR, NORMAL, REVEAL_M, quad_px)
+    solved, problem = opening.solve(corners_only, K, None, 0.5, _down(truth))
+    position_m, rotation_deg = _errors(solved, truth)
+    assert position_m < 1e-4 and rotation_deg < 1e-3
+    assert opening.rms_px(solved, K, None) < 1e-3
+    assert np.all(np.isfinite(problem.covariance(solved)))
+
+
+def test_association_picks_the_door_past_its_reveal() -> None:
+    truth = look_at(np.array([-2.5, 3.0, 1.5]), np.array([0.0, 0.0, 1.0]))
+    quad_px = _visible_quad_px(truth) + np.random.default_rng(2).normal(0.0, 0.3, (4, 2))
+    door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
+    chosen = associate([Door(quad_px, 0.9)], [door], K, None, CoarsePose(_down(truth)), None)
+    position_m, rotation_deg = _errors(chosen.solution.t_cam_from_map, truth)
+    assert position_m < 0.03 and rotation_deg < 0.5
+    assert chosen.solution.rms_px < 1.0
+
+
+def test_edges_seen_replace_the_hidden_side() -> None:
+    opening = OpeningObservation(DOOR, NORMAL, REVEAL_M, np.zeros((4, 2)))
+    door_outline = np.stack([DOOR, np.roll(DOOR, -1, axis=0)], axis=1)
+    floor_line = np.array([[[-4.0, REVEAL_M, 0.0], [4.0, REVEAL_M, 0.0]]])
+    seen = opening.edges_seen_with(np.concatenate([door_outline, floor_line]), [-3.0, 3.0, 1.5])
+    # Four visible sides (the right one moved to the wall face), then the floor line kept whole.
+    assert len(seen) == 5
+    np.testing.assert_allclose(seen[1], door_outline[1] + REVEAL_M * NORMAL)
+    np.testing.assert_allclose(seen[[0, 2, 3]], door_outline[[0, 2, 3]])
+    np.testing.assert_allclose(seen[4], floor_line[0])
