@@ -20,13 +20,15 @@ Scene
     :class:`Batch` is one material: a triangle soup (``positions_map_m`` N×3 with N = 3·T), one
     object id per triangle (int ≥ 0), an RGBA base colour in [0, 1] and optionally an RGB texture
     (uint8 H×W×3, repeated) with per-vertex ``uv``. :meth:`Renderer.upload` puts a list of batches
-    on the GPU once (one vertex buffer and one draw call per batch); :meth:`Renderer.render` draws
-    it from any pose.
+    on the GPU once (one vertex and one index buffer, one draw call per batch; vertices shared by
+    triangles of one plane and object are stored once); :meth:`Renderer.render` draws it from any
+    pose.
 
 Lighting
     :class:`Lighting`: a directional light given as the unit vector from the surface toward the
     light in ``map`` (``to_light_map``), plus ambient; both sides of a surface are lit as the side
-    facing the camera (model polygons have no reliable orientation).
+    facing the camera (model polygons have no reliable orientation). Computed per triangle (flat),
+    which for planar triangles equals per-pixel lighting.
 
 Contexts
     Each :class:`Renderer` owns one standalone GL context and makes it current for every call,
@@ -35,7 +37,8 @@ Contexts
 
 Output (:class:`Frame`)
     ``colour_rgba`` (H×W×4 uint8), ``ids`` (H×W int32: the triangle's object id + 1, 0 =
-    background), ``depth_m`` (H×W float32: camera-frame z in metres, +inf = background).
+    background), ``depth_m`` (H×W float32: camera-frame z in metres, +inf = background; from the
+    24-bit depth buffer, see :func:`depth_from_window` for its resolution).
 
 Example::
 
@@ -56,58 +59,65 @@ import numpy as np
 
 from cityar_render.errors import RenderError
 
+# Lighting is computed once per vertex and passed flat: a triangle is planar, so its normal and
+# the side facing the eye (the sign of dot(n, eye - p), equal at every point of the plane) are the
+# same at all its vertices; per-fragment lighting costs llvmpipe ~25 % of the frame for nothing.
 _VERTEX_SHADER = """
 #version 330
 uniform mat4 u_proj;
 uniform mat4 u_cam_from_map;
+uniform vec3 u_to_light_map;
+uniform vec3 u_eye_map;
+uniform float u_ambient;
+uniform float u_diffuse;
 in vec3 in_position;
 in vec3 in_normal;
-in vec2 in_uv;
 in int in_id;
-out vec3 v_position_map;
-out vec3 v_normal_map;
+#ifdef TEXTURED
+in vec2 in_uv;
 out vec2 v_uv;
-out float v_z_cam;
+#endif
+flat out float v_shade;
 flat out int v_id;
 void main() {
-    vec4 p_cam = u_cam_from_map * vec4(in_position, 1.0);
-    v_position_map = in_position;
-    v_normal_map = in_normal;
-    v_uv = in_uv;
-    v_z_cam = p_cam.z;
+    vec3 n = in_normal;
+    if (dot(n, u_eye_map - in_position) < 0.0) n = -n;
+    v_shade = u_ambient + u_diffuse * max(dot(n, u_to_light_map), 0.0);
     v_id = in_id + 1;
-    gl_Position = u_proj * p_cam;
+#ifdef TEXTURED
+    v_uv = in_uv;
+#endif
+    gl_Position = u_proj * (u_cam_from_map * vec4(in_position, 1.0));
 }
 """
 
 _FRAGMENT_SHADER = """
 #version 330
-uniform sampler2D u_texture;
-uniform bool u_textured;
 uniform vec4 u_colour;
-uniform vec3 u_to_light_map;
-uniform vec3 u_eye_map;
-uniform float u_ambient;
-uniform float u_diffuse;
-in vec3 v_position_map;
-in vec3 v_normal_map;
+#ifdef TEXTURED
+uniform sampler2D u_texture;
 in vec2 v_uv;
-in float v_z_cam;
+#endif
+flat in float v_shade;
 flat in int v_id;
 layout(location = 0) out vec4 f_colour;
 layout(location = 1) out int f_id;
-layout(location = 2) out float f_z_cam;
 void main() {
-    vec3 n = normalize(v_normal_map);
-    if (dot(n, u_eye_map - v_position_map) < 0.0) n = -n;
-    float lambert = max(dot(n, u_to_light_map), 0.0);
     vec4 base = u_colour;
-    if (u_textured) base *= texture(u_texture, v_uv);
-    f_colour = vec4(base.rgb * (u_ambient + u_diffuse * lambert), base.a);
+#ifdef TEXTURED
+    base *= texture(u_texture, v_uv);
+#endif
+    f_colour = vec4(base.rgb * v_shade, base.a);
     f_id = v_id;
-    f_z_cam = v_z_cam;
 }
 """
+
+
+def _shader(source: str, textured: bool) -> str:
+    """``source`` with TEXTURED defined or not (the define goes after the #version line)."""
+    version, body = source.lstrip().split("\n", 1)
+    return f"{version}\n{'#define TEXTURED' if textured else ''}\n{body}"
+
 
 # Undistortion iterations: OpenCV's default 5 leave ~0.2 px at the image corners (PLATFORM.md).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -218,12 +228,33 @@ class Batch:
 
 
 def triangle_normals(positions_map_m: np.ndarray) -> np.ndarray:
-    """Unit normal of each triangle of an N×3 soup, repeated per vertex (N×3 float32)."""
+    """Unit normal of each triangle of an N×3 soup, repeated per vertex (N×3 float32).
+
+    Rounded to 2⁻¹⁶ so that the triangles of one plane get the same normal and share vertices
+    (:func:`welded`); that moves the shading by less than 10⁻⁴ of a grey level.
+    """
     tri = np.asarray(positions_map_m, dtype=np.float64).reshape(-1, 3, 3)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.where(length > 0, n / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+    n = np.round(n * 2.0**16) / 2.0**16
     return np.repeat(n, 3, axis=0).astype(np.float32)
+
+
+def welded(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct records of a structured vertex array in order of first use, and for each
+    input record its index into them (uint32).
+
+    A triangle soup drawn through these indices shades each shared vertex once (llvmpipe's
+    vertex stage runs on one thread: ~40 % of it for a tessellated facade).
+    """
+    records = np.ascontiguousarray(vertices)
+    key = records.view(np.dtype((np.void, records.dtype.itemsize))).ravel()
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return records[first[order]], rank[inverse.ravel()].astype(np.uint32)
 
 
 @dataclass(frozen=True)
@@ -247,7 +278,7 @@ class Frame:
 @dataclass
 class _GpuBatch:
     vao: moderngl.VertexArray
-    vbo: moderngl.Buffer
+    buffers: tuple[moderngl.Buffer, ...]
     texture: moderngl.Texture | None
     colour_rgba: tuple[float, float, float, float]
 
@@ -271,7 +302,8 @@ class Scene:
         with self.ctx:
             for b in self.batches:
                 b.vao.release()
-                b.vbo.release()
+                for buffer in b.buffers:
+                    buffer.release()
                 if b.texture is not None:
                     b.texture.release()
         self.batches.clear()
@@ -279,12 +311,29 @@ class Scene:
 
 @dataclass(frozen=True)
 class _Warp:
-    """Where each output (distorted) pixel samples the undistorted render (float and nearest)."""
+    """Where each output (distorted) pixel samples the undistorted render: float coordinates
+    (``map_x``, ``map_y``) and the nearest pixel (``nearest``, CV_16SC2 for ``cv2.remap``)."""
 
     map_x: np.ndarray
     map_y: np.ndarray
-    nearest_index: np.ndarray
-    inside: np.ndarray
+    nearest: np.ndarray
+
+
+def depth_from_window(
+    window_depth: np.ndarray, ids: np.ndarray, near_m: float, far_m: float
+) -> np.ndarray:
+    """Camera z (m, float32, +inf where ``ids`` is 0) from the depth buffer's window depth d.
+
+    With the projection of :func:`projection_matrix`, 1/z = 1/far + (1/near − 1/far)·(1 − d):
+    affine in d, and 1 − d is exact in float32 where distant points crowd near d = 1. The 24-bit
+    buffer resolves z to ≈ z²·(1/near − 1/far)·2⁻²⁴ (near 0.05 m: 0.1 mm at 10 m, 1 cm at 100 m).
+    """
+    inv_z = np.subtract(np.float32(1.0), window_depth, dtype=np.float32)
+    inv_z *= np.float32(1.0 / near_m - 1.0 / far_m)
+    inv_z += np.float32(1.0 / far_m)
+    depth = np.reciprocal(inv_z, out=inv_z)
+    np.copyto(depth, np.float32(np.inf), where=ids == 0)
+    return depth
 
 
 class Renderer:
@@ -316,24 +365,31 @@ class Renderer:
                 "libegl-mesa0 libgl1-mesa-dri"
             ) from None
         with self._ctx:
-            self._program = self._ctx.program(
-                vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER
-            )
+            # One program per material kind: the untextured one interpolates nothing.
+            self._programs = {
+                textured: self._ctx.program(
+                    vertex_shader=_shader(_VERTEX_SHADER, textured),
+                    fragment_shader=_shader(_FRAGMENT_SHADER, textured),
+                )
+                for textured in (False, True)
+            }
             self._internal_k, self._internal_size, self._warp = self._plan(camera, supersample)
             w, h = self._internal_size
             self._colour_rb = self._ctx.renderbuffer((w, h), components=4)
             self._id_rb = self._ctx.renderbuffer((w, h), components=1, dtype="i4")
-            self._z_rb = self._ctx.renderbuffer((w, h), components=1, dtype="f4")
             self._depth_rb = self._ctx.depth_renderbuffer((w, h))
-            self._fbo = self._ctx.framebuffer(
-                [self._colour_rb, self._id_rb, self._z_rb], self._depth_rb
-            )
+            self._fbo = self._ctx.framebuffer([self._colour_rb, self._id_rb], self._depth_rb)
             # Cleared apart: Framebuffer.clear writes one value into every attachment, and the id
-            # and z buffers must start at 0 whatever the background colour.
+            # buffer must start at 0 whatever the background colour.
             self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
-            self._fbo_aux = self._ctx.framebuffer([self._id_rb, self._z_rb])
+            self._fbo_ids = self._ctx.framebuffer([self._id_rb])
             proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
-            self._program["u_proj"].write(proj.T.astype(np.float32).tobytes())
+            for program in self._programs.values():
+                program["u_proj"].write(proj.T.astype(np.float32).tobytes())
+            # Read-back buffers of the undistorted render, reused when a warp follows.
+            self._colour_buf = np.empty((h, w, 4), np.uint8)
+            self._ids_buf = np.empty((h, w), np.int32)
+            self._window_depth_buf = np.empty((h, w), np.float32)
 
     @property
     def internal_size(self) -> tuple[int, int]:
@@ -375,11 +431,9 @@ class Renderer:
         uv_int = np.c_[norm, np.ones(norm.shape[0])] @ k_int.T
         map_x = uv_int[:, 0].reshape(h, w).astype(np.float32)
         map_y = uv_int[:, 1].reshape(h, w).astype(np.float32)
-        ix = np.rint(uv_int[:, 0]).astype(np.int64)
-        iy = np.rint(uv_int[:, 1]).astype(np.int64)
-        inside = (ix >= 0) & (ix < wi) & (iy >= 0) & (iy < hi_)
-        nearest = np.where(inside, iy * wi + ix, 0).reshape(h, w)
-        return k_int, (wi, hi_), _Warp(map_x, map_y, nearest, inside.reshape(h, w))
+        # The margin keeps every ray inside the render: no nearest pixel falls off its border.
+        nearest = np.rint(uv_int[:, :2]).reshape(h, w, 2).astype(np.int16)
+        return k_int, (wi, hi_), _Warp(map_x, map_y, nearest)
 
     def upload(self, batches: list[Batch]) -> Scene:
         """Put the batches on the GPU once; returns the scene to render."""
@@ -391,19 +445,23 @@ class Renderer:
         for batch in batches:
             if batch.triangle_count == 0:
                 continue
-            n = batch.positions_map_m.shape[0]
-            normals = triangle_normals(batch.positions_map_m)
-            uv = batch.uv if batch.uv is not None else np.zeros((n, 2), np.float32)
-            ids = np.repeat(batch.object_ids, 3)
+            textured = batch.texture_rgb is not None
+            fields = [("p", "f4", 3), ("n", "f4", 3), ("id", "i4")]
             data = np.empty(
-                n,
-                dtype=[("p", "f4", 3), ("n", "f4", 3), ("uv", "f4", 2), ("id", "i4")],
+                batch.positions_map_m.shape[0], dtype=fields + [("uv", "f4", 2)] * textured
             )
-            data["p"], data["n"], data["uv"], data["id"] = batch.positions_map_m, normals, uv, ids
-            vbo = self._ctx.buffer(data.tobytes())
+            data["p"] = batch.positions_map_m
+            data["n"] = triangle_normals(batch.positions_map_m)
+            data["id"] = np.repeat(batch.object_ids, 3)
+            if textured:
+                data["uv"] = batch.uv
+            vertices, index = welded(data)
+            vbo = self._ctx.buffer(vertices.tobytes())
+            ibo = self._ctx.buffer(index.tobytes())
+            layout = "3f 3f 1i 2f" if textured else "3f 3f 1i"
+            names = ["in_position", "in_normal", "in_id"] + ["in_uv"] * textured
             vao = self._ctx.vertex_array(
-                self._program,
-                [(vbo, "3f 3f 2f 1i", "in_position", "in_normal", "in_uv", "in_id")],
+                self._programs[textured], [(vbo, layout, *names)], ibo, index_element_size=4
             )
             texture = None
             if batch.texture_rgb is not None:
@@ -413,7 +471,7 @@ class Renderer:
                 texture.build_mipmaps()
                 texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
                 texture.anisotropy = self._anisotropy
-            scene.batches.append(_GpuBatch(vao, vbo, texture, tuple(batch.colour_rgba)))
+            scene.batches.append(_GpuBatch(vao, (vbo, ibo), texture, tuple(batch.colour_rgba)))
         return scene
 
     def render(
@@ -443,38 +501,40 @@ class Renderer:
         to_light = np.asarray(lighting.to_light_map, dtype=np.float64)
         to_light = to_light / max(np.linalg.norm(to_light), 1e-12)
         eye_map = -t[:3, :3].T @ t[:3, 3]
-        prog = self._program
-        prog["u_cam_from_map"].write(t.T.astype(np.float32).tobytes())
-        prog["u_to_light_map"].value = tuple(to_light)
-        prog["u_eye_map"].value = tuple(eye_map)
-        prog["u_ambient"].value = float(lighting.ambient)
-        prog["u_diffuse"].value = float(lighting.diffuse)
-        prog["u_texture"].value = 0
+        cam_from_map = t.T.astype(np.float32).tobytes()
+        for textured, prog in self._programs.items():
+            prog["u_cam_from_map"].write(cam_from_map)
+            prog["u_to_light_map"].value = tuple(to_light)
+            prog["u_eye_map"].value = tuple(eye_map)
+            prog["u_ambient"].value = float(lighting.ambient)
+            prog["u_diffuse"].value = float(lighting.diffuse)
+            if textured:
+                prog["u_texture"].value = 0
 
         ctx = self._ctx
         self._fbo_colour.clear(*background_rgba, depth=1.0)
-        self._fbo_aux.clear(0.0, 0.0, 0.0, 0.0)
+        self._fbo_ids.clear(0.0, 0.0, 0.0, 0.0)
         self._fbo.use()
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
         for b in scene.batches:
-            prog["u_colour"].value = b.colour_rgba
-            prog["u_textured"].value = b.texture is not None
+            self._programs[b.texture is not None]["u_colour"].value = b.colour_rgba
             if b.texture is not None:
                 b.texture.use(0)
             b.vao.render(moderngl.TRIANGLES)
         return self._read(background_rgba)
 
     def _read(self, background_rgba: tuple[float, float, float, float]) -> Frame:
-        w, h = self._internal_size
-        colour = np.frombuffer(self._fbo.read(components=4, attachment=0), np.uint8).reshape(
-            h, w, 4
-        )
-        ids = np.frombuffer(
-            self._fbo.read(components=1, attachment=1, dtype="i4"), np.int32
-        ).reshape(h, w)
-        z = np.frombuffer(self._fbo.read(components=1, attachment=2, dtype="f4"), np.float32)
-        z = z.reshape(h, w)
+        h, w = self._ids_buf.shape
+        if self._warp is None:
+            colour = np.empty((h, w, 4), np.uint8)
+            ids = np.empty((h, w), np.int32)
+        else:
+            colour, ids = self._colour_buf, self._ids_buf
+        window_depth = self._window_depth_buf
+        self._fbo.read_into(colour, components=4, attachment=0)
+        self._fbo.read_into(ids, components=1, attachment=1, dtype="i4")
+        self._fbo.read_into(window_depth, components=1, attachment=-1, dtype="f4")
         if self._warp is not None:
             bg = tuple(round(255 * c) for c in background_rgba)
             colour = cv2.remap(
@@ -485,13 +545,13 @@ class Renderer:
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=bg,
             )
-            inside = self._warp.inside
-            ids = np.where(inside, ids.ravel()[self._warp.nearest_index], 0)
-            z = np.where(inside, z.ravel()[self._warp.nearest_index], 0.0).astype(np.float32)
-        depth = np.where(ids > 0, z, np.float32(np.inf)).astype(np.float32)
-        return Frame(
-            colour_rgba=np.ascontiguousarray(colour), ids=ids.astype(np.int32), depth_m=depth
-        )
+            # Ids go through the nearest-pixel remap as pairs of uint16: bit-exact.
+            id_halves = ids.view(np.uint16).reshape(h, w, 2)
+            ids = cv2.remap(id_halves, self._warp.nearest, None, cv2.INTER_NEAREST)
+            ids = ids.view(np.int32).reshape(ids.shape[:2])
+            window_depth = cv2.remap(window_depth, self._warp.nearest, None, cv2.INTER_NEAREST)
+        depth = depth_from_window(window_depth, ids, self.camera.near_m, self.camera.far_m)
+        return Frame(colour_rgba=colour, ids=ids, depth_m=depth)
 
     def release(self) -> None:
         """Free the GL context and its buffers."""
