@@ -51,6 +51,7 @@ Example::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import TracebackType
 
 import cv2
@@ -118,6 +119,9 @@ def _shader(source: str, textured: bool) -> str:
     version, body = source.lstrip().split("\n", 1)
     return f"{version}\n{'#define TEXTURED' if textured else ''}\n{body}"
 
+
+# The depth buffer read as GL_UNSIGNED_INT: window depth 1 (the far plane, the clear value).
+_DEPTH_ONE = 2**32 - 1
 
 # Undistortion iterations: OpenCV's default 5 leave ~0.2 px at the image corners (PLATFORM.md).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -266,13 +270,32 @@ class Lighting:
     diffuse: float = 0.55
 
 
-@dataclass
 class Frame:
-    """One rendering: ``colour_rgba`` uint8, ``ids`` int32 (id + 1, 0 = none), ``depth_m``."""
+    """One rendering: ``colour_rgba`` uint8, ``ids`` int32 (id + 1, 0 = none), ``depth_m``.
 
-    colour_rgba: np.ndarray
-    ids: np.ndarray
-    depth_m: np.ndarray
+    ``window_depth`` is the depth buffer as read back (uint32, 0 … 2³²−1 for the window depth
+    d in [0, 1]); ``depth_m`` is computed from it on first use (the shaded overlay needs none),
+    see :func:`depth_from_window`.
+    """
+
+    def __init__(
+        self,
+        colour_rgba: np.ndarray,
+        ids: np.ndarray,
+        window_depth: np.ndarray,
+        near_m: float,
+        far_m: float,
+    ) -> None:
+        self.colour_rgba = colour_rgba
+        self.ids = ids
+        self.window_depth = window_depth
+        self.near_m = near_m
+        self.far_m = far_m
+
+    @cached_property
+    def depth_m(self) -> np.ndarray:
+        """Camera z (m, H×W float32, +inf = background)."""
+        return depth_from_window(self.window_depth, self.ids, self.near_m, self.far_m)
 
 
 @dataclass
@@ -322,14 +345,16 @@ class _Warp:
 def depth_from_window(
     window_depth: np.ndarray, ids: np.ndarray, near_m: float, far_m: float
 ) -> np.ndarray:
-    """Camera z (m, float32, +inf where ``ids`` is 0) from the depth buffer's window depth d.
+    """Camera z (m, float32, +inf where ``ids`` is 0) from the depth buffer read as uint32.
 
-    With the projection of :func:`projection_matrix`, 1/z = 1/far + (1/near − 1/far)·(1 − d):
-    affine in d, and 1 − d is exact in float32 where distant points crowd near d = 1. The 24-bit
-    buffer resolves z to ≈ z²·(1/near − 1/far)·2⁻²⁴ (near 0.05 m: 0.1 mm at 10 m, 1 cm at 100 m).
+    With the projection of :func:`projection_matrix`, 1/z = 1/far + (1/near − 1/far)·(1 − d) for
+    the window depth d: affine in d, and 1 − d = (2³²−1 − value)/(2³²−1) is exact where distant
+    points crowd near d = 1. The 24-bit buffer resolves z to ≈ z²·(1/near − 1/far)·2⁻²⁴ (near
+    0.05 m: 0.1 mm at 10 m, 1 cm at 100 m).
     """
-    inv_z = np.subtract(np.float32(1.0), window_depth, dtype=np.float32)
-    inv_z *= np.float32(1.0 / near_m - 1.0 / far_m)
+    one_minus_d = np.subtract(np.uint32(_DEPTH_ONE), window_depth, dtype=np.uint32)
+    scale = (1.0 / near_m - 1.0 / far_m) / _DEPTH_ONE
+    inv_z = np.multiply(one_minus_d, np.float32(scale), dtype=np.float32)
     inv_z += np.float32(1.0 / far_m)
     depth = np.reciprocal(inv_z, out=inv_z)
     np.copyto(depth, np.float32(np.inf), where=ids == 0)
@@ -389,7 +414,7 @@ class Renderer:
             # Read-back buffers of the undistorted render, reused when a warp follows.
             self._colour_buf = np.empty((h, w, 4), np.uint8)
             self._ids_buf = np.empty((h, w), np.int32)
-            self._window_depth_buf = np.empty((h, w), np.float32)
+            self._window_depth_buf = np.empty((h, w), np.uint32)
 
     @property
     def internal_size(self) -> tuple[int, int]:
@@ -529,12 +554,13 @@ class Renderer:
         if self._warp is None:
             colour = np.empty((h, w, 4), np.uint8)
             ids = np.empty((h, w), np.int32)
+            window_depth = np.empty((h, w), np.uint32)
         else:
-            colour, ids = self._colour_buf, self._ids_buf
-        window_depth = self._window_depth_buf
+            colour, ids, window_depth = self._colour_buf, self._ids_buf, self._window_depth_buf
         self._fbo.read_into(colour, components=4, attachment=0)
         self._fbo.read_into(ids, components=1, attachment=1, dtype="i4")
-        self._fbo.read_into(window_depth, components=1, attachment=-1, dtype="f4")
+        # As uint32: half the cost of Mesa's conversion to float.
+        self._fbo.read_into(window_depth, components=1, attachment=-1, dtype="u4")
         if self._warp is not None:
             bg = tuple(round(255 * c) for c in background_rgba)
             colour = cv2.remap(
@@ -545,13 +571,18 @@ class Renderer:
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=bg,
             )
-            # Ids go through the nearest-pixel remap as pairs of uint16: bit-exact.
-            id_halves = ids.view(np.uint16).reshape(h, w, 2)
-            ids = cv2.remap(id_halves, self._warp.nearest, None, cv2.INTER_NEAREST)
-            ids = ids.view(np.int32).reshape(ids.shape[:2])
-            window_depth = cv2.remap(window_depth, self._warp.nearest, None, cv2.INTER_NEAREST)
-        depth = depth_from_window(window_depth, ids, self.camera.near_m, self.camera.far_m)
-        return Frame(colour_rgba=colour, ids=ids, depth_m=depth)
+            ids = self._nearest(ids)
+            window_depth = self._nearest(window_depth)
+        return Frame(colour, ids, window_depth, self.camera.near_m, self.camera.far_m)
+
+    def _nearest(self, image: np.ndarray) -> np.ndarray:
+        """A 32-bit H×W image warped by the nearest-pixel map, bit-exact (as pairs of uint16:
+        cv2.remap takes no 32-bit integers)."""
+        h, w = image.shape
+        halves = cv2.remap(
+            image.view(np.uint16).reshape(h, w, 2), self._warp.nearest, None, cv2.INTER_NEAREST
+        )
+        return halves.view(image.dtype).reshape(halves.shape[:2])
 
     def release(self) -> None:
         """Free the GL context and its buffers."""
