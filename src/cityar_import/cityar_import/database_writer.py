@@ -1,10 +1,12 @@
 """Reader records -> rows of the city database (schema.py), triangulated on the way in.
 
 Objects and polygons are buffered and flushed in batches of a few thousand polygons: the batch is
-triangulated at once (triangulation.py vectorises over it) and inserted with executemany. Things
-that need the whole file — xlink:href geometry references, appearance targets, duplicate gml:ids,
-the city model's computed bbox, the indices — are settled in :meth:`DatabaseWriter.finish` with SQL,
-so nothing of the document is held in memory.
+triangulated at once (triangulation.py vectorises over it) and handed to a sink as
+``(INSERT statement, rows)`` pairs, which the importer runs with executemany — in this process, or
+after they came over a pipe from a worker process (row_stream.py), so the writer never touches the
+database itself. Things that need the whole file — xlink:href geometry references, appearance
+targets, duplicate gml:ids, the city model's computed bbox — are settled afterwards with SQL
+(database_finish.py), so nothing of the document is held in memory.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import math
 import sqlite3
 import struct
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -173,29 +176,49 @@ class WriteStats:
     invalid_example: dict[str, str] = field(default_factory=dict)
 
 
+# Where the writer's rows go: (INSERT statement, its rows).
+RowSink = Callable[[str, list[tuple]], None]
+
+
+@dataclass(frozen=True)
+class FirstIds:
+    """The next free object, geometry and appearance ids of a database."""
+
+    object: int
+    geometry: int
+    appearance: int
+
+
+def first_free_ids(conn: sqlite3.Connection) -> FirstIds:
+    """The ids a writer appending to ``conn``'s database starts from."""
+    return FirstIds(
+        *(
+            conn.execute(f"SELECT coalesce(max(id), 0) + 1 FROM {table}").fetchone()[0]
+            for table in ("objects", "geometries", "appearances")
+        )
+    )
+
+
 class DatabaseWriter:
-    """Writes one source file's records into an open, schema-initialised city database."""
+    """Turns one source file's records into rows of a schema-initialised city database."""
 
     def __init__(
         self,
-        conn: sqlite3.Connection,
+        sink: RowSink,
         *,
         srid: int,
         origin: np.ndarray,
         source_file_id: int,
+        first_ids: FirstIds,
     ) -> None:
-        self.conn = conn
+        self._sink = sink
         self.srid = srid
         self.origin = np.asarray(origin, dtype=np.float64)
         self.source_file_id = source_file_id
         self.stats = WriteStats()
-        self._next_id = (conn.execute("SELECT coalesce(max(id), 0) FROM objects").fetchone()[0]) + 1
-        self._next_geometry_id = (
-            conn.execute("SELECT coalesce(max(id), 0) FROM geometries").fetchone()[0] + 1
-        )
-        self._next_appearance_id = (
-            conn.execute("SELECT coalesce(max(id), 0) FROM appearances").fetchone()[0] + 1
-        )
+        self._next_id = first_ids.object
+        self._next_geometry_id = first_ids.geometry
+        self._next_appearance_id = first_ids.appearance
         self._generated = 0
         self._objects: list[CityObjectRecord] = []
         self._n_pending_polygons = 0
@@ -258,21 +281,19 @@ class DatabaseWriter:
     # -- flushing ------------------------------------------------------------------------------
 
     def flush(self) -> None:
-        """Triangulate and insert everything queued."""
+        """Triangulate everything queued and hand its rows to the sink."""
         objects, self._objects = self._objects, []
         self._n_pending_polygons = 0
         if objects:
             self._write_objects(objects)
         if self._app_rows:
-            self.conn.executemany(
+            self._sink(
                 f"INSERT INTO appearances VALUES ({', '.join('?' * len(self._app_rows[0]))})",
                 self._app_rows,
             )
             self._app_rows = []
         if self._target_rows:
-            self.conn.executemany(
-                "INSERT INTO appearance_targets VALUES (?, ?, ?, ?)", self._target_rows
-            )
+            self._sink("INSERT INTO appearance_targets VALUES (?, ?, ?, ?)", self._target_rows)
             self._target_rows = []
 
     def _write_objects(self, objects: list[CityObjectRecord]) -> None:
@@ -371,18 +392,16 @@ class DatabaseWriter:
             obj.attributes = {}
         for table, rows in rows_by_table.items():
             marks = ", ".join("?" * len(rows[0]))
-            self.conn.executemany(f"INSERT INTO {table} VALUES ({marks})", rows)
-        self.conn.executemany("INSERT INTO objects VALUES (?, ?, ?, ?)", object_rows)
-        self.conn.executemany(
-            "INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows
-        )
+            self._sink(f"INSERT INTO {table} VALUES ({marks})", rows)
+        self._sink("INSERT INTO objects VALUES (?, ?, ?, ?)", object_rows)
+        self._sink("INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows)
         ref_rows = [
             (obj.id, ref.lod, ref.property, ref.target_gml_id)
             for obj in objects
             for ref in obj.refs
         ]
         if ref_rows:
-            self.conn.executemany(
+            self._sink(
                 "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id) "
                 "VALUES (?, ?, ?, ?)",
                 ref_rows,
@@ -482,14 +501,12 @@ class DatabaseWriter:
             for agg in poly.aggregates:
                 member_rows.append((agg, gid))
         geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 24) + ", GeomFromWKB(?, ?))"
-        self.conn.executemany(geom_sql, geometry_rows)
-        self.conn.executemany(
-            f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows
-        )
+        self._sink(geom_sql, geometry_rows)
+        self._sink(f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows)
         if member_rows:
-            self.conn.executemany("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
+            self._sink("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
         if terrain_rows:
-            self.conn.executemany(
+            self._sink(
                 "INSERT INTO terrain_triangles(relief_id, source_file_id, x0_map_m, y0_map_m, "
                 "z0_map_m, x1_map_m, y1_map_m, z1_map_m, x2_map_m, y2_map_m, z2_map_m, geom) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, GeomFromWKB(?, ?))",

@@ -26,16 +26,17 @@ import pyproj
 from tqdm import tqdm
 
 from cityar_import import schema
-from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
 from cityar_import.database_finish import finish_database
-from cityar_import.database_writer import DatabaseWriter, point_wkb
+from cityar_import.database_writer import first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
+from cityar_import.row_stream import Done, Header, WriterStart, citygml_rows, worker_rows
 from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
 from cityar_import.terrain_reader import read_terrain_points
 
-# Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
-_MAX_HELD_BATCHES = 1000
+# Files at least this large are read in a worker process (row_stream.py): it costs a fork and
+# pays off from a few MB on.
+WORKER_MIN_BYTES = 4 << 20
 
 
 @dataclass
@@ -71,19 +72,6 @@ class ImportSummary:
     origin: list[float] = field(default_factory=list)
 
 
-def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
-    for batch in batches:
-        for obj in batch.objects:
-            if obj.envelope is not None:
-                return np.array(obj.envelope[:3])
-            for poly in obj.polygons:
-                for ring in poly.rings:
-                    finite = ring[np.isfinite(ring).all(axis=1)]
-                    if len(finite):
-                        return finite[0]
-    return None
-
-
 class _Session:
     """One import run over an open temporary database."""
 
@@ -114,8 +102,8 @@ class _Session:
         )
         return int(cur.lastrowid)
 
-    def _fix_crs(self, reader: CityGMLReader, fs: FileSummary) -> int:
-        names = [n for n, _ in reader.srs_names.most_common()]
+    def _fix_crs(self, path: Path, srs_names: Counter[str], fs: FileSummary) -> int:
+        names = [n for n, _ in srs_names.most_common()]
         fs.srs_name = names[0] if names else None
         srid = None
         for name in names:
@@ -143,22 +131,14 @@ class _Session:
             schema.set_metadata(self.conn, "srs_name", fs.srs_name)
         elif srid != self.srid:
             raise CityImportError(
-                f"{reader.path}: its CRS (SRID {srid}, {fs.srs_name!r}) differs from the "
+                f"{path}: its CRS (SRID {srid}, {fs.srs_name!r}) differs from the "
                 f"database's (SRID {self.srid}); import it into a separate database"
             )
         return srid
 
-    def _fix_origin(self, held: list[FeatureBatch]) -> None:
-        if self.origin is not None:
-            return
-        first = _first_point(held)
-        self.origin = np.zeros(3) if first is None else np.floor(first)
-        schema.set_metadata(self.conn, "origin", [float(v) for v in self.origin])
-
-    def citygml(self, path: Path) -> FileSummary:
+    def citygml(self, path: Path, worker: bool) -> FileSummary:
         fs = FileSummary(path=path, kind="citygml", size_bytes=path.stat().st_size)
         start = time.perf_counter()
-        digest = hashlib.sha256()
         bar = tqdm(
             total=fs.size_bytes,
             unit="B",
@@ -168,65 +148,48 @@ class _Session:
             file=sys.stderr,
             mininterval=0.5,
         )
-
-        def on_chunk(data: bytes) -> None:
-            digest.update(data)
-            bar.update(len(data))
-
-        reader = CityGMLReader(path, on_chunk=on_chunk)
-        writer: DatabaseWriter | None = None
-        held: list[FeatureBatch] = []
-        n_objects = 0
+        stream = worker_rows(path) if worker else citygml_rows(path)
+        source_file_id = 0
         try:
-            for batch in reader:
-                n_objects += len(batch.objects)
-                if writer is None:
-                    held.append(batch)
-                    if _first_point(held[-1:]) is None and len(held) < _MAX_HELD_BATCHES:
-                        continue
-                    writer = self._writer(reader, fs, held)
-                    for b in held:
-                        writer.add_objects(b.objects)
-                        writer.add_appearances(b.appearances)
-                    held = []
-                else:
-                    writer.add_objects(batch.objects)
-                    writer.add_appearances(batch.appearances)
-                if n_objects % 500 < len(batch.objects):
-                    bar.set_postfix(objects=n_objects, refresh=False)
-            if writer is None:
-                writer = self._writer(reader, fs, held)
-                for b in held:
-                    writer.add_objects(b.objects)
-                    writer.add_appearances(b.appearances)
-            writer.flush()
+            message = next(stream)
+            while not isinstance(message, Done):
+                if isinstance(message, Header):
+                    answer = self._writer_start(path, message, fs)
+                    source_file_id = answer.source_file_id
+                    message = stream.send(answer)
+                    continue
+                for sql, rows in message.statements:
+                    self.conn.executemany(sql, rows)
+                bar.update(message.bytes_read - bar.n)
+                bar.set_postfix(objects=message.n_objects, refresh=False)
+                message = next(stream)
         finally:
-            bar.set_postfix(objects=n_objects, refresh=False)
+            stream.close()
             bar.close()
-        stats = writer.stats
-        fs.version = reader.version
+        stats = message.stats
+        fs.version = message.version
         fs.classes = stats.classes
         fs.polygons = stats.polygons
         fs.invalid_polygons = stats.invalid_polygons
         fs.triangles = stats.triangles
         fs.terrain_triangles = stats.terrain_triangles
-        fs.skipped = reader.skipped
+        fs.skipped = message.skipped
         fs.invalid_reasons = stats.invalid_reasons
-        self._bookkeeping(writer.source_file_id, fs, digest.hexdigest(), stats.invalid_example)
+        self._bookkeeping(source_file_id, fs, message.sha256, stats.invalid_example)
         fs.seconds = time.perf_counter() - start
         return fs
 
-    def _writer(
-        self, reader: CityGMLReader, fs: FileSummary, held: list[FeatureBatch]
-    ) -> DatabaseWriter:
-        srid = self._fix_crs(reader, fs)
-        self._fix_origin(held)
-        assert self.origin is not None
-        return DatabaseWriter(
-            self.conn,
+    def _writer_start(self, path: Path, header: Header, fs: FileSummary) -> WriterStart:
+        srid = self._fix_crs(path, header.srs_names, fs)
+        if self.origin is None:
+            first = header.first_point
+            self.origin = np.zeros(3) if first is None else np.floor(first)
+            schema.set_metadata(self.conn, "origin", [float(v) for v in self.origin])
+        return WriterStart(
             srid=srid,
             origin=self.origin,
-            source_file_id=self._source_file(reader.path, "citygml"),
+            source_file_id=self._source_file(path, "citygml"),
+            first_ids=first_free_ids(self.conn),
         )
 
     def _bookkeeping(
@@ -297,11 +260,14 @@ def import_files(
     replace: bool = False,
     progress: bool = True,
     on_file: Callable[[FileSummary], None] | None = None,
+    worker: bool | None = None,
 ) -> ImportSummary:
     """Import ``citygml`` files (and ``terrain`` point files) into ``db``; atomic.
 
     Without ``replace`` an existing database is appended to (same CRS required); with it the
     database is rebuilt from these files. Raises CityImportError (the target is then unchanged).
+    ``worker``: read CityGML in a worker process (None: files of at least WORKER_MIN_BYTES); the
+    database comes out the same either way.
     """
     terrain = terrain or []
     for path in [*citygml, *terrain]:
@@ -327,7 +293,8 @@ def import_files(
                 _check_existing(conn, db)
             session = _Session(conn, summary, progress)
             for path in citygml:
-                fs = session.citygml(path)
+                use_worker = path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
+                fs = session.citygml(path, use_worker)
                 summary.files.append(fs)
                 if on_file is not None:
                     on_file(fs)

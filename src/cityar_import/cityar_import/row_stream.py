@@ -1,0 +1,215 @@
+"""One CityGML file -> a stream of database rows, produced here or in a worker process.
+
+Reading (lxml, the Python walk over the elements), triangulation and row building take most of an
+import; the SQLite inserts and the index updates the rest. :func:`citygml_rows` does the first part
+as a generator of messages; the importer runs the statements it yields. :func:`worker_rows` runs
+the same generator in a forked worker process and passes its messages over a pipe, so the two parts
+use two cores (the rows pickle at ~2 µs a row, the records with their numpy rings would cost 10×).
+
+The protocol, identical in both: first a :class:`Header` (the file's srsNames and first point),
+answered with a :class:`WriterStart` (SRID, origin, ids — what only the database knows); then
+:class:`Rows` messages; last a :class:`Done`. An error in the worker is re-raised in the importer
+with its type and message (CityImportError and its subclass), so a worker changes no failure mode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import traceback
+from collections import Counter
+from collections.abc import Generator
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import numpy as np
+
+from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
+from cityar_import.database_writer import DatabaseWriter, FirstIds, RowSink, WriteStats
+from cityar_import.errors import CityImportError
+
+# Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
+MAX_HELD_BATCHES = 1000
+# A Rows message goes out at least this often (bytes of the file), for the progress bar.
+_PROGRESS_BYTES = 1 << 20
+
+
+@dataclass
+class Header:
+    """What the importer needs before rows can be made: the CRS spellings and the first point."""
+
+    srs_names: Counter[str]
+    first_point: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class WriterStart:
+    """The importer's answer to a Header."""
+
+    srid: int
+    origin: np.ndarray
+    source_file_id: int
+    first_ids: FirstIds
+
+
+@dataclass
+class Rows:
+    """INSERT statements with their rows; ``bytes_read`` / ``n_objects`` so far (progress)."""
+
+    statements: list[tuple[str, list[tuple]]]
+    bytes_read: int
+    n_objects: int
+
+
+@dataclass
+class Done:
+    """The file is through: what was written, the reader's findings and the file's SHA-256."""
+
+    stats: WriteStats
+    version: str | None
+    skipped: Counter[str]
+    sha256: str
+    bytes_read: int
+    n_objects: int
+
+
+@dataclass
+class _Failed:
+    error: BaseException
+    details: str = field(default="")
+
+
+RowStream = Generator[Header | Rows | Done, WriterStart | None, None]
+
+
+def first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
+    """The first envelope corner or finite polygon point of the batches (model CRS), if any."""
+    for batch in batches:
+        for obj in batch.objects:
+            if obj.envelope is not None:
+                return np.array(obj.envelope[:3])
+            for poly in obj.polygons:
+                for ring in poly.rings:
+                    finite = ring[np.isfinite(ring).all(axis=1)]
+                    if len(finite):
+                        return finite[0]
+    return None
+
+
+def citygml_rows(path: Path) -> RowStream:
+    """Read ``path`` and yield its rows (see the module docstring for the protocol)."""
+    digest = hashlib.sha256()
+    read = [0]
+
+    def on_chunk(data: bytes) -> None:
+        digest.update(data)
+        read[0] += len(data)
+
+    reader = CityGMLReader(path, on_chunk=on_chunk)
+    statements: list[tuple[str, list[tuple]]] = []
+
+    def sink(sql: str, rows: list[tuple]) -> None:
+        if rows:
+            statements.append((sql, rows))
+
+    writer: DatabaseWriter | None = None
+    held: list[FeatureBatch] = []
+    n_objects = 0
+    reported = 0
+    for batch in reader:
+        n_objects += len(batch.objects)
+        if writer is None:
+            held.append(batch)
+            if first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
+                continue
+            writer = yield from _start(reader, held, sink)
+            held = []
+        else:
+            writer.add_objects(batch.objects)
+            writer.add_appearances(batch.appearances)
+        if statements or read[0] - reported >= _PROGRESS_BYTES:
+            yield Rows(statements[:], read[0], n_objects)
+            statements.clear()
+            reported = read[0]
+    if writer is None:
+        writer = yield from _start(reader, held, sink)
+    writer.flush()
+    yield Rows(statements[:], read[0], n_objects)
+    yield Done(writer.stats, reader.version, reader.skipped, digest.hexdigest(), read[0], n_objects)
+
+
+def _start(
+    reader: CityGMLReader, held: list[FeatureBatch], sink: RowSink
+) -> Generator[Header, WriterStart | None, DatabaseWriter]:
+    start = yield Header(reader.srs_names, first_point(held))
+    if start is None:
+        raise RuntimeError("the importer did not answer the row stream's header")
+    writer = DatabaseWriter(
+        sink,
+        srid=start.srid,
+        origin=start.origin,
+        source_file_id=start.source_file_id,
+        first_ids=start.first_ids,
+    )
+    for b in held:
+        writer.add_objects(b.objects)
+        writer.add_appearances(b.appearances)
+    return writer
+
+
+def _worker(path: Path, pipe: Connection) -> None:
+    try:
+        rows = citygml_rows(path)
+        message = next(rows)
+        while True:
+            pipe.send(message)
+            if isinstance(message, Done):
+                break
+            message = rows.send(pipe.recv() if isinstance(message, Header) else None)
+    except (EOFError, BrokenPipeError):
+        return  # the importer went away (it failed or was interrupted)
+    except BaseException as err:
+        details = traceback.format_exc()
+        if not isinstance(err, CityImportError):
+            err = RuntimeError(f"{type(err).__name__}: {err}")
+        pipe.send(_Failed(err, details))
+    finally:
+        pipe.close()
+
+
+def worker_rows(path: Path) -> RowStream:
+    """:func:`citygml_rows` run in a forked worker process; the same messages, the same errors.
+
+    Fork, not spawn: the worker needs nothing but the reader's modules, already imported, and
+    starts in milliseconds instead of re-importing numpy, lxml and shapely (~0.3 s).
+    """
+    context = multiprocessing.get_context("fork")
+    ours, theirs = context.Pipe()
+    process = context.Process(target=_worker, args=(path, theirs), daemon=True)
+    process.start()
+    theirs.close()
+    done = False
+    try:
+        while True:
+            try:
+                message = ours.recv()
+            except EOFError:
+                raise CityImportError(
+                    f"{path}: the import worker process died (exit code {process.exitcode})"
+                ) from None
+            if isinstance(message, _Failed):
+                if isinstance(message.error, CityImportError):
+                    raise message.error
+                raise RuntimeError(f"import worker failed:\n{message.details}")
+            answer = yield message
+            if isinstance(message, Header):
+                ours.send(answer)
+            elif isinstance(message, Done):
+                done = True
+                return
+    finally:
+        ours.close()
+        if not done:
+            process.terminate()
+        process.join()

@@ -1,0 +1,105 @@
+"""Reading in a worker process (row_stream.worker_rows) writes the same database and fails alike."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from cityar_import.errors import CityGMLSyntaxError, CityImportError
+from cityar_import.importer import import_files
+from cityar_import.spatialite import connect_spatialite
+
+# Appearances, xlink copies, rooms and openings; a large LoD2 tile; CityGML 1.0 and 2.0.
+SAMPLES = ("lod4_building_v2.gml", "LoD2_32_280_5657_1_NW.gml", "Building_LOD3-EPSG25832.gml")
+
+
+def table_contents(db: Path) -> dict[str, list[tuple]]:
+    """Every table's rows in rowid order (R*Tree indices included), timestamps left out."""
+    conn = connect_spatialite(db, read_only=True)
+    names = [
+        r[0]
+        for r in conn.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' "
+            "AND (sql NOT LIKE 'CREATE VIRTUAL%' OR sql LIKE '%rtree%') ORDER BY name"
+        )
+    ]
+    out = {}
+    for name in names:
+        if name in ("geometry_columns_time", "sql_statements_log", "spatialite_history"):
+            continue
+        rows = conn.execute(f'SELECT * FROM "{name}"').fetchall()
+        if name == "source_files":
+            rows = [r[:7] + r[8:] for r in rows]  # without imported_at
+        out[name] = rows
+    out["schema"] = sorted(conn.execute("SELECT type, name, sql FROM sqlite_master").fetchall())
+    conn.close()
+    return out
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_worker_writes_the_same_database(name: str, shared_citygml: Path, tmp_path: Path) -> None:
+    here, there = tmp_path / "here.sqlite", tmp_path / "worker.sqlite"
+    a = import_files([shared_citygml / name], here, progress=False, worker=False)
+    b = import_files([shared_citygml / name], there, progress=False, worker=True)
+    assert a.files[0].classes == b.files[0].classes and a.warnings == b.warnings
+    assert a.files[0].skipped == b.files[0].skipped
+    assert table_contents(here) == table_contents(there)
+    assert table_contents(here)["geometries"], "nothing imported"
+
+
+def test_worker_appends_like_in_process(shared_citygml: Path, tmp_path: Path) -> None:
+    first, second = (
+        shared_citygml / "Building_LOD2-EPSG25832.gml",
+        shared_citygml / ("Building_and_garage_LOD2-EPSG25832.gml"),
+    )
+    dbs = {}
+    for worker in (False, True):
+        db = tmp_path / f"append_{worker}.sqlite"
+        import_files([first], db, progress=False, worker=worker)
+        import_files([second, first], db, progress=False, worker=worker)
+        dbs[worker] = table_contents(db)
+    assert dbs[False] == dbs[True]
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        ('<?xml version="1.0"?>\n<core:CityModel xmlns:core="x"><a></b>', CityGMLSyntaxError),
+        ('<?xml version="1.0"?><kml xmlns="http://www.opengis.net/kml/2.2"/>', CityImportError),
+    ],
+)
+def test_worker_failure_is_the_same_error_and_leaves_the_db(
+    text: str, error: type[Exception], shared_citygml: Path, tmp_path: Path
+) -> None:
+    db = tmp_path / "city.sqlite"
+    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    before = _sha(db)
+    bad = tmp_path / "bad.gml"
+    bad.write_text(text)
+    messages = []
+    for worker in (False, True):
+        with pytest.raises(CityImportError) as caught:
+            import_files([bad], db, progress=False, worker=worker)
+        assert type(caught.value) is error
+        messages.append(str(caught.value))
+    assert messages[0] == messages[1] and messages[0].startswith(f"{bad}:")
+    assert _sha(db) == before
+    assert not list(tmp_path.glob(".*importing"))
+
+
+def test_worker_crs_mismatch_stops_the_worker(shared_citygml: Path, tmp_path: Path) -> None:
+    db = tmp_path / "city.sqlite"
+    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    before = _sha(db)
+    other = shared_citygml / "berlin_open_data_sample_data.citygml"
+    with pytest.raises(CityImportError, match="differs from the database"):
+        import_files([other], db, progress=False, worker=True)
+    assert _sha(db) == before
+    assert sqlite3.connect(db).execute("SELECT count(*) FROM source_files").fetchone()[0] == 1
