@@ -8,9 +8,13 @@ Images: the simulator's ``door-images`` set (``CITYAR_DOOR_IMAGES=DIR`` with its
 generated here at 1280×960 from the LOD4 sample: ``cityar import`` + ``cityar simulate``), and
 this project's synthetic door photographs (test/pose/door_scenes.py: wooden, glass, metal,
 framed, open and painted doors, clutter, poor light). Each image is area-downscaled to the
-thesis's resolutions 240×180 … 1280×960. A door counts as detected (TP) when a detection overlaps a
-true door with IoU > 0.75; a door-free image with a detection is an FP. Corner error: distance of
-the matched detection's corners to the truth (px of that resolution). Time: per image, one
+thesis's resolutions 240×180 … 1280×960. The simulator's images are undistorted first (same K),
+as the tracker does before detecting, and their truth with them. A door counts as detected (TP)
+when a detection overlaps a true door with IoU > 0.75; a door-free image with a detection is an
+FP. Corner error: distance of the matched detection's corners to the truth (px of that
+resolution), over the corners the image shows; corners the labels mark as hidden (a wall's
+reveal covers a door's near post at an angle) are reported apart, and so is the TP rate of the
+doors the image shows whole ("TP whole": all four corners visible). Time: per image, one
 thread, wall and CPU (the machine is shared, CPU time is the steadier figure).
 """
 
@@ -67,17 +71,39 @@ def simulated_set(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path
             check=True,
             capture_output=True,
         )
+    return load_door_images(root)
+
+
+def load_door_images(root: Path) -> list[dict]:
+    """A door-images folder (labels.json) as bench entries: undistorted images and truth."""
     labels = json.loads((root / "labels.json").read_text())
+    k = np.array(labels["camera"]["k"], np.float64)
+    dist = np.array(labels["camera"]["dist"], np.float64)
+    size = (labels["width"], labels["height"])
+    # The tracker detects on the undistorted image (same K), where door edges are straight.
+    maps = cv2.initUndistortRectifyMap(k, dist, None, k, size, cv2.CV_32FC1)
     out = []
     for entry in labels["images"]:
         image = cv2.imread(str(root / entry["image"]), cv2.IMREAD_COLOR)
-        doors = [np.array(d["corners"], np.float64) for d in entry["doors"]]
-        out.append({"image": image, "doors": doors, "tags": entry["tags"]})
+        image = cv2.remap(image, *maps, cv2.INTER_LINEAR)
+        doors = [
+            cv2.undistortPoints(
+                np.array(d["corners"], np.float64).reshape(-1, 1, 2), k, dist, P=k
+            ).reshape(-1, 2)
+            for d in entry["doors"]
+        ]
+        visible = [np.array(d.get("corners_visible", [True] * 4), bool) for d in entry["doors"]]
+        out.append({"image": image, "doors": doors, "visible": visible, "tags": entry["tags"]})
     return out
 
 
 @pytest.fixture(scope="module")
 def synthetic_set() -> list[dict]:
+    return synthetic_door_photographs()
+
+
+def synthetic_door_photographs() -> list[dict]:
+    """100 door_scenes images at 1280×960 (every fifth door-free) as bench entries."""
     rng = np.random.default_rng(31)
     out = []
     for i in range(100):
@@ -104,7 +130,16 @@ def synthetic_set() -> list[dict]:
             )
         tags.append("M6" if dark else "M5")
         doors = [] if scene.corners_px is None else [scene.corners_px]
-        out.append({"image": scene.image, "doors": doors, "tags": tags, "kind": kind or "none"})
+        visible = [np.ones(4, bool) for _ in doors]
+        out.append(
+            {
+                "image": scene.image,
+                "doors": doors,
+                "visible": visible,
+                "tags": tags,
+                "kind": kind or "none",
+            }
+        )
     return out
 
 
@@ -120,7 +155,10 @@ def _resize(entry: dict, size: tuple[int, int]) -> tuple[np.ndarray, list[np.nda
 def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfig) -> dict:
     detector = DoorDetector(config)
     tp = fn = tn = fp = 0
+    # Detections of the doors the image shows whole (no corner hidden by a reveal).
+    tp_whole = fn_whole = 0
     corner_errors: list[float] = []
+    hidden_errors: list[float] = []
     wall_ms: list[float] = []
     cpu_ms: list[float] = []
     per_tag: dict[str, list[bool]] = {}
@@ -136,26 +174,40 @@ def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfi
             ok = not result.doors
         else:
             best = max(
-                ((_iou(d.corners_px, t), d.corners_px, t) for d in result.doors for t in truth),
-                default=(0.0, None, None),
+                (
+                    (_iou(d.corners_px, t), d.corners_px, t, v)
+                    for d in result.doors
+                    for t, v in zip(truth, entry["visible"], strict=True)
+                ),
+                default=(0.0, None, None, None),
                 key=lambda x: x[0],
             )
             ok = best[0] > 0.75
             tp += ok
             fn += not ok
+            if all(v.all() for v in entry["visible"]):
+                tp_whole += ok
+                fn_whole += not ok
             if ok:
-                corner_errors.extend(np.linalg.norm(best[1] - best[2], axis=1))
+                errors = np.linalg.norm(best[1] - best[2], axis=1)
+                corner_errors.extend(errors[best[3]])
+                hidden_errors.extend(errors[~best[3]])
         for tag in entry["tags"]:
             per_tag.setdefault(tag, []).append(ok)
     e = np.array(corner_errors) if corner_errors else np.array([np.nan])
+    hidden = np.array(hidden_errors) if hidden_errors else np.array([np.nan])
     return {
         "tp": tp,
         "fn": fn,
         "tn": tn,
         "fp": fp,
+        "tp_whole": tp_whole,
+        "fn_whole": fn_whole,
         "corner_median": float(np.median(e)),
         "corner_mean": float(np.mean(e)),
         "corner_p90": float(np.percentile(e, 90)),
+        "hidden_median": float(np.median(hidden)),
+        "hidden_count": len(hidden_errors),
         "wall_median": float(np.median(wall_ms)),
         "wall_p90": float(np.percentile(wall_ms, 90)),
         "cpu_median": float(np.median(cpu_ms)),
@@ -170,8 +222,8 @@ def _rate(a: int, b: int) -> str:
 def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> None:
     print(f"\n== {name}: {len(dataset)} images ({sum(not d['doors'] for d in dataset)} door-free)")
     print(
-        "resolution | TP      TN      | TP FN TN FP     | corner px med/mean/p90 | "
-        "ms wall med/p90 | ms CPU med"
+        "resolution | TP      TN      | TP FN TN FP     | TP whole | corner px med/mean/p90 | "
+        "ms wall med/p90 | ms CPU med | hidden corners n, px med"
     )
     results = {}
     for size in RESOLUTIONS:
@@ -179,8 +231,10 @@ def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> 
         print(
             f"{size[0]:>4}×{size[1]:<5} | {_rate(r['tp'], r['fn'])} {_rate(r['tn'], r['fp'])} | "
             f"{r['tp']:>2} {r['fn']:>2} {r['tn']:>2} {r['fp']:>2}     | "
+            f"{_rate(r['tp_whole'], r['fn_whole'])}  | "
             f"{r['corner_median']:5.2f} {r['corner_mean']:5.2f} {r['corner_p90']:6.2f}     | "
-            f"{r['wall_median']:6.1f} {r['wall_p90']:6.1f}   | {r['cpu_median']:6.1f}"
+            f"{r['wall_median']:6.1f} {r['wall_p90']:6.1f}   | {r['cpu_median']:6.1f}     | "
+            f"{r['hidden_count']:>3} {r['hidden_median']:6.2f}"
         )
     for size in [(480, 360), (640, 480)]:
         r = results[size]

@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from cityar_tracker.quad_refinement import refine_quads
+
 # Order of the corners everywhere: top-left, top-right, bottom-right, bottom-left (image view).
 CORNER_ORDER = ("top_left", "top_right", "bottom_right", "bottom_left")
 # Offsets (working px) by which a post's end is slid along the post when joining two ends.
@@ -48,6 +50,10 @@ class DoorDetectorConfig:
     canny_high_percentile: float = 88.0
     canny_low_ratio: float = 0.4
     canny_min_high: float = 20.0
+    # Edges this close to the image border are dropped: an undistorted image's border is the
+    # edge of the black no-data region (~2 working px for the Nexus 5), and a door whose side
+    # lies on the border is not seen whole anyway.
+    border_margin_px: int = 4
     polygon_epsilon_px: float = 1.5
     min_segment_px: float = 6.0
     merge_distance_px: float = 2.0
@@ -133,52 +139,72 @@ class DoorDetector:
         candidates = _door_candidates(posts, lintels, oriented, edges.shape, cfg)
         kept = _suppress(candidates, cfg)
         doors = []
-        for corners_small, score, alternatives_small in kept:
-            quads = []
-            for quad in (corners_small, *alternatives_small):
-                # Working pixel centres map to input pixel centres with this half-pixel shift.
-                corners = quad / np.array([sx, sy]) + 0.5 / np.array([sx, sy]) - 0.5
-                if cfg.refine:
-                    search_px = cfg.refine_search_px / min(sx, sy)
-                    corners = refine_corners(image, corners, search_px, cfg)
-                quads.append(corners)
-            doors.append(Door(quads[0], float(score), tuple(quads[1:])))
+        if kept:
+            small_quads = np.array([q for c, _, alts in kept for q in (c, *alts)])
+            # Working pixel centres map to input pixel centres with this half-pixel shift.
+            scale_uv = np.array([sx, sy])
+            quads = small_quads / scale_uv + 0.5 / scale_uv - 0.5
+            if cfg.refine:
+                search_px = cfg.refine_search_px / min(sx, sy)
+                quads = refine_quads(image, quads, search_px, cfg.refine_samples)
+            n = 0
+            for _, score, alternatives_small in kept:
+                count = 1 + len(alternatives_small)
+                doors.append(Door(quads[n], float(score), tuple(quads[n + 1 : n + count])))
+                n += count
         return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
 
 
 def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Canny edges of a grey or BGR image and, per gradient-direction bin, the dilated edges whose gradient lies in that
-    bin or its neighbours (``oriented``: bins×H×W bool), for the direction-aware fill ratio."""
+    """Canny edges of a grey or BGR image and the direction-aware edge map for the fill ratio
+    (``oriented``: H×W uint8, bit b set where an edge pixel within ``fill_tolerance_px`` has its
+    gradient direction in bin b or a neighbouring bin; ORIENTATION_BINS = 8 bits)."""
     gx = cv2.Sobel(blurred, cv2.CV_16S, 1, 0, ksize=3)
     gy = cv2.Sobel(blurred, cv2.CV_16S, 0, 1, ksize=3)
-    magnitude = np.abs(gx).astype(np.float32) + np.abs(gy)
+    magnitude = cv2.add(cv2.absdiff(gx, 0), cv2.absdiff(gy, 0), dtype=cv2.CV_16U)
     if blurred.ndim == 3:
         # Colour edges: per pixel the channel with the strongest gradient, so a door as bright
-        # as its wall but of another hue still has edges.
-        m0, m1, m2 = magnitude[..., 0], magnitude[..., 1], magnitude[..., 2]
+        # as its wall but of another hue still has edges (on contiguous planes: fast selects).
+        m0, m1, m2 = cv2.split(magnitude)
+        x0, x1, x2 = cv2.split(gx)
+        y0, y1, y2 = cv2.split(gy)
         pick1 = m1 > m0
-        best = np.where(pick1, m1, m0)
-        pick2 = m2 > best
-        gx = np.where(pick2, gx[..., 2], np.where(pick1, gx[..., 1], gx[..., 0]))
-        gy = np.where(pick2, gy[..., 2], np.where(pick1, gy[..., 1], gy[..., 0]))
-        magnitude = np.where(pick2, m2, best)
+        magnitude = np.maximum(m0, m1)
+        pick2 = m2 > magnitude
+        gx = np.where(pick2, x2, np.where(pick1, x1, x0))
+        gy = np.where(pick2, y2, np.where(pick1, y1, y0))
+        magnitude = np.maximum(magnitude, m2)
     high = max(
         float(np.percentile(magnitude[::2, ::2], cfg.canny_high_percentile)), cfg.canny_min_high
     )
     edges = cv2.Canny(gx, gy, cfg.canny_low_ratio * high, high, L2gradient=False)
-    # Gradient direction modulo 180°, in ORIENTATION_BINS bins.
-    angle = cv2.phase(gx.astype(np.float32), gy.astype(np.float32))
-    bins = (np.floor(angle * (ORIENTATION_BINS / np.pi)).astype(np.int32)) % ORIENTATION_BINS
-    kernel = np.ones((2 * cfg.fill_tolerance_px + 1,) * 2, np.uint8)
+    m = cfg.border_margin_px
+    if m > 0:
+        edges[:m], edges[-m:], edges[:, :m], edges[:, -m:] = 0, 0, 0, 0
+    # Gradient direction modulo 180° of the edge pixels, in ORIENTATION_BINS bins, as bits.
     on = edges > 0
-    per_bin = [(on & (bins == b)).astype(np.uint8) for b in range(ORIENTATION_BINS)]
-    oriented = np.empty((ORIENTATION_BINS, *edges.shape), bool)
-    for b in range(ORIENTATION_BINS):
-        near = (
-            per_bin[b] | per_bin[(b - 1) % ORIENTATION_BINS] | per_bin[(b + 1) % ORIENTATION_BINS]
-        )
-        oriented[b] = cv2.dilate(near, kernel) > 0
+    angle = cv2.phase(gx[on].astype(np.float32), gy[on].astype(np.float32)).ravel()
+    bins = (np.floor(angle * (ORIENTATION_BINS / np.pi)).astype(np.int32)) % ORIENTATION_BINS
+    bit = np.left_shift(1, bins).astype(np.uint8)
+    # A bin and its neighbours (circular: 0° and 180° are one direction).
+    spread = bit | _rotate_bits(bit, 1) | _rotate_bits(bit, -1)
+    code = np.zeros(edges.shape, np.uint8)
+    code[on] = spread
+    # OR over the (2r+1)² neighbourhood: dilation of a bit mask, shift by shift.
+    r = cfg.fill_tolerance_px
+    padded = np.pad(code, r)
+    h, w = code.shape
+    oriented = np.zeros_like(code)
+    for dv in range(2 * r + 1):
+        for du in range(2 * r + 1):
+            oriented |= padded[dv : dv + h, du : du + w]
     return edges, oriented
+
+
+def _rotate_bits(bits: np.ndarray, k: int) -> np.ndarray:
+    """Circular shift of ORIENTATION_BINS-bit codes by ``k`` bits (uint8)."""
+    k %= ORIENTATION_BINS
+    return ((bits << k) | (bits >> (ORIENTATION_BINS - k))).astype(np.uint8)
 
 
 def _segments(edges: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -290,11 +316,11 @@ def _fill_ratios(
     bins = np.floor(normal_angle * (ORIENTATION_BINS / np.pi)).astype(np.int64) % ORIENTATION_BINS
     t = np.linspace(0.0, 1.0, cfg.fill_samples)
     pts = np.rint(p0[:, None, :] + t[None, :, None] * d[:, None, :]).astype(np.int64)
-    _, h, w = oriented.shape
+    h, w = oriented.shape
     inside = (pts[..., 0] >= 0) & (pts[..., 0] < w) & (pts[..., 1] >= 0) & (pts[..., 1] < h)
     u = np.clip(pts[..., 0], 0, w - 1)
     v = np.clip(pts[..., 1], 0, h - 1)
-    hit = oriented[bins[:, None], v, u] & inside
+    hit = ((oriented[v, u] >> bins[:, None].astype(np.uint8)) & 1).astype(bool) & inside
     return hit.mean(axis=1)
 
 
@@ -470,77 +496,3 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
     union = cv2.contourArea(a.astype(np.float32)) + cv2.contourArea(b.astype(np.float32)) - inter
     return float(inter / union) if union > 0 else 0.0
-
-
-def refine_corners(
-    image: np.ndarray,
-    corners_px: np.ndarray,
-    search_px: float,
-    cfg: DoorDetectorConfig | None = None,
-) -> np.ndarray:
-    """Sub-pixel corners: each side of the quadrilateral (4×2, input pixels) is moved onto the
-    strongest intensity or colour step along its normal within ``search_px`` (parabolic peak of
-    the squared directional derivative summed over channels), fitted as a line robustly, and adjacent sides are intersected.
-    A side without a clear step keeps its coarse position."""
-    cfg = cfg or DoorDetectorConfig()
-    corners = np.asarray(corners_px, dtype=np.float64)
-    image_f = image.astype(np.float32)
-    radius = max(2, math.ceil(search_px))
-    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
-    sides = []
-    for k in range(4):
-        a, b = corners[k], corners[(k + 1) % 4]
-        length = float(np.linalg.norm(b - a))
-        direction = (b - a) / max(length, 1e-9)
-        normal = np.array([-direction[1], direction[0]])
-        n = max(8, min(cfg.refine_samples, int(length / 2)))
-        # Stay clear of the corners, where the adjacent side's step would interfere.
-        t = np.linspace(0.1, 0.9, n)
-        base = a[None] + t[:, None] * (b - a)[None]
-        sample = base[:, None, :] + offsets[None, :, None] * normal[None, None, :]
-        map_x = sample[..., 0].astype(np.float32)
-        map_y = sample[..., 1].astype(np.float32)
-        profile = cv2.remap(
-            image_f, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-        ).astype(np.float64)
-        if profile.ndim == 2:
-            profile = profile[..., None]
-        derivative = 0.5 * (profile[:, 2:] - profile[:, :-2])
-        # Project the colour derivative on the side's dominant colour step, keeping its
-        # polarity: a nearby step of the opposite sense (a frame's other edge) does not attract.
-        step = derivative.sum(axis=(0, 1))
-        response = derivative @ (step / max(float(np.linalg.norm(step)), 1e-9))
-        peak = np.argmax(response, axis=1)
-        rows = np.arange(n)
-        valid = (peak > 0) & (peak < response.shape[1] - 1)
-        strength = response[rows, peak]
-        valid &= strength > max(4.0, 0.3 * float(np.median(strength)))
-        if valid.sum() < 5:
-            sides.append((a, b))
-            continue
-        r = rows[valid]
-        p = peak[valid]
-        y0, y1, y2 = response[r, p - 1], response[r, p], response[r, p + 1]
-        denom = y0 - 2 * y1 + y2
-        delta = np.where(np.abs(denom) > 1e-9, 0.5 * (y0 - y2) / np.where(denom == 0, 1, denom), 0)
-        # Derivative index i sits at profile offset i+1.
-        offset = offsets[p + 1] + np.clip(delta, -0.5, 0.5)
-        points = base[r] + offset[:, None] * normal[None]
-        vx, vy, x0, y0_ = cv2.fitLine(
-            points.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01
-        ).ravel()
-        d = np.array([vx, vy], dtype=np.float64)
-        origin = np.array([x0, y0_], dtype=np.float64)
-        sides.append((origin, origin + d))
-    refined = np.empty_like(corners)
-    for k in range(4):
-        # Corner k is where side k-1 (ending at k) meets side k (starting at k).
-        prev = sides[(k - 1) % 4]
-        cur = sides[k]
-        point = _intersect(prev[0], prev[1], cur[0], cur[1])
-        refined[k] = (
-            corners[k]
-            if point is None or np.linalg.norm(point - corners[k]) > 3 * radius
-            else point
-        )
-    return refined
