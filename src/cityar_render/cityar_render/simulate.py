@@ -158,29 +158,31 @@ def corners_visible(
     door: SimDoor, camera: CameraModel, t_map_from_cam: np.ndarray, frame: Frame
 ) -> list[bool]:
     """Per true corner (TL, TR, BR, BL as :func:`visible_doors` orders them) whether the image
-    shows it: both sides meeting there show the door along ≥ 90 % of a line 1 px inside their
-    image (a curve where the lens distorts; a wall's reveal hides a door's near post at an
-    angle, a handle may cover a little of one)."""
+    shows it: the door shows along ≥ 90 % of both sides' first quarter from the corner, on a line
+    1 px inside their image (a curve where the lens distorts). At an angle a wall's reveal hides
+    a door's near post and so its near corners; a handle may cover a little of a side."""
     t_cam_from_map = _inverse(t_map_from_cam)
     corners = door.corners_map_m
     if np.dot(door.normal_map, t_map_from_cam[:3, 3] - door.centre_map_m) < 0:
         corners = corners[[1, 0, 3, 2]]
     h, w = frame.ids.shape
-    t = np.linspace(0.05, 0.95, 40)[:, None]
-    side_shown = []
+    centre = camera.project(door.centre_map_m @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3])
+    t = np.linspace(0.02, 0.25, 12)[:, None]
+    shown = []
     for k in range(4):
-        side = corners[k] + t * (corners[(k + 1) % 4] - corners[k])
-        uv = camera.project(side @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3])
-        along = np.gradient(uv, axis=0)
-        inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
-        inward /= np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-9)
-        centre = camera.project(
-            door.centre_map_m @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3]
-        )
-        inward *= np.sign(np.sum((centre - uv) * inward, axis=1, keepdims=True))
-        p = np.clip(np.rint(uv + inward).astype(int), 0, [w - 1, h - 1])
-        side_shown.append(np.mean(frame.ids[p[:, 1], p[:, 0]] == door.object_id + 1) >= 0.9)
-    return [bool(side_shown[k - 1] and side_shown[k]) for k in range(4)]
+        # The quarters of side k-1 (from corner k-1 to k) and side k next to corner k.
+        quarters = []
+        for other in (corners[k - 1], corners[(k + 1) % 4]):
+            side = corners[k] + t * (other - corners[k])
+            uv = camera.project(side @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3])
+            along = np.gradient(uv, axis=0)
+            inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
+            inward /= np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-9)
+            inward *= np.sign(np.sum((centre - uv) * inward, axis=1, keepdims=True))
+            p = np.clip(np.rint(uv + inward).astype(int), 0, [w - 1, h - 1])
+            quarters.append(np.mean(frame.ids[p[:, 1], p[:, 0]] == door.object_id + 1) >= 0.9)
+        shown.append(bool(all(quarters)))
+    return shown
 
 
 def _lighting(rng: np.random.Generator, indoor: bool, poor: bool, world: SimWorld) -> Lighting:
