@@ -2,8 +2,8 @@
 its time goes and how accurate it is against the simulator's truth, by distance to the door.
 
 Run: ``.venv/bin/pytest test/bench/bench_absolute_pose.py -s -o addopts=""`` (``CITYAR_BAG=DIR``
-for another simulated bag, default the shipped bags/door_approach_lod4). Prints tables; asserts
-nothing about time.
+for another simulated bag, default the shipped bags/door_approach_lod4; ``CITYAR_DB=FILE`` for its
+city database, default the LOD4 sample imported here). Prints tables; asserts nothing about time.
 
 The inputs are what the node has: the JPEG frame, its camera_info, gravity from the orientation
 filter (here the truth's rotation, perturbed by 0.5° of tilt and 5° of heading — what the filter
@@ -40,6 +40,8 @@ DISTANCE_BINS_M = ((0.0, 3.0), (3.0, 6.0), (6.0, 9.0), (9.0, 99.0))
 
 @pytest.fixture(scope="module")
 def db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if "CITYAR_DB" in os.environ:
+        return Path(os.environ["CITYAR_DB"])
     path = tmp_path_factory.mktemp("abs") / "lod4.sqlite"
     cityar = Path(sys.executable).parent / "cityar"
     subprocess.run([str(cityar), "import", str(MODEL), "--db", str(path)], check=True)
@@ -97,9 +99,11 @@ def test_absolute_pose_offline(db: Path) -> None:
         doors = candidates.near(None)
         edges = {d.door_id: candidates.edges_around(d, EDGE_RADIUS_M) for d in doors}
         inputs_ms = (time.perf_counter() - t1) * 1000.0
-        profile.enable()
+        cpu0 = time.thread_time()
         result = estimator.estimate(image, camera, doors, coarse, None, edges)
-        profile.disable()
+        cpu_ms = (time.thread_time() - cpu0) * 1000.0
+        if len(rows) % 4 == 0:
+            profile.runcall(estimator.estimate, image, camera, doors, coarse, None, edges)
         distance_m = float(np.min(np.linalg.norm(door_centres - p_map_cam_m, axis=1)))
         pos_err = rot_err = float("nan")
         if result.success:
@@ -107,7 +111,7 @@ def test_absolute_pose_offline(db: Path) -> None:
             rot_err = _rotation_deg(r_map_from_cam, result.t_map_from_cam[:3, :3])
         rows.append(
             (distance_m, result.success, pos_err, rot_err, decode_ms, inputs_ms,
-             result.detect_ms, result.latency_ms)
+             result.detect_ms, result.latency_ms, cpu_ms)
         )  # fmt: skip
     data = np.array(rows, dtype=np.float64)
     print(f"\nabsolute pose offline on {BAG.name}: {len(frames)} frames, {width}×{height}")
@@ -128,7 +132,8 @@ def test_absolute_pose_offline(db: Path) -> None:
     print("\n| stage (ms, one thread) | median | p95 |")
     print("|---|---|---|")
     for name, col in (("JPEG decode", 4), ("candidates + edges", 5), ("detect", 6),
-                      ("estimate (undistort, detect, associate, PnP, refine)", 7)):  # fmt: skip
+                      ("estimate (undistort, detect, associate, PnP, refine)", 7),
+                      ("estimate, CPU", 8)):  # fmt: skip
         print(f"| {name} | {np.median(data[:, col]):.1f} | {np.percentile(data[:, col], 95):.1f} |")
-    print("\nestimate(): functions by cumulative time")
+    print("\nestimate() on every 4th frame: functions by cumulative time")
     pstats.Stats(profile).sort_stats("cumulative").print_stats(18)

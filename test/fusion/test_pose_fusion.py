@@ -126,11 +126,12 @@ def test_coarse_position_moves_the_anchor() -> None:
     assert _angle_deg(fusion.current().r_map_from_cam, pose.r_map_from_cam) < 1e-9
 
 
-def test_anchors_give_yaw_only_and_their_scatter_averages_out() -> None:
-    """The IMU's gravity is kept (an anchor's tilt error is dropped) and noisy optical yaws
-    average: 20 anchors with 3° yaw and 3° tilt noise leave well under 1° of error."""
+def test_noisy_anchors_average_out_by_their_covariance() -> None:
+    """Noisy optical poses (3° of rotation noise, said so by their covariance) average: 20 such
+    anchors leave about a degree of error, a third of a single one's."""
     rng = np.random.default_rng(3)
     fusion = PoseFusion(R_CAM_FROM_IMU, FusionConfig(jump_threshold_rad=np.deg2rad(15.0)))
+    covariance = np.diag([1e-4] * 3 + [np.deg2rad(3.0) ** 2] * 3)
     t_ns = 0
     errors = []
     for k in range(2000):
@@ -139,9 +140,30 @@ def test_anchors_give_yaw_only_and_their_scatter_averages_out() -> None:
         if k % 100 == 50:
             noise = Rotation.from_rotvec(np.deg2rad(rng.normal(0.0, 3.0, 3)))
             noisy = (noise * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))).as_matrix()
-            fusion.add_anchor(t_ns, noisy, np.zeros(3), np.eye(6) * 1e-4)
+            fusion.add_anchor(t_ns, noisy, np.zeros(3), covariance)
             errors.append(_angle_deg(noisy, _truth_map_from_cam(t_ns / 1e9)))
     final = fusion.current()
     assert final is not None
-    assert np.mean(errors) > 3.0
-    assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 1.0
+    assert np.mean(errors) > 4.0
+    assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 1.5
+
+
+def test_sharp_anchors_correct_the_filters_tilt() -> None:
+    """The orientation filter's gravity is 2° off (as while walking); anchors good to 0.1° take
+    the tilt out, where yaw alone would leave the 2°."""
+    filter_tilt = Rotation.from_euler("x", 2.0, degrees=True)
+    rng = np.random.default_rng(4)
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    covariance = np.diag([1e-4] * 3 + [np.deg2rad(0.1) ** 2] * 3)
+    t_ns = 0
+    for k in range(600):
+        t_ns += 5_000_000
+        x, y, z, w = (filter_tilt * R_WORLD_FROM_MAP * _truth_map_from_imu(t_ns / 1e9)).as_quat()
+        fusion.add_orientation(t_ns, np.array([w, x, y, z]))
+        if k % 50 == 25:
+            noise = Rotation.from_rotvec(np.deg2rad(rng.normal(0.0, 0.1, 3)))
+            sharp = (noise * Rotation.from_matrix(_truth_map_from_cam(t_ns / 1e9))).as_matrix()
+            fusion.add_anchor(t_ns, sharp, np.zeros(3), covariance)
+    final = fusion.current()
+    assert final is not None
+    assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 0.15

@@ -149,10 +149,14 @@ def associate(
             except TrackerError:
                 rejected["no pose"] = rejected.get("no pose", 0) + 1
                 continue
-            solution = _seen_past_the_reveal(
-                solution, door.observed_as(quad), k, dist, coarse, pixel_sigma_px
-            )
-            terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
+            # Gate on the corner pose first (a reveal moves it by centimetres, not metres): only
+            # a plausible hypothesis pays for the re-solve past the reveal.
+            _, reason = _terms(solution, door, coarse, pixel_sigma_px, fit_gate=False)
+            if not reason:
+                solution = _seen_past_the_reveal(
+                    solution, door.observed_as(quad), k, dist, coarse, pixel_sigma_px
+                )
+                terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
                 continue
@@ -204,14 +208,18 @@ def _seen_past_the_reveal(
 
 
 def _terms(
-    solution: PnPSolution, door: CandidateDoor, coarse: CoarsePose, pixel_sigma_px: float
+    solution: PnPSolution,
+    door: CandidateDoor,
+    coarse: CoarsePose,
+    pixel_sigma_px: float,
+    fit_gate: bool = True,
 ) -> tuple[dict[str, float], str | None]:
     t_map_from_cam = solution.t_map_from_cam
     position = t_map_from_cam[:3, 3]
     centre = door.corners_map_m.mean(axis=0)
     if float((position - centre) @ door.normal_map) <= 0.0:
         return {}, "camera behind the door"
-    if solution.rms_px > MAX_RMS_PX:
+    if fit_gate and solution.rms_px > MAX_RMS_PX:
         return {}, "corners do not fit the door's shape"
     if door.space_box_map_m is not None:
         lo, hi = (

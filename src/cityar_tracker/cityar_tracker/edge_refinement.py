@@ -22,6 +22,7 @@ from cityar_tracker.recessed_opening import OpeningObservation
 
 SAMPLE_SPACING_M = 0.05
 MIN_MATCHES = 12
+LM_STEPS_PER_RADIUS = 5
 
 
 @dataclass(frozen=True)
@@ -213,8 +214,16 @@ def refine_with_edges(
             weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
             return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
 
+        # A few steps per radius: the next, narrower search re-solves from here anyway.
         current, _ = opening.solve(
-            current, k, d, corner_sigma_px, gravity_down_cam, gravity_sigma_rad, edge_residuals
+            current,
+            k,
+            d,
+            corner_sigma_px,
+            gravity_down_cam,
+            gravity_sigma_rad,
+            edge_residuals,
+            iterations=LM_STEPS_PER_RADIUS,
         )
         rvec = cv2.Rodrigues(current[:3, :3])[0].ravel()
         final = edge_residuals(rvec, current[:3, 3])[0] * edge_sigma_px

@@ -283,7 +283,7 @@ class PoseProblem:
                 r_new, j_new = self.evaluate(x + step)
                 new_cost = float(r_new @ r_new)
                 if new_cost < cost:
-                    converged = cost - new_cost < 1e-9 * max(cost, 1e-12)
+                    converged = cost - new_cost < 1e-6 * max(cost, 1e-12)
                     x, r, j, cost = x + step, r_new, j_new, new_cost
                     damping = max(damping * 0.3, 1e-9)
                     improved = True

@@ -10,14 +10,20 @@ anchor ``t_map_from_cam(t_a)`` and the relative IMU rotation since ``t_a`` is ap
 
 where ``world`` is the orientation filter's own (6D: yaw-arbitrary) frame. The anchor image is
 older than the newest IMU sample (detection latency), so orientation samples are buffered and
-``r_world_from_imu(t_a)`` is interpolated at the image stamp. Position: the anchor's, moved by the
-coarse position's change since the anchor when a coarse source (GNSS/PDR) is given.
+``r_world_from_imu(t_a)`` is interpolated at the image stamp. Position: the anchor's, through a
+constant-velocity filter over the anchors, moved on at the filter's velocity (a walking user is otherwise lagged by the time since the
+anchor image: 0.5 m/s × 0.3–0.5 s), or, without a velocity, by the coarse position's change since
+the anchor when a coarse source (GNSS/PDR) is given.
 
-Both ``map`` and the filter's ``world`` have z up, so ``r_map_from_world`` is a rotation about z:
-the filter's gravity (accurate to a fraction of a degree) is trusted for tilt, and each anchor only
-says the yaw offset. The optical yaw of a single door fix scatters by degrees (a small, far
+Both ``map`` and the filter's ``world`` have z up, so ``r_map_from_world`` is mostly a rotation
+about z: the yaw offset. The optical yaw of a single door fix scatters by degrees (a small, far
 quadrilateral), while the offset itself only drifts with the gyro bias, so consistent anchors are
-averaged (circular mean, weights decaying with ``yaw_memory_s``).
+averaged by their covariance (a scalar Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``,
+restarted by a jump). The filter's gravity is off by
+up to 2° while the user walks (measured on the door approach), where a near door's pose is good to
+0.1°: the small tilt between ``world`` and ``map`` is a filtered state too (a random walk of
+``tilt_drift_rad_per_sqrt_s``, each anchor a measurement with its covariance's tilt σ), so near,
+sharp anchors correct the tilt and far, loose ones barely move it.
 
 A new anchor close to the prediction (≤ ``jump_threshold``) is blended in over ``blend_s`` so the
 overlay does not jump; a larger disagreement restarts the average and replaces the pose at once.
@@ -29,7 +35,7 @@ from __future__ import annotations
 
 import bisect
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -47,8 +53,21 @@ class FusionConfig:
     position_drift_m_per_s: float = 0.3
     # Without a coarse position source the camera may walk away from the anchor.
     position_drift_no_coarse_m_per_s: float = 0.7
-    # Time constant (s) of the anchors' yaw average; 0 keeps only the newest anchor.
-    yaw_memory_s: float = 20.0
+    # Random walk of the 6D filter's yaw against map (its gyro bias left over).
+    yaw_drift_rad_per_sqrt_s: float = np.deg2rad(0.1)
+    # Random walk of the orientation filter's tilt error, and its prior σ.
+    tilt_drift_rad_per_sqrt_s: float = np.deg2rad(0.3)
+    tilt_prior_rad: float = np.deg2rad(1.0)
+    # The anchors' positions go through a constant-velocity Kalman filter (white acceleration
+    # of σ ``walking_accel_m_per_s2``; measurement σ from the anchor's covariance, at least
+    # ``min_anchor_sigma_m``); its velocity, capped at ``max_speed_m_per_s``, carries the pose at
+    # most ``velocity_horizon_s`` past the newest anchor (then the pose holds, or follows the
+    # coarse position). A velocity is used once ``min_velocity_anchors`` anchors are in.
+    walking_accel_m_per_s2: float = 0.6
+    min_anchor_sigma_m: float = 0.01
+    max_speed_m_per_s: float = 2.5
+    velocity_horizon_s: float = 1.0
+    min_velocity_anchors: int = 3
 
 
 @dataclass(frozen=True)
@@ -69,6 +88,21 @@ class _Anchor:
     p_map_cam_m: np.ndarray
     coarse_at_anchor_m: np.ndarray | None
     covariance: np.ndarray
+    velocity_map_m_per_s: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class _MotionState:
+    """The constant-velocity filter at ``stamp_ns``: position and velocity (map) and, per axis,
+    the covariance entries (pp m², pv m²/s, vv m²/s²); ``n`` anchors filtered."""
+
+    stamp_ns: int
+    p: np.ndarray
+    v: np.ndarray
+    pp: np.ndarray
+    pv: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vv: np.ndarray = field(default_factory=lambda: np.full(3, 1.0))
+    n: int = 1
 
 
 class PoseFusion:
@@ -84,7 +118,9 @@ class PoseFusion:
         self._blend_from: tuple[Rotation, np.ndarray] | None = None
         self._blend_start_ns = 0
         self._coarse: tuple[int, np.ndarray] | None = None
-        self._yaw_sum = np.zeros(2)
+        self._yaw: tuple[float, float, int] | None = None
+        self._motion: _MotionState | None = None
+        self._tilt: tuple[np.ndarray, float, int] | None = None
         self.anchors_accepted = 0
         self.anchors_rejected = 0
 
@@ -134,19 +170,32 @@ class PoseFusion:
             self.anchors_rejected += 1
             return False
         r_map_from_imu = Rotation.from_matrix(r_map_from_cam) * self._r_cam_from_imu
-        anchor_yaw = _yaw_of(r_map_from_imu * r_world_from_imu.inv())
+        anchor_offset = r_map_from_imu * r_world_from_imu.inv()
+        anchor_yaw = _yaw_of(anchor_offset)
         previous = self.current()
-        r_map_from_world = Rotation.from_euler(
-            "z", self._average_yaw(stamp_ns, anchor_yaw, previous)
+        rotation_variance = np.diag(np.asarray(covariance, np.float64).reshape(6, 6))[3:]
+        yaw = Rotation.from_euler(
+            "z", self._filtered_yaw(stamp_ns, anchor_yaw, float(rotation_variance[2]), previous)
         )
+        tilt = (anchor_offset * Rotation.from_euler("z", anchor_yaw).inv()).as_rotvec()[:2]
+        tilt_variance = float(np.mean(rotation_variance[:2]))
+        r_map_from_world = (
+            Rotation.from_rotvec([*self._filtered_tilt(stamp_ns, tilt, tilt_variance), 0.0]) * yaw
+        )
+        position = np.asarray(p_map_cam_m, dtype=np.float64)
         self._anchor = _Anchor(
             stamp_ns=stamp_ns,
             r_map_from_world=r_map_from_world,
-            p_map_cam_m=np.asarray(p_map_cam_m, dtype=np.float64),
+            p_map_cam_m=position,
             coarse_at_anchor_m=None if self._coarse is None else self._coarse[1].copy(),
             covariance=np.asarray(covariance, dtype=np.float64).reshape(6, 6),
         )
         self._blend_from = None
+        # The velocity first: the blend below compares the prediction with the pose this anchor
+        # gives now, extrapolated as it will be.
+        fit = self._motion_fit(stamp_ns, position, self._anchor.covariance)
+        if fit is not None:
+            self._anchor.p_map_cam_m, self._anchor.velocity_map_m_per_s = fit
         if previous is not None:
             target = self.current()
             assert target is not None
@@ -155,7 +204,14 @@ class PoseFusion:
                 * Rotation.from_matrix(target.r_map_from_cam)
             ).magnitude()
             d_pos = float(np.linalg.norm(previous.p_map_cam_m - target.p_map_cam_m))
-            if d_pos <= self._cfg.jump_threshold_m and d_rot <= self._cfg.jump_threshold_rad:
+            jumped = d_pos > self._cfg.jump_threshold_m or d_rot > self._cfg.jump_threshold_rad
+            if jumped:
+                # A new place: earlier anchors say nothing about the motion from here.
+                self._motion = None
+                self._motion_fit(stamp_ns, position, self._anchor.covariance)
+                self._anchor.p_map_cam_m = position
+                self._anchor.velocity_map_m_per_s = None
+            else:
                 # Hold the correction (previous ∘ target⁻¹) and fade it out over blend_s.
                 corr_r = (
                     Rotation.from_matrix(previous.r_map_from_cam)
@@ -166,18 +222,77 @@ class PoseFusion:
         self.anchors_accepted += 1
         return True
 
-    def _average_yaw(self, stamp_ns: int, yaw: float, previous: FusedPose | None) -> float:
-        """The yaw offset (rad) after folding in an anchor's; a jump restarts the average."""
-        a = self._anchor
-        if a is not None and previous is not None and self._cfg.yaw_memory_s > 0:
-            mean = _yaw_of(a.r_map_from_world)
-            if abs(_wrap(yaw - mean)) <= self._cfg.jump_threshold_rad:
-                decay = np.exp(-abs(stamp_ns - a.stamp_ns) / 1e9 / self._cfg.yaw_memory_s)
-                self._yaw_sum *= decay
-                self._yaw_sum += np.array([np.sin(yaw), np.cos(yaw)])
-                return float(np.arctan2(*self._yaw_sum))
-        self._yaw_sum = np.array([np.sin(yaw), np.cos(yaw)])
-        return yaw
+    def _motion_fit(
+        self, stamp_ns: int, position_map_m: np.ndarray, covariance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The anchor's position through the constant-velocity filter (map): the filtered
+        position at ``stamp_ns`` (m) and the velocity (m/s), so that the pose does not lag a
+        walking user by the time since the anchor image; None until enough anchors are in."""
+        variance_m2 = np.maximum(np.diag(covariance)[:3], self._cfg.min_anchor_sigma_m**2)
+        state = self._motion
+        if state is None or stamp_ns <= state.stamp_ns:
+            self._motion = _MotionState(stamp_ns, position_map_m.copy(), np.zeros(3), variance_m2)
+            return None
+        dt = (stamp_ns - state.stamp_ns) / 1e9
+        q = self._cfg.walking_accel_m_per_s2**2
+        # Per axis, state (p, v): predict with F = [[1, dt], [0, 1]], white acceleration.
+        p = state.p + state.v * dt
+        v = state.v
+        pp = state.pp + 2 * dt * state.pv + dt**2 * state.vv + q * dt**4 / 4
+        pv = state.pv + dt * state.vv + q * dt**3 / 2
+        vv = state.vv + q * dt**2
+        gain_p, gain_v = pp / (pp + variance_m2), pv / (pp + variance_m2)
+        innovation = position_map_m - p
+        self._motion = _MotionState(
+            stamp_ns,
+            p + gain_p * innovation,
+            v + gain_v * innovation,
+            (1 - gain_p) * pp,
+            (1 - gain_p) * pv,
+            vv - gain_v * pv,
+            state.n + 1,
+        )
+        if self._motion.n < self._cfg.min_velocity_anchors:
+            return None
+        velocity = self._motion.v.copy()
+        speed = float(np.linalg.norm(velocity))
+        if speed > self._cfg.max_speed_m_per_s:
+            velocity *= self._cfg.max_speed_m_per_s / speed
+        return self._motion.p.copy(), velocity
+
+    def _filtered_tilt(
+        self, stamp_ns: int, tilt_rad: np.ndarray, variance_rad2: float
+    ) -> np.ndarray:
+        """The tilt between the filter's world and map (rotation vector, x and y, rad) after an
+        anchor's measurement of it (a scalar Kalman filter per axis, isotropic)."""
+        if self._tilt is None:
+            estimate, p, last_ns = np.zeros(2), self._cfg.tilt_prior_rad**2, stamp_ns
+        else:
+            estimate, p, last_ns = self._tilt
+            p += self._cfg.tilt_drift_rad_per_sqrt_s**2 * abs(stamp_ns - last_ns) / 1e9
+        gain = p / (p + max(variance_rad2, 1e-12))
+        estimate = estimate + gain * (tilt_rad - estimate)
+        self._tilt = (estimate, (1.0 - gain) * p, stamp_ns)
+        return estimate
+
+    def _filtered_yaw(
+        self, stamp_ns: int, yaw_rad: float, variance_rad2: float, previous: FusedPose | None
+    ) -> float:
+        """The yaw offset (rad) after an anchor's measurement of it: a scalar Kalman filter
+        (random walk of ``yaw_drift_rad_per_sqrt_s``), so sharp anchors weigh more than loose
+        ones; a disagreement beyond the jump threshold (or no pose yet) restarts it there."""
+        variance_rad2 = max(variance_rad2, 1e-12)
+        if self._yaw is not None and previous is not None:
+            estimate, p, last_ns = self._yaw
+            innovation = _wrap(yaw_rad - estimate)
+            if abs(innovation) <= self._cfg.jump_threshold_rad:
+                p += self._cfg.yaw_drift_rad_per_sqrt_s**2 * abs(stamp_ns - last_ns) / 1e9
+                gain = p / (p + variance_rad2)
+                estimate = _wrap(estimate + gain * innovation)
+                self._yaw = (estimate, (1.0 - gain) * p, stamp_ns)
+                return estimate
+        self._yaw = (yaw_rad, variance_rad2, stamp_ns)
+        return yaw_rad
 
     def current(self) -> FusedPose | None:
         """The fused pose at the newest orientation sample; None before the first anchor."""
@@ -188,8 +303,11 @@ class PoseFusion:
         r_world_from_imu = Rotation.from_quat(self._quats_xyzw[-1])
         r_map_from_cam = a.r_map_from_world * r_world_from_imu * self._r_cam_from_imu.inv()
         p = a.p_map_cam_m.copy()
+        dt = max(0.0, (stamp_ns - a.stamp_ns) / 1e9)
         have_coarse = a.coarse_at_anchor_m is not None and self._coarse is not None
-        if have_coarse:
+        if a.velocity_map_m_per_s is not None:
+            p += a.velocity_map_m_per_s * min(dt, self._cfg.velocity_horizon_s)
+        elif have_coarse:
             p += self._coarse[1] - a.coarse_at_anchor_m
         if self._blend_from is not None:
             w = 1.0 - (stamp_ns - self._blend_start_ns) / 1e9 / self._cfg.blend_s
@@ -199,7 +317,6 @@ class PoseFusion:
                 corr_r, corr_p = self._blend_from
                 r_map_from_cam = Rotation.from_rotvec(corr_r.as_rotvec() * w) * r_map_from_cam
                 p = p + corr_p * w
-        dt = max(0.0, (stamp_ns - a.stamp_ns) / 1e9)
         drift_p = (
             self._cfg.position_drift_m_per_s
             if have_coarse

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -47,17 +48,21 @@ class OpeningObservation:
         the camera stands outside the plane of that side's jamb."""
         if self.reveal_m <= 0.0:
             return np.zeros(4, bool)
+        corners, inward = self._jambs
+        return np.einsum("sk,sk->s", np.asarray(camera_map_m) - corners, inward) < 0.0
+
+    @cached_property
+    def _jambs(self) -> tuple[np.ndarray, np.ndarray]:
+        """A point on each side (its start corner, 4×3) and the side jamb's normal pointing into
+        the opening (4×3, in the door's plane, across the side)."""
         corners = np.asarray(self.corners_map_m, np.float64)
         normal = np.asarray(self.normal_map, np.float64)
-        centre = corners.mean(axis=0)
-        hidden = np.zeros(4, bool)
-        for side in range(4):
-            a, b = corners[side], corners[(side + 1) % 4]
-            along = (b - a) / np.linalg.norm(b - a)
-            inward = centre - 0.5 * (a + b)
-            inward -= (inward @ along) * along + (inward @ normal) * normal
-            hidden[side] = float((np.asarray(camera_map_m) - a) @ inward) < 0.0
-        return hidden
+        along = np.roll(corners, -1, axis=0) - corners
+        along /= np.linalg.norm(along, axis=1, keepdims=True)
+        inward = corners.mean(axis=0) - 0.5 * (corners + np.roll(corners, -1, axis=0))
+        inward -= np.sum(inward * along, axis=1, keepdims=True) * along
+        inward -= np.outer(inward @ normal, normal)
+        return corners, inward
 
     def visible_outline_map_m(self, camera_map_m: np.ndarray) -> np.ndarray:
         """The four sides (4×2×3, map m) that bound what the camera sees of the opening."""
@@ -115,16 +120,18 @@ class OpeningObservation:
         gravity_down_cam: np.ndarray | None = None,
         gravity_sigma_rad: float = np.radians(1.0),
         extra: Extra | None = None,
+        iterations: int = 30,
     ) -> tuple[np.ndarray, PoseProblem]:
-        """Levenberg–Marquardt from ``t_cam_from_map``, re-deciding the visible sides until
-        they no longer change; the pose and the problem it solved."""
+        """Levenberg–Marquardt (at most ``iterations`` steps per round) from ``t_cam_from_map``,
+        re-deciding the visible sides until they no longer change; the pose and the problem it
+        solved."""
         current = t_cam_from_map
         for _ in range(MAX_VISIBILITY_ROUNDS):
             before = self.occluded_sides(invert_transform(current)[:3, 3])
             problem = self.problem(
                 current, k, dist, pixel_sigma_px, gravity_down_cam, gravity_sigma_rad, extra
             )
-            current, _ = problem.solve(current)
+            current, _ = problem.solve(current, iterations)
             if np.array_equal(before, self.occluded_sides(invert_transform(current)[:3, 3])):
                 break
         return current, problem
