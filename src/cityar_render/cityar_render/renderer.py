@@ -50,6 +50,7 @@ Example::
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass, field
 from functools import cached_property
 from types import TracebackType
@@ -118,6 +119,29 @@ def _shader(source: str, textured: bool) -> str:
     """``source`` with TEXTURED defined or not (the define goes after the #version line)."""
     version, body = source.lstrip().split("\n", 1)
     return f"{version}\n{'#define TEXTURED' if textured else ''}\n{body}"
+
+
+# glibc mallopt parameters (malloc.h) and the values kept_freed_frames sets.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_BYTES = 32 * 2**20
+_TRIM_THRESHOLD_BYTES = 128 * 2**20
+
+
+def keep_freed_frames() -> None:
+    """Make glibc keep freed frame-sized blocks in the heap (process-wide; elsewhere a no-op).
+
+    Rendering and compositing allocate and free several arrays of megabytes per frame. glibc
+    returns such blocks to the kernel on free (mmap threshold, heap trimming) and the next frame
+    page-faults them back in: 1.5–2.5 ms per 720p buffer in this project's VM.
+    Up to 128 MiB of freed memory then stays with the process instead.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD_BYTES)
 
 
 # The depth buffer read as GL_UNSIGNED_INT: window depth 1 (the far plane, the clear value).
@@ -382,6 +406,7 @@ class Renderer:
             raise RenderError(f"supersample must be >= 1, got {supersample}")
         self.camera = camera
         self._anisotropy = float(anisotropy)
+        keep_freed_frames()
         try:
             self._ctx = moderngl.create_standalone_context(backend="egl")
         except Exception as err:  # moderngl raises plain Exception when EGL is missing
