@@ -14,6 +14,7 @@ import pytest
 from door_scenes import DOOR_KINDS, render_scene
 
 from cityar_tracker.door_detector import DoorDetector
+from cityar_tracker.quad_refinement import refine_quads
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -133,3 +134,24 @@ def test_cli_unreadable_image_is_a_user_error(tmp_path: Path):
     )
     assert out.returncode == 1
     assert "cannot read as an image" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_line_fit_refinement_recovers_sub_pixel_corners():
+    """A tilted, anti-aliased quadrilateral (dark on bright, noise) is refined from corners
+    ~1.5 px off to within 0.2 px; the other quad of the same call, on a flat image
+    region, keeps its coarse corners."""
+    rng = np.random.default_rng(5)
+    truth = np.array([[51.3, 30.7], [131.6, 33.2], [133.9, 322.4], [49.2, 319.1]])
+    # Drawn 16× larger and area-averaged (fillPoly's boundary pixels add < 0.04 px).
+    up = 16
+    big = np.full((360 * up, 320 * up), 200, np.uint8)
+    # Pixel centres at integers: a point u maps to (u + 0.5)·up − 0.5 in the big image.
+    poly = np.round(((truth + 0.5) * up - 0.5) * 16).astype(np.int32)
+    cv2.fillPoly(big, [poly], 70, lineType=cv2.LINE_8, shift=4)
+    image = cv2.resize(big, (320, 360), interpolation=cv2.INTER_AREA).astype(np.float64)
+    image = np.clip(image + rng.normal(0, 2.0, image.shape), 0, 255).astype(np.uint8)
+    coarse = truth + rng.uniform(-1.5, 1.5, truth.shape)
+    flat = np.array([[200.0, 100.0], [300.0, 100.0], [300.0, 300.0], [200.0, 300.0]])
+    refined = refine_quads(image, np.stack([coarse, flat]), search_px=3.0)
+    assert np.linalg.norm(refined[0] - truth, axis=1).max() < 0.2
+    assert np.array_equal(refined[1], flat)

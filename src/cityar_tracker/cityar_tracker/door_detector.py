@@ -211,16 +211,19 @@ def _segments(edges: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, n
     """Posts (merged near-vertical lines, P×4 as u0 v0 u1 v1 with v0 < v1) and lintel-like
     segments (L×4) from the contours' straight pieces."""
     contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-    pieces = []
-    for contour in contours:
-        if len(contour) < cfg.min_segment_px:
-            continue
-        corners = cv2.approxPolyDP(contour, cfg.polygon_epsilon_px, closed=False).reshape(-1, 2)
-        if len(corners) >= 2:
-            pieces.append(np.hstack([corners[:-1], corners[1:]]))
-    if not pieces:
+    approx = [
+        cv2.approxPolyDP(c, cfg.polygon_epsilon_px, closed=False)
+        for c in contours
+        if len(c) >= cfg.min_segment_px
+    ]
+    if not approx:
         return np.empty((0, 4)), np.empty((0, 4))
-    seg = np.vstack(pieces).astype(np.float64)
+    # Consecutive corners of one contour are a piece; the last corner of a contour and the first
+    # of the next are not.
+    corners = np.concatenate(approx).reshape(-1, 2).astype(np.float64)
+    within = np.ones(len(corners) - 1, bool)
+    within[np.cumsum([len(a) for a in approx])[:-1] - 1] = False
+    seg = np.hstack([corners[:-1][within], corners[1:][within]])
     d = seg[:, 2:] - seg[:, :2]
     length = np.hypot(d[:, 0], d[:, 1])
     keep = length >= cfg.min_segment_px
@@ -237,7 +240,9 @@ def _segments(edges: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, n
 
 def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
     """Merge near-vertical segments on one line (handles, hinges and clutter break a door's
-    posts into pieces); P×4 with the top end first."""
+    posts into pieces); P×4 with the top end first. Longest segment first as the seed; the
+    pairwise tests (direction, distance from the seed's line, position along it) are computed
+    once for all pairs."""
     if len(seg) == 0:
         return np.empty((0, 4))
     flip = seg[:, 1] > seg[:, 3]
@@ -245,42 +250,46 @@ def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
     seg[flip] = seg[flip][:, [2, 3, 0, 1]]
     length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
     directions = (seg[:, 2:] - seg[:, :2]) / length[:, None]
+    normals = np.stack([-directions[:, 1], directions[:, 0]], axis=1)
     cos_tol = math.cos(math.radians(cfg.merge_angle_deg))
+    # [i, j]: segment j seen from seed i's line (start at seg i's top end).
+    rel0 = seg[None, :, :2] - seg[:, None, :2]
+    rel1 = seg[None, :, 2:] - seg[:, None, :2]
+    near_all = np.abs(directions @ directions.T) >= cos_tol
+    near_all &= np.abs(np.einsum("ijk,ik->ij", rel0, normals)) <= cfg.merge_distance_px
+    near_all &= np.abs(np.einsum("ijk,ik->ij", rel1, normals)) <= cfg.merge_distance_px
+    a0 = np.einsum("ijk,ik->ij", rel0, directions)
+    a1 = np.einsum("ijk,ik->ij", rel1, directions)
+    lo_all, hi_all = np.minimum(a0, a1), np.maximum(a0, a1)
     used = np.zeros(len(seg), bool)
     merged = []
     for i in np.argsort(-length):
         if used[i]:
             continue
-        p0, direction = seg[i, :2], directions[i]
-        normal = np.array([-direction[1], direction[0]])
-        near = ~used & (np.abs(directions @ direction) >= cos_tol)
-        near &= np.abs((seg[:, :2] - p0) @ normal) <= cfg.merge_distance_px
-        near &= np.abs((seg[:, 2:] - p0) @ normal) <= cfg.merge_distance_px
+        near = near_all[i] & ~used
         near[i] = True
         members = np.flatnonzero(near)
         # Chain along the line from the seed only across small gaps: a door post must not
         # swallow a collinear edge far above or below it (a roof line, a floor-tile joint).
-        a0 = (seg[members, :2] - p0) @ direction
-        a1 = (seg[members, 2:] - p0) @ direction
-        lo, hi = np.minimum(a0, a1), np.maximum(a0, a1)
+        lo, hi = lo_all[i, members], hi_all[i, members]
         start, end = 0.0, float(length[i])
-        chained = np.zeros(len(members), bool)
-        chained[members == i] = True
-        grew = True
-        while grew:
+        chained = members == i
+        while True:
             gap = cfg.merge_gap_px + cfg.merge_gap_ratio * (end - start)
             reach = ~chained & (lo <= end + gap) & (hi >= start - gap)
-            grew = bool(reach.any())
-            if grew:
-                chained |= reach
-                start, end = min(start, float(lo[reach].min())), max(end, float(hi[reach].max()))
+            if not reach.any():
+                break
+            chained |= reach
+            start, end = min(start, float(lo[reach].min())), max(end, float(hi[reach].max()))
         members = members[chained]
         used[members] = True
-        points = np.vstack([seg[members, :2], seg[members, 2:]])
-        along = (points - p0) @ direction
-        offset = float(np.average((points - p0) @ normal, weights=np.tile(length[members], 2)))
+        p0, direction, normal = seg[i, :2], directions[i], normals[i]
+        offsets = np.concatenate(
+            [np.einsum("jk,k->j", rel0[i, members], normal), rel1[i, members] @ normal]
+        )
+        offset = float(np.average(offsets, weights=np.tile(length[members], 2)))
         base = p0 + offset * normal
-        merged.append(np.hstack([base + along.min() * direction, base + along.max() * direction]))
+        merged.append(np.hstack([base + start * direction, base + end * direction]))
     return np.array(merged)
 
 

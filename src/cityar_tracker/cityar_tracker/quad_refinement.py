@@ -69,8 +69,11 @@ def refine_quads(
     y0 = np.take_along_axis(response, (p - 1)[..., None], axis=2)[..., 0]
     y1 = np.take_along_axis(response, p[..., None], axis=2)[..., 0]
     y2 = np.take_along_axis(response, (p + 1)[..., None], axis=2)[..., 0]
-    denom = y0 - 2 * y1 + y2
-    delta = np.where(np.abs(denom) > 1e-9, 0.5 * (y0 - y2) / np.where(denom == 0, 1, denom), 0)
+    # Gaussian peak: a parabola through the logarithms (a blurred step's derivative is close to
+    # a Gaussian; a parabola through the values pulls toward the sample grid by ~0.1 px).
+    l0, l1, l2 = (np.log(np.maximum(y, 1e-6)) for y in (y0, y1, y2))
+    denom = l0 - 2 * l1 + l2
+    delta = np.where(denom < -1e-9, 0.5 * (l0 - l2) / np.where(denom < -1e-9, denom, -1.0), 0.0)
     # Derivative index i sits at profile offset i + 1.
     offset = offsets[p + 1] + np.clip(delta, -0.5, 0.5)
     points = base + offset[..., None] * normal[:, None]
