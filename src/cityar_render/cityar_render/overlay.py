@@ -22,6 +22,7 @@ Frames and units as in :mod:`cityar_render.renderer`: vertices in ``map`` (m, fl
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -255,6 +256,26 @@ def _gradient_span(inv: np.ndarray) -> np.ndarray:
     return cv2.absdiff(du, 0.0) + cv2.absdiff(dv, 0.0)
 
 
+def _object_boundaries(ids: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Where the id changes to the right or below: the first pixel of the pair, or the second
+    where the first is background (the caller keeps model pixels only)."""
+    edges = np.zeros(ids.shape, bool)
+    change = ids[:, :-1] != ids[:, 1:]
+    edges[:, :-1] = change
+    change &= background[:, :-1]
+    edges[:, 1:] |= change
+    change = ids[:-1, :] != ids[1:, :]
+    edges[:-1, :] |= change
+    change &= background[:-1, :]
+    edges[1:, :] |= change
+    return edges
+
+
+# The vertical creases are found on this thread while the caller's finds the horizontal ones
+# (numpy and OpenCV release the GIL): the GL side is idle then, two cores are free.
+_CREASE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="creases")
+
+
 def edge_mask(
     ids: np.ndarray, depth_m: np.ndarray, params: OverlayParams, warped: bool = False
 ) -> np.ndarray:
@@ -268,20 +289,15 @@ def edge_mask(
     ids = np.asarray(ids)
     # A boundary is drawn one pixel wide: on the first object, or on the model side of the
     # silhouette where the background comes first.
-    edges = np.zeros(ids.shape, bool)
     first = ids > 0
-    change = ids[:, :-1] != ids[:, 1:]
-    edges[:, :-1] = change & first[:, :-1]
-    edges[:, 1:] |= change & ~first[:, :-1]
-    change = ids[:-1, :] != ids[1:, :]
-    edges[:-1, :] |= change & first[:-1, :]
-    edges[1:, :] |= change & ~first[:-1, :]
     inv = np.divide(1.0, np.asarray(depth_m, np.float32), dtype=np.float32)  # 0 on background
     threshold = inv * np.float32(params.crease * _CREASE_SPAN_PX)
     if warped:
         threshold += np.float32(_WARP_STAIRCASE_GAIN) * _gradient_span(inv)
-    edges |= _crease_edges(inv, ids, threshold, vertical=False)
-    edges |= _crease_edges(inv, ids, threshold, vertical=True)
+    vertical = _CREASE_POOL.submit(_crease_edges, inv, ids, threshold, True)
+    edges = _crease_edges(inv, ids, threshold, vertical=False)
+    edges |= _object_boundaries(ids, ~first)
+    edges |= vertical.result()
     edges &= first
     if params.edge_px > 1:
         kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
