@@ -125,9 +125,18 @@ def test_ids_depth_and_lighting():
     assert np.allclose(lit.depth_m[lit.ids == 8], 5.01, atol=1e-4)
     # Light from behind the camera brightens the wall facing it; from behind the wall only ambient.
     assert lit.colour_rgba[..., 0][~door].mean() > 2.5 * dark.colour_rgba[..., 0][~door].mean()
-    # Background (looking away) is id 0 and infinite depth.
+    # Background (looking away) is id 0 and infinite depth, in a fresh renderer and after a
+    # rendering of the scene, under a transparent and a coloured background.
     away = renderer_frame_away(camera, t)
     assert np.all(away.ids == 0) and np.all(np.isinf(away.depth_m))
+    flip = np.diag([-1.0, 1.0, -1.0, 1.0])
+    with Renderer(camera) as renderer:
+        scene = door_scene(renderer)
+        for background in ((0.0, 0.0, 0.0, 0.0), (0.2, 0.4, 0.6, 1.0)):
+            assert np.any(renderer.render(scene, t, background_rgba=background).ids > 0)
+            away = renderer.render(scene, flip @ t, background_rgba=background)
+            assert np.all(away.ids == 0) and np.all(np.isinf(away.depth_m))
+            assert np.all(away.colour_rgba == np.round(255 * np.array(background)))
 
 
 def renderer_frame_away(camera, t):

@@ -429,8 +429,8 @@ class Renderer:
             self._id_rb = self._ctx.renderbuffer((w, h), components=1, dtype="i4")
             self._depth_rb = self._ctx.depth_renderbuffer((w, h))
             self._fbo = self._ctx.framebuffer([self._colour_rb, self._id_rb], self._depth_rb)
-            # Cleared apart: Framebuffer.clear writes one value into every attachment, and the id
-            # buffer must start at 0 whatever the background colour.
+            # Cleared apart under a background colour: Framebuffer.clear writes one value into
+            # every attachment, and the id buffer must start at 0.
             self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
             self._fbo_ids = self._ctx.framebuffer([self._id_rb])
             proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
@@ -562,8 +562,13 @@ class Renderer:
                 prog["u_texture"].value = 0
 
         ctx = self._ctx
-        self._fbo_colour.clear(*background_rgba, depth=1.0)
-        self._fbo_ids.clear(0.0, 0.0, 0.0, 0.0)
+        if any(background_rgba):
+            self._fbo_colour.clear(*background_rgba, depth=1.0)
+            self._fbo_ids.clear(0.0, 0.0, 0.0, 0.0)
+        else:
+            # All zero (the overlay's background): one clear of every attachment, which llvmpipe
+            # folds into the drawing instead of a separate pass over each buffer.
+            self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._fbo.use()
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
