@@ -231,10 +231,15 @@ def _segments(edges: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, n
     tilt_from_vertical = np.degrees(np.arctan2(np.abs(d[:, 0]), np.abs(d[:, 1])))
     vertical = tilt_from_vertical <= cfg.post_max_tilt_deg
     lintel = (90.0 - tilt_from_vertical) <= cfg.lintel_max_tilt_deg
-    # Contours trace both sides of a one-pixel edge: drop exact reversed duplicates.
-    lintels = np.unique(
-        np.sort(seg[lintel & ~vertical].reshape(-1, 2, 2), axis=1).reshape(-1, 4), axis=0
+    # Contours trace both sides of a one-pixel edge: drop exact reversed duplicates (endpoints
+    # in lexicographic order; pixel coordinates are integers < 2¹⁶, so one int64 key each).
+    lintels = seg[lintel & ~vertical]
+    swap = (lintels[:, 0] > lintels[:, 2]) | (
+        (lintels[:, 0] == lintels[:, 2]) & (lintels[:, 1] > lintels[:, 3])
     )
+    lintels[swap] = lintels[swap][:, [2, 3, 0, 1]]
+    key = lintels.astype(np.int64) @ np.array([1 << 48, 1 << 32, 1 << 16, 1], np.int64)
+    lintels = lintels[np.unique(key, return_index=True)[1]]
     return _merge_posts(seg[vertical], cfg), lintels
 
 
@@ -269,6 +274,10 @@ def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
         near = near_all[i] & ~used
         near[i] = True
         members = np.flatnonzero(near)
+        if len(members) == 1:
+            used[i] = True
+            merged.append(seg[i])
+            continue
         # Chain along the line from the seed only across small gaps: a door post must not
         # swallow a collinear edge far above or below it (a roof line, a floor-tile joint).
         lo, hi = lo_all[i, members], hi_all[i, members]
