@@ -76,7 +76,7 @@ def test_absolute_pose_offline(db: Path) -> None:
     rng = np.random.default_rng(3)
     k, dist, (width, height) = read_camera_info(BAG)
     camera = CameraModel(k, np.asarray(dist, np.float64)[:5], width, height)
-    candidates = DoorCandidates(str(db), 30.0)
+    candidates = DoorCandidates(str(db), 30.0, EDGE_RADIUS_M)
     estimator = AbsolutePoseEstimator()
     frames = _frames(BAG)
     door_centres = np.array([d.corners.corners_map_m.mean(axis=0) for d in candidates.doors])
@@ -97,13 +97,12 @@ def test_absolute_pose_offline(db: Path) -> None:
         )
         t1 = time.perf_counter()
         doors = candidates.near(None)
-        edges = {d.door_id: candidates.edges_around(d, EDGE_RADIUS_M) for d in doors}
         inputs_ms = (time.perf_counter() - t1) * 1000.0
         cpu0 = time.thread_time()
-        result = estimator.estimate(image, camera, doors, coarse, None, edges)
+        result = estimator.estimate(image, camera, doors, coarse)
         cpu_ms = (time.thread_time() - cpu0) * 1000.0
         if len(rows) % 4 == 0:
-            profile.runcall(estimator.estimate, image, camera, doors, coarse, None, edges)
+            profile.runcall(estimator.estimate, image, camera, doors, coarse)
         distance_m = float(np.min(np.linalg.norm(door_centres - p_map_cam_m, axis=1)))
         pos_err = rot_err = float("nan")
         if result.success:
@@ -115,7 +114,9 @@ def test_absolute_pose_offline(db: Path) -> None:
         )  # fmt: skip
     data = np.array(rows, dtype=np.float64)
     print(f"\nabsolute pose offline on {BAG.name}: {len(frames)} frames, {width}×{height}")
-    print("| door distance | frames | poses | pos mean / median / p95 (cm) | rot mean / median / p95 (°) |")
+    print(
+        "| door distance | frames | poses | pos mean / median / p95 (cm) | rot mean / median / p95 (°) |"
+    )
     print("|---|---|---|---|---|")
     for lo, hi in DISTANCE_BINS_M:
         sel = data[(data[:, 0] >= lo) & (data[:, 0] < hi)]
@@ -131,7 +132,7 @@ def test_absolute_pose_offline(db: Path) -> None:
         print(f"| {lo:.0f}–{hi:.0f} m | {len(sel)} | {len(ok)} | {fig(pos)} | {fig(rot)} |")
     print("\n| stage (ms, one thread) | median | p95 |")
     print("|---|---|---|")
-    for name, col in (("JPEG decode", 4), ("candidates + edges", 5), ("detect", 6),
+    for name, col in (("JPEG decode", 4), ("candidates", 5), ("detect", 6),
                       ("estimate (undistort, detect, associate, PnP, refine)", 7),
                       ("estimate, CPU", 8)):  # fmt: skip
         print(f"| {name} | {np.median(data[:, col]):.1f} | {np.percentile(data[:, col], 95):.1f} |")

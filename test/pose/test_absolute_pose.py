@@ -3,6 +3,8 @@ synthetic scenes (door_scenes) with known camera poses."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -137,7 +139,7 @@ def test_whole_estimate_from_an_image(scene):
     )
     estimator = AbsolutePoseEstimator()
     result = estimator.estimate(
-        scene.image, camera, [DOOR_A, DOOR_B], coarse, edges_map_m={"a": _scene_edges()}
+        scene.image, camera, [replace(DOOR_A, edges_map_m=_scene_edges()), DOOR_B], coarse
     )
     assert result.success, result.message
     assert result.door_id == "a" and result.n_points > 4

@@ -104,13 +104,12 @@ class AbsolutePoseEstimator:
         doors: list[CandidateDoor],
         coarse: CoarsePose | None = None,
         door_id: str | None = None,
-        edges_map_m: dict[str, np.ndarray] | None = None,
     ) -> AbsolutePose:
         """Pose from ``image`` (BGR or grey uint8, distorted as ``camera`` says).
 
         ``doors`` are the candidate model doors (the store's selection), ``coarse`` the sensor
-        prior, ``door_id`` an explicit door (a tap), ``edges_map_m`` per door id the model
-        segments (S×2×3, map) visible around it for support and refinement.
+        prior, ``door_id`` an explicit door (a tap); each door's ``edges_map_m`` (its visible
+        model neighbourhood) serves the association's support and the edge refinement.
         """
         start = time.perf_counter()
         coarse = coarse or CoarsePose()
@@ -129,10 +128,9 @@ class AbsolutePoseEstimator:
         ]
         result = AbsolutePose(False, "", reported, detection.ms)
         cfg = self.config
-        edges_map_m = edges_map_m or {}
 
         def support(door: CandidateDoor, t_cam_from_map: np.ndarray) -> float:
-            segments = edges_map_m.get(door.door_id)
+            segments = door.edges_map_m
             if segments is None or len(segments) == 0:
                 return 0.0
             return edge_support(image, segments, t_cam_from_map, camera.k, camera.dist)
@@ -145,7 +143,7 @@ class AbsolutePoseEstimator:
                 camera.dist,
                 coarse,
                 door_id=door_id,
-                support=support if cfg.use_support and edges_map_m else None,
+                support=support if cfg.use_support else None,
                 pixel_sigma_px=cfg.corner_sigma_px,
             )
         except TrackerError as err:
@@ -154,18 +152,10 @@ class AbsolutePoseEstimator:
             return result
         corners_px = chosen.corners_px
         opening = chosen.door.observed_as(corners_px)
-        # The association's pose is its best IPPE branch (already past a reveal): refine it.
-        t_cam_from_map, problem = opening.solve(
-            chosen.solution.t_cam_from_map,
-            camera.k,
-            camera.dist,
-            cfg.corner_sigma_px,
-            coarse.gravity_down_cam,
-            coarse.gravity_sigma_rad,
-        )
-        covariance = problem.covariance(t_cam_from_map)
+        # The association's pose is its best IPPE branch (already past a reveal).
+        t_cam_from_map = chosen.solution.t_cam_from_map
         n_points = 4
-        segments = edges_map_m.get(chosen.door.door_id)
+        segments = chosen.door.edges_map_m
         message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
         if cfg.refine_edges and segments is not None and len(segments):
             camera_map_m = np.linalg.inv(t_cam_from_map)[:3, 3]
@@ -183,18 +173,28 @@ class AbsolutePoseEstimator:
             if refined.n_edge_points:
                 t_cam_from_map = refined.t_cam_from_map
                 n_points += refined.n_edge_points
-                covariance = opening.problem(
-                    t_cam_from_map,
-                    camera.k,
-                    camera.dist,
-                    cfg.corner_sigma_px,
-                    coarse.gravity_down_cam,
-                    coarse.gravity_sigma_rad,
-                ).covariance(t_cam_from_map)
-                # The edge samples tighten the pose; their share of information is not in the
-                # corner-only covariance, so scale it by the point count (conservatively, √).
-                covariance = covariance * np.sqrt(4.0 / n_points)
                 message += f", refined with {refined.n_edge_points} edge samples"
+        if n_points == 4:
+            t_cam_from_map, _ = opening.solve(
+                t_cam_from_map,
+                camera.k,
+                camera.dist,
+                cfg.corner_sigma_px,
+                coarse.gravity_down_cam,
+                coarse.gravity_sigma_rad,
+            )
+        covariance = opening.problem(
+            t_cam_from_map,
+            camera.k,
+            camera.dist,
+            cfg.corner_sigma_px,
+            coarse.gravity_down_cam,
+            coarse.gravity_sigma_rad,
+        ).covariance(t_cam_from_map)
+        if n_points > 4:
+            # The edge samples tighten the pose; their share of information is not in the
+            # corner-only covariance, so scale it by the point count (conservatively, √).
+            covariance = covariance * np.sqrt(4.0 / n_points)
         rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist)
         result.success = True
         result.message = message

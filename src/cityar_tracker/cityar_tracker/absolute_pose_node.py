@@ -21,6 +21,7 @@ import math
 import sys
 import time
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -40,9 +41,10 @@ SERVICE = "/cityar/estimate_absolute_pose"
 
 
 class DoorCandidates:
-    """Model doors from the city store near a position, with the corners facing the camera."""
+    """Model doors from the city store near a position, with the corners facing the camera and,
+    with ``edge_radius_m``, the model edges around each face (None: no edges)."""
 
-    def __init__(self, db: str, radius_m: float) -> None:
+    def __init__(self, db: str, radius_m: float, edge_radius_m: float | None = None) -> None:
         from cityar_store.city_store import CityStore
         from cityar_store.errors import StoreError
 
@@ -62,6 +64,7 @@ class DoorCandidates:
         except StoreError as err:
             raise TrackerError(f"city database {db}: {err}") from None
         self.radius_m = radius_m
+        self.edge_radius_m = edge_radius_m
         self.openings = openings
         self._cache: dict[tuple[str, int], CandidateDoor] = {}
         self._space_boxes = {d.gml_id: self._space_box(d) for d in self.doors}
@@ -112,7 +115,7 @@ class DoorCandidates:
             into_space = True
             if box is not None:
                 into_space = float((box.mean(axis=0) - centre) @ corners.normal_map) > 0.0
-            self._cache[key] = CandidateDoor(
+            door = CandidateDoor(
                 gml_id,
                 corners.corners_map_m,
                 corners.normal_map,
@@ -120,6 +123,9 @@ class DoorCandidates:
                 into_space,
                 self.store.opening_reveal_m(gml_id, corners.normal_map),
             )
+            if self.edge_radius_m is not None:
+                door = replace(door, edges_map_m=self.edges_around(door, self.edge_radius_m))
+            self._cache[key] = door
         return self._cache[key]
 
     def edges_around(self, door: CandidateDoor, radius_m: float) -> np.ndarray:
@@ -226,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     try:
-        candidates = DoorCandidates(db, door_radius_m)
+        candidates = DoorCandidates(db, door_radius_m, edge_radius_m if use_edges else None)
         r_imu_from_cam = t_cam_from_imu(screen)[:3, :3].T
     except (TrackerError, RenderError) as err:
         log.error(str(err))
@@ -277,12 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             heading_sigma_rad=heading_sigma,
         )
         doors = candidates.near(position)
-        edges = (
-            {d.door_id: candidates.edges_around(d, edge_radius_m) for d in doors}
-            if use_edges
-            else None
-        )
-        result = estimator.estimate(image, camera, doors, coarse, door_id or None, edges)
+        result = estimator.estimate(image, camera, doors, coarse, door_id or None)
         detections = DoorDetections()
         detections.header = header
         detections.detect_ms = float(result.detect_ms)

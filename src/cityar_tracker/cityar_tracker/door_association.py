@@ -33,7 +33,9 @@ class CandidateDoor:
     building) the door belongs to, and ``camera_in_space`` says on which side of it a camera
     seeing this face stands: inside for the face turned to the room, outside for the other. A
     door is seen mirrored from its far side, so this free-space test is what tells the two faces
-    apart when no coarse position or absolute heading is known."""
+    apart when no coarse position or absolute heading is known. ``reveal_m`` is how far the door
+    sits back in its wall on this side; ``edges_map_m`` (S×2×3, map, m) the model segments a
+    camera on this side sees around the door (for support and edge refinement)."""
 
     door_id: str
     corners_map_m: np.ndarray
@@ -41,6 +43,7 @@ class CandidateDoor:
     space_box_map_m: np.ndarray | None = None
     camera_in_space: bool = True
     reveal_m: float = 0.0
+    edges_map_m: np.ndarray | None = None
 
     def observed_as(self, corners_px: np.ndarray) -> OpeningObservation:
         """This face of the door matched to an image quadrilateral (4×2 px)."""

@@ -171,7 +171,7 @@ def refine_with_edges(
     gravity_sigma_rad: float = np.radians(1.0),
     corner_sigma_px: float = 0.5,
     edge_sigma_px: float = 1.0,
-    radii_px: tuple[float, ...] = (10.0, 6.0, 3.0, 1.5),
+    radii_px: tuple[float, ...] = (8.0, 3.0, 1.5),
     min_step: float = 8.0,
 ) -> EdgeRefinement:
     """Refine ``t_cam_from_map`` with the door's corners as ``opening`` observes them and the
