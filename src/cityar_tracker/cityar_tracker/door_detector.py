@@ -411,12 +411,15 @@ def _door_candidates(
         fill = _fill_ratios(ca_all, cb_all, oriented, cfg)
         # An end line is judged with the posts it cuts: the posts must run on edges up to it
         # (a floor-tile line below a door crosses the posts' extensions, which are not edges).
-        far_a = (la1 if end == "top" else la0)[option_pair]
-        far_b = (ra1 if end == "top" else ra0)[option_pair]
-        posts_fill = 0.5 * (
-            _fill_ratios(ca_all, far_a, oriented, cfg) + _fill_ratios(cb_all, far_b, oriented, cfg)
+        # Only options whose line fills enough can make a door: the posts are judged for those.
+        usable = np.flatnonzero(fill >= (cfg.min_top_fill if end == "top" else cfg.min_bottom_fill))
+        far_a = (la1 if end == "top" else la0)[option_pair[usable]]
+        far_b = (ra1 if end == "top" else ra0)[option_pair[usable]]
+        rank_score = np.full(len(fill), -np.inf)
+        rank_score[usable] = fill[usable] + 0.5 * (
+            _fill_ratios(ca_all[usable], far_a, oriented, cfg)
+            + _fill_ratios(cb_all[usable], far_b, oriented, cfg)
         )
-        rank_score = fill + posts_fill
         # The best and the second-best option per pair (a frame's top above its leaf's top both
         # fill well, and which is the model's opening is decided later).
         order = np.lexsort((-rank_score, option_pair))
