@@ -1,5 +1,6 @@
-"""The absolute pose node in a real ROS graph: a rendered view of the LOD4 sample's room door,
-its CameraInfo, the orientation and a coarse position are published from another process; the
+"""The absolute pose node in a real ROS graph: a frame of the shipped door-approach bag (the
+simulator's view of the LOD4 sample's room door), its CameraInfo, the orientation and a coarse
+position are published from another process; the
 service and the published topics give the camera pose (run as a script, this file is that
 client)."""
 
@@ -19,7 +20,9 @@ from node_process import start_node, stop_node
 pytestmark = pytest.mark.graph
 
 DOOR_ID = "cityar-f1-12"
-POSE_DIR = Path(__file__).resolve().parents[1] / "pose"
+BAG = Path(__file__).resolve().parents[2] / "bags" / "door_approach_lod4"
+# A frame 5.7 m from the door, seen at an angle past its reveal.
+FRAME = 65
 
 
 def _start(db: str, env: dict[str, str]) -> subprocess.Popen:
@@ -43,13 +46,13 @@ def test_pose_from_the_graph(lod4_db: Path, ros_env: dict[str, str]) -> None:
     auto, tapped, wrong = out["auto"], out["tapped"], out["wrong_id"]
     assert auto["success"], auto["message"]
     assert auto["door_id"] == DOOR_ID
-    assert auto["position_err_m"] < 0.10 and auto["rotation_err_deg"] < 1.0, auto
-    assert auto["n_points"] > 4  # the door's outline refined the four corners
+    assert auto["position_err_m"] < 0.05 and auto["rotation_err_deg"] < 0.5, auto
+    assert auto["n_points"] > 4  # the room's edges refined the four corners
     assert tapped["success"] and tapped["door_id"] == DOOR_ID
-    assert tapped["position_err_m"] < 0.10, tapped
+    assert tapped["position_err_m"] < 0.05, tapped
     assert not wrong["success"] and "not among the candidate doors" in wrong["message"]
     assert out["absolute_pose_msgs"] >= 2 and out["doors_msgs"] >= 3
-    assert out["published_position_err_m"] < 0.10
+    assert out["published_position_err_m"] < 0.05
     assert out["detections"] >= 1
 
 
@@ -69,20 +72,39 @@ def test_missing_database_parameter_is_an_error(ros_env: dict[str, str]) -> None
     assert "db" in log and "required" in log
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """4×4 rigid transform mapping src points onto dst (N×3)."""
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    u, _, vt = np.linalg.svd((src - cs).T @ (dst - cd))
-    s = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T))])
-    r = vt.T @ s @ u.T
-    t = np.eye(4)
-    t[:3, :3] = r
-    t[:3, 3] = cd - r @ cs
-    return t
+def _bag_frame(index: int) -> tuple[Any, Any, np.ndarray, np.ndarray]:
+    """Frame ``index`` of the shipped door-approach bag (the simulator's render of the LOD4
+    model): its CompressedImage, CameraInfo, the true t_map_from_cam and the true IMU
+    orientation (x, y, z, w) at its stamp."""
+    from scipy.spatial.transform import Rotation
+
+    from cityar_tracker.graph_scoring import open_bag
+
+    topics = ("/phone/camera/image_raw/compressed", "/phone/camera/camera_info")
+    truth_topics = ("/ground_truth/camera_pose", "/ground_truth/imu_pose")
+    got: dict[str, list] = {t: [] for t in topics + truth_topics}
+    with open_bag(BAG) as reader:
+        conns = [c for c in reader.connections if c.topic in got]
+        for conn, _, raw in reader.messages(connections=conns):
+            got[conn.topic].append(reader.deserialize(raw, conn.msgtype))
+    image, info = got[topics[0]][index], got[topics[1]][index]
+    stamp = image.header.stamp.sec * 10**9 + image.header.stamp.nanosec
+
+    def at_stamp(msgs: list) -> Any:
+        return min(
+            msgs, key=lambda m: abs(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec - stamp)
+        )
+
+    cam, imu = at_stamp(got[truth_topics[0]]), at_stamp(got[truth_topics[1]])
+    q = cam.pose.orientation
+    t_map_from_cam = np.eye(4)
+    t_map_from_cam[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    t_map_from_cam[:3, 3] = [cam.pose.position.x, cam.pose.position.y, cam.pose.position.z]
+    o = imu.pose.orientation
+    return image, info, t_map_from_cam, np.array([o.x, o.y, o.z, o.w])
 
 
 def _client_main(db: str) -> dict[str, Any]:
-    import cv2
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -91,31 +113,9 @@ def _client_main(db: str) -> dict[str, Any]:
 
     from cityar_msgs.msg import DoorDetections
     from cityar_msgs.srv import EstimateAbsolutePose
-    from cityar_render.phone_camera import t_cam_from_imu
-    from cityar_store.city_store import CityStore
-    from cityar_tracker.pnp import invert_transform
     from cityar_tracker.ros_env import apply_to_current_process
 
-    sys.path.insert(0, str(POSE_DIR))
-    from door_scenes import door_corners_map_m, render_scene
-
-    with CityStore(db) as store:
-        door = next(d for d in store.doors() if d.gml_id == DOOR_ID)
-        centre = door.corners.corners_map_m.mean(axis=0)
-        inside = centre + 4.0 * door.corners.normal_map
-        corners_map = store.opening_corners(DOOR_ID, inside).corners_map_m
-    width_m = float(np.linalg.norm(corners_map[1] - corners_map[0]))
-    height_m = float(np.linalg.norm(corners_map[0] - corners_map[3]))
-    rng = np.random.default_rng(4)
-    scene = render_scene(
-        rng, kind="painted", distance_m=4.5, angle_deg=20.0, door_size_m=(width_m, height_m)
-    )
-    t_map_from_scene = _kabsch(door_corners_map_m(0.0, width_m, height_m), corners_map)
-    t_cam_from_map = scene.t_cam_from_map @ invert_transform(t_map_from_scene)
-    t_map_from_cam = invert_transform(t_cam_from_map)
-    r_map_from_imu = t_map_from_cam[:3, :3] @ t_cam_from_imu("portrait")[:3, :3]
-    q_xyzw = Rotation.from_matrix(r_map_from_imu).as_quat()
-
+    bag_image, bag_info, t_map_from_cam, q_xyzw = _bag_frame(FRAME)
     apply_to_current_process()
     rclpy.init()
     node = rclpy.create_node("absolute_pose_test_client")
@@ -137,17 +137,15 @@ def _client_main(db: str) -> dict[str, Any]:
     stamp = node.get_clock().now().to_msg()
     info = CameraInfo()
     info.header.stamp = stamp
-    info.header.frame_id = "camera_optical"
-    info.width, info.height = scene.image.shape[1], scene.image.shape[0]
-    info.distortion_model = "plumb_bob"
-    info.d = [0.0] * 5
-    info.k = scene.k.ravel().tolist()
+    info.header.frame_id = bag_info.header.frame_id
+    info.width, info.height = int(bag_info.width), int(bag_info.height)
+    info.distortion_model = bag_info.distortion_model
+    info.d = [float(v) for v in bag_info.d]
+    info.k = [float(v) for v in bag_info.k]
     compressed = CompressedImage()
     compressed.header = info.header
-    # The scene is already a JPEG; PNG carries it losslessly (a second JPEG pass moves this
-    # scene's bottom corners onto a floor-tile line, a detector limit the pose tests cover).
-    compressed.format = "png"
-    compressed.data = cv2.imencode(".png", scene.image)[1].tobytes()
+    compressed.format = bag_image.format
+    compressed.data = bytes(bag_image.data)
     imu = Imu()
     imu.header.stamp = stamp
     imu.header.frame_id = "phone_imu"
