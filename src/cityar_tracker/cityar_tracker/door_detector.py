@@ -34,8 +34,10 @@ from cityar_tracker.quad_refinement import refine_quads
 CORNER_ORDER = ("top_left", "top_right", "bottom_right", "bottom_left")
 # Offsets (working px) by which a post's end is slid along the post when joining two ends.
 JOIN_SLIDES_PX = (-3.0, -1.5, 0.0, 1.5, 3.0)
-# Gradient directions (mod 180°) are binned this finely for the direction-aware fill ratio.
+# Gradient directions (mod 180°) are binned this finely for the direction-aware fill ratio
+# (one bit each in a uint8 map).
 ORIENTATION_BINS = 8
+REMAP_MAX_ROWS = 32000
 
 
 @dataclass(frozen=True)
@@ -159,24 +161,24 @@ def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np
     """Canny edges of a grey or BGR image and the direction-aware edge map for the fill ratio
     (``oriented``: H×W uint8, bit b set where an edge pixel within ``fill_tolerance_px`` has its
     gradient direction in bin b or a neighbouring bin; ORIENTATION_BINS = 8 bits)."""
-    gx = cv2.Sobel(blurred, cv2.CV_16S, 1, 0, ksize=3)
-    gy = cv2.Sobel(blurred, cv2.CV_16S, 0, 1, ksize=3)
-    magnitude = cv2.add(cv2.absdiff(gx, 0), cv2.absdiff(gy, 0), dtype=cv2.CV_16U)
-    if blurred.ndim == 3:
-        # Colour edges: per pixel the channel with the strongest gradient, so a door as bright
-        # as its wall but of another hue still has edges (on contiguous planes: fast selects).
-        m0, m1, m2 = cv2.split(magnitude)
-        x0, x1, x2 = cv2.split(gx)
-        y0, y1, y2 = cv2.split(gy)
-        pick1 = m1 > m0
-        magnitude = np.maximum(m0, m1)
-        pick2 = m2 > magnitude
-        gx = np.where(pick2, x2, np.where(pick1, x1, x0))
-        gy = np.where(pick2, y2, np.where(pick1, y1, y0))
-        magnitude = np.maximum(magnitude, m2)
-    high = max(
-        float(np.percentile(magnitude[::2, ::2], cfg.canny_high_percentile)), cfg.canny_min_high
-    )
+    planes = cv2.split(blurred) if blurred.ndim == 3 else [blurred]
+    gxs = [cv2.Sobel(c, cv2.CV_16S, 1, 0, ksize=3) for c in planes]
+    gys = [cv2.Sobel(c, cv2.CV_16S, 0, 1, ksize=3) for c in planes]
+    mags = [
+        cv2.add(cv2.absdiff(x, 0), cv2.absdiff(y, 0), dtype=cv2.CV_16U)
+        for x, y in zip(gxs, gys, strict=True)
+    ]
+    # Colour edges: per pixel the channel with the strongest gradient, so a door as bright as
+    # its wall but of another hue still has edges (the first channel wins a tie).
+    gx, gy, magnitude = gxs[0], gys[0], mags[0]
+    for x, y, m in zip(gxs[1:], gys[1:], mags[1:], strict=True):
+        stronger = cv2.compare(m, magnitude, cv2.CMP_GT)
+        gx = cv2.copyTo(x, stronger, gx)
+        gy = cv2.copyTo(y, stronger, gy)
+        magnitude = cv2.max(m, magnitude)
+    sample = magnitude[::2, ::2].ravel()
+    rank = min(int(cfg.canny_high_percentile / 100.0 * len(sample)), len(sample) - 1)
+    high = max(float(np.partition(sample, rank)[rank]), cfg.canny_min_high)
     edges = cv2.Canny(gx, gy, cfg.canny_low_ratio * high, high, L2gradient=False)
     m = cfg.border_margin_px
     if m > 0:
@@ -332,13 +334,25 @@ def _fill_ratios(
     d = p1 - p0
     normal_angle = np.mod(np.arctan2(d[:, 0], -d[:, 1]), np.pi)
     bins = np.floor(normal_angle * (ORIENTATION_BINS / np.pi)).astype(np.int64) % ORIENTATION_BINS
-    t = np.linspace(0.0, 1.0, cfg.fill_samples)
-    pts = np.rint(p0[:, None, :] + t[None, :, None] * d[:, None, :]).astype(np.int64)
-    h, w = oriented.shape
-    inside = (pts[..., 0] >= 0) & (pts[..., 0] < w) & (pts[..., 1] >= 0) & (pts[..., 1] < h)
-    u = np.clip(pts[..., 0], 0, w - 1)
-    v = np.clip(pts[..., 1], 0, h - 1)
-    hit = ((oriented[v, u] >> bins[:, None].astype(np.uint8)) & 1).astype(bool) & inside
+    t = np.linspace(0.0, 1.0, cfg.fill_samples, dtype=np.float32)
+    p0f, df = p0.astype(np.float32), d.astype(np.float32)
+    map_u = p0f[:, None, 0] + t[None] * df[:, None, 0]
+    map_v = p0f[:, None, 1] + t[None] * df[:, None, 1]
+    # Nearest-pixel reads; outside the image reads 0 (no edge). remap maps have < 2¹⁵ rows.
+    codes = np.concatenate(
+        [
+            cv2.remap(
+                oriented,
+                map_u[k : k + REMAP_MAX_ROWS],
+                map_v[k : k + REMAP_MAX_ROWS],
+                cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            for k in range(0, len(map_u), REMAP_MAX_ROWS)
+        ]
+    )
+    hit = (codes >> bins[:, None].astype(np.uint8)) & 1
     return hit.mean(axis=1)
 
 
