@@ -1,8 +1,9 @@
 """Import benchmark: the shared NRW tile tiled 50×/150×/300× (ids and coordinates offset).
 
 For each size, in fresh subprocesses: a bare lxml iterparse pass over the file (every element's
-end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS and the time
-ratio import / bare pass. Targets (issue 3): peak RSS ≤ 150 MB at every size, ratio ≤ 3.
+end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS (the importer
+and its worker process, which reads the file) and the time ratio import / bare pass. CPU seconds
+include the worker's. Targets (issue 3): peak RSS ≤ 150 MB at every size, ratio ≤ 3.
 Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
 e.g. ``BENCH_TILES=5,20``).
 """
@@ -42,9 +43,11 @@ t = time.perf_counter()
 s = import_files([Path(sys.argv[1])], Path(sys.argv[2]), replace=True, progress=False)
 f = s.files[0]
 u = resource.getrusage(resource.RUSAGE_SELF)
+w = resource.getrusage(resource.RUSAGE_CHILDREN)
 print(json.dumps({"s": time.perf_counter() - t, "objects": sum(f.classes.values()),
-                  "polygons": f.polygons, "triangles": f.triangles, "cpu_s": u.ru_utime + u.ru_stime,
-                  "rss_mb": u.ru_maxrss / 1024}))
+                  "polygons": f.polygons, "triangles": f.triangles,
+                  "cpu_s": u.ru_utime + u.ru_stime + w.ru_utime + w.ru_stime,
+                  "rss_mb": u.ru_maxrss / 1024, "worker_rss_mb": w.ru_maxrss / 1024}))
 """
 
 
@@ -129,7 +132,7 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
     print(
         f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
         f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'cpu ratio':>9} {'RSS MB':>7} "
-        f"{'bare RSS':>8} {'DB MB':>7}"
+        f"{'worker RSS':>10} {'bare RSS':>8} {'DB MB':>7}"
     )
     for n, mb, bare, full, db_mb in rows:
         print(
@@ -137,7 +140,7 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
             f"{full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
             f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} "
             f"{full['cpu_s'] / bare['cpu_s']:>9.2f} {full['rss_mb']:>7.1f} "
-            f"{bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
+            f"{full['worker_rss_mb']:>10.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
         )
     per_tile = {(full["objects"] - 1) / n for n, _, _, full, _ in rows}
     assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"

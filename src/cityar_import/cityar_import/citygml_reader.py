@@ -294,6 +294,7 @@ class CityGMLReader:
                 huge_tree=False,
                 remove_comments=True,
                 remove_pis=True,
+                remove_blank_text=True,
             )
             try:
                 for _, member in events:

@@ -333,7 +333,7 @@ class DatabaseWriter:
             own[obj.id] = (*lo, *hi) if box is None else _union(box, (*lo, *hi))
         self._bboxes(objects, own)
         self._insert_objects(objects)
-        self._insert_polygons(owners, polygons, batch)
+        self._insert_polygons(owners, polygons, batch, poly_min, poly_max)
 
     @staticmethod
     def _bboxes(objects: list[CityObjectRecord], own: dict[int, tuple[float, ...]]) -> None:
@@ -412,8 +412,11 @@ class DatabaseWriter:
         owners: list[CityObjectRecord],
         polygons: list[PolygonRecord],
         batch: TriangulatedBatch,
+        poly_min: np.ndarray,
+        poly_max: np.ndarray,
     ) -> None:
         tris_map = (batch.triangles - self.origin).astype("<f4")
+        poly_box = np.concatenate([poly_min[:, :2], poly_max[:, :2]], axis=1).tolist()
         offsets = batch.offsets.tolist()
         counts = batch.triangle_counts.tolist()
         areas = batch.area_m2.tolist()
@@ -425,6 +428,7 @@ class DatabaseWriter:
         render_rows = []
         member_rows = []
         terrain_rows = []
+        rtree_rows = []
         stats = self.stats
         for i, (obj, poly) in enumerate(zip(owners, polygons, strict=True)):
             reason = poly.parse_error or batch.reasons[i]
@@ -444,6 +448,7 @@ class DatabaseWriter:
             gid = self._next_geometry_id
             self._next_geometry_id += 1
             model, building, part, room = obj.context
+            wkb = polygon_wkb(poly.rings) if finite[i] else None
             geometry_rows.append(
                 (
                     gid,
@@ -470,10 +475,13 @@ class DatabaseWriter:
                     None,
                     self.source_file_id,
                     None,
-                    polygon_wkb(poly.rings) if finite[i] else None,
+                    wkb,
                     self.srid,
                 )
             )
+            if wkb is not None:
+                x0, y0, x1, y1 = poly_box[i]
+                rtree_rows.append((gid, x0, x1, y0, y1))
             stats.polygons += 1
             if not is_valid:
                 stats.invalid_polygons += 1
@@ -505,6 +513,13 @@ class DatabaseWriter:
         self._sink(f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows)
         if member_rows:
             self._sink("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
+        # The spatial index's own trigger is suspended during the load (schema.py): it costs 3×
+        # this direct insert of the bbox the polygon's geometry blob carries.
+        self._sink(
+            f"INSERT INTO {schema.GEOMETRIES_RTREE}(pkid, xmin, xmax, ymin, ymax) "
+            "VALUES (?, ?, ?, ?, ?)",
+            rtree_rows,
+        )
         if terrain_rows:
             self._sink(
                 "INSERT INTO terrain_triangles(relief_id, source_file_id, x0_map_m, y0_map_m, "

@@ -87,6 +87,8 @@ class _Session:
             self._tables_ready()
 
     def _tables_ready(self) -> None:
+        # Indices first: creating the spatial index (re)creates the triggers suspended here.
+        schema.create_indices(self.conn)
         self.suspended_triggers = schema.suspend_geometry_triggers(self.conn)
 
     def _source_file(self, path: Path, kind: str) -> int:

@@ -255,6 +255,11 @@ GEOMETRY_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("terrain_triangles", "geom", "POLYGON"),
 )
 
+# The SpatiaLite R*Tree of geometries.geom and its insert trigger, which the bulk load suspends:
+# the writer inserts each polygon's bbox into the R*Tree itself.
+GEOMETRIES_RTREE = "idx_geometries_geom"
+_GEOMETRIES_RTREE_TRIGGER = "gii_geometries_geom"
+
 _COMMON_INDEXED = ("gml_id", "parent_id", "parent_gml_id", "building_id", "room_id")
 
 _PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -282,7 +287,7 @@ def create_tables(conn: sqlite3.Connection, srid: int) -> None:
     """Create every table (idempotent) with SpatiaLite metadata and geometry columns in ``srid``.
 
     ``srid`` 0 means "CRS unknown" (kept verbatim in metadata ``srs_name``). Indices are created
-    separately by :func:`create_indices`, after the bulk insert, because that is much faster.
+    separately by :func:`create_indices`.
     """
     has_spatial = conn.execute(
         "SELECT count(*) FROM sqlite_master WHERE name = 'spatial_ref_sys'"
@@ -309,7 +314,12 @@ def create_tables(conn: sqlite3.Connection, srid: int) -> None:
 
 
 def create_indices(conn: sqlite3.Connection) -> None:
-    """Create the id / parent-id / selection indices and the SpatiaLite R*Tree indices."""
+    """Create the id / parent-id / selection indices and the SpatiaLite R*Tree indices.
+
+    The importer creates them before the bulk load: on one core building them afterwards is
+    cheaper, but while a worker process reads the file the importer's core has time to spare for
+    the incremental index updates, and what is left after the last row then is short.
+    """
     for table in OBJECT_TABLES:
         for column in _COMMON_INDEXED:
             conn.execute(f"CREATE INDEX IF NOT EXISTS idx_{table}_{column} ON {table}({column})")
@@ -352,15 +362,16 @@ def suspend_geometry_triggers(conn: sqlite3.Connection) -> list[str]:
 
     Each insert otherwise re-checks the geometry constraint and rewrites
     ``geometry_columns_time`` (3× the insert's cost). The importer builds the WKB itself with the
-    column's type and SRID, inside a temporary file, and restores the triggers at the end.
+    column's type and SRID, inside a temporary file, and restores the triggers at the end. The
+    trigger that fills the R*Tree of ``geometries`` goes too: the writer fills it directly.
     """
     tables = [t for t, _, _ in GEOMETRY_COLUMNS]
     marks = ", ".join("?" * len(tables))
     rows = conn.execute(
         f"SELECT name, sql FROM sqlite_master WHERE type = 'trigger' AND tbl_name IN ({marks}) "
         "AND (name LIKE 'ggi_%' OR name LIKE 'ggu_%' OR name LIKE 'tmi_%' OR name LIKE 'tmu_%' "
-        "OR name LIKE 'tmd_%')",
-        tables,
+        "OR name LIKE 'tmd_%' OR name = ?)",
+        (*tables, _GEOMETRIES_RTREE_TRIGGER),
     ).fetchall()
     for name, _ in rows:
         conn.execute(f'DROP TRIGGER "{name}"')
