@@ -56,7 +56,7 @@ class FusionConfig:
     # Random walk of the 6D filter's yaw against map (its gyro bias left over).
     yaw_drift_rad_per_sqrt_s: float = np.deg2rad(0.1)
     # Random walk of the orientation filter's tilt error, and its prior σ.
-    tilt_drift_rad_per_sqrt_s: float = np.deg2rad(0.3)
+    tilt_drift_rad_per_sqrt_s: float = np.deg2rad(1.0)
     tilt_prior_rad: float = np.deg2rad(1.0)
     # The anchors' positions go through a constant-velocity Kalman filter (white acceleration
     # of σ ``walking_accel_m_per_s2``; measurement σ from the anchor's covariance, at least
