@@ -63,7 +63,7 @@ from cityar_render.errors import RenderError
 
 # Lighting is computed once per vertex and passed flat: a triangle is planar, so its normal and
 # the side facing the eye (the sign of dot(n, eye - p), equal at every point of the plane) are the
-# same at all its vertices; per-fragment lighting costs llvmpipe ~25 % of the frame for nothing.
+# same at all its vertices; per-fragment lighting cost llvmpipe ~20 % of the frame for nothing.
 _VERTEX_SHADER = """
 #version 330
 uniform mat4 u_proj;
@@ -121,7 +121,7 @@ def _shader(source: str, textured: bool) -> str:
     return f"{version}\n{'#define TEXTURED' if textured else ''}\n{body}"
 
 
-# glibc mallopt parameters (malloc.h) and the values kept_freed_frames sets.
+# glibc mallopt parameters (malloc.h) and the values keep_freed_frames sets.
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _MMAP_THRESHOLD_BYTES = 32 * 2**20
 _TRIM_THRESHOLD_BYTES = 128 * 2**20
@@ -259,7 +259,7 @@ def triangle_normals(positions_map_m: np.ndarray) -> np.ndarray:
     """Unit normal of each triangle of an N×3 soup, repeated per vertex (N×3 float32).
 
     Rounded to 2⁻¹⁶ so that the triangles of one plane get the same normal and share vertices
-    (:func:`welded`); that moves the shading by less than 10⁻⁴ of a grey level.
+    (:func:`welded`); that moves the shading by at most 0.002 of a grey level.
     """
     tri = np.asarray(positions_map_m, dtype=np.float64).reshape(-1, 3, 3)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
