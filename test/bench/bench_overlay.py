@@ -1,9 +1,14 @@
 """Overlay frames/s at 640×480 and 1280×720 for 50k-triangle street scenes.
 
-Each frame renders colour, object ids and depth, reads them back and composites the overlay on a
-camera frame. Two scenes: a street canyon (two rows of buildings with tessellated facades, what a
-city selection looks like: the front facades hide the rest) and scattered boxes (the worst case:
-many surfaces behind each other). Prints a table (speed and memory); asserts nothing about time.
+Each frame renders colour, object ids and depth, reads all three back and composites the overlay
+on a camera frame. Two scenes: a street canyon (two rows of buildings with tessellated facades,
+what a city selection looks like: the front facades hide the rest) and scattered boxes (the worst
+case: many surfaces behind each other, depth complexity ~16 at 720p). Rows: ``render`` (colour,
+ids and the depth buffer read back), ``render + depth_m`` (the depth buffer also turned into
+metres, as the edges and x-ray styles and picking use it), then each style end to end. Prints a
+table (speed and memory) and the camera frame → augmented frame latency of the render node's path;
+asserts nothing about time. Timing on a shared machine is noisy: ``best ms`` is the least loaded
+frame, the mean and p95 include the load (printed).
 Run: ``.venv/bin/pytest test/bench/bench_overlay.py -s -o addopts=""``
 """
 
@@ -164,7 +169,9 @@ def test_bench_overlay() -> None:
             covered = np.mean([np.mean(overlay.render(_pose(i), light).ids > 0) for i in range(5)])
             wall, cpu = _timed(lambda i: overlay.render(_pose(i), light), FRAMES)
             size = f"{scene_name} {width}x{height}"
-            rows.append((size, "render only", wall, cpu, covered))
+            rows.append((size, "render", wall, cpu, covered))
+            wall, cpu = _timed(lambda i: overlay.render(_pose(i), light).depth_m, FRAMES)
+            rows.append((size, "render + depth_m", wall, cpu, covered))
             for style in OverlayStyle:
                 wall, cpu = _timed(
                     lambda i, s=style, c=camera_rgb: overlay.overlay(c, _pose(i), s, light), FRAMES
@@ -179,15 +186,16 @@ def test_bench_overlay() -> None:
         f"{FRAMES} frames each, load average {psutil.getloadavg()[0]:.1f}"
     )
     print(
-        f"{'scene, size':>20} {'pipeline':>15} {'fps':>6} {'mean ms':>8} {'p95 ms':>7} "
-        f"{'CPU ms':>7} {'covered':>7} {'RSS MiB':>8}"
+        f"{'scene, size':>20} {'pipeline':>16} {'fps':>6} {'mean ms':>8} {'p95 ms':>7} "
+        f"{'best ms':>7} {'CPU ms':>7} {'covered':>7} {'RSS MiB':>8}"
     )
     for row in rows:
         size, name, wall, cpu, cov = row[:5]
         memory = f"{row[6]:8.0f}" if len(row) > 5 else ""
         print(
-            f"{size:>20} {name:>15} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
-            f"{1e3 * np.percentile(wall, 95):>7.1f} {1e3 * cpu.mean():>7.1f} {cov:>7.0%} {memory}"
+            f"{size:>20} {name:>16} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
+            f"{1e3 * np.percentile(wall, 95):>7.1f} {1e3 * wall.min():>7.1f} "
+            f"{1e3 * cpu.mean():>7.1f} {cov:>7.0%} {memory}"
         )
 
 
