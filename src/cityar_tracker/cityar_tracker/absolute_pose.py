@@ -129,11 +129,16 @@ class AbsolutePoseEstimator:
         result = AbsolutePose(False, "", reported, detection.ms)
         cfg = self.config
 
+        # The edge searches read one float image (grey: a third of the colour's sampling).
+        image_f = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(
+            np.float32
+        )
+
         def support(door: CandidateDoor, t_cam_from_map: np.ndarray) -> float:
             segments = door.edges_map_m
             if segments is None or len(segments) == 0:
                 return 0.0
-            return edge_support(image, segments, t_cam_from_map, camera.k, camera.dist)
+            return edge_support(image_f, segments, t_cam_from_map, camera.k, camera.dist)
 
         try:
             chosen: Association = associate(
@@ -160,7 +165,7 @@ class AbsolutePoseEstimator:
         if cfg.refine_edges and segments is not None and len(segments):
             camera_map_m = np.linalg.inv(t_cam_from_map)[:3, 3]
             refined = refine_with_edges(
-                image,
+                image_f,
                 camera.k,
                 camera.dist,
                 t_cam_from_map,

@@ -20,7 +20,7 @@ import numpy as np
 from cityar_tracker.pnp import dist_coeffs
 from cityar_tracker.recessed_opening import OpeningObservation
 
-SAMPLE_SPACING_M = 0.05
+SAMPLE_SPACING_M = 0.1
 MIN_MATCHES = 12
 LM_STEPS_PER_RADIUS = 5
 
@@ -43,18 +43,19 @@ def sample_segments(
     """Points along segments (S×2×3, map, m) every ``spacing_m`` (ends excluded) and the unit
     direction of their segment: (P×3, P×3)."""
     segments = np.asarray(segments_map_m, np.float64).reshape(-1, 2, 3)
-    points, directions = [], []
-    for a, b in segments:
-        length = float(np.linalg.norm(b - a))
-        if length < 2 * spacing_m:
-            continue
-        n = int(length / spacing_m)
-        t = (np.arange(n) + 0.5) / n
-        points.append(a + t[:, None] * (b - a))
-        directions.append(np.repeat(((b - a) / length)[None], n, axis=0))
-    if not points:
+    delta = segments[:, 1] - segments[:, 0]
+    length = np.linalg.norm(delta, axis=1)
+    keep = length >= 2 * spacing_m
+    segments, delta, length = segments[keep], delta[keep], length[keep]
+    counts = (length / spacing_m).astype(int)
+    if not counts.sum():
         return np.empty((0, 3)), np.empty((0, 3))
-    return np.vstack(points), np.vstack(directions)
+    owner = np.repeat(np.arange(len(counts)), counts)
+    # Index of each sample within its segment, then its fraction (k + ½) / n along it.
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+    t = (k + 0.5) / counts[owner]
+    points = segments[owner, 0] + t[:, None] * delta[owner]
+    return points, (delta / length[:, None])[owner]
 
 
 def _project(
@@ -156,7 +157,7 @@ def edge_support(
     )
     if len(uv) == 0:
         return 0.0
-    _, strength = normal_search(image.astype(np.float32), uv, normals, radius_px, min_step)
+    _, strength = normal_search(np.asarray(image, np.float32), uv, normals, radius_px, min_step)
     return float(np.mean(strength >= min_step))
 
 
@@ -177,7 +178,7 @@ def refine_with_edges(
     """Refine ``t_cam_from_map`` with the door's corners as ``opening`` observes them and the
     model edges (S×2×3); the result keeps the input pose when too few edge samples match."""
     d = dist_coeffs(dist)
-    image_f = image.astype(np.float32)
+    image_f = np.asarray(image, np.float32)
     points, directions = sample_segments(segments_map_m)
     base = opening.problem(
         t_cam_from_map, k, d, corner_sigma_px, gravity_down_cam, gravity_sigma_rad
