@@ -63,6 +63,9 @@ class DoorDetectorConfig:
     # Collinear pieces join across gaps up to this many px plus this share of the line's length.
     merge_gap_px: float = 4.0
     merge_gap_ratio: float = 0.1
+    # Pieces at least this share of the chain's length join across gaps up to this share of it.
+    bridge_min_ratio: float = 0.3
+    bridge_gap_ratio: float = 0.25
     # eq 4.5: posts within this of the image vertical; top/bottom within this of the horizontal.
     post_max_tilt_deg: float = 12.0
     lintel_max_tilt_deg: float = 55.0
@@ -286,7 +289,11 @@ def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
         start, end = 0.0, float(length[i])
         chained = members == i
         while True:
-            gap = cfg.merge_gap_px + cfg.merge_gap_ratio * (end - start)
+            span = end - start
+            gap = cfg.merge_gap_px + cfg.merge_gap_ratio * span
+            # A long piece on the line may lie further off (a handle hides a post's middle).
+            gap = np.where(hi - lo >= cfg.bridge_min_ratio * span, cfg.bridge_gap_ratio * span, gap)
+            gap = np.maximum(gap, cfg.merge_gap_px + cfg.merge_gap_ratio * span)
             reach = ~chained & (lo <= end + gap) & (hi >= start - gap)
             if not reach.any():
                 break
