@@ -166,13 +166,6 @@ def batches_per_material(scene: CityScene, keep_object: np.ndarray | None = None
     return [batches[i] for i in np.argsort(nearest, kind="stable")]
 
 
-# Opacities shared by at least this many pixels get one masked addWeighted each (over their
-# bounding box: far cheaper on two cores than a float blend of the whole frame), at most this
-# many such passes.
-_FREQUENT_PIXELS = 64
-_ALPHA_LEVELS = 8
-
-
 def _blend_where(
     dst_rgb: np.ndarray, layer_rgb: np.ndarray, mask: np.ndarray, weight: float
 ) -> None:
@@ -187,29 +180,27 @@ def _blend_where(
     cv2.copyTo(blended, mask[roi], dst_rgb[roi])
 
 
-def _blend_alpha(
-    dst_rgb: np.ndarray, layer_rgb: np.ndarray, alpha_u8: np.ndarray, scale: float
-) -> None:
-    """In place: blend ``layer`` with per-pixel opacity ``scale``·alpha/255 (alpha uint8 H×W).
+def _blend_alpha(dst_rgb: np.ndarray, layer_rgba: np.ndarray, scale: float) -> None:
+    """In place: blend ``layer`` (RGBA uint8) with per-pixel opacity ``scale``·alpha/255.
 
-    The frequent opacities (the materials') are one masked pass each; the rare ones (pixels
-    the distortion warp interpolated at silhouettes) are blended pixel by pixel.
+    One opacity (opaque materials, no warp) is one masked addWeighted; several (translucent
+    materials, or the distortion warp interpolating alpha at silhouettes) one per-pixel
+    cv2.blendLinear over the model's bounding box, ~4× faster than a pass per opacity.
     """
-    hist = cv2.calcHist([alpha_u8], [0], None, [256], [0, 256]).ravel()
-    hist[0] = 0
-    by_count = np.argsort(hist)[::-1]
-    frequent = [int(v) for v in by_count[:_ALPHA_LEVELS] if hist[v] >= _FREQUENT_PIXELS]
-    for value in frequent:
-        mask = cv2.compare(alpha_u8, value, cv2.CMP_EQ)
-        _blend_where(dst_rgb, layer_rgb, mask, scale * value / 255.0)
-    if np.count_nonzero(hist) == len(frequent):
+    alpha = cv2.extractChannel(layer_rgba, 3)
+    x, y, w, h = cv2.boundingRect(alpha)
+    if w == 0 or h == 0:
         return
-    is_rare = np.ones(256, bool)
-    is_rare[[0, *frequent]] = False
-    rows, cols = np.nonzero(is_rare[alpha_u8])
-    weight = alpha_u8[rows, cols, None].astype(np.float32) * np.float32(scale / 255.0)
-    dst = dst_rgb[rows, cols].astype(np.float32)
-    dst_rgb[rows, cols] = np.rint(dst + (layer_rgb[rows, cols] - dst) * weight).astype(np.uint8)
+    roi = (slice(y, y + h), slice(x, x + w))
+    alpha, layer_rgb, dst = alpha[roi], _rgb(layer_rgba[roi]), dst_rgb[roi]
+    hist = cv2.calcHist([alpha], [0], None, [256], [0, 256]).ravel()
+    levels = np.flatnonzero(hist[1:]) + 1
+    if levels.size == 1:
+        mask = cv2.compare(alpha, int(levels[0]), cv2.CMP_EQ)
+        _blend_where(dst, layer_rgb, mask, scale * levels[0] / 255.0)
+        return
+    weight = cv2.multiply(alpha, scale / 255.0, dtype=cv2.CV_32F)
+    dst[...] = cv2.blendLinear(layer_rgb, dst, weight, cv2.subtract(1.0, weight))
 
 
 def _rgb(colour_rgba: np.ndarray) -> np.ndarray:
@@ -344,8 +335,7 @@ def composite_shaded(
     _check(camera_rgb, frame)
     out = camera_rgb.copy()
     # The renderer clears to alpha 0, so the background is never blended.
-    alpha = cv2.extractChannel(frame.colour_rgba, 3)
-    _blend_alpha(out, _rgb(frame.colour_rgba), alpha, params.alpha)
+    _blend_alpha(out, frame.colour_rgba, params.alpha)
     return out
 
 
