@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from cityar_render.errors import RenderError
 from cityar_render.phone_camera import nexus5_camera
 from cityar_render.renderer import Batch, Renderer
+from cityar_render.sim_trajectories import look_around_turns
 from cityar_render.sim_world import load_sim_world
 from cityar_render.simulate import SimulationRequest, simulate_bag, simulate_door_images
 
@@ -309,3 +310,18 @@ def test_shipped_bag_is_a_small_door_approach():
     with next(bag.glob("*.mcap")).open("rb") as f:
         stats = make_reader(f).get_summary().statistics
     assert stats.message_count == sum(counts.values())
+
+
+def test_look_around_duration_sets_the_turns(world, tmp_path):
+    assert [look_around_turns(s) for s in (1.0, 28.0, 60.0, 61.0)] == [2, 6, 14, 14]
+    simulate_bag(
+        world,
+        SimulationRequest("look-around", seed=3, fps=0.5, width=160, duration_s=20.0),
+        tmp_path / "look20",
+    )
+    msgs = read_all(tmp_path / "look20")
+    stamps = [
+        m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        for _, m in msgs["/ground_truth/imu_pose"]
+    ]
+    assert stamps[-1] - stamps[0] == pytest.approx(20.0, abs=0.1)

@@ -78,3 +78,16 @@ def test_missing_config_file_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(TrackerError, match="cannot read launch config"):
         load_config(tmp_path / "absent.yaml")
     assert DEFAULT_CONFIG.name == "graph.yaml"
+
+
+def test_eval_graph_limits_the_automatic_fixes(tmp_path: Path) -> None:
+    from cityar_tracker.graph_run import graph_specs
+
+    db = tmp_path / "city.sqlite"
+    bag = Path(__file__).resolve().parents[2] / "bags" / "door_approach_lod4"
+    by_name = {s.name: s for s in graph_specs(bag, db, tmp_path / "rec", None, 1.0, max_fixes=1)}
+    assert by_name["absolute_pose"].parameters["max_fixes"] == 1
+    assert by_name["absolute_pose"].parameters["db"] == str(db)
+    assert "render" not in by_name and {"player", "recorder"} <= set(by_name)
+    unlimited = {s.name: s for s in graph_specs(bag, db, tmp_path / "rec", None, 1.0)}
+    assert "max_fixes" not in unlimited["absolute_pose"].parameters

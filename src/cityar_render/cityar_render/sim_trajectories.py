@@ -202,6 +202,15 @@ def door_approach(view: DoorView, rng: np.random.Generator) -> tuple[CameraPath,
     return path, info
 
 
+LOOK_AROUND_TURN_S, LOOK_AROUND_STILL_S = 4.0, 2.0
+
+
+def look_around_turns(duration_s: float) -> int:
+    """The even number of turns (at least 2) that fills ``duration_s`` best."""
+    turns = (duration_s - 2 * LOOK_AROUND_STILL_S) / LOOK_AROUND_TURN_S
+    return max(2, 2 * round(turns / 2))
+
+
 def look_around(
     view: DoorView, rng: np.random.Generator, turns: int = 6
 ) -> tuple[CameraPath, dict]:
@@ -209,7 +218,7 @@ def look_around(
     back, so the end pose is the start pose: thesis 5.4.2), still again."""
     distance = min(4.0, view.free_m)
     start = view.position(np.array([distance]), np.array([0.0]), rng.uniform(*EYE_HEIGHT_RANGE_M))
-    turn_s, still_s = 4.0, 2.0
+    turn_s, still_s = LOOK_AROUND_TURN_S, LOOK_AROUND_STILL_S
     t = _times(2 * still_s + turns * turn_s)
     yaw = np.zeros_like(t)
     for i in range(turns):

@@ -66,7 +66,8 @@ SCENARIOS: dict[str, ScenarioDefaults] = {
 @dataclass(frozen=True)
 class SimulationRequest:
     """What to simulate. ``light``: ``good`` (M5), ``poor`` (M6) or None (drawn from the seed);
-    ``duration_s`` overrides the scenario's length where it has one (``rest``); ``count`` is the
+    ``duration_s`` overrides the scenario's length where it has one (``rest``; ``look-around``:
+    as many 4 s turns as fill it, default six: 28 s); ``count`` is the
     number of door images (door-free ones are a quarter of it on top)."""
 
     scenario: str
@@ -274,7 +275,8 @@ def _path(world: SimWorld, request: SimulationRequest, rng: np.random.Generator)
     if request.scenario == "door-approach":
         path, info = traj.door_approach(view, rng)
     elif request.scenario == "look-around":
-        path, info = traj.look_around(view, rng)
+        turns = 6 if request.duration_s is None else traj.look_around_turns(request.duration_s)
+        path, info = traj.look_around(view, rng, turns)
     else:
         path, info = traj.rest(view, rng, request.duration_s or 600.0)
     return (path, info), view

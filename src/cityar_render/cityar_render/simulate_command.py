@@ -28,7 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--light", choices=["good", "poor"], help="thesis M5 / M6 (default: drawn from the seed)"
     )
-    parser.add_argument("--duration", type=float, help="length of the rest scenario (s)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        help="length of the rest scenario, or of the look-around (s, in 4 s turns)",
+    )
     parser.add_argument("--count", type=int, default=20, help="door-images: images with a door")
     parser.add_argument(
         "--screen", choices=["portrait", "landscape"], default="portrait", help="phone held so"

@@ -12,7 +12,8 @@ fixed phone_imu → camera_optical rotation), ``fixed_frame`` (map), ``door_radi
 doors around the coarse position), ``gravity_sigma`` and ``heading_sigma`` (rad),
 ``use_heading`` (the orientation's heading is absolute, 9D), ``position_sigma`` (m, used when
 the coarse position carries no covariance), ``edge_refinement`` (bool), ``edge_radius`` (m:
-model edges around the door used to refine).
+model edges around the door used to refine), ``max_fixes`` (stop the automatic runs — rate and
+uncertainty — after this many poses; 0 = never; requests are always served).
 """
 
 from __future__ import annotations
@@ -227,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     position_sigma = float(node.declare_parameter("position_sigma", 3.0).value)
     use_edges = bool(node.declare_parameter("edge_refinement", True).value)
     edge_radius_m = float(node.declare_parameter("edge_radius", 6.0).value)
+    max_fixes = int(node.declare_parameter("max_fixes", 0).value)
     if not db:
         log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
         rclpy.try_shutdown()
@@ -381,12 +383,17 @@ def main(argv: list[str] | None = None) -> int:
         response.latency_ms = (time.perf_counter() - t0) * 1000.0
         return response
 
+    fixes = [0]
+
     def run_on_latest(reason: str) -> None:
+        if max_fixes and fixes[0] >= max_fixes:
+            return
         try:
             got = latest()
             if got is None:
                 return
             result = run_estimate(got[0], got[1], state["camera"], "")
+            fixes[0] += int(result.success)
             if not result.success:
                 log.info(f"{reason}: {result.message}", throttle_duration_sec=5.0)
         except TrackerError as err:

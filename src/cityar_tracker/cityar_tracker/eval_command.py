@@ -26,6 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep", type=Path, help="keep the recorded outputs in this directory")
     parser.add_argument("--rrd", type=Path, help="also run the renderer, logging to this .rrd file")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph")
+    parser.add_argument(
+        "--fixes",
+        type=int,
+        default=0,
+        help="stop the automatic absolute pose after this many fixes, so the fused pose tracks "
+        "on the IMU alone from there (default 0: no limit)",
+    )
 
 
 def door_corner_points(db: Path) -> np.ndarray:
@@ -46,6 +53,7 @@ def evaluate(
     rate: float = 1.0,
     rrd_path: Path | None = None,
     domain_id: int | None = None,
+    max_fixes: int = 0,
 ) -> dict:
     """Run the graph on ``bag`` (outputs recorded under ``workdir``) and score it."""
     from cityar_tracker.graph_run import run_graph_on_bag
@@ -58,7 +66,9 @@ def evaluate(
     bag, db, workdir = bag.resolve(), db.resolve(), workdir.resolve()
     points = door_corner_points(db)
     recorded = workdir / "recorded"
-    code = run_graph_on_bag(bag, db, recorded, rrd_path=rrd_path, rate=rate, domain_id=domain_id)
+    code = run_graph_on_bag(
+        bag, db, recorded, rrd_path=rrd_path, rate=rate, domain_id=domain_id, max_fixes=max_fixes
+    )
     if not recorded.exists():
         raise TrackerError("the graph run recorded nothing (see the node logs above)")
     result = score_run(bag, recorded, points)
@@ -77,8 +87,16 @@ def run(args: argparse.Namespace) -> int:
             tmp = tempfile.mkdtemp(prefix="cityar-eval-")
             workdir = Path(tmp)
         rrd = args.rrd.resolve() if args.rrd else None
+        if args.fixes < 0:
+            raise TrackerError(f"--fixes must be 0 or more, got {args.fixes}")
         result = evaluate(
-            args.bag, args.db, workdir, rate=args.rate, rrd_path=rrd, domain_id=args.domain_id
+            args.bag,
+            args.db,
+            workdir,
+            rate=args.rate,
+            rrd_path=rrd,
+            domain_id=args.domain_id,
+            max_fixes=args.fixes,
         )
     except TrackerError as err:
         print(f"cityar eval: {err}", file=sys.stderr)

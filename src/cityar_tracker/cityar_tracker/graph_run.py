@@ -38,10 +38,16 @@ def phone_topics(bag: Path) -> list[str]:
 
 
 def graph_specs(
-    bag: Path, db: Path, recorded: Path, rrd_path: Path | None, rate: float
+    bag: Path,
+    db: Path,
+    recorded: Path,
+    rrd_path: Path | None,
+    rate: float,
+    max_fixes: int = 0,
 ) -> list[NodeSpec]:
-    """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, plus the
-    player and the recorder."""
+    """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, the absolute
+    pose limited to ``max_fixes`` automatic fixes (0: no limit), plus the player and the
+    recorder."""
     specs = []
     for spec in load_config(DEFAULT_CONFIG):
         if spec.name == "render" and rrd_path is None:
@@ -51,6 +57,8 @@ def graph_specs(
             params["db"] = str(db)
         if spec.name == "render" and rrd_path is not None:
             params["rrd_path"] = str(rrd_path)
+        if spec.name == "absolute_pose" and max_fixes:
+            params["max_fixes"] = max_fixes
         specs.append(replace(spec, parameters=params))
     specs.append(
         NodeSpec(
@@ -93,11 +101,12 @@ def run_graph_on_bag(
     rate: float = 1.0,
     domain_id: int | None = None,
     log=sys.stderr,
+    max_fixes: int = 0,
 ) -> int:
     """Play ``bag`` through the graph; the outputs land in the rosbag2 directory ``recorded``.
     Returns the launcher's exit code."""
     if recorded.exists():
         raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
-    specs = graph_specs(bag, db, recorded, rrd_path, rate)
+    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes)
     env = node_env(domain_id=domain_id, localhost_only=True)
     return Launcher(specs, env, log=log).run()
