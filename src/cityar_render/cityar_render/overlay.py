@@ -22,7 +22,6 @@ Frames and units as in :mod:`cityar_render.renderer`: vertices in ``map`` (m, fl
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -249,7 +248,8 @@ def _gradient_span(inv: np.ndarray) -> np.ndarray:
 
 def _object_boundaries(ids: np.ndarray, background: np.ndarray) -> np.ndarray:
     """Where the id changes to the right or below: the first pixel of the pair, or the second
-    where the first is background (the caller keeps model pixels only)."""
+    where the first is background (the caller keeps model pixels only). A boundary is so drawn
+    one pixel wide, on the first object or on the model side of the silhouette."""
     edges = np.zeros(ids.shape, bool)
     change = ids[:, :-1] != ids[:, 1:]
     edges[:, :-1] = change
@@ -260,11 +260,6 @@ def _object_boundaries(ids: np.ndarray, background: np.ndarray) -> np.ndarray:
     change &= background[:-1, :]
     edges[1:, :] |= change
     return edges
-
-
-# The vertical creases are found on this thread while the caller's finds the horizontal ones
-# (numpy and OpenCV release the GIL): the GL side is idle then, two cores are free.
-_CREASE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="creases")
 
 
 def edge_mask(
@@ -278,17 +273,14 @@ def edge_mask(
     is nearest-sampled), so the test allows for the sampling staircase.
     """
     ids = np.asarray(ids)
-    # A boundary is drawn one pixel wide: on the first object, or on the model side of the
-    # silhouette where the background comes first.
     first = ids > 0
     inv = np.divide(1.0, np.asarray(depth_m, np.float32), dtype=np.float32)  # 0 on background
     threshold = inv * np.float32(params.crease * _CREASE_SPAN_PX)
     if warped:
         threshold += np.float32(_WARP_STAIRCASE_GAIN) * _gradient_span(inv)
-    vertical = _CREASE_POOL.submit(_crease_edges, inv, ids, threshold, True)
-    edges = _crease_edges(inv, ids, threshold, vertical=False)
-    edges |= _object_boundaries(ids, ~first)
-    edges |= vertical.result()
+    edges = _object_boundaries(ids, ~first)
+    edges |= _crease_edges(inv, ids, threshold, vertical=False)
+    edges |= _crease_edges(inv, ids, threshold, vertical=True)
     edges &= first
     if params.edge_px > 1:
         kernel = np.ones((params.edge_px, params.edge_px), np.uint8)
