@@ -16,14 +16,11 @@ from __future__ import annotations
 import cProfile
 import os
 import pstats
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from cityar_tracker.absolute_pose import AbsolutePoseEstimator, CameraModel
@@ -33,19 +30,8 @@ from cityar_tracker.graph_scoring import open_bag, read_camera_info
 
 REPO = Path(__file__).resolve().parents[2]
 BAG = Path(os.environ.get("CITYAR_BAG", REPO / "bags" / "door_approach_lod4"))
-MODEL = REPO / "data" / "citygml" / "lod4_building_v2.gml"
 EDGE_RADIUS_M = 6.0
 DISTANCE_BINS_M = ((0.0, 3.0), (3.0, 6.0), (6.0, 9.0), (9.0, 99.0))
-
-
-@pytest.fixture(scope="module")
-def db(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if "CITYAR_DB" in os.environ:
-        return Path(os.environ["CITYAR_DB"])
-    path = tmp_path_factory.mktemp("abs") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    subprocess.run([str(cityar), "import", str(MODEL), "--db", str(path)], check=True)
-    return path
 
 
 def _frames(bag: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -71,12 +57,12 @@ def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(a.T @ b).magnitude()))
 
 
-def test_absolute_pose_offline(db: Path) -> None:
+def test_absolute_pose_offline(shipped_model_db: Path) -> None:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(3)
     k, dist, (width, height) = read_camera_info(BAG)
     camera = CameraModel(k, np.asarray(dist, np.float64)[:5], width, height)
-    candidates = DoorCandidates(str(db), 30.0, EDGE_RADIUS_M)
+    candidates = DoorCandidates(str(shipped_model_db), 30.0, EDGE_RADIUS_M)
     estimator = AbsolutePoseEstimator()
     frames = _frames(BAG)
     door_centres = np.array([d.corners.corners_map_m.mean(axis=0) for d in candidates.doors])

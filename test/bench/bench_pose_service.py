@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "graph"))
 from node_process import start_node, stop_node
@@ -25,19 +24,6 @@ from cityar_tracker.graph_scoring import open_bag
 
 REPO = Path(__file__).resolve().parents[2]
 BAG = Path(os.environ.get("CITYAR_BAG", REPO / "bags" / "door_approach_lod4"))
-MODEL = REPO / "data" / "citygml" / "lod4_building_v2.gml"
-
-
-@pytest.fixture(scope="module")
-def db(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if "CITYAR_DB" in os.environ:
-        return Path(os.environ["CITYAR_DB"])
-    import subprocess
-
-    path = tmp_path_factory.mktemp("svc") / "lod4.sqlite"
-    cityar = Path(sys.executable).parent / "cityar"
-    subprocess.run([str(cityar), "import", str(MODEL), "--db", str(path)], check=True)
-    return path
 
 
 def _bag_messages() -> tuple[list, list, object]:
@@ -85,7 +71,7 @@ def _bag_messages() -> tuple[list, list, object]:
     return imus, frames, info  # fmt: skip
 
 
-def test_pose_service_round_trip(db: Path, ros_env: dict[str, str]) -> None:
+def test_pose_service_round_trip(shipped_model_db: Path, ros_env: dict[str, str]) -> None:
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -98,7 +84,7 @@ def test_pose_service_round_trip(db: Path, ros_env: dict[str, str]) -> None:
     )
     imus, frames, info = _bag_messages()
     node_proc = start_node(
-        "cityar_tracker.absolute_pose_node", ros_env, "--ros-args", "-p", f"db:={db}",
+        "cityar_tracker.absolute_pose_node", ros_env, "--ros-args", "-p", f"db:={shipped_model_db}",
         "-p", "use_heading:=true", "-p", "heading_sigma:=0.6",
     )  # fmt: skip
     apply_to_current_process()

@@ -1,7 +1,8 @@
 """Absolute pose node: camera image + CameraInfo + gravity + coarse position + city DB →
 `/cityar/absolute_pose` (PoseWithCovarianceStamped, camera_optical in map) and `/cityar/doors`.
 
-Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz, 0 = off) and
+Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz, 0 = off: the
+first frame arriving once 1/rate has passed since the last run) and
 whenever the fused pose's position σ on `/cityar/camera_pose_with_covariance` grows past
 ``max_position_sigma`` (m; 0 = off), at most every ``min_interval`` s. The algorithm is
 ``absolute_pose.AbsolutePoseEstimator``; this shell converts messages, parameters and the store's
@@ -303,11 +304,18 @@ def main(argv: list[str] | None = None) -> int:
         last_run[0] = time.monotonic()
         return result
 
+    def on_image(kind: str, msg) -> None:
+        state["image"] = (kind, msg)
+        # On a rate, the frame that just came in is the one to use: waiting for a timer would
+        # add up to a frame interval of latency to every fix.
+        if rate_hz > 0 and time.monotonic() - last_run[0] >= 1.0 / rate_hz:
+            run_on_latest("rate")
+
     def on_compressed(msg: CompressedImage) -> None:
-        state["image"] = ("compressed", msg)
+        on_image("compressed", msg)
 
     def on_raw(msg: Image) -> None:
-        state["image"] = ("raw", msg)
+        on_image("raw", msg)
 
     def on_info(msg: CameraInfo) -> None:
         try:
@@ -414,8 +422,6 @@ def main(argv: list[str] | None = None) -> int:
     node.create_subscription(PoseWithCovarianceStamped, POSITION, on_position, reliable)
     if max_sigma_m > 0:
         node.create_subscription(PoseWithCovarianceStamped, FUSED, on_fused, reliable)
-    if rate_hz > 0:
-        node.create_timer(1.0 / rate_hz, lambda: run_on_latest("timer"))
     node.create_service(EstimateAbsolutePose, SERVICE, on_request)
     log.info(f"absolute pose from {len(candidates.doors)} model doors in {db}")
     spin_until_shutdown(node)

@@ -19,7 +19,7 @@ absolute_pose:
   launch: {node: cityar_tracker.absolute_pose_node}
   ros__parameters:
     db: out/demo.sqlite
-    rate: 2.0                 # Hz: re-detect the door to correct drift (thesis 6.4 future work)
+    rate: 4.0                 # Hz: re-detect the door to correct drift (thesis 6.4 future work)
     max_position_sigma: 0.3   # m: also re-detect when the fused pose's uncertainty grows past this
     use_heading: true         # the orientation's (magnetometer) heading tells a door's two faces apart
     heading_sigma: 0.6        # rad: indoor magnetometer headings are off by up to 25 deg (thesis 5.4.2)
