@@ -52,8 +52,25 @@ _TYPED_BY_TABLE = {
     "building_furniture": _CODED_TYPED,
     "rooms": _CODED_TYPED,
 }
-# One encoder for all rows: json.dumps with options builds a new encoder on every call.
+# json.dumps(value, ensure_ascii=False), made once: JSONEncoder.encode builds a new C encoder (and
+# a closure) on every call, which costs twice what encoding a small attribute dict does. No
+# circular check: the values come from parsed XML.
 _JSON = json.JSONEncoder(ensure_ascii=False)
+_C_ENCODER = (
+    None
+    if json.encoder.c_make_encoder is None
+    else json.encoder.c_make_encoder(
+        None, _JSON.default, json.encoder.encode_basestring, None, ": ", ", ", False, False, True
+    )
+)
+
+
+def _to_json(value: object) -> str:
+    if _C_ENCODER is None:
+        return _JSON.encode(value)
+    return "".join(_C_ENCODER(value, 0))
+
+
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
 _WKB_COUNT = struct.Struct("<I")
 _COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
@@ -148,8 +165,7 @@ def polygon_wkb(rings: list[np.ndarray]) -> bytes | None:
         n = len(ring)
         if n < 3:
             return None
-        first, last = ring[0], ring[-1]
-        if first[0] != last[0] or first[1] != last[1] or first[2] != last[2]:
+        if ring[0].tolist() != ring[-1].tolist():
             ring = np.vstack([ring, ring[:1]])
             n += 1
         parts.append(_WKB_COUNT.pack(n))
@@ -378,13 +394,15 @@ class DatabaseWriter:
                 obj.bbox_source,
                 " | ".join(obj.names) if obj.names else None,
                 obj.description,
-                _JSON.encode(obj.attributes) if obj.attributes else "{}",
-                _JSON.encode(obj.generic_attributes) if obj.generic_attributes else "{}",
+                _to_json(obj.attributes) if obj.attributes else "{}",
+                _to_json(obj.generic_attributes) if obj.generic_attributes else "{}",
                 self.source_file_id,
             )
-            typed = _typed(table, obj)
-            extra = tuple(typed.get(name) for name, _ in schema.EXTRA_COLUMNS[table])
-            rows_by_table.setdefault(table, []).append(common + extra)
+            extra_columns = schema.EXTRA_COLUMNS[table]
+            if extra_columns:
+                typed = _typed(table, obj)
+                common += tuple(typed.get(name) for name, _ in extra_columns)
+            rows_by_table.setdefault(table, []).append(common)
             object_rows.append((obj.id, obj.gml_id, obj.cls, table))
             if obj.bbox is not None and obj.cls in RTREE_CLASSES:
                 b = obj.bbox

@@ -88,16 +88,19 @@ def _geos_reason(xy: np.ndarray, ring_ends: np.ndarray) -> str | None:
 
 
 def _assemble(
-    parts: dict[int, np.ndarray], xy: np.ndarray, n_poly: int
+    parts: dict[int, np.ndarray], starts: np.ndarray, xy: np.ndarray, n_poly: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-polygon index triples -> (T, 3) counter-clockwise index, counts (P,), 2D areas (P,)."""
+    """Per-polygon index triples (local to the polygon's first point ``starts[p]``) ->
+    (T, 3) counter-clockwise index into ``xy``, counts (P,), 2D areas (P,)."""
     counts = np.zeros(n_poly, np.intp)
     order = sorted(parts)
-    for p in order:
-        counts[p] = len(parts[p]) // 3
     if not order:
         return np.zeros((0, 3), np.intp), counts, np.zeros(n_poly)
-    index = np.concatenate([parts[p] for p in order]).astype(np.intp).reshape(-1, 3)
+    lengths = np.array([len(parts[p]) for p in order], np.intp)
+    counts[order] = lengths // 3
+    index = np.concatenate([parts[p] for p in order]).astype(np.intp)
+    index += np.repeat(starts[order], lengths)
+    index = index.reshape(-1, 3)
     t2 = xy[index]
     signed = (t2[:, 1, 0] - t2[:, 0, 0]) * (t2[:, 2, 1] - t2[:, 0, 1]) - (
         t2[:, 2, 0] - t2[:, 0, 0]
@@ -239,8 +242,8 @@ def triangulate_polygons(
         rings_per_polygon[todo].tolist(),
         strict=True,
     ):
-        parts[p] = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr]) + a
-    index, counts, area_2d = _assemble(parts, xy, n_poly)
+        parts[p] = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr])
+    index, counts, area_2d = _assemble(parts, poly_point_start, xy, n_poly)
     mismatch = np.abs(area_2d - area) > _AREA_RELATIVE_TOLERANCE * np.maximum(area, 1e-12)
     # earcut can lose a hole that touches the outer ring or another hole once projection has
     # moved the touching point by ~1e-12 m off the edge; such polygons are repaired by GEOS
@@ -259,7 +262,7 @@ def triangulate_polygons(
             area_2d[p] = tri2d_area
             mismatch[p] = False
     if repaired:
-        index, counts, _ = _assemble(parts, xy, n_poly)
+        index, counts, _ = _assemble(parts, poly_point_start, xy, n_poly)
     tris_centred = centred[index]
     if repaired:
         chunks = np.split(tris_centred, np.cumsum(counts)[:-1])
