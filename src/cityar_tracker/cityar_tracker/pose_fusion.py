@@ -55,6 +55,10 @@ class FusionConfig:
     position_drift_no_coarse_m_per_s: float = 0.7
     # Random walk of the 6D filter's yaw against map (its gyro bias left over).
     yaw_drift_rad_per_sqrt_s: float = np.deg2rad(0.1)
+    # Timing uncertainty of an anchor's image (exposure, rolling shutter, stamp jitter; s): its
+    # rotation σ grows by the turn rate (measured over ±turn_rate_window_s) times this.
+    anchor_timing_sigma_s: float = 0.02
+    turn_rate_window_s: float = 0.05
     # Random walk of the orientation filter's tilt error, and its prior σ.
     tilt_drift_rad_per_sqrt_s: float = np.deg2rad(1.0)
     tilt_prior_rad: float = np.deg2rad(1.0)
@@ -173,7 +177,13 @@ class PoseFusion:
         anchor_offset = r_map_from_imu * r_world_from_imu.inv()
         anchor_yaw = _yaw_of(anchor_offset)
         previous = self.current()
-        rotation_variance = np.diag(np.asarray(covariance, np.float64).reshape(6, 6))[3:]
+        # A frame taken while the phone turns is blurred and its stamp's error turns into a
+        # rotation error: its rotation σ grows by the turn rate times the timing uncertainty.
+        rate_rad_per_s = self._turn_rate_at(stamp_ns)
+        rotation_variance = (
+            np.diag(np.asarray(covariance, np.float64).reshape(6, 6))[3:]
+            + (rate_rad_per_s * self._cfg.anchor_timing_sigma_s) ** 2
+        )
         yaw = Rotation.from_euler(
             "z", self._filtered_yaw(stamp_ns, anchor_yaw, float(rotation_variance[2]), previous)
         )
@@ -259,6 +269,19 @@ class PoseFusion:
         if speed > self._cfg.max_speed_m_per_s:
             velocity *= self._cfg.max_speed_m_per_s / speed
         return self._motion.p.copy(), velocity
+
+    def _turn_rate_at(self, stamp_ns: int) -> float:
+        """The phone's rotation rate (rad/s) around ``stamp_ns``, from the buffered orientation
+        over ±``turn_rate_window_s``."""
+        half = int(self._cfg.turn_rate_window_s * 1e9)
+        before = self._world_from_imu_at(max(stamp_ns - half, self._stamps[0]))
+        after = self._world_from_imu_at(min(stamp_ns + half, self._stamps[-1]))
+        span_s = (
+            min(stamp_ns + half, self._stamps[-1]) - max(stamp_ns - half, self._stamps[0])
+        ) / 1e9
+        if before is None or after is None or span_s <= 0:
+            return 0.0
+        return float((before.inv() * after).magnitude()) / span_s
 
     def _filtered_tilt(
         self, stamp_ns: int, tilt_rad: np.ndarray, variance_rad2: float

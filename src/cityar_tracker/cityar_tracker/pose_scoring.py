@@ -90,6 +90,11 @@ def pose_errors(
     return pos, np.atleast_1d(rot)
 
 
+# How far outside the image (share of its size) a point's pinhole projection may fall: lens
+# distortion moves image points by a few per cent, the fold-back of the polynomial by far more.
+PINHOLE_MARGIN = 0.15
+
+
 def reprojection_px(
     truth: PoseTrack,
     estimate: PoseTrack,
@@ -115,12 +120,19 @@ def reprojection_px(
     ):
         in_cam = (pts - p_true) @ r_true  # r_cam_from_map = r_map_from_cam^T
         uv_true = _project(pts, r_true, p_true, k, dist)
+        # The distortion polynomial folds points far outside the field of view back into the
+        # image: a point counts only if its pinhole projection is near the image too.
+        depth = np.maximum(in_cam[:, 2], 1e-9)
+        uv_pinhole = in_cam[:, :2] / depth[:, None] * np.diag(k)[:2] + k[:2, 2]
+        margin = PINHOLE_MARGIN * np.array([width, height])
         visible = (
             (in_cam[:, 2] > 0.1)
             & (uv_true[:, 0] >= 0)
             & (uv_true[:, 0] < width)
             & (uv_true[:, 1] >= 0)
             & (uv_true[:, 1] < height)
+            & np.all(uv_pinhole >= -margin, axis=1)
+            & np.all(uv_pinhole < np.array([width, height]) + margin, axis=1)
         )
         if not visible.any():
             continue
