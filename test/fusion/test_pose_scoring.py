@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -42,3 +43,19 @@ def test_reprojection_of_a_lateral_offset() -> None:
     )  # the last one is behind
     px = reprojection_px(truth, est, points, K, np.zeros(5), (640, 480), max_gap_ns=int(1e9))
     np.testing.assert_allclose(px, [10.0, 10.0], rtol=1e-6)  # 0.1 m at 5 m depth, f = 500 px
+
+
+def test_points_folded_into_the_image_by_the_distortion_do_not_count() -> None:
+    """With strong barrel distortion a point 50° off the axis projects inside the image (the
+    polynomial turns back); it is out of view and must not be scored."""
+    dist = np.array([-0.5, 0.0, 0.0, 0.0, 0.0])
+    truth = _track([0, 1], [0, 0], [0, 0])
+    est = _track([0, 1], [1, 1], [0, 0])
+    off_axis = np.array([[5.0 * np.tan(np.radians(50.0)), 5.0, 1.5]])
+    folded = cv2.projectPoints(
+        np.array([[np.tan(np.radians(50.0)), 0.0, 1.0]]), np.zeros(3), np.zeros(3), K, dist
+    )[0].ravel()
+    assert 0 <= folded[0] < 640  # the fold-back this test is about
+    assert reprojection_px(truth, est, off_axis, K, dist, (640, 480), int(1e9)).size == 0
+    on_axis = np.array([[0.0, 5.0, 1.5]])
+    assert reprojection_px(truth, est, on_axis, K, dist, (640, 480), int(1e9)).size == 2
