@@ -1,9 +1,10 @@
 """Import benchmark: the shared NRW tile tiled 50×/150×/300× (ids and coordinates offset).
 
 For each size, in fresh subprocesses: a bare lxml iterparse pass over the file (every element's
-end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS (the importer
-and its worker process, which reads the file) and the time ratio import / bare pass. CPU seconds
-include the worker's. Targets (issue 3): peak RSS ≤ 150 MB at every size, ratio ≤ 3.
+end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS of the importer
+and of its worker process (which reads the file), their peak PSS together (the memory they use;
+sampled) and the time ratio import / bare pass. CPU seconds include the worker's. Targets
+(issue 3): peak memory ≤ 150 MB at every size, ratio ≤ 3.
 Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
 e.g. ``BENCH_TILES=5,20``).
 """
@@ -16,6 +17,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -102,11 +104,39 @@ def make_tiled(src: Path, dst: Path, n: int) -> None:
         f.write(footer)
 
 
+def _pss_mb(pid: int) -> float:
+    """Proportional set size of ``pid`` and its child processes (MB): pages the worker shares
+    with the importer since the fork count half to each, unlike in the RSS of either."""
+    total_kb = 0
+    pids = [pid]
+    try:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            pids += [int(c) for c in (task / "children").read_text().split()]
+    except OSError:
+        pass
+    for p in pids:
+        try:
+            for line in Path(f"/proc/{p}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    total_kb += int(line.split()[1])
+        except OSError:
+            continue
+    return total_kb / 1024
+
+
 def _run(script: str, *args: str) -> dict[str, float]:
-    out = subprocess.run(
-        [sys.executable, "-c", script, *args], capture_output=True, text=True, check=True
-    )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    """Run ``script`` in a fresh interpreter; its JSON line plus the peak PSS sampled every 20 ms."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    peak_pss = 0.0
+    while proc.poll() is None:
+        peak_pss = max(peak_pss, _pss_mb(proc.pid))
+        time.sleep(0.02)
+    out, err = proc.communicate()
+    assert proc.returncode == 0, err
+    return {**json.loads(out.strip().splitlines()[-1]), "pss_mb": peak_pss}
 
 
 @pytest.mark.timeout(3600)
@@ -132,7 +162,7 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
     print(
         f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
         f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'cpu ratio':>9} {'RSS MB':>7} "
-        f"{'worker RSS':>10} {'bare RSS':>8} {'DB MB':>7}"
+        f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7}"
     )
     for n, mb, bare, full, db_mb in rows:
         print(
@@ -140,7 +170,8 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
             f"{full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
             f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} "
             f"{full['cpu_s'] / bare['cpu_s']:>9.2f} {full['rss_mb']:>7.1f} "
-            f"{full['worker_rss_mb']:>10.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
+            f"{full['worker_rss_mb']:>10.1f} {full['pss_mb']:>7.1f} {bare['rss_mb']:>8.1f} "
+            f"{db_mb:>7.1f}"
         )
     per_tile = {(full["objects"] - 1) / n for n, _, _, full, _ in rows}
     assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"

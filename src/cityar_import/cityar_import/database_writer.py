@@ -73,6 +73,9 @@ def _to_json(value: object) -> str:
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
 _WKB_COUNT = struct.Struct("<I")
+# SpatiaLite BLOB geometry: start 0x00, little-endian 0x01, SRID, MBR, 0x7C, then the WKB body
+# (class type, rings) and an end byte 0xFE.
+_BLOB_HEADER = struct.Struct("<BBi4dB")
 _COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
 
 
@@ -171,6 +174,16 @@ def polygon_wkb(rings: list[np.ndarray]) -> bytes | None:
         parts.append(_WKB_COUNT.pack(n))
         parts.append(ring.tobytes())
     return b"".join(parts)
+
+
+def polygon_blob(rings: list[np.ndarray], srid: int, mbr: tuple[float, ...]) -> bytes | None:
+    """The SpatiaLite geometry BLOB ``GeomFromWKB(polygon_wkb(rings), srid)`` returns, byte for
+    byte: ``mbr`` = (min_x, min_y, max_x, max_y) of the outer ring (SpatiaLite's MBR of a polygon).
+    """
+    wkb = polygon_wkb(rings)
+    if wkb is None:
+        return None
+    return b"".join((_BLOB_HEADER.pack(0, 1, srid, *mbr, 0x7C), wkb[1:], b"\xfe"))
 
 
 def point_wkb(xyz: np.ndarray) -> bytes:
@@ -340,6 +353,15 @@ class DatabaseWriter:
         ok = ~np.isnan(finite).any(axis=1)
         np.minimum.at(poly_min, point_poly[ok], finite[ok])
         np.maximum.at(poly_max, point_poly[ok], finite[ok])
+        # The outer rings' 2D bboxes: SpatiaLite's MBR of a polygon, in its BLOB and its R*Tree.
+        ring_poly = np.repeat(np.arange(len(polygons)), rings_per_polygon)
+        first_ring = np.concatenate([[0], np.cumsum(rings_per_polygon)[:-1]]).astype(np.intp)
+        point_ring = np.repeat(np.arange(len(ring_sizes)), ring_sizes_arr)
+        outer = ok & (point_ring == first_ring[ring_poly][point_ring])
+        outer_min = np.full((len(polygons), 2), np.inf)
+        outer_max = np.full((len(polygons), 2), -np.inf)
+        np.minimum.at(outer_min, point_poly[outer], finite[outer, :2])
+        np.maximum.at(outer_max, point_poly[outer], finite[outer, :2])
         # Plain tuples from here: numpy's per-call cost dwarfs 3-element min/max.
         own: dict[int, tuple[float, ...]] = {}
         for obj, lo, hi in zip(owners, poly_min.tolist(), poly_max.tolist(), strict=True):
@@ -349,7 +371,7 @@ class DatabaseWriter:
             own[obj.id] = (*lo, *hi) if box is None else _union(box, (*lo, *hi))
         self._bboxes(objects, own)
         self._insert_objects(objects)
-        self._insert_polygons(owners, polygons, batch, poly_min, poly_max)
+        self._insert_polygons(owners, polygons, batch, np.hstack([outer_min, outer_max]))
 
     @staticmethod
     def _bboxes(objects: list[CityObjectRecord], own: dict[int, tuple[float, ...]]) -> None:
@@ -430,11 +452,10 @@ class DatabaseWriter:
         owners: list[CityObjectRecord],
         polygons: list[PolygonRecord],
         batch: TriangulatedBatch,
-        poly_min: np.ndarray,
-        poly_max: np.ndarray,
+        outer_mbr: np.ndarray,
     ) -> None:
         tris_map = (batch.triangles - self.origin).astype("<f4")
-        poly_box = np.concatenate([poly_min[:, :2], poly_max[:, :2]], axis=1).tolist()
+        mbrs = outer_mbr.tolist()
         offsets = batch.offsets.tolist()
         counts = batch.triangle_counts.tolist()
         areas = batch.area_m2.tolist()
@@ -466,7 +487,7 @@ class DatabaseWriter:
             gid = self._next_geometry_id
             self._next_geometry_id += 1
             model, building, part, room = obj.context
-            wkb = polygon_wkb(poly.rings) if finite[i] else None
+            blob = polygon_blob(poly.rings, self.srid, mbrs[i]) if finite[i] else None
             geometry_rows.append(
                 (
                     gid,
@@ -493,12 +514,11 @@ class DatabaseWriter:
                     None,
                     self.source_file_id,
                     None,
-                    wkb,
-                    self.srid,
+                    blob,
                 )
             )
-            if wkb is not None:
-                x0, y0, x1, y1 = poly_box[i]
+            if blob is not None:
+                x0, y0, x1, y1 = mbrs[i]
                 rtree_rows.append((gid, x0, x1, y0, y1))
             stats.polygons += 1
             if not is_valid:
@@ -526,7 +546,7 @@ class DatabaseWriter:
                 )
             for agg in poly.aggregates:
                 member_rows.append((agg, gid))
-        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 24) + ", GeomFromWKB(?, ?))"
+        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 25) + ")"
         self._sink(geom_sql, geometry_rows)
         self._sink(f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows)
         if member_rows:
