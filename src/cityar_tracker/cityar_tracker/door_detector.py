@@ -13,8 +13,10 @@ of four corners formed by two vertical lines (the posts) and a top and a bottom 
   gradient across the side rather than along it,
 
 then scored, suppressed against overlapping candidates, and refined to sub-pixel accuracy on the
-full-resolution image (1D search for the intensity step along each side's normal, a robust line fit
-per side, corners as intersections of adjacent sides).
+full-resolution image, all quadrilaterals together (:mod:`cityar_tracker.quad_refinement`: the
+intensity step along each side's normal, a robust line fit per side, corners as intersections of
+adjacent sides). Edges within ``border_margin_px`` of the image border are ignored (an undistorted
+image's border is the edge of its black no-data region).
 
 Pixels: u right, v down, the centre of the top-left pixel is (0, 0), in the input image.
 """
@@ -309,15 +311,6 @@ def _merge_posts(seg: np.ndarray, cfg: DoorDetectorConfig) -> np.ndarray:
         base = p0 + offset * normal
         merged.append(np.hstack([base + start * direction, base + end * direction]))
     return np.array(merged)
-
-
-def _intersect(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray | None:
-    da, db = a1 - a0, b1 - b0
-    denom = da[0] * db[1] - da[1] * db[0]
-    if abs(denom) < 1e-9:
-        return None
-    t = ((b0[0] - a0[0]) * db[1] - (b0[1] - a0[1]) * db[0]) / denom
-    return a0 + t * da
 
 
 def _line_params(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
