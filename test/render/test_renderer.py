@@ -8,7 +8,7 @@ import pytest
 from render_truth_check import misclassified_far_from_edge
 
 from cityar_render.errors import RenderError
-from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer
+from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer, welded
 
 # Thesis Table 5.1 (Nexus 5, C1) scaled from 3264x2448 to 640x480.
 _SCALE = 640 / 3264
@@ -193,3 +193,33 @@ def test_renderers_side_by_side_do_not_mix():
     assert tuple(mixed_a.colour_rgba[64, 64, :3]) == (255, 0, 0)
     assert tuple(mixed_b.colour_rgba[64, 64, :3]) == (0, 0, 255)
     assert mixed_b.ids[64, 64] == 6 and mixed_a.ids[64, 64] == 1
+
+
+def test_depth_resolution_of_the_depth_buffer():
+    """depth_m comes from the 24-bit depth buffer: within two of its steps, z²·(1/n − 1/f)·2⁻²⁴,
+    of the true z along a floor receding from 1 m to 300 m."""
+    camera = CameraModel(k=K, width=640, height=480)
+    floor = quad(np.array([[-300, 1.5, 1.0], [300, 1.5, 1.0], [300, 1.5, 300], [-300, 1.5, 300]]))
+    with Renderer(camera) as renderer:
+        frame = renderer.render(renderer.upload([Batch(floor, [0, 0])]), np.eye(4))
+    rows = np.arange(480)[:, None]
+    fy, cy = K[1, 1], K[1, 2]
+    with np.errstate(divide="ignore"):
+        truth = np.broadcast_to(1.5 * fy / (rows - cy), (480, 640))  # the ray's z at y = 1.5
+    floor_px = (frame.ids == 1) & (truth < 290.0)
+    assert floor_px.sum() > 50_000 and truth[floor_px].max() > 100.0
+    step = truth**2 * (1.0 / camera.near_m - 1.0 / camera.far_m) * 2.0**-24
+    error = np.abs(frame.depth_m - truth)
+    assert np.all(error[floor_px] <= 2.0 * step[floor_px] + 1e-6 * truth[floor_px])
+
+
+def test_welded_shares_equal_vertices_in_order_of_first_use():
+    rng = np.random.default_rng(3)
+    records = np.zeros(600, dtype=[("p", "f4", 3), ("id", "i4")])
+    records["p"] = rng.integers(0, 4, (600, 3))
+    records["id"] = rng.integers(0, 2, 600)
+    vertices, index = welded(records)
+    assert index.dtype == np.uint32 and np.array_equal(vertices[index], records)
+    assert len(np.unique(vertices)) == len(vertices) < len(records)
+    # First use order: each new vertex index appears after all the smaller ones.
+    assert index[0] == 0 and np.all(np.diff(np.maximum.accumulate(index)) <= 1)

@@ -373,8 +373,8 @@ def depth_from_window(
 
     With the projection of :func:`projection_matrix`, 1/z = 1/far + (1/near − 1/far)·(1 − d) for
     the window depth d: affine in d, and 1 − d = (2³²−1 − value)/(2³²−1) is exact where distant
-    points crowd near d = 1. The 24-bit buffer resolves z to ≈ z²·(1/near − 1/far)·2⁻²⁴ (near
-    0.05 m: 0.1 mm at 10 m, 1 cm at 100 m).
+    points crowd near d = 1. The 24-bit buffer's step in z is z²·(1/near − 1/far)·2⁻²⁴ (near
+    0.05 m: 0.1 mm at 10 m, 1.2 cm at 100 m); rendered depths are within two steps (tested).
     """
     one_minus_d = np.subtract(np.uint32(_DEPTH_ONE), window_depth, dtype=np.uint32)
     scale = (1.0 / near_m - 1.0 / far_m) / _DEPTH_ONE
