@@ -370,10 +370,11 @@ def image_from_raw(msg: Any) -> np.ndarray:
 
 def image_from_compressed(msg: Any) -> np.ndarray:
     """A sensor_msgs/CompressedImage (jpeg/png) as RGB uint8 (H, W, 3)."""
-    bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    # Decoded straight to RGB: no BGR frame and conversion pass on the way.
+    rgb = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise RenderError(f"could not decode a compressed camera frame ({msg.format!r})")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 def sigma_from_covariance(covariance: Any) -> float:
