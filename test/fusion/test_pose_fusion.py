@@ -168,3 +168,40 @@ def test_sharp_anchors_correct_the_filters_tilt() -> None:
     final = fusion.current()
     assert final is not None
     assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 0.15
+
+
+def _walk(fusion: PoseFusion, position_at, sigma_m: float, rng: np.random.Generator) -> list:
+    """Orientation at 200 Hz for 6 s, an anchor of the position every 0.25 s arriving 0.3 s
+    late; the fused position error (m) at every sample after the first second."""
+    covariance = np.diag([sigma_m**2] * 3 + [1e-6] * 3)
+    pending, errors = [], []
+    for k in range(1200):
+        t_s = k * 0.005
+        t_ns = int(t_s * 1e9)
+        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_s))
+        if k % 50 == 0:
+            measured = position_at(t_s) + rng.normal(0.0, sigma_m, 3)
+            pending.append((t_s + 0.3, t_ns, _truth_map_from_cam(t_s), measured))
+        while pending and pending[0][0] <= t_s:
+            _, stamp, r, p = pending.pop(0)
+            fusion.add_anchor(stamp, r, p, covariance)
+        pose = fusion.current()
+        if pose is not None and t_s > 1.0:
+            errors.append(float(np.linalg.norm(pose.p_map_cam_m - position_at(t_s))))
+    return errors
+
+
+def test_a_walking_user_is_not_lagged_by_the_anchor_latency() -> None:
+    """At 1 m/s with anchors 0.3 s late, holding the anchor's position would lag by 0.3 m; the
+    anchors' velocity carries the pose on."""
+    rng = np.random.default_rng(5)
+    errors = _walk(PoseFusion(R_CAM_FROM_IMU), lambda t: np.array([1.0 * t, 2.0, 1.5]), 0.01, rng)
+    assert np.median(errors) < 0.05 and np.max(errors) < 0.1
+
+
+def test_a_standing_user_does_not_drift_on_noisy_anchors() -> None:
+    """Standing still with 5 cm (per axis) anchor noise: the fused position stays within it, the
+    velocity the noise suggests is not extrapolated."""
+    rng = np.random.default_rng(6)
+    errors = _walk(PoseFusion(R_CAM_FROM_IMU), lambda t: np.array([3.0, 2.0, 1.5]), 0.05, rng)
+    assert np.median(errors) < 0.06 and np.percentile(errors, 95) < 0.1

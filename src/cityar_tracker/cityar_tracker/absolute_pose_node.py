@@ -14,7 +14,8 @@ doors around the coarse position), ``gravity_sigma`` and ``heading_sigma`` (rad)
 ``use_heading`` (the orientation's heading is absolute, 9D), ``position_sigma`` (m, used when
 the coarse position carries no covariance), ``edge_refinement`` (bool), ``edge_radius`` (m:
 model edges around the door used to refine), ``max_fixes`` (stop the automatic runs — rate and
-uncertainty — after this many poses; 0 = never; requests are always served).
+uncertainty — after this many poses; 0 = never; requests are always served), ``max_turn_rate``
+(rad/s: no automatic run on a frame taken while the phone turns faster; 0 = off).
 """
 
 from __future__ import annotations
@@ -230,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     use_edges = bool(node.declare_parameter("edge_refinement", True).value)
     edge_radius_m = float(node.declare_parameter("edge_radius", 6.0).value)
     max_fixes = int(node.declare_parameter("max_fixes", 0).value)
+    max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.5).value)
     if not db:
         log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
         rclpy.try_shutdown()
@@ -270,6 +272,16 @@ def main(argv: list[str] | None = None) -> int:
         _, q = min(imu_buffer, key=lambda s: abs(s[0] - stamp_ns))
         r_map_from_imu = Rotation.from_quat(q, scalar_first=True).as_matrix()
         return r_map_from_imu @ r_imu_from_cam
+
+    def turn_rate_at(stamp_ns: int, half_window_ns: int = 50_000_000) -> float:
+        """The phone's rotation rate (rad/s) around ``stamp_ns`` from the orientation buffer."""
+        near = [(t, q) for t, q in imu_buffer if abs(t - stamp_ns) <= half_window_ns]
+        if len(near) < 2 or near[-1][0] <= near[0][0]:
+            return 0.0
+        turn = Rotation.from_quat(near[0][1], scalar_first=True).inv() * Rotation.from_quat(
+            near[-1][1], scalar_first=True
+        )
+        return float(turn.magnitude()) / ((near[-1][0] - near[0][0]) / 1e9)
 
     def run_estimate(image, header, camera: CameraModel, door_id: str) -> AbsolutePose:
         stamp_ns = stamp_to_ns(header.stamp)
@@ -396,6 +408,13 @@ def main(argv: list[str] | None = None) -> int:
     def run_on_latest(reason: str) -> None:
         if max_fixes and fixes[0] >= max_fixes:
             return
+        frame = state["image"]
+        if frame is not None and max_turn_rate > 0:
+            # A frame taken while the phone turns fast is smeared (90°/s × 10 ms ≈ 8 px here)
+            # and its stamp's error becomes a rotation error: wait for a steadier one.
+            rate = turn_rate_at(stamp_to_ns(frame[1].header.stamp))
+            if rate > max_turn_rate:
+                return
         try:
             got = latest()
             if got is None:

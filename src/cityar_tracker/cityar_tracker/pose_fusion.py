@@ -215,13 +215,7 @@ class PoseFusion:
             ).magnitude()
             d_pos = float(np.linalg.norm(previous.p_map_cam_m - target.p_map_cam_m))
             jumped = d_pos > self._cfg.jump_threshold_m or d_rot > self._cfg.jump_threshold_rad
-            if jumped:
-                # A new place: earlier anchors say nothing about the motion from here.
-                self._motion = None
-                self._motion_fit(stamp_ns, position, self._anchor.covariance)
-                self._anchor.p_map_cam_m = position
-                self._anchor.velocity_map_m_per_s = None
-            else:
+            if not jumped:
                 # Hold the correction (previous ∘ target⁻¹) and fade it out over blend_s.
                 corr_r = (
                     Rotation.from_matrix(previous.r_map_from_cam)
@@ -266,6 +260,12 @@ class PoseFusion:
             return None
         velocity = self._motion.v.copy()
         speed = float(np.linalg.norm(velocity))
+        # Shrink a velocity the filter cannot tell from zero (a user standing, noisy anchors):
+        # extrapolating noise moves the pose more than it helps.
+        variance = float(np.sum(self._motion.vv))
+        if speed**2 > 0:
+            velocity *= max(0.0, 1.0 - variance / speed**2)
+            speed = float(np.linalg.norm(velocity))
         if speed > self._cfg.max_speed_m_per_s:
             velocity *= self._cfg.max_speed_m_per_s / speed
         return self._motion.p.copy(), velocity
