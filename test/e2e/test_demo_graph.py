@@ -65,8 +65,8 @@ def test_demo_graph_on_the_shipped_bag(tmp_path: Path, ros_env: dict[str, str]) 
     # regressions fail, load on a 2-core CI machine does not.
     absolute, fused = scores["absolute_pose"], scores["fused"]
     assert absolute["n"] >= 10, scores
-    assert absolute["position_err_m_median"] < 0.6, scores
-    assert absolute["rotation_err_deg_median"] < 5.0, scores
-    assert fused["position_err_m_median"] < 0.8, scores
-    assert fused["rotation_err_deg_median"] < 5.0, scores
-    assert scores["overlay"]["px_median"] < 50.0, scores
+    assert absolute["position_err_m_median"] < 0.05, scores
+    assert absolute["rotation_err_deg_median"] < 0.5, scores
+    assert fused["position_err_m_median"] < 0.25, scores
+    assert fused["rotation_err_deg_median"] < 1.5, scores
+    assert scores["overlay"]["px_median"] < 15.0, scores

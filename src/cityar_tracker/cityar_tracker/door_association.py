@@ -95,6 +95,9 @@ HAND_HEIGHT_ABOVE_SILL_M = (0.5, 2.5)
 # Nor one whose heading is this many σ off the orientation filter's: with the magnetometer's
 # heading (σ ≈ 25–35° indoors) this still rejects a door seen mirrored, from its other face.
 HEADING_GATE_SIGMA = 3.0
+# Levenberg–Marquardt steps per visibility round when a hypothesis is re-solved past a reveal:
+# enough to rank it (the chosen one is refined further).
+REVEAL_LM_STEPS = 8
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
 SPACE_MARGIN_M = 0.3
 
@@ -196,6 +199,7 @@ def _seen_past_the_reveal(
         pixel_sigma_px,
         coarse.gravity_down_cam,
         coarse.gravity_sigma_rad,
+        iterations=REVEAL_LM_STEPS,
     )
     g_err = (
         float("nan")
