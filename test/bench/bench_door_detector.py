@@ -14,7 +14,9 @@ when a detection overlaps a true door with IoU > 0.75; a door-free image with a 
 FP. Corner error: distance of the matched detection's corners to the truth (px of that
 resolution), over the corners the image shows; corners the labels mark as hidden (a wall's
 reveal covers a door's near post at an angle) are reported apart, and so is the TP rate of the
-doors the image shows whole ("TP whole": all four corners visible). Time: per image, one
+doors the image shows whole ("TP whole": all four corners visible) and of what the image shows
+of each door ("TP shown": IoU > 0.75 with the convex hull of its pixels, the labels' visible
+outline: the quadrilateral a detector can find behind a reveal). Time: per image, one
 thread, wall and CPU (the machine is shared, CPU time is the steadier figure).
 """
 
@@ -93,7 +95,23 @@ def load_door_images(root: Path) -> list[dict]:
             for d in entry["doors"]
         ]
         visible = [np.array(d.get("corners_visible", [True] * 4), bool) for d in entry["doors"]]
-        out.append({"image": image, "doors": doors, "visible": visible, "tags": entry["tags"]})
+        outlines = [
+            cv2.undistortPoints(
+                np.array(d["visible_outline"], np.float64).reshape(-1, 1, 2), k, dist, P=k
+            ).reshape(-1, 2)
+            if len(d.get("visible_outline", [])) >= 3
+            else doors[i]
+            for i, d in enumerate(entry["doors"])
+        ]
+        out.append(
+            {
+                "image": image,
+                "doors": doors,
+                "visible": visible,
+                "outlines": outlines,
+                "tags": entry["tags"],
+            }
+        )
     return out
 
 
@@ -143,27 +161,37 @@ def synthetic_door_photographs() -> list[dict]:
     return out
 
 
-def _resize(entry: dict, size: tuple[int, int]) -> tuple[np.ndarray, list[np.ndarray]]:
+def _resize(
+    entry: dict, size: tuple[int, int]
+) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """The image at ``size``, its true door corners and the outlines of what it shows of each
+    door (the corners where no outline is labelled)."""
     h, w = entry["image"].shape[:2]
     image = cv2.resize(entry["image"], size, interpolation=cv2.INTER_AREA)
     sx, sy = size[0] / w, size[1] / h
-    # Pixel centres: u' = (u + 0.5) s − 0.5.
-    doors = [(d + 0.5) * np.array([sx, sy]) - 0.5 for d in entry["doors"]]
-    return image, doors
+
+    def scaled(points: np.ndarray) -> np.ndarray:
+        # Pixel centres: u' = (u + 0.5) s − 0.5.
+        return (points + 0.5) * np.array([sx, sy]) - 0.5
+
+    doors = [scaled(d) for d in entry["doors"]]
+    outlines = [scaled(o) for o in entry.get("outlines", entry["doors"])]
+    return image, doors, outlines
 
 
 def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfig) -> dict:
     detector = DoorDetector(config)
     tp = fn = tn = fp = 0
-    # Detections of the doors the image shows whole (no corner hidden by a reveal).
-    tp_whole = fn_whole = 0
+    # Detections of the doors the image shows whole (no corner hidden by a reveal), and of
+    # what the image shows of each door (IoU with its visible outline).
+    tp_whole = fn_whole = tp_shown = fn_shown = 0
     corner_errors: list[float] = []
     hidden_errors: list[float] = []
     wall_ms: list[float] = []
     cpu_ms: list[float] = []
     per_tag: dict[str, list[bool]] = {}
     for entry in dataset:
-        image, truth = _resize(entry, size)
+        image, truth, outlines = _resize(entry, size)
         c0 = time.process_time()
         result = detector.detect(image)
         cpu_ms.append(1000.0 * (time.process_time() - c0))
@@ -185,6 +213,9 @@ def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfi
             ok = best[0] > 0.75
             tp += ok
             fn += not ok
+            shown = any(_iou(d.corners_px, o) > 0.75 for d in result.doors for o in outlines)
+            tp_shown += shown
+            fn_shown += not shown
             if all(v.all() for v in entry["visible"]):
                 tp_whole += ok
                 fn_whole += not ok
@@ -203,6 +234,8 @@ def _score(dataset: list[dict], size: tuple[int, int], config: DoorDetectorConfi
         "fp": fp,
         "tp_whole": tp_whole,
         "fn_whole": fn_whole,
+        "tp_shown": tp_shown,
+        "fn_shown": fn_shown,
         "corner_median": float(np.median(e)),
         "corner_mean": float(np.mean(e)),
         "corner_p90": float(np.percentile(e, 90)),
@@ -222,7 +255,7 @@ def _rate(a: int, b: int) -> str:
 def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> None:
     print(f"\n== {name}: {len(dataset)} images ({sum(not d['doors'] for d in dataset)} door-free)")
     print(
-        "resolution | TP      TN      | TP FN TN FP     | TP whole | corner px med/mean/p90 | "
+        "resolution | TP      TN      | TP FN TN FP     | TP whole | TP shown | corner px med/mean/p90 | "
         "ms wall med/p90 | ms CPU med | hidden corners n, px med"
     )
     results = {}
@@ -231,7 +264,7 @@ def _print_table(name: str, dataset: list[dict], config: DoorDetectorConfig) -> 
         print(
             f"{size[0]:>4}×{size[1]:<5} | {_rate(r['tp'], r['fn'])} {_rate(r['tn'], r['fp'])} | "
             f"{r['tp']:>2} {r['fn']:>2} {r['tn']:>2} {r['fp']:>2}     | "
-            f"{_rate(r['tp_whole'], r['fn_whole'])}  | "
+            f"{_rate(r['tp_whole'], r['fn_whole'])}  | {_rate(r['tp_shown'], r['fn_shown'])}  | "
             f"{r['corner_median']:5.2f} {r['corner_mean']:5.2f} {r['corner_p90']:6.2f}     | "
             f"{r['wall_median']:6.1f} {r['wall_p90']:6.1f}   | {r['cpu_median']:6.1f}     | "
             f"{r['hidden_count']:>3} {r['hidden_median']:6.2f}"
@@ -261,7 +294,7 @@ def test_detector_bench(simulated_set: list[dict], synthetic_set: list[dict]) ->
                 f"| {r['corner_median']:13.2f} | {r['wall_median']:11.1f} | {r['cpu_median']:9.1f}"
             )
 
-    image, _ = _resize(simulated_set[0], (1280, 960))
+    image, _, _ = _resize(simulated_set[0], (1280, 960))
     detector = DoorDetector(config)
     detector.detect(image)
     tracemalloc.start()

@@ -255,6 +255,15 @@ def test_door_images_labels(world, tmp_path):
         for d in item["doors"]:
             c = np.array(d["corners"])
             assert np.all(c >= 0) and np.all(c[:, 0] <= 239) and np.all(c[:, 1] <= 179)
+            # What the image shows of the door lies within its quadrilateral (a reveal only
+            # takes away) and is most of it.
+            shown = np.array(d["visible_outline"], np.float32)
+            quad = c.astype(np.float32)
+            overlap, _ = cv2.intersectConvexConvex(shown, quad)
+            assert overlap >= 0.95 * cv2.contourArea(shown)
+            assert (
+                0.3 * cv2.contourArea(quad) < cv2.contourArea(shown) <= 1.05 * cv2.contourArea(quad)
+            )
 
 
 def test_command_line_errors_are_messages(lod4_db, world, tmp_path):

@@ -186,6 +186,15 @@ def corners_visible(
     return shown
 
 
+def visible_outline(door: SimDoor, frame: Frame) -> list[list[float]]:
+    """The convex hull (px, distorted image, pixel centres) of what the image shows of a door:
+    where a reveal hides its near post, the quadrilateral a detector can find."""
+    pixels = cv2.findNonZero((frame.ids == door.object_id + 1).astype(np.uint8))
+    if pixels is None:
+        return []
+    return np.round(cv2.convexHull(pixels).reshape(-1, 2).astype(float), 1).tolist()
+
+
 def _lighting(rng: np.random.Generator, indoor: bool, poor: bool, world: SimWorld) -> Lighting:
     if indoor:
         tilt = rng.uniform(0.0, 0.6, 2) * rng.choice([-1, 1], 2)
@@ -484,6 +493,7 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
                             "door_id": d.gml_id_seen_from(pose[:3, 3]),
                             "corners": np.round(uv, 3).tolist(),
                             "corners_visible": corners_visible(d, camera, pose, frame),
+                            "visible_outline": visible_outline(d, frame),
                         }
                         for d, uv in doors
                     ],
