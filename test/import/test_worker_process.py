@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import hashlib
+import os
+import signal
 import sqlite3
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -103,3 +108,32 @@ def test_worker_crs_mismatch_stops_the_worker(shared_citygml: Path, tmp_path: Pa
         import_files([other], db, progress=False, worker=True)
     assert _sha(db) == before
     assert sqlite3.connect(db).execute("SELECT count(*) FROM source_files").fetchone()[0] == 1
+
+
+_ABANDON = """
+import multiprocessing, os, sys
+from pathlib import Path
+from cityar_import.row_stream import worker_rows
+rows = worker_rows(Path(sys.argv[1]))
+next(rows)  # the header: the worker now waits for the answer that never comes
+print(multiprocessing.active_children()[0].pid, flush=True)
+os._exit(0)  # the importer dies without any cleanup
+"""
+
+
+def test_worker_exits_when_the_importer_dies(shared_citygml: Path) -> None:
+    importer = subprocess.Popen(
+        [sys.executable, "-c", _ABANDON, str(shared_citygml / "lod4_building_v2.gml")],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert importer.stdout is not None
+    pid = int(importer.stdout.readline())
+    importer.stdout.close()
+    importer.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    alive = Path(f"/proc/{pid}").exists()
+    if alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, "the worker outlived its importer"

@@ -34,8 +34,8 @@ from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
 from cityar_import.terrain_reader import read_terrain_points
 
-# Files at least this large are read in a worker process (row_stream.py): it costs a fork and
-# pays off from a few MB on.
+# Files at least this large are read in a worker process (row_stream.py): a fork costs ~10 ms, and
+# below a few MB the two cores have too little to share.
 WORKER_MIN_BYTES = 4 << 20
 
 

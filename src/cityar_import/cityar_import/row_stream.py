@@ -14,6 +14,7 @@ with its type and message (CityImportError and its subclass), so a worker change
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import multiprocessing
 import traceback
@@ -83,7 +84,7 @@ class _Failed:
 RowStream = Generator[Header | Rows | Done, WriterStart | None, None]
 
 
-def first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
+def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
     """The first envelope corner or finite polygon point of the batches (model CRS), if any."""
     for batch in batches:
         for obj in batch.objects:
@@ -121,7 +122,7 @@ def citygml_rows(path: Path) -> RowStream:
         n_objects += len(batch.objects)
         if writer is None:
             held.append(batch)
-            if first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
+            if _first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
                 continue
             writer = yield from _start(reader, held, sink)
             held = []
@@ -142,7 +143,7 @@ def citygml_rows(path: Path) -> RowStream:
 def _start(
     reader: CityGMLReader, held: list[FeatureBatch], sink: RowSink
 ) -> Generator[Header, WriterStart | None, DatabaseWriter]:
-    start = yield Header(reader.srs_names, first_point(held))
+    start = yield Header(reader.srs_names, _first_point(held))
     if start is None:
         raise RuntimeError("the importer did not answer the row stream's header")
     writer = DatabaseWriter(
@@ -158,7 +159,10 @@ def _start(
     return writer
 
 
-def _worker(path: Path, pipe: Connection) -> None:
+def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
+    # The fork copied the importer's end of the pipe too: closed here, so that when the importer
+    # dies the pipe has no reader left and the next send fails instead of blocking forever.
+    importers_end.close()
     try:
         rows = citygml_rows(path)
         message = next(rows)
@@ -173,7 +177,8 @@ def _worker(path: Path, pipe: Connection) -> None:
         details = traceback.format_exc()
         if not isinstance(err, CityImportError):
             err = RuntimeError(f"{type(err).__name__}: {err}")
-        pipe.send(_Failed(err, details))
+        with contextlib.suppress(OSError):
+            pipe.send(_Failed(err, details))
     finally:
         pipe.close()
 
@@ -186,7 +191,7 @@ def worker_rows(path: Path) -> RowStream:
     """
     context = multiprocessing.get_context("fork")
     ours, theirs = context.Pipe()
-    process = context.Process(target=_worker, args=(path, theirs), daemon=True)
+    process = context.Process(target=_worker, args=(path, theirs, ours), daemon=True)
     process.start()
     theirs.close()
     done = False
