@@ -61,12 +61,21 @@ def test_tracks_truth_from_a_late_anchor() -> None:
     assert final.covariance[0, 0] > 1e-4 and final.covariance[5, 5] > 1e-4
 
 
-def test_anchor_outside_the_buffer_is_rejected() -> None:
+def test_anchor_older_than_the_buffer_is_rejected_a_newer_one_waits() -> None:
     fusion = PoseFusion(R_CAM_FROM_IMU)
     assert fusion.current() is None
+    assert not fusion.add_anchor(1_000_000_000, np.eye(3), np.zeros(3), np.eye(6))
     fusion.add_orientation(1_000_000_000, _imu_quat_wxyz(1.0))
-    assert not fusion.add_anchor(5_000_000_000, np.eye(3), np.zeros(3), np.eye(6))
-    assert fusion.anchors_rejected == 1 and not fusion.has_anchor
+    assert not fusion.add_anchor(500_000_000, np.eye(3), np.zeros(3), np.eye(6))
+    assert fusion.anchors_rejected == 2 and not fusion.has_anchor
+    # The orientation filter is late: the anchor of t = 1.2 s waits for its orientation.
+    assert fusion.add_anchor(1_200_000_000, _truth_map_from_cam(1.2), np.ones(3), np.eye(6) * 1e-4)
+    assert not fusion.has_anchor
+    for t_ns in range(1_005_000_000, 1_300_000_000, 5_000_000):
+        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
+    assert fusion.has_anchor and fusion.anchors_accepted == 1
+    pose = fusion.current()
+    assert _angle_deg(pose.r_map_from_cam, _truth_map_from_cam(1.295)) < 1e-3
 
 
 def test_small_correction_is_blended_large_one_jumps() -> None:

@@ -124,6 +124,8 @@ class PoseFusion:
         self._coarse: tuple[int, np.ndarray] | None = None
         self._yaw: tuple[float, float, int] | None = None
         self._motion: _MotionState | None = None
+        # Anchors newer than the newest orientation sample, oldest first.
+        self._waiting: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=8)
         self._tilt: tuple[np.ndarray, float, int] | None = None
         self.anchors_accepted = 0
         self.anchors_rejected = 0
@@ -143,6 +145,8 @@ class PoseFusion:
         while self._stamps and self._stamps[0] < horizon:
             self._stamps.popleft()
             self._quats_xyzw.popleft()
+        while self._waiting and self._waiting[0][0] <= stamp_ns:
+            self._apply_anchor(*self._waiting.popleft())
 
     def add_coarse_position(self, stamp_ns: int, position_map_m: np.ndarray) -> None:
         """The newest coarse position (GNSS average / PDR) in map (m)."""
@@ -167,12 +171,28 @@ class PoseFusion:
         p_map_cam_m: np.ndarray,
         covariance: np.ndarray,
     ) -> bool:
-        """An optical pose of the image taken at ``stamp_ns``; False when no orientation sample
-        brackets that stamp (the anchor cannot be related to the IMU and is dropped)."""
-        r_world_from_imu = self._world_from_imu_at(stamp_ns)
-        if r_world_from_imu is None:
+        """An optical pose of the image taken at ``stamp_ns``; False when the stamp is older than
+        the orientation buffer (the anchor cannot be related to the IMU and is dropped). An
+        anchor newer than the newest orientation sample (the filter's output is late) waits for
+        the orientation to reach its stamp."""
+        if not self._stamps or stamp_ns < self._stamps[0]:
             self.anchors_rejected += 1
             return False
+        if stamp_ns > self._stamps[-1]:
+            self._waiting.append((stamp_ns, r_map_from_cam, p_map_cam_m, covariance))
+            return True
+        self._apply_anchor(stamp_ns, r_map_from_cam, p_map_cam_m, covariance)
+        return True
+
+    def _apply_anchor(
+        self,
+        stamp_ns: int,
+        r_map_from_cam: np.ndarray,
+        p_map_cam_m: np.ndarray,
+        covariance: np.ndarray,
+    ) -> None:
+        r_world_from_imu = self._world_from_imu_at(stamp_ns)
+        assert r_world_from_imu is not None  # add_anchor checked the stamp
         r_map_from_imu = Rotation.from_matrix(r_map_from_cam) * self._r_cam_from_imu
         anchor_offset = r_map_from_imu * r_world_from_imu.inv()
         anchor_yaw = _yaw_of(anchor_offset)
@@ -224,7 +244,6 @@ class PoseFusion:
                 self._blend_from = (corr_r, previous.p_map_cam_m - target.p_map_cam_m)
                 self._blend_start_ns = self._stamps[-1]
         self.anchors_accepted += 1
-        return True
 
     def _motion_fit(
         self, stamp_ns: int, position_map_m: np.ndarray, covariance: np.ndarray
