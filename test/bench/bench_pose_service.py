@@ -120,8 +120,8 @@ def test_pose_service_round_trip(shipped_model_db: Path, ros_env: dict[str, str]
             request.camera_info = info
             t0 = time.perf_counter()
             future = client.call_async(request)
-            while not future.done():
-                rclpy.spin_once(node, timeout_sec=0.001)
+            # Waiting, not polling: a busy client would take a core from the node.
+            rclpy.spin_until_future_complete(node, future, timeout_sec=30.0)
             round_trip_ms.append((time.perf_counter() - t0) * 1000.0)
             response = future.result()
             node_ms.append(response.latency_ms)
