@@ -3,8 +3,8 @@
 Duplicate gml:ids are renamed, xlink:href geometry references counted against the polygons they
 name (0 = dangling), polygons get their X3DMaterial / texture from appearance targets (directly or
 through an aggregate's gml:id), city models without an envelope get their bbox from their
-features, and the database bbox goes into metadata. (The indices exist from the start: see
-schema.create_indices.)
+features, the indices not kept up during the load are built (schema.create_indices), and the
+database bbox goes into metadata.
 """
 
 from __future__ import annotations
@@ -226,6 +226,7 @@ def _city_model_bboxes(conn: sqlite3.Connection) -> None:
 def finish_database(conn: sqlite3.Connection) -> Counter[str]:
     """Settle the whole-database steps; returns warnings by kind (with counts)."""
     warnings: Counter[str] = Counter()
+    schema.create_indices(conn)
     duplicates = _rename_duplicates(conn)
     if duplicates:
         warnings[

@@ -313,21 +313,38 @@ def create_tables(conn: sqlite3.Connection, srid: int) -> None:
     set_metadata(conn, "schema_version", SCHEMA_VERSION)
 
 
-def create_indices(conn: sqlite3.Connection) -> None:
+def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
+    """(index name, table, columns) of every plain index."""
+    out = [(f"idx_{t}_{c}", t, (c,)) for t in OBJECT_TABLES for c in _COMMON_INDEXED]
+    out += [
+        ("idx_buildings_name", "buildings", ("name",)),
+        ("idx_buildings_height", "buildings", ("measured_height_m",)),
+        ("idx_city_models_name", "city_models", ("name",)),
+    ]
+    out += [(f"idx_{t}_{'_'.join(c)}", t, c) for t, c in _PLAIN_INDICES]
+    return out
+
+
+# Columns whose values grow with the insert order (ids, or NULL while loading): their index entries
+# go to the B-tree's right edge, cheap to keep up to date during the load. Entries keyed by gml:id,
+# name or height land on random pages: kept up during the load they cost more per row the larger
+# the index grows past the page cache (measured: the import's CPU time per MB doubled from ×50 to
+# ×300 tiles), so those indices are built once after the load.
+_INSERT_ORDERED = frozenset(
+    {"parent_id", "building_id", "room_id", "object_id", "copy_of", "appearance_id", "relief_id",
+     "material_id"}
+)  # fmt: skip
+
+
+def create_indices(conn: sqlite3.Connection, *, insert_ordered_only: bool = False) -> None:
     """Create the id / parent-id / selection indices and the SpatiaLite R*Tree indices.
 
-    The importer creates them before the bulk load: on one core building them afterwards is
-    cheaper, but while a worker process reads the file the importer's core has time to spare for
-    the incremental index updates, and what is left after the last row then is short.
+    The importer creates the R*Trees and the indices on insert-ordered columns before the bulk
+    load (its core has time to spare while a worker process reads the file), the rest after.
     """
-    for table in OBJECT_TABLES:
-        for column in _COMMON_INDEXED:
-            conn.execute(f"CREATE INDEX IF NOT EXISTS idx_{table}_{column} ON {table}({column})")
-    conn.execute("CREATE INDEX IF NOT EXISTS idx_buildings_name ON buildings(name)")
-    conn.execute("CREATE INDEX IF NOT EXISTS idx_buildings_height ON buildings(measured_height_m)")
-    conn.execute("CREATE INDEX IF NOT EXISTS idx_city_models_name ON city_models(name)")
-    for table, columns in _PLAIN_INDICES:
-        name = f"idx_{table}_{'_'.join(columns)}"
+    for name, table, columns in _plain_indices():
+        if insert_ordered_only and not _INSERT_ORDERED.issuperset(columns):
+            continue
         conn.execute(f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
     for table, column, _ in GEOMETRY_COLUMNS:
         has_index = conn.execute(
