@@ -10,25 +10,27 @@ anchor ``t_map_from_cam(t_a)`` and the relative IMU rotation since ``t_a`` is ap
 
 where ``world`` is the orientation filter's own (6D: yaw-arbitrary) frame. The anchor image is
 older than the newest IMU sample (detection latency), so orientation samples are buffered and
-``r_world_from_imu(t_a)`` is interpolated at the image stamp. Position: the anchor's, through a
-constant-velocity filter over the anchors, moved on at the filter's velocity (a walking user is otherwise lagged by the time since the
-anchor image: 0.5 m/s × 0.3–0.5 s), or, without a velocity, by the coarse position's change since
-the anchor when a coarse source (GNSS/PDR) is given.
+``r_world_from_imu(t_a)`` is interpolated at the image stamp; an anchor newer than the newest
+sample (the filter's output is late too) waits for it.
 
-Both ``map`` and the filter's ``world`` have z up, so ``r_map_from_world`` is mostly a rotation
-about z: the yaw offset. The optical yaw of a single door fix scatters by degrees (a small, far
-quadrilateral), while the offset itself only drifts with the gyro bias, so consistent anchors are
-averaged by their covariance (a scalar Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``,
-restarted by a jump). The filter's gravity is off by
-up to 2° while the user walks (measured on the door approach), where a near door's pose is good to
-0.1°: the small tilt between ``world`` and ``map`` is a filtered state too (a random walk of
-``tilt_drift_rad_per_sqrt_s``, each anchor a measurement with its covariance's tilt σ), so near,
-sharp anchors correct the tilt and far, loose ones barely move it.
+Position: the anchors go through a constant-velocity Kalman filter and the pose moves on at its
+velocity (a user walking at 1 m/s is otherwise lagged by the time since the anchor image, 0.3–0.5
+s here); a velocity the filter cannot tell from zero is shrunk toward it. Without a velocity, the
+coarse position's change since the anchor moves it when a coarse source (GNSS/PDR) is given.
+
+Rotation: both ``map`` and ``world`` have z up, so ``r_map_from_world`` is mostly a rotation about
+z, the yaw offset. The optical yaw of one door fix scatters by degrees (a small, far
+quadrilateral) while the offset only drifts with the gyro bias, so the anchors' yaws are averaged
+by their covariance (a scalar Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``, restarted
+by a jump). The filter's gravity is off by up to 2° while the user walks (measured on the door
+approach) where a near door's pose is good to 0.1°, so the small tilt between ``world`` and
+``map`` is filtered the same way (random walk ``tilt_drift_rad_per_sqrt_s``): near, sharp anchors
+correct it, far and loose ones barely move it. A frame taken while the phone turns counts less
+(its rotation σ grows with the turn rate times ``anchor_timing_sigma_s``).
 
 A new anchor close to the prediction (≤ ``jump_threshold``) is blended in over ``blend_s`` so the
-overlay does not jump; a larger disagreement restarts the average and replaces the pose at once.
-Uncertainty grows with the time since the anchor (gyro drift, walking). Frames and conventions:
-docs/CONVENTIONS.md.
+overlay does not jump; a larger disagreement replaces the pose at once. Uncertainty grows with
+the time since the anchor (gyro drift, walking). Frames and conventions: docs/CONVENTIONS.md.
 """
 
 from __future__ import annotations
