@@ -179,23 +179,18 @@ class AbsolutePoseEstimator:
                 t_cam_from_map = refined.t_cam_from_map
                 n_points += refined.n_edge_points
                 message += f", refined with {refined.n_edge_points} edge samples"
-        if n_points == 4:
-            t_cam_from_map, _ = opening.solve(
-                t_cam_from_map,
-                camera.k,
-                camera.dist,
-                cfg.corner_sigma_px,
-                coarse.gravity_down_cam,
-                coarse.gravity_sigma_rad,
-            )
-        covariance = opening.problem(
-            t_cam_from_map,
+        corner_terms = (
             camera.k,
             camera.dist,
             cfg.corner_sigma_px,
             coarse.gravity_down_cam,
             coarse.gravity_sigma_rad,
-        ).covariance(t_cam_from_map)
+        )
+        if n_points == 4:
+            t_cam_from_map, problem = opening.solve(t_cam_from_map, *corner_terms)
+        else:
+            problem = opening.problem(t_cam_from_map, *corner_terms)
+        covariance = problem.covariance(t_cam_from_map)
         if n_points > 4:
             # The edge samples tighten the pose; their share of information is not in the
             # corner-only covariance, so scale it by the point count (conservatively, √).
