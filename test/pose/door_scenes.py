@@ -276,3 +276,17 @@ def render_scene(
     return DoorScene(
         img, corners_px, corners_map, t_cam_from_map, k, kind or "none", distance_m, angle_deg, dark
     )
+
+
+def pose_errors(t_cam_from_map: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Camera position error (m) and rotation error (deg) of a pose against the true one."""
+    p = np.linalg.inv(t_cam_from_map)[:3, 3] - np.linalg.inv(truth)[:3, 3]
+    r = t_cam_from_map[:3, :3] @ truth[:3, :3].T
+    return float(np.linalg.norm(p)), float(
+        np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+    )
+
+
+def down_in_camera(t_cam_from_map: np.ndarray) -> np.ndarray:
+    """Gravity's down (map −z) in camera_optical."""
+    return t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0])

@@ -8,7 +8,14 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-from door_scenes import camera_matrix, door_corners_map_m, look_at, render_scene
+from door_scenes import (
+    camera_matrix,
+    door_corners_map_m,
+    down_in_camera,
+    look_at,
+    pose_errors,
+    render_scene,
+)
 
 from cityar_tracker.absolute_pose import AbsolutePoseEstimator, CameraModel
 from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
@@ -19,18 +26,6 @@ from cityar_tracker.pnp import invert_transform, solve_pnp
 from cityar_tracker.recessed_opening import OpeningObservation
 
 NORMAL = np.array([0.0, 1.0, 0.0])  # the scene's wall faces +y, where the camera is
-
-
-def _errors(t_cam_from_map: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    p = invert_transform(t_cam_from_map)[:3, 3] - invert_transform(truth)[:3, 3]
-    r = t_cam_from_map[:3, :3] @ truth[:3, :3].T
-    return float(np.linalg.norm(p)), float(
-        np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-    )
-
-
-def _down(t_cam_from_map: np.ndarray) -> np.ndarray:
-    return t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0])
 
 
 def _outline(corners: np.ndarray) -> np.ndarray:
@@ -59,23 +54,23 @@ def test_coarse_position_picks_the_right_one_of_two_like_doors(view):
     k, truth, detections = view
     position = invert_transform(truth)[:3, 3] + np.array([0.7, -0.5, 0.2])
     coarse = CoarsePose(
-        gravity_down_cam=_down(truth), position_map_m=position, position_sigma_m=1.5
+        gravity_down_cam=down_in_camera(truth), position_map_m=position, position_sigma_m=1.5
     )
     chosen = associate(detections, [DOOR_B, DOOR_A], k, None, coarse)
     assert chosen.door.door_id == "a"
-    assert _errors(chosen.solution.t_cam_from_map, truth)[0] < 0.15
+    assert pose_errors(chosen.solution.t_cam_from_map, truth)[0] < 0.15
     # Near door b's hypothetical camera instead, b wins: the position prior decides.
     coarse_b = CoarsePose(
-        gravity_down_cam=_down(truth),
+        gravity_down_cam=down_in_camera(truth),
         position_map_m=position + np.array([2.5, 0.0, 0.0]),
         position_sigma_m=1.5,
     )
     assert associate(detections, [DOOR_A, DOOR_B], k, None, coarse_b).door.door_id == "b"
 
 
-def test_explicit_door_id_and_its_errors(view):
+def test_explicit_door_id_and_itspose_errors(view):
     k, truth, detections = view
-    coarse = CoarsePose(gravity_down_cam=_down(truth))
+    coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))
     assert associate(detections, [DOOR_A, DOOR_B], k, None, coarse, door_id="b").door.door_id == "b"
     with pytest.raises(TrackerError, match="not among the candidate doors"):
         associate(detections, [DOOR_A], k, None, coarse, door_id="zzz")
@@ -87,7 +82,9 @@ def test_door_seen_from_behind_is_rejected(view):
     k, truth, detections = view
     flipped = CandidateDoor("back", DOOR_A.corners_map_m, -NORMAL)
     with pytest.raises(TrackerError, match="behind the door"):
-        associate(detections, [flipped], k, None, CoarsePose(gravity_down_cam=_down(truth)))
+        associate(
+            detections, [flipped], k, None, CoarsePose(gravity_down_cam=down_in_camera(truth))
+        )
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +107,7 @@ def test_edges_refine_a_corner_pose(scene):
     for _ in range(5):
         corners_px = _project(truth, scene.corners_map_m, scene.k) + rng.normal(0, 0.7, (4, 2))
         start = solve_pnp(
-            scene.corners_map_m, corners_px, scene.k, gravity_down_cam=_down(truth)
+            scene.corners_map_m, corners_px, scene.k, gravity_down_cam=down_in_camera(truth)
         ).t_cam_from_map
         refined = refine_with_edges(
             scene.image,
@@ -119,10 +116,10 @@ def test_edges_refine_a_corner_pose(scene):
             start,
             OpeningObservation(scene.corners_map_m, NORMAL, 0.0, corners_px),
             _scene_edges(),
-            gravity_down_cam=_down(truth),
+            gravity_down_cam=down_in_camera(truth),
         )
         assert refined.n_edge_points > 50
-        gains.append((_errors(start, truth)[0], _errors(refined.t_cam_from_map, truth)[0]))
+        gains.append((pose_errors(start, truth)[0], pose_errors(refined.t_cam_from_map, truth)[0]))
     before, after = np.mean(gains, axis=0)
     assert after < 0.7 * before and after < 0.04
     support_truth = edge_support(scene.image, _scene_edges(), truth, scene.k, None)
@@ -135,7 +132,7 @@ def test_whole_estimate_from_an_image(scene):
     camera = CameraModel(scene.k, np.zeros(5), 640, 480)
     position = invert_transform(truth)[:3, 3] + np.array([0.5, 0.8, -0.2])
     coarse = CoarsePose(
-        gravity_down_cam=_down(truth), position_map_m=position, position_sigma_m=2.0
+        gravity_down_cam=down_in_camera(truth), position_map_m=position, position_sigma_m=2.0
     )
     estimator = AbsolutePoseEstimator()
     result = estimator.estimate(
@@ -143,7 +140,7 @@ def test_whole_estimate_from_an_image(scene):
     )
     assert result.success, result.message
     assert result.door_id == "a" and result.n_points > 4
-    position_err, rotation_err = _errors(invert_transform(result.t_map_from_cam), truth)
+    position_err, rotation_err = pose_errors(invert_transform(result.t_map_from_cam), truth)
     # The detector's bottom corners are ~3 px off here (the door meets a textured floor); the
     # issue's 5 cm goal is not reached in this scene yet.
     assert position_err < 0.35 and rotation_err < 4.0

@@ -8,11 +8,11 @@ import cv2
 import numpy as np
 import pytest
 import shapely
-from door_scenes import camera_matrix, door_corners_map_m, look_at
+from door_scenes import camera_matrix, door_corners_map_m, down_in_camera, look_at, pose_errors
 
 from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
 from cityar_tracker.door_detector import Door
-from cityar_tracker.pnp import invert_transform, solve_pnp
+from cityar_tracker.pnp import solve_pnp
 from cityar_tracker.recessed_opening import OpeningObservation
 
 NORMAL = np.array([0.0, 1.0, 0.0])  # the wall face is at y = REVEAL_M, the door at y = 0
@@ -38,18 +38,6 @@ def _visible_quad_px(t_cam_from_map: np.ndarray) -> np.ndarray:
     return np.array([points[np.argmin(np.linalg.norm(points - c, axis=1))] for c in own])
 
 
-def _errors(t: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    dp = invert_transform(t)[:3, 3] - invert_transform(truth)[:3, 3]
-    r = t[:3, :3] @ truth[:3, :3].T
-    return float(np.linalg.norm(dp)), float(
-        np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-    )
-
-
-def _down(t: np.ndarray) -> np.ndarray:
-    return t[:3, :3] @ np.array([0.0, 0.0, -1.0])
-
-
 def test_sides_hidden_depend_on_where_the_camera_stands() -> None:
     opening = OpeningObservation(DOOR, NORMAL, REVEAL_M, np.zeros((4, 2)))
     # In front, within the door's width and below its top: both jambs face the camera.
@@ -69,12 +57,14 @@ def test_sides_hidden_depend_on_where_the_camera_stands() -> None:
 def test_pose_from_the_visible_quad_is_exact_where_corners_alone_are_biased(position) -> None:
     truth = look_at(np.array(position, float), np.array([0.0, 0.0, 1.0]))
     quad_px = _visible_quad_px(truth)
-    corners_only = solve_pnp(DOOR, quad_px, K, gravity_down_cam=_down(truth)).t_cam_from_map
-    biased_m, biased_deg = _errors(corners_only, truth)
+    corners_only = solve_pnp(
+        DOOR, quad_px, K, gravity_down_cam=down_in_camera(truth)
+    ).t_cam_from_map
+    biased_m, biased_deg = pose_errors(corners_only, truth)
     assert biased_m > 0.02 and biased_deg > 0.5
     opening = OpeningObservation(DOOR, NORMAL, REVEAL_M, quad_px)
-    solved, problem = opening.solve(corners_only, K, None, 0.5, _down(truth))
-    position_m, rotation_deg = _errors(solved, truth)
+    solved, problem = opening.solve(corners_only, K, None, 0.5, down_in_camera(truth))
+    position_m, rotation_deg = pose_errors(solved, truth)
     assert position_m < 1e-4 and rotation_deg < 1e-3
     assert opening.rms_px(solved, K, None) < 1e-3
     assert np.all(np.isfinite(problem.covariance(solved)))
@@ -84,8 +74,10 @@ def test_association_picks_the_door_past_its_reveal() -> None:
     truth = look_at(np.array([-2.5, 3.0, 1.5]), np.array([0.0, 0.0, 1.0]))
     quad_px = _visible_quad_px(truth) + np.random.default_rng(2).normal(0.0, 0.3, (4, 2))
     door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
-    chosen = associate([Door(quad_px, 0.9)], [door], K, None, CoarsePose(_down(truth)), None)
-    position_m, rotation_deg = _errors(chosen.solution.t_cam_from_map, truth)
+    chosen = associate(
+        [Door(quad_px, 0.9)], [door], K, None, CoarsePose(down_in_camera(truth)), None
+    )
+    position_m, rotation_deg = pose_errors(chosen.solution.t_cam_from_map, truth)
     assert position_m < 0.03 and rotation_deg < 0.5
     assert chosen.solution.rms_px < 1.0
 
