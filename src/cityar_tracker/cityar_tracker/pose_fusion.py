@@ -283,7 +283,7 @@ class PoseFusion:
         speed = float(np.linalg.norm(velocity))
         # Shrink a velocity the filter cannot tell from zero (a user standing, noisy anchors):
         # extrapolating noise moves the pose more than it helps.
-        variance = float(np.sum(self._motion.vv))
+        variance = float(np.mean(self._motion.vv))
         if speed**2 > 0:
             velocity *= max(0.0, 1.0 - variance / speed**2)
             speed = float(np.linalg.norm(velocity))
