@@ -214,3 +214,42 @@ def test_a_standing_user_does_not_drift_on_noisy_anchors() -> None:
     rng = np.random.default_rng(6)
     errors = _walk(PoseFusion(R_CAM_FROM_IMU), lambda t: np.array([3.0, 2.0, 1.5]), 0.05, rng)
     assert np.median(errors) < 0.06 and np.percentile(errors, 95) < 0.1
+
+
+def test_the_accelerometer_carries_the_pose_while_the_walk_speeds_up() -> None:
+    """Speeding up at 0.5 m/s² with anchors every 0.5 s that arrive 0.45 s late (a loaded
+    graph): a constant velocity lags by decimetres, the measured acceleration does not."""
+
+    def position_at(t_s: float) -> np.ndarray:
+        return np.array([0.25 * min(t_s, 3.0) ** 2 + 1.5 * max(t_s - 3.0, 0.0), 2.0, 1.5])
+
+    def accel_map(t_s: float) -> np.ndarray:
+        return np.array([0.5 if t_s < 3.0 else 0.0, 0.0, 0.0])
+
+    def run(with_accelerometer: bool) -> float:
+        fusion = PoseFusion(R_CAM_FROM_IMU)
+        covariance = np.diag([1e-4] * 3 + [1e-6] * 3)
+        pending, errors = [], []
+        for k in range(1200):
+            t_s = k * 0.005
+            t_ns = int(t_s * 1e9)
+            q = _imu_quat_wxyz(t_s)
+            r_world_from_imu = Rotation.from_quat([q[1], q[2], q[3], q[0]])
+            force_world = R_WORLD_FROM_MAP.apply(accel_map(t_s) + np.array([0.0, 0.0, 9.80665]))
+            force_imu = r_world_from_imu.inv().apply(force_world)
+            fusion.add_orientation(t_ns, q, force_imu if with_accelerometer else None)
+            if k % 100 == 0:
+                pending.append((t_s + 0.45, t_ns, _truth_map_from_cam(t_s), position_at(t_s)))
+            while pending and pending[0][0] <= t_s:
+                _, stamp, r, p = pending.pop(0)
+                fusion.add_anchor(stamp, r, p, covariance)
+            pose = fusion.current()
+            # Once three anchors have given a velocity and its first correction has faded, through the
+            # speeding up and the steady walk after it.
+            if pose is not None and t_s > 2.0:
+                errors.append(float(np.linalg.norm(pose.p_map_cam_m - position_at(t_s))))
+        return float(np.percentile(errors, 95))
+
+    constant_velocity, inertial = run(False), run(True)
+    assert constant_velocity > 0.15
+    assert inertial < 0.06 and inertial < 0.25 * constant_velocity

@@ -49,7 +49,11 @@ def main(argv: list[str] | None = None) -> int:
         q = quat_msg_to_wxyz(msg.orientation)
         if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
             return
-        fusion.add_orientation(stamp_to_ns(msg.header.stamp), q)
+        a = msg.linear_acceleration
+        force = np.array([a.x, a.y, a.z])
+        # An all-zero reading is "not measured" (a publisher without an accelerometer).
+        usable = bool(np.all(np.isfinite(force)) and np.any(force))
+        fusion.add_orientation(stamp_to_ns(msg.header.stamp), q, force if usable else None)
         fused = fusion.current()
         if fused is None:
             return

@@ -70,6 +70,10 @@ class FusionConfig:
     # most ``velocity_horizon_s`` past the newest anchor (then the pose holds, or follows the
     # coarse position). A velocity is used once ``min_velocity_anchors`` anchors are in.
     walking_accel_m_per_s2: float = 0.6
+    # With the accelerometer (specific force, phone_imu) the filter predicts with the measured
+    # acceleration instead; what is left is its error (bias, the filter's tilt), σ this.
+    imu_accel_sigma_m_per_s2: float = 1.0
+    gravity_m_per_s2: float = 9.80665
     min_anchor_sigma_m: float = 0.01
     max_speed_m_per_s: float = 2.5
     velocity_horizon_s: float = 1.0
@@ -120,6 +124,8 @@ class PoseFusion:
         self._cfg = config or FusionConfig()
         self._stamps: deque[int] = deque()
         self._quats_xyzw: deque[np.ndarray] = deque()
+        # Specific force in the filter's world frame per sample (m/s², NaN when not given).
+        self._forces_world: deque[np.ndarray] = deque()
         self._anchor: _Anchor | None = None
         self._blend_from: tuple[Rotation, np.ndarray] | None = None
         self._blend_start_ns = 0
@@ -136,17 +142,31 @@ class PoseFusion:
     def has_anchor(self) -> bool:
         return self._anchor is not None
 
-    def add_orientation(self, stamp_ns: int, q_world_from_imu_wxyz: np.ndarray) -> None:
-        """An orientation-filter sample; out-of-order or duplicate stamps are ignored."""
+    def add_orientation(
+        self,
+        stamp_ns: int,
+        q_world_from_imu_wxyz: np.ndarray,
+        specific_force_imu_m_s2: np.ndarray | None = None,
+    ) -> None:
+        """An orientation-filter sample, with the accelerometer's reading (phone_imu, m/s², the
+        ROS convention: +g up at rest) when there is one; out-of-order or duplicate stamps are
+        ignored."""
         if self._stamps and stamp_ns <= self._stamps[-1]:
             return
         q = np.asarray(q_world_from_imu_wxyz, dtype=np.float64)
+        q_xyzw = np.array([q[1], q[2], q[3], q[0]])
         self._stamps.append(stamp_ns)
-        self._quats_xyzw.append(np.array([q[1], q[2], q[3], q[0]]))
+        self._quats_xyzw.append(q_xyzw)
+        self._forces_world.append(
+            np.full(3, np.nan)
+            if specific_force_imu_m_s2 is None
+            else Rotation.from_quat(q_xyzw).apply(np.asarray(specific_force_imu_m_s2, float))
+        )
         horizon = stamp_ns - int(self._cfg.buffer_s * 1e9)
         while self._stamps and self._stamps[0] < horizon:
             self._stamps.popleft()
             self._quats_xyzw.popleft()
+            self._forces_world.popleft()
         while self._waiting and self._waiting[0][0] <= stamp_ns:
             self._apply_anchor(*self._waiting.popleft())
 
@@ -247,6 +267,30 @@ class PoseFusion:
                 self._blend_start_ns = self._stamps[-1]
         self.anchors_accepted += 1
 
+    def _inertial_motion(
+        self, start_ns: int, end_ns: int, r_map_from_world: Rotation
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Displacement (m) and velocity change (m/s) in map from the accelerometer over
+        (start, end]: the specific force turned into map, less gravity, integrated twice; None
+        where a sample lacks it. Over the second or so between anchors its bias and the filter's
+        tilt cost centimetres; the anchors correct the rest."""
+        if end_ns <= start_ns:
+            return np.zeros(3), np.zeros(3)
+        lo = bisect.bisect_right(self._stamps, start_ns)
+        hi = bisect.bisect_right(self._stamps, end_ns)
+        if lo == 0 or hi <= lo:
+            return None
+        stamps = np.array([start_ns] + [self._stamps[i] for i in range(lo, hi)], np.int64)
+        forces = np.array([self._forces_world[i] for i in range(lo, hi)])
+        if not np.all(np.isfinite(forces)):
+            return None
+        dt = np.diff(stamps) / 1e9
+        accel = r_map_from_world.apply(forces) - np.array([0.0, 0.0, self._cfg.gravity_m_per_s2])
+        dv = np.cumsum(accel * dt[:, None], axis=0)
+        v_before = np.vstack([np.zeros(3), dv[:-1]])
+        dp = np.sum(v_before * dt[:, None] + 0.5 * accel * dt[:, None] ** 2, axis=0)
+        return dp, dv[-1]
+
     def _motion_fit(
         self, stamp_ns: int, position_map_m: np.ndarray, covariance: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -259,10 +303,20 @@ class PoseFusion:
             self._motion = _MotionState(stamp_ns, position_map_m.copy(), np.zeros(3), variance_m2)
             return None
         dt = (stamp_ns - state.stamp_ns) / 1e9
-        q = self._cfg.walking_accel_m_per_s2**2
-        # Per axis, state (p, v): predict with F = [[1, dt], [0, 1]], white acceleration.
+        # Per axis, state (p, v): predict with F = [[1, dt], [0, 1]] and the measured
+        # acceleration when there is one, else white acceleration.
+        inertial = (
+            None
+            if self._anchor is None
+            else self._inertial_motion(state.stamp_ns, stamp_ns, self._anchor.r_map_from_world)
+        )
         p = state.p + state.v * dt
         v = state.v
+        if inertial is None:
+            q = self._cfg.walking_accel_m_per_s2**2
+        else:
+            q = self._cfg.imu_accel_sigma_m_per_s2**2
+            p, v = p + inertial[0], v + inertial[1]
         pp = state.pp + 2 * dt * state.pv + dt**2 * state.vv + q * dt**4 / 4
         pv = state.pv + dt * state.vv + q * dt**3 / 2
         vv = state.vv + q * dt**2
@@ -350,7 +404,13 @@ class PoseFusion:
         dt = max(0.0, (stamp_ns - a.stamp_ns) / 1e9)
         have_coarse = a.coarse_at_anchor_m is not None and self._coarse is not None
         if a.velocity_map_m_per_s is not None:
-            p += a.velocity_map_m_per_s * min(dt, self._cfg.velocity_horizon_s)
+            horizon_s = min(dt, self._cfg.velocity_horizon_s)
+            p += a.velocity_map_m_per_s * horizon_s
+            inertial = self._inertial_motion(
+                a.stamp_ns, a.stamp_ns + int(horizon_s * 1e9), a.r_map_from_world
+            )
+            if inertial is not None:
+                p += inertial[0]
         elif have_coarse:
             p += self._coarse[1] - a.coarse_at_anchor_m
         if self._blend_from is not None:
