@@ -13,9 +13,12 @@ older than the newest IMU sample (detection latency), so orientation samples are
 ``r_world_from_imu(t_a)`` is interpolated at the image stamp; an anchor newer than the newest
 sample (the filter's output is late too) waits for it.
 
-Position: the anchors go through a constant-velocity Kalman filter and the pose moves on at its
-velocity (a user walking at 1 m/s is otherwise lagged by the time since the anchor image, 0.3–0.5
-s here); a velocity the filter cannot tell from zero is shrunk toward it. Without a velocity, the
+Position: the anchors go through a Kalman filter of position and velocity, and the pose moves on
+from the newest anchor at its velocity (a user walking at 1 m/s is otherwise lagged by the time
+since the anchor image, 0.3–0.5 s here). With the accelerometer, the measured acceleration (the
+specific force turned into map, less gravity) drives the filter's prediction and carries the pose
+between anchors, so a user speeding up or stopping is followed too; without it the filter assumes
+a constant velocity. A velocity the filter cannot tell from zero is shrunk toward it. Without a velocity, the
 coarse position's change since the anchor moves it when a coarse source (GNSS/PDR) is given.
 
 Rotation: both ``map`` and ``world`` have z up, so ``r_map_from_world`` is mostly a rotation about
