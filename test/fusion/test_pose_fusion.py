@@ -253,3 +253,27 @@ def test_the_accelerometer_carries_the_pose_while_the_walk_speeds_up() -> None:
     constant_velocity, inertial = run(False), run(True)
     assert constant_velocity > 0.15
     assert inertial < 0.06 and inertial < 0.25 * constant_velocity
+
+
+def test_one_wild_anchor_does_not_throw_the_pose() -> None:
+    """Standing, anchors good to 1 cm, one of them 30 cm off (a smeared frame): the pose stays
+    within centimetres instead of running off on the velocity that anchor would imply."""
+    rng = np.random.default_rng(7)
+    position = np.array([3.0, 2.0, 1.5])
+    calls = {"n": 0}
+
+    def position_at(t_s: float) -> np.ndarray:
+        return position
+
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    original = fusion.add_anchor
+
+    def add_anchor(stamp, r, p, covariance):
+        calls["n"] += 1
+        if calls["n"] == 10:
+            p = p + np.array([0.3, 0.0, 0.0])
+        return original(stamp, r, p, covariance)
+
+    fusion.add_anchor = add_anchor
+    errors = _walk(fusion, position_at, 0.01, rng)
+    assert np.max(errors) < 0.05

@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     use_edges = bool(node.declare_parameter("edge_refinement", True).value)
     edge_radius_m = float(node.declare_parameter("edge_radius", 6.0).value)
     max_fixes = int(node.declare_parameter("max_fixes", 0).value)
-    max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.5).value)
+    max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.3).value)
     if not db:
         log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
         rclpy.try_shutdown()

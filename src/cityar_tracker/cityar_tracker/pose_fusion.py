@@ -76,11 +76,17 @@ class FusionConfig:
     # With the accelerometer (specific force, phone_imu) the filter predicts with the measured
     # acceleration instead; what is left is its error (bias, the filter's tilt), σ this.
     imu_accel_sigma_m_per_s2: float = 1.0
+    # The accelerometer is integrated over at most this long (s) and not while the phone turns
+    # faster than this (rad/s); beyond, the constant-velocity model.
+    inertial_horizon_s: float = 1.0
+    inertial_max_turn_rate_rad_per_s: float = 1.0
     gravity_m_per_s2: float = 9.80665
     min_anchor_sigma_m: float = 0.01
     max_speed_m_per_s: float = 2.5
     velocity_horizon_s: float = 1.0
     min_velocity_anchors: int = 3
+    # χ² (3 dof) beyond which an anchor's position is an outlier to the motion filter (99.9 %).
+    motion_gate_chi2: float = 16.3
 
 
 @dataclass(frozen=True)
@@ -135,6 +141,7 @@ class PoseFusion:
         self._coarse: tuple[int, np.ndarray] | None = None
         self._yaw: tuple[float, float, int] | None = None
         self._motion: _MotionState | None = None
+        self._motion_outliers = 0
         # Anchors newer than the newest orientation sample, oldest first.
         self._waiting: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=8)
         self._tilt: tuple[np.ndarray, float, int] | None = None
@@ -279,6 +286,8 @@ class PoseFusion:
         tilt cost centimetres; the anchors correct the rest."""
         if end_ns <= start_ns:
             return np.zeros(3), np.zeros(3)
+        if end_ns - start_ns > self._cfg.inertial_horizon_s * 1e9:
+            return None
         lo = bisect.bisect_right(self._stamps, start_ns)
         hi = bisect.bisect_right(self._stamps, end_ns)
         if lo == 0 or hi <= lo:
@@ -288,6 +297,13 @@ class PoseFusion:
         if not np.all(np.isfinite(forces)):
             return None
         dt = np.diff(stamps) / 1e9
+        # While the phone turns fast the filter's gravity lags by degrees (3–4° at the start of
+        # a 90°/s turn, measured): that leak, integrated twice, is worse than no acceleration.
+        turns = Rotation.from_quat([self._quats_xyzw[i] for i in range(lo - 1, hi)])
+        if len(turns) > 1:
+            rates = (turns[:-1].inv() * turns[1:]).magnitude() / np.maximum(dt, 1e-6)
+            if float(np.max(rates)) > self._cfg.inertial_max_turn_rate_rad_per_s:
+                return None
         accel = r_map_from_world.apply(forces) - np.array([0.0, 0.0, self._cfg.gravity_m_per_s2])
         dv = np.cumsum(accel * dt[:, None], axis=0)
         v_before = np.vstack([np.zeros(3), dv[:-1]])
@@ -323,8 +339,23 @@ class PoseFusion:
         pp = state.pp + 2 * dt * state.pv + dt**2 * state.vv + q * dt**4 / 4
         pv = state.pv + dt * state.vv + q * dt**3 / 2
         vv = state.vv + q * dt**2
-        gain_p, gain_v = pp / (pp + variance_m2), pv / (pp + variance_m2)
         innovation = position_map_m - p
+        # An anchor far outside the prediction (a smeared frame, a wrong door) would throw the
+        # velocity, and the pose with it, for the next second: gated, unless the outliers keep
+        # coming — then the user did move that way, and the filter starts over there.
+        distance2 = float(np.sum(innovation**2 / (pp + variance_m2)))
+        if distance2 > self._cfg.motion_gate_chi2 and self._motion_outliers < 2:
+            # The prediction stands in for the anchor's position; the filter is left as it was.
+            self._motion_outliers += 1
+            if state.n < self._cfg.min_velocity_anchors:
+                return None
+            return p, self._usable_velocity(v, vv)
+        if distance2 > self._cfg.motion_gate_chi2:
+            self._motion = _MotionState(stamp_ns, position_map_m.copy(), np.zeros(3), variance_m2)
+            self._motion_outliers = 0
+            return None
+        self._motion_outliers = 0
+        gain_p, gain_v = pp / (pp + variance_m2), pv / (pp + variance_m2)
         self._motion = _MotionState(
             stamp_ns,
             p + gain_p * innovation,
@@ -336,17 +367,21 @@ class PoseFusion:
         )
         if self._motion.n < self._cfg.min_velocity_anchors:
             return None
-        velocity = self._motion.v.copy()
+        return self._motion.p.copy(), self._usable_velocity(self._motion.v, self._motion.vv)
+
+    def _usable_velocity(self, v_m_per_s: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        """The filter's velocity, shrunk where it cannot be told from zero and capped."""
+        velocity = np.array(v_m_per_s, dtype=np.float64)
         speed = float(np.linalg.norm(velocity))
         # Shrink a velocity the filter cannot tell from zero (a user standing, noisy anchors):
         # extrapolating noise moves the pose more than it helps.
-        variance = float(np.mean(self._motion.vv))
+        variance = float(np.mean(vv))
         if speed**2 > 0:
             velocity *= max(0.0, 1.0 - variance / speed**2)
             speed = float(np.linalg.norm(velocity))
         if speed > self._cfg.max_speed_m_per_s:
             velocity *= self._cfg.max_speed_m_per_s / speed
-        return self._motion.p.copy(), velocity
+        return velocity
 
     def _turn_rate_at(self, stamp_ns: int) -> float:
         """The phone's rotation rate (rad/s) around ``stamp_ns``, from the buffered orientation
@@ -409,11 +444,13 @@ class PoseFusion:
         if a.velocity_map_m_per_s is not None:
             horizon_s = min(dt, self._cfg.velocity_horizon_s)
             p += a.velocity_map_m_per_s * horizon_s
+            inertial_s = min(horizon_s, self._cfg.inertial_horizon_s)
             inertial = self._inertial_motion(
-                a.stamp_ns, a.stamp_ns + int(horizon_s * 1e9), a.r_map_from_world
+                a.stamp_ns, a.stamp_ns + int(inertial_s * 1e9), a.r_map_from_world
             )
             if inertial is not None:
-                p += inertial[0]
+                # Past the integration window the velocity it reached carries on.
+                p += inertial[0] + inertial[1] * (horizon_s - inertial_s)
         elif have_coarse:
             p += self._coarse[1] - a.coarse_at_anchor_m
         if self._blend_from is not None:
