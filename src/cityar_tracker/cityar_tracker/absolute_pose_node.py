@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -201,7 +200,6 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-    from scipy.spatial.transform import Rotation
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
     from cityar_msgs.msg import DoorDetection, DoorDetections
@@ -210,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     from cityar_render.phone_camera import t_cam_from_imu
     from cityar_tracker.absolute_pose import AbsolutePoseEstimator
     from cityar_tracker.door_association import CoarsePose
+    from cityar_tracker.orientation_buffer import OrientationBuffer
     from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
     from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
@@ -245,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     estimator = AbsolutePoseEstimator()
     state: dict = {"image": None, "stamp": None, "camera": None, "position": None, "sigma": None}
-    imu_buffer: deque[tuple[int, np.ndarray]] = deque(maxlen=400)
+    orientations = OrientationBuffer(maxlen=400)
     last_run = [0.0]
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -267,21 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         return out
 
     def r_map_from_cam_at(stamp_ns: int) -> np.ndarray | None:
-        if not imu_buffer:
-            return None
-        _, q = min(imu_buffer, key=lambda s: abs(s[0] - stamp_ns))
-        r_map_from_imu = Rotation.from_quat(q, scalar_first=True).as_matrix()
-        return r_map_from_imu @ r_imu_from_cam
-
-    def turn_rate_at(stamp_ns: int, half_window_ns: int = 50_000_000) -> float:
-        """The phone's rotation rate (rad/s) around ``stamp_ns`` from the orientation buffer."""
-        near = [(t, q) for t, q in imu_buffer if abs(t - stamp_ns) <= half_window_ns]
-        if len(near) < 2 or near[-1][0] <= near[0][0]:
-            return 0.0
-        turn = Rotation.from_quat(near[0][1], scalar_first=True).inv() * Rotation.from_quat(
-            near[-1][1], scalar_first=True
-        )
-        return float(turn.magnitude()) / ((near[-1][0] - near[0][0]) / 1e9)
+        r_map_from_imu = orientations.nearest(stamp_ns)
+        return None if r_map_from_imu is None else r_map_from_imu.as_matrix() @ r_imu_from_cam
 
     def run_estimate(image, header, camera: CameraModel, door_id: str) -> AbsolutePose:
         stamp_ns = stamp_to_ns(header.stamp)
@@ -338,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     def on_imu(msg: Imu) -> None:
         q = quat_msg_to_wxyz(msg.orientation)
         if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
-            imu_buffer.append((stamp_to_ns(msg.header.stamp), q))
+            orientations.add(stamp_to_ns(msg.header.stamp), q)
 
     def on_position(msg: PoseWithCovarianceStamped) -> None:
         p = msg.pose.pose.position
@@ -412,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         if frame is not None and max_turn_rate > 0:
             # A frame taken while the phone turns fast is smeared (90°/s × 10 ms ≈ 8 px here)
             # and its stamp's error becomes a rotation error: wait for a steadier one.
-            rate = turn_rate_at(stamp_to_ns(frame[1].header.stamp))
+            rate = orientations.turn_rate_rad_per_s(stamp_to_ns(frame[1].header.stamp))
             if rate > max_turn_rate:
                 return
         try:

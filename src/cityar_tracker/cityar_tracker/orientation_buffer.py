@@ -1,0 +1,45 @@
+"""The recent orientation samples of a node that needs the phone's attitude at an image's
+stamp: the nearest sample, and how fast the phone turned around it.
+
+Quaternions (w, x, y, z) rotate ``phone_imu`` into the filter's world frame; stamps are integer
+nanoseconds. Samples arrive in stamp order (a late one is kept, lookups search all).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+class OrientationBuffer:
+    """The last ``maxlen`` orientation samples."""
+
+    def __init__(self, maxlen: int = 400) -> None:
+        self._samples: deque[tuple[int, np.ndarray]] = deque(maxlen=maxlen)
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def add(self, stamp_ns: int, q_world_from_imu_wxyz: np.ndarray) -> None:
+        self._samples.append((stamp_ns, np.asarray(q_world_from_imu_wxyz, dtype=np.float64)))
+
+    def nearest(self, stamp_ns: int) -> Rotation | None:
+        """The sample nearest to ``stamp_ns`` as world ← phone_imu; None when empty."""
+        if not self._samples:
+            return None
+        _, q = min(self._samples, key=lambda s: abs(s[0] - stamp_ns))
+        return Rotation.from_quat(q, scalar_first=True)
+
+    def turn_rate_rad_per_s(self, stamp_ns: int, half_window_ns: int = 50_000_000) -> float:
+        """The rotation between the first and the last sample within ±``half_window_ns`` of
+        ``stamp_ns`` over their time apart (rad/s); 0 with fewer than two samples there."""
+        near = [(t, q) for t, q in self._samples if abs(t - stamp_ns) <= half_window_ns]
+        if len(near) < 2 or near[-1][0] <= near[0][0]:
+            return 0.0
+        (t0, q0), (t1, q1) = near[0], near[-1]
+        turn = Rotation.from_quat(q0, scalar_first=True).inv() * Rotation.from_quat(
+            q1, scalar_first=True
+        )
+        return float(turn.magnitude()) / ((t1 - t0) / 1e9)
