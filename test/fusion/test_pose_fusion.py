@@ -179,23 +179,46 @@ def test_sharp_anchors_correct_the_filters_tilt() -> None:
     assert _angle_deg(final.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)) < 0.15
 
 
-def _walk(fusion: PoseFusion, position_at, sigma_m: float, rng: np.random.Generator) -> list:
-    """Orientation at 200 Hz for 6 s, an anchor of the position every 0.25 s arriving 0.3 s
-    late; the fused position error (m) at every sample after the first second."""
+def _walk(
+    position_at,
+    sigma_m: float,
+    rng: np.random.Generator | None = None,
+    interval_s: float = 0.25,
+    delay_s: float = 0.3,
+    accel_map_at=None,
+    from_s: float = 1.0,
+    wild_anchor: tuple[int, np.ndarray] | None = None,
+) -> list:
+    """Orientation at 200 Hz for 6 s (with the accelerometer's reading when ``accel_map_at``
+    gives the true acceleration in map), an anchor of the position every ``interval_s``
+    arriving ``delay_s`` late (noise of σ ``sigma_m`` when ``rng`` is given; anchor number n of
+    ``wild_anchor`` moved by its offset); the fused position error (m) at every sample after
+    ``from_s``."""
+    fusion = PoseFusion(R_CAM_FROM_IMU)
     covariance = np.diag([sigma_m**2] * 3 + [1e-6] * 3)
-    pending, errors = [], []
+    pending, errors, n = [], [], 0
     for k in range(1200):
         t_s = k * 0.005
         t_ns = int(t_s * 1e9)
-        fusion.add_orientation(t_ns, _imu_quat_wxyz(t_s))
-        if k % 50 == 0:
-            measured = position_at(t_s) + rng.normal(0.0, sigma_m, 3)
-            pending.append((t_s + 0.3, t_ns, _truth_map_from_cam(t_s), measured))
+        q = _imu_quat_wxyz(t_s)
+        force_imu = None
+        if accel_map_at is not None:
+            force_world = R_WORLD_FROM_MAP.apply(accel_map_at(t_s) + np.array([0.0, 0.0, 9.80665]))
+            force_imu = Rotation.from_quat([q[1], q[2], q[3], q[0]]).inv().apply(force_world)
+        fusion.add_orientation(t_ns, q, force_imu)
+        if k % round(interval_s / 0.005) == 0:
+            measured = position_at(t_s)
+            if rng is not None:
+                measured = measured + rng.normal(0.0, sigma_m, 3)
+            n += 1
+            if wild_anchor is not None and n == wild_anchor[0]:
+                measured = measured + wild_anchor[1]
+            pending.append((t_s + delay_s, t_ns, _truth_map_from_cam(t_s), measured))
         while pending and pending[0][0] <= t_s:
             _, stamp, r, p = pending.pop(0)
             fusion.add_anchor(stamp, r, p, covariance)
         pose = fusion.current()
-        if pose is not None and t_s > 1.0:
+        if pose is not None and t_s > from_s:
             errors.append(float(np.linalg.norm(pose.p_map_cam_m - position_at(t_s))))
     return errors
 
@@ -204,7 +227,7 @@ def test_a_walking_user_is_not_lagged_by_the_anchor_latency() -> None:
     """At 1 m/s with anchors 0.3 s late, holding the anchor's position would lag by 0.3 m; the
     anchors' velocity carries the pose on."""
     rng = np.random.default_rng(5)
-    errors = _walk(PoseFusion(R_CAM_FROM_IMU), lambda t: np.array([1.0 * t, 2.0, 1.5]), 0.01, rng)
+    errors = _walk(lambda t: np.array([1.0 * t, 2.0, 1.5]), 0.01, rng)
     assert np.median(errors) < 0.05 and np.max(errors) < 0.1
 
 
@@ -212,7 +235,7 @@ def test_a_standing_user_does_not_drift_on_noisy_anchors() -> None:
     """Standing still with 5 cm (per axis) anchor noise: the fused position stays within it, the
     velocity the noise suggests is not extrapolated."""
     rng = np.random.default_rng(6)
-    errors = _walk(PoseFusion(R_CAM_FROM_IMU), lambda t: np.array([3.0, 2.0, 1.5]), 0.05, rng)
+    errors = _walk(lambda t: np.array([3.0, 2.0, 1.5]), 0.05, rng)
     assert np.median(errors) < 0.06 and np.percentile(errors, 95) < 0.1
 
 
@@ -227,27 +250,16 @@ def test_the_accelerometer_carries_the_pose_while_the_walk_speeds_up() -> None:
         return np.array([0.5 if t_s < 3.0 else 0.0, 0.0, 0.0])
 
     def run(with_accelerometer: bool) -> float:
-        fusion = PoseFusion(R_CAM_FROM_IMU)
-        covariance = np.diag([1e-4] * 3 + [1e-6] * 3)
-        pending, errors = [], []
-        for k in range(1200):
-            t_s = k * 0.005
-            t_ns = int(t_s * 1e9)
-            q = _imu_quat_wxyz(t_s)
-            r_world_from_imu = Rotation.from_quat([q[1], q[2], q[3], q[0]])
-            force_world = R_WORLD_FROM_MAP.apply(accel_map(t_s) + np.array([0.0, 0.0, 9.80665]))
-            force_imu = r_world_from_imu.inv().apply(force_world)
-            fusion.add_orientation(t_ns, q, force_imu if with_accelerometer else None)
-            if k % 100 == 0:
-                pending.append((t_s + 0.45, t_ns, _truth_map_from_cam(t_s), position_at(t_s)))
-            while pending and pending[0][0] <= t_s:
-                _, stamp, r, p = pending.pop(0)
-                fusion.add_anchor(stamp, r, p, covariance)
-            pose = fusion.current()
-            # Once three anchors have given a velocity and its first correction has faded, through the
-            # speeding up and the steady walk after it.
-            if pose is not None and t_s > 2.0:
-                errors.append(float(np.linalg.norm(pose.p_map_cam_m - position_at(t_s))))
+        # Once three anchors have given a velocity and its first correction has faded: the
+        # speeding up and the steady walk after it.
+        errors = _walk(
+            position_at,
+            0.01,
+            interval_s=0.5,
+            delay_s=0.45,
+            accel_map_at=accel_map if with_accelerometer else None,
+            from_s=2.0,
+        )
         return float(np.percentile(errors, 95))
 
     constant_velocity, inertial = run(False), run(True)
@@ -259,21 +271,10 @@ def test_one_wild_anchor_does_not_throw_the_pose() -> None:
     """Standing, anchors good to 1 cm, one of them 30 cm off (a smeared frame): the pose stays
     within centimetres instead of running off on the velocity that anchor would imply."""
     rng = np.random.default_rng(7)
-    position = np.array([3.0, 2.0, 1.5])
-    calls = {"n": 0}
-
-    def position_at(t_s: float) -> np.ndarray:
-        return position
-
-    fusion = PoseFusion(R_CAM_FROM_IMU)
-    original = fusion.add_anchor
-
-    def add_anchor(stamp, r, p, covariance):
-        calls["n"] += 1
-        if calls["n"] == 10:
-            p = p + np.array([0.3, 0.0, 0.0])
-        return original(stamp, r, p, covariance)
-
-    fusion.add_anchor = add_anchor
-    errors = _walk(fusion, position_at, 0.01, rng)
+    errors = _walk(
+        lambda t: np.array([3.0, 2.0, 1.5]),
+        0.01,
+        rng,
+        wild_anchor=(10, np.array([0.3, 0.0, 0.0])),
+    )
     assert np.max(errors) < 0.05
