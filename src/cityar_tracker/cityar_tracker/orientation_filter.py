@@ -157,6 +157,21 @@ def _twist_yaw(q: tuple) -> float:
     return 2.0 * math.atan2(q[3], q[0])
 
 
+def _half_step_back(gyr, ts: float) -> tuple[float, float, float, float]:
+    """The body rotation of minus half a sample interval at rate ``gyr`` (rad/s, already scaled
+    by the sample's real interval). VQF turns by the whole step ω·Ts at each sample, so its output
+    is the attitude half an interval after the sample's stamp (2.5 ms at 200 Hz: 0.4° at 170°/s,
+    measured as a turn-rate-proportional error on the look-around); turning back by half a step
+    puts it at the stamp."""
+    half = -0.5 * ts
+    x, y, z = gyr[0] * half, gyr[1] * half, gyr[2] * half
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), x * s, y * s, z * s)
+
+
 def _bad_vector(v) -> str | None:
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
@@ -223,6 +238,7 @@ class _PostProcessor:
             self.heading_std = min(self.heading_std + drift, c.heading_std_unknown_rad)
             q_mag = None if self.offset_q is None else _qmul(self.offset_q, q6)
         q_map = q6 if q_mag is None else _qmul(self.yaw_corr_q, q_mag)
+        q_map = _qmul(q_map, _half_step_back(gyr, self.ts))
         return self._smooth(q_map), tilt_std * tilt_std, self.heading_std * self.heading_std
 
     def _smooth(self, q: tuple) -> tuple:
