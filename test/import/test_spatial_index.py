@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cityar_import.database_writer import polygon_blob, polygon_wkb
 from cityar_import.importer import import_files
+from cityar_import.polygon_rows import polygon_blob, polygon_wkb
 from cityar_import.spatialite import connect_spatialite
 
 SQUARE = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 10.0, 5.0], [0.0, 10.0, 5.0]])

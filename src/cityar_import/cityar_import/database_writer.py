@@ -1,10 +1,10 @@
-"""Reader records -> rows of the city database (schema.py), triangulated on the way in.
+"""Reader records -> rows of the city database (schema.py).
 
-Objects and polygons are buffered and flushed in batches of a few thousand polygons: the batch is
-triangulated at once (triangulation.py vectorises over it) and handed to a sink as
-``(INSERT statement, rows)`` pairs, which the importer runs with executemany — in this process, or
-after they came over a pipe from a worker process (row_stream.py), so the writer never touches the
-database itself. Things that need the whole file — xlink:href geometry references, appearance
+Objects and polygons are buffered and flushed in batches of a few thousand polygons: the objects'
+rows go to a sink as ``(INSERT statement, rows)`` pairs, which the importer runs with executemany,
+their polygons as one PolygonBatch, which the importer triangulates into rows (polygon_rows.py) —
+in this process, or after they came over a pipe from a worker process (row_stream.py), so the
+writer never touches the database itself. Things that need the whole file — xlink:href geometry references, appearance
 targets, duplicate gml:ids, the city model's computed bbox — are settled afterwards with SQL
 (database_finish.py), so nothing of the document is held in memory.
 """
@@ -17,13 +17,13 @@ import sqlite3
 import struct
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from cityar_import import schema
 from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
-from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
+from cityar_import.polygon_rows import PolygonBatch
 
 FLUSH_POLYGONS = 4000
 # Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially. Surfaces,
@@ -71,11 +71,6 @@ def _to_json(value: object) -> str:
     return "".join(_C_ENCODER(value, 0))
 
 
-_WKB_POLYGON_HEADER = struct.Struct("<BII")
-_WKB_COUNT = struct.Struct("<I")
-# SpatiaLite BLOB geometry: start 0x00, little-endian 0x01, SRID, MBR, 0x7C, then the WKB body
-# (class type, rings) and an end byte 0xFE.
-_BLOB_HEADER = struct.Struct("<BBi4dB")
 _COLOURS = ("diffuseColor", "emissiveColor", "specularColor")
 
 
@@ -161,52 +156,15 @@ def _flag(fields: dict[str, object], key: str) -> int | None:
     return None if value is None else int(str(value).strip() in ("1", "true"))
 
 
-def polygon_wkb(rings: list[np.ndarray]) -> bytes | None:
-    """ISO WKB POLYGON Z (type 1003) with each ring closed; None when a ring is unusable."""
-    parts = [_WKB_POLYGON_HEADER.pack(1, 1003, len(rings))]
-    for ring in rings:
-        n = len(ring)
-        if n < 3:
-            return None
-        if ring[0].tolist() != ring[-1].tolist():
-            ring = np.vstack([ring, ring[:1]])
-            n += 1
-        parts.append(_WKB_COUNT.pack(n))
-        parts.append(ring.tobytes())
-    return b"".join(parts)
-
-
-def polygon_blob(rings: list[np.ndarray], srid: int, mbr: tuple[float, ...]) -> bytes | None:
-    """The SpatiaLite geometry BLOB ``GeomFromWKB(polygon_wkb(rings), srid)`` returns, byte for
-    byte: ``mbr`` = (min_x, min_y, max_x, max_y) of the outer ring (SpatiaLite's MBR of a polygon).
-    """
-    wkb = polygon_wkb(rings)
-    if wkb is None:
-        return None
-    return b"".join((_BLOB_HEADER.pack(0, 1, srid, *mbr, 0x7C), wkb[1:], b"\xfe"))
-
-
 def point_wkb(xyz: np.ndarray) -> bytes:
     """ISO WKB POINT Z (type 1001)."""
     return struct.pack("<BI3d", 1, 1001, *xyz)
 
 
-@dataclass
-class WriteStats:
-    """Counts of what was written (for the summary)."""
-
-    classes: Counter[str] = field(default_factory=Counter)
-    polygons: int = 0
-    invalid_polygons: int = 0
-    triangles: int = 0
-    terrain_triangles: int = 0
-    terrain_points: int = 0
-    invalid_reasons: Counter[str] = field(default_factory=Counter)
-    invalid_example: dict[str, str] = field(default_factory=dict)
-
-
-# Where the writer's rows go: (INSERT statement, its rows).
+# Where the writer's rows go: (INSERT statement, its rows); and its polygons, to be triangulated
+# (polygon_rows.py).
 RowSink = Callable[[str, list[tuple]], None]
+PolygonSink = Callable[[PolygonBatch], None]
 
 
 @dataclass(frozen=True)
@@ -234,6 +192,7 @@ class DatabaseWriter:
     def __init__(
         self,
         sink: RowSink,
+        polygon_sink: PolygonSink,
         *,
         srid: int,
         origin: np.ndarray,
@@ -241,12 +200,13 @@ class DatabaseWriter:
         first_ids: FirstIds,
     ) -> None:
         self._sink = sink
+        self._polygon_sink = polygon_sink
         self.srid = srid
         self.origin = np.asarray(origin, dtype=np.float64)
         self.source_file_id = source_file_id
-        self.stats = WriteStats()
+        # Objects and appearances by CityGML class.
+        self.classes: Counter[str] = Counter()
         self._next_id = first_ids.object
-        self._next_geometry_id = first_ids.geometry
         self._next_appearance_id = first_ids.appearance
         self._generated = 0
         self._objects: list[CityObjectRecord] = []
@@ -267,7 +227,7 @@ class DatabaseWriter:
                 obj.gml_id = f"cityar-f{self.source_file_id}-{self._generated}"
             self._objects.append(obj)
             self._n_pending_polygons += len(obj.polygons)
-            self.stats.classes[obj.cls] += 1
+            self.classes[obj.cls] += 1
         if self._n_pending_polygons >= FLUSH_POLYGONS:
             self.flush()
 
@@ -305,12 +265,12 @@ class DatabaseWriter:
             for target, ring, st in app.targets:
                 blob = None if st is None else np.ascontiguousarray(st, "<f4").tobytes()
                 self._target_rows.append((aid, target, ring, blob))
-            self.stats.classes[app.cls] += 1
+            self.classes[app.cls] += 1
 
     # -- flushing ------------------------------------------------------------------------------
 
     def flush(self) -> None:
-        """Triangulate everything queued and hand its rows to the sink."""
+        """Hand the rows of everything queued to the sinks."""
         objects, self._objects = self._objects, []
         self._n_pending_polygons = 0
         if objects:
@@ -340,7 +300,6 @@ class DatabaseWriter:
                     ring_sizes.append(len(ring))
                     point_arrays.append(ring)
         points = np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3))
-        batch = triangulate_polygons(points, np.array(ring_sizes), np.array(rings_per_polygon))
 
         # Per-polygon bbox (finite points only) for the objects' computed bboxes.
         finite = np.where(np.isfinite(points), points, np.nan)
@@ -371,7 +330,23 @@ class DatabaseWriter:
             own[obj.id] = (*lo, *hi) if box is None else _union(box, (*lo, *hi))
         self._bboxes(objects, own)
         self._insert_objects(objects)
-        self._insert_polygons(owners, polygons, batch, np.hstack([outer_min, outer_max]))
+        meta = [
+            (
+                *(obj.id, obj.gml_id, obj.cls, *obj.context),
+                *(poly.gml_id, poly.lod, poly.property, poly.geometry_type, poly.reversed),
+                *(poly.parse_error, poly.aggregates),
+            )
+            for obj, poly in zip(owners, polygons, strict=True)
+        ]
+        self._polygon_sink(
+            PolygonBatch(
+                points,
+                ring_sizes_arr,
+                np.array(rings_per_polygon, dtype=np.intp),
+                np.hstack([outer_min, outer_max]),
+                meta,
+            )
+        )
 
     @staticmethod
     def _bboxes(objects: list[CityObjectRecord], own: dict[int, tuple[float, ...]]) -> None:
@@ -445,123 +420,4 @@ class DatabaseWriter:
                 "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id) "
                 "VALUES (?, ?, ?, ?)",
                 ref_rows,
-            )
-
-    def _insert_polygons(
-        self,
-        owners: list[CityObjectRecord],
-        polygons: list[PolygonRecord],
-        batch: TriangulatedBatch,
-        outer_mbr: np.ndarray,
-    ) -> None:
-        tris_map = (batch.triangles - self.origin).astype("<f4")
-        mbrs = outer_mbr.tolist()
-        offsets = batch.offsets.tolist()
-        counts = batch.triangle_counts.tolist()
-        areas = batch.area_m2.tolist()
-        tri_areas = batch.triangulated_area_m2.tolist()
-        valid = batch.valid.tolist()
-        n_points = batch.n_points.tolist()
-        finite = [r is None or "NaN" not in r for r in batch.reasons]
-        geometry_rows = []
-        render_rows = []
-        member_rows = []
-        terrain_rows = []
-        rtree_rows = []
-        stats = self.stats
-        for i, (obj, poly) in enumerate(zip(owners, polygons, strict=True)):
-            reason = poly.parse_error or batch.reasons[i]
-            is_valid = valid[i] and poly.parse_error is None
-            if obj.cls == "TINRelief" and poly.geometry_type == "Triangle":
-                if counts[i] == 1:
-                    t = batch.triangles[offsets[i]]
-                    tm = t - self.origin
-                    wkb = polygon_wkb([t])
-                    terrain_rows.append(
-                        (obj.id, self.source_file_id, *tm.ravel().tolist(), wkb, self.srid)
-                    )
-                    stats.terrain_triangles += 1
-                else:
-                    stats.invalid_reasons[f"TIN triangle: {reason}"] += 1
-                continue
-            gid = self._next_geometry_id
-            self._next_geometry_id += 1
-            model, building, part, room = obj.context
-            blob = polygon_blob(poly.rings, self.srid, mbrs[i]) if finite[i] else None
-            geometry_rows.append(
-                (
-                    gid,
-                    poly.gml_id,
-                    obj.id,
-                    obj.gml_id,
-                    obj.cls,
-                    model,
-                    building,
-                    part,
-                    room,
-                    poly.lod,
-                    poly.property,
-                    poly.geometry_type,
-                    int(poly.reversed),
-                    len(poly.rings),
-                    n_points[i],
-                    areas[i] if math.isfinite(areas[i]) else None,
-                    int(is_valid),
-                    reason,
-                    counts[i],
-                    tri_areas[i],
-                    None,
-                    None,
-                    self.source_file_id,
-                    None,
-                    blob,
-                )
-            )
-            if blob is not None:
-                x0, y0, x1, y1 = mbrs[i]
-                rtree_rows.append((gid, x0, x1, y0, y1))
-            stats.polygons += 1
-            if not is_valid:
-                stats.invalid_polygons += 1
-                key = (reason or "invalid").split(" (")[0]
-                stats.invalid_reasons[key] += 1
-                stats.invalid_example.setdefault(key, poly.gml_id or obj.gml_id or "")
-            if counts[i]:
-                stats.triangles += counts[i]
-                render_rows.append(
-                    (
-                        gid,
-                        obj.id,
-                        obj.cls,
-                        model,
-                        building,
-                        part,
-                        room,
-                        poly.lod,
-                        None,
-                        None,
-                        counts[i],
-                        tris_map[offsets[i] : offsets[i + 1]].tobytes(),
-                    )
-                )
-            for agg in poly.aggregates:
-                member_rows.append((agg, gid))
-        geom_sql = "INSERT INTO geometries VALUES (" + ", ".join("?" * 25) + ")"
-        self._sink(geom_sql, geometry_rows)
-        self._sink(f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})", render_rows)
-        if member_rows:
-            self._sink("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
-        # The spatial index's own trigger is suspended during the load (schema.py): it costs 3×
-        # this direct insert of the bbox the polygon's geometry blob carries.
-        self._sink(
-            f"INSERT INTO {schema.GEOMETRIES_RTREE}(pkid, xmin, xmax, ymin, ymax) "
-            "VALUES (?, ?, ?, ?, ?)",
-            rtree_rows,
-        )
-        if terrain_rows:
-            self._sink(
-                "INSERT INTO terrain_triangles(relief_id, source_file_id, x0_map_m, y0_map_m, "
-                "z0_map_m, x1_map_m, y1_map_m, z1_map_m, x2_map_m, y2_map_m, z2_map_m, geom) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, GeomFromWKB(?, ?))",
-                terrain_rows,
             )

@@ -29,6 +29,7 @@ from cityar_import import schema
 from cityar_import.database_finish import finish_database
 from cityar_import.database_writer import first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
+from cityar_import.polygon_rows import PolygonBatch, PolygonStats, PolygonWriter
 from cityar_import.row_stream import Done, Header, WriterStart, citygml_rows, worker_rows
 from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
@@ -152,25 +153,37 @@ class _Session:
         )
         stream = worker_rows(path) if worker else citygml_rows(path)
         source_file_id = 0
+        polygon_writer: PolygonWriter | None = None
         try:
             message = next(stream)
             while not isinstance(message, Done):
                 if isinstance(message, Header):
                     answer = self._writer_start(path, message, fs)
                     source_file_id = answer.source_file_id
+                    polygon_writer = PolygonWriter(
+                        self.conn.executemany,
+                        srid=answer.srid,
+                        origin=answer.origin,
+                        source_file_id=source_file_id,
+                        first_geometry_id=answer.first_ids.geometry,
+                    )
                     message = stream.send(answer)
                     continue
-                for sql, rows in message.statements:
-                    self.conn.executemany(sql, rows)
+                for statement in message.statements:
+                    if isinstance(statement, PolygonBatch):
+                        assert polygon_writer is not None  # the header came first
+                        polygon_writer.write(statement)
+                    else:
+                        self.conn.executemany(*statement)
                 bar.update(message.bytes_read - bar.n)
                 bar.set_postfix(objects=message.n_objects, refresh=False)
                 message = next(stream)
         finally:
             stream.close()
             bar.close()
-        stats = message.stats
+        stats = polygon_writer.stats if polygon_writer is not None else PolygonStats()
         fs.version = message.version
-        fs.classes = stats.classes
+        fs.classes = message.classes
         fs.polygons = stats.polygons
         fs.invalid_polygons = stats.invalid_polygons
         fs.triangles = stats.triangles

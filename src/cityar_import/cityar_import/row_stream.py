@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
-from cityar_import.database_writer import DatabaseWriter, FirstIds, RowSink, WriteStats
+from cityar_import.database_writer import DatabaseWriter, FirstIds, PolygonSink, RowSink
 from cityar_import.errors import CityImportError
+from cityar_import.polygon_rows import PolygonBatch
 
 # Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
 MAX_HELD_BATCHES = 1000
@@ -54,20 +55,24 @@ class WriterStart:
     first_ids: FirstIds
 
 
+# An INSERT statement with its rows, or polygons for the importer to triangulate into rows.
+Statement = tuple[str, list[tuple]] | PolygonBatch
+
+
 @dataclass
 class Rows:
-    """INSERT statements with their rows; ``bytes_read`` / ``n_objects`` so far (progress)."""
+    """Statements in the order to run them; ``bytes_read`` / ``n_objects`` so far (progress)."""
 
-    statements: list[tuple[str, list[tuple]]]
+    statements: list[Statement]
     bytes_read: int
     n_objects: int
 
 
 @dataclass
 class Done:
-    """The file is through: what was written, the reader's findings and the file's SHA-256."""
+    """The file is through: objects by class, the reader's findings and the file's SHA-256."""
 
-    stats: WriteStats
+    classes: Counter[str]
     version: str | None
     skipped: Counter[str]
     sha256: str
@@ -108,11 +113,15 @@ def citygml_rows(path: Path) -> RowStream:
         read[0] += len(data)
 
     reader = CityGMLReader(path, on_chunk=on_chunk)
-    statements: list[tuple[str, list[tuple]]] = []
+    statements: list[Statement] = []
 
     def sink(sql: str, rows: list[tuple]) -> None:
         if rows:
             statements.append((sql, rows))
+
+    def polygon_sink(polygons: PolygonBatch) -> None:
+        if polygons.polygons:
+            statements.append(polygons)
 
     writer: DatabaseWriter | None = None
     held: list[FeatureBatch] = []
@@ -124,7 +133,7 @@ def citygml_rows(path: Path) -> RowStream:
             held.append(batch)
             if _first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
                 continue
-            writer = yield from _start(reader, held, sink)
+            writer = yield from _start(reader, held, sink, polygon_sink)
             held = []
         else:
             writer.add_objects(batch.objects)
@@ -134,20 +143,23 @@ def citygml_rows(path: Path) -> RowStream:
             statements.clear()
             reported = read[0]
     if writer is None:
-        writer = yield from _start(reader, held, sink)
+        writer = yield from _start(reader, held, sink, polygon_sink)
     writer.flush()
     yield Rows(statements[:], read[0], n_objects)
-    yield Done(writer.stats, reader.version, reader.skipped, digest.hexdigest(), read[0], n_objects)
+    yield Done(
+        writer.classes, reader.version, reader.skipped, digest.hexdigest(), read[0], n_objects
+    )
 
 
 def _start(
-    reader: CityGMLReader, held: list[FeatureBatch], sink: RowSink
+    reader: CityGMLReader, held: list[FeatureBatch], sink: RowSink, polygon_sink: PolygonSink
 ) -> Generator[Header, WriterStart | None, DatabaseWriter]:
     start = yield Header(reader.srs_names, _first_point(held))
     if start is None:
         raise RuntimeError("the importer did not answer the row stream's header")
     writer = DatabaseWriter(
         sink,
+        polygon_sink,
         srid=start.srid,
         origin=start.origin,
         source_file_id=start.source_file_id,
