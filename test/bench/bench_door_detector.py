@@ -5,7 +5,10 @@ Run: ``.venv/bin/pytest test/bench/bench_door_detector.py -s -o addopts=""``. Pr
 asserts nothing about time.
 
 Images: the simulator's ``door-images`` set (``CITYAR_DOOR_IMAGES=DIR`` with its labels.json, or
-generated here at 1280×960 from the LOD4 sample: ``cityar import`` + ``cityar simulate``), and
+generated here at 1280×960 from the LOD4 sample: ``cityar import`` + ``cityar simulate``: 80 door
+images and 80 door-free ones, 20 of the walls around the door views and 60 of posters, framed
+pictures, whiteboards, cupboards, windows, bare walls, corridor-like views and facades, so that
+one false positive is 1.25 % of TN, not 5 %), and
 this project's synthetic door photographs (test/pose/door_scenes.py: wooden, glass, metal,
 framed, open and painted doors, clutter, poor light). Each image is area-downscaled to the
 thesis's resolutions 240×180 … 1280×960. The simulator's images are undistorted first (same K),
@@ -67,7 +70,7 @@ def simulated_set(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path
         subprocess.run(
             [
                 *(str(cityar), "simulate", str(db), "--scenario", "door-images"),
-                *("--out", str(root), "--count", "80", "--seed", "7"),
+                *("--out", str(root), "--count", "80", "--door-free", "80", "--seed", "7"),
                 *("--width", "1280", "--height", "960"),
             ],
             check=True,

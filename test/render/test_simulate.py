@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import subprocess
@@ -21,7 +22,12 @@ from cityar_render.phone_camera import nexus5_camera
 from cityar_render.renderer import Batch, Renderer
 from cityar_render.sim_trajectories import look_around_turns
 from cityar_render.sim_world import load_sim_world
-from cityar_render.simulate import SimulationRequest, simulate_bag, simulate_door_images
+from cityar_render.simulate import (
+    DOOR_FREE_SCENES,
+    SimulationRequest,
+    simulate_bag,
+    simulate_door_images,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -264,6 +270,29 @@ def test_door_images_labels(world, tmp_path):
             assert (
                 0.3 * cv2.contourArea(quad) < cv2.contourArea(shown) <= 1.05 * cv2.contourArea(quad)
             )
+
+
+def test_more_door_free_images_leave_the_door_images_alone(world, tmp_path):
+    """Door-free images beyond a quarter of the door images come from the varied scenes, drawn
+    from their own random stream: the door images are the same bytes with or without them."""
+    request = SimulationRequest("door-images", seed=4, count=4, width=160, height=120)
+    plain = simulate_door_images(world, request, tmp_path / "plain")
+    more = simulate_door_images(
+        world, dataclasses.replace(request, door_free=2 * len(DOOR_FREE_SCENES)), tmp_path / "more"
+    )
+    for a, b in zip(plain["images"], more["images"], strict=False):
+        if not a["door_free"]:
+            assert a == b
+            assert (tmp_path / "plain" / a["image"]).read_bytes() == (
+                tmp_path / "more" / b["image"]
+            ).read_bytes()
+    extra = [i for i in more["images"] if i["door_free"] and "walls" not in i["tags"]]
+    # Nearly every scene finds a door-free view (30 draws each); all scenes are represented.
+    assert len(extra) >= 2 * len(DOOR_FREE_SCENES) - 2
+    assert {i["tags"][1] for i in extra} == {s.tag for s in DOOR_FREE_SCENES}
+    assert all(not i["doors"] and i["tags"][0] in {"M5", "M6"} for i in extra)
+    names = [i["image"] for i in more["images"]]
+    assert len(set(names)) == len(names)
 
 
 def test_command_line_errors_are_messages(lod4_db, world, tmp_path):

@@ -1,4 +1,5 @@
-"""Procedural surface textures for the simulator: plaster, wood, tiles, brick, doors, posters.
+"""Procedural surface textures for the simulator: plaster, wood, tiles, brick, doors, posters,
+whiteboards.
 
 Every texture is an RGB uint8 image drawn from the caller's seeded ``np.random.Generator`` with
 numpy and OpenCV only, so a seed reproduces it exactly. Surface textures tile (they are made
@@ -227,6 +228,24 @@ def cupboard_front(rng: np.random.Generator, width_m: float, height_m: float) ->
         cv2.circle(img, (x, int(h * 0.48)), 4, (60, 60, 60), -1)
     img[-int(0.08 * px_per_m) :] *= 0.6
     cv2.rectangle(img, (0, 0), (w - 1, h - 1), (base * 0.55).tolist(), 2)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def whiteboard(rng: np.random.Generator, width_m: float, height_m: float) -> np.ndarray:
+    """A whiteboard: glossy off-white with a brighter sheen, a few marker strokes and boxes."""
+    px_per_m = 200.0
+    w, h = max(int(width_m * px_per_m), 16), max(int(height_m * px_per_m), 16)
+    shade = 1.0 + 0.015 * _noise(rng, (h, w), 2.0)
+    shade += 0.06 * cv2.resize(rng.random((2, 3)).astype(np.float32), (w, h), cv2.INTER_CUBIC)
+    img = np.asarray([238, 240, 242], np.float32)[None, None, :] * shade[..., None]
+    for _ in range(int(rng.integers(0, 7))):
+        colour = np.array(rng.choice([[30, 30, 30], [40, 60, 170], [180, 40, 40], [40, 130, 60]]))
+        x0, y0 = int(rng.uniform(0.05, 0.7) * w), int(rng.uniform(0.05, 0.85) * h)
+        x1, y1 = x0 + int(rng.uniform(0.05, 0.3) * w), y0 + int(rng.uniform(0.0, 0.12) * h)
+        if rng.random() < 0.4:
+            cv2.rectangle(img, (x0, y0), (x1, y1), colour.tolist(), 2)
+        else:
+            cv2.line(img, (x0, y0), (x1, y1), colour.tolist(), 2)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 

@@ -3,7 +3,8 @@
 The model's own triangles get procedural textures by CityGML class (walls, floors, ceilings,
 roofs, terrain, furniture, windows, one texture per door). Around each door it adds what a real
 door has and the model does not: a dark gap and a frame on both sides, and handles. On the walls
-it adds distractors (posters, pictures, cupboards and shelves, some of them door-sized).
+it adds distractors (posters, pictures, cupboards and shelves, some of them door-sized; on
+request also tall posters, framed pictures and whiteboards).
 
 Truth is kept exact: the door polygon itself is never moved or covered, and its edge is where
 the image shows an edge. The leaf texture fills the polygon to its edge; the dark gap lies
@@ -42,6 +43,21 @@ GAP_OUTER_STANDOFF_M = 0.004
 FRAME_STANDOFF_M = 0.005
 FRAME_WIDTH_M = 0.07
 HANDLE_HEIGHT_M = 1.02
+# What ``_distractors`` draws from by default (the door scenes and the bags; a kind listed twice
+# is drawn twice as often). Other kinds: ``tall_poster`` (a door-sized banner or mirror hung
+# low), ``framed_picture`` (a picture in a frame that stands off the wall), ``whiteboard``.
+DEFAULT_DISTRACTOR_KINDS = ("poster", "picture", "cupboard", "shelf", "poster")
+# Flat distractors drawn as one textured rectangle on the wall, and their sizes (m): width,
+# height and the centre's height above the floor, each a uniform range; None: h / 2 (on the
+# floor) or, for a tall poster, its bottom 0.25-0.8 m above the floor.
+FLAT_KINDS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float] | None]]
+FLAT_KINDS = {
+    "poster": ((0.4, 1.0), (0.55, 1.2), (1.2, 1.7)),
+    "picture": ((0.3, 0.8), (0.25, 0.6), (1.2, 1.7)),
+    "tall_poster": ((0.5, 1.0), (1.4, 2.0), None),
+    "framed_picture": ((0.4, 0.9), (0.5, 1.3), (1.25, 1.7)),
+    "whiteboard": ((1.2, 2.4), (0.9, 1.2), (1.35, 1.6)),
+}
 
 # Classes that are not drawn: ClosureSurfaces close a volume virtually, nothing is there.
 HIDDEN_CLASSES = {"ClosureSurface"}
@@ -253,8 +269,10 @@ def _distractors(
     ids: _Ids,
     rng: np.random.Generator,
     out: DressedScene,
+    kinds: tuple[str, ...] = DEFAULT_DISTRACTOR_KINDS,
 ) -> None:
-    """Posters, pictures, cupboards and shelves on walls facing ``facing_map_m``."""
+    """Distractors of ``kinds`` (flat ones in ``FLAT_KINDS``, cupboards, shelves) on walls
+    facing ``facing_map_m``."""
     wall_classes = {"InteriorWallSurface", "WallSurface"}
     wall_ids = {
         int(i) for i, c in zip(world.object_ids, world.classes, strict=True) if c in wall_classes
@@ -282,11 +300,12 @@ def _distractors(
         along = _unit(np.cross([0.0, 0.0, 1.0], n))
         up = np.array([0.0, 0.0, 1.0])
         floor_z = float(tri[np.abs(_normals(tri) @ n) > 0.99][:, :, 2].min())
-        kind = str(rng.choice(["poster", "picture", "cupboard", "shelf", "poster"]))
-        if kind in ("poster", "picture"):
-            w = rng.uniform(0.4, 1.0) if kind == "poster" else rng.uniform(0.3, 0.8)
-            h = rng.uniform(0.55, 1.2) if kind == "poster" else rng.uniform(0.25, 0.6)
-            centre = np.array([p[0], p[1], floor_z + rng.uniform(1.2, 1.7)])
+        kind = str(rng.choice(list(kinds)))
+        if kind in FLAT_KINDS:
+            w_range, h_range, z_range = FLAT_KINDS[kind]
+            w, h = rng.uniform(*w_range), rng.uniform(*h_range)
+            z = rng.uniform(*z_range) if z_range else h / 2 + rng.uniform(0.25, 0.8)
+            centre = np.array([p[0], p[1], floor_z + z])
         else:
             w = rng.uniform(0.7, 1.2)
             h = rng.uniform(1.7, 2.1)
@@ -303,13 +322,17 @@ def _distractors(
         if not _on_wall(tri, corners):
             continue
         oid = ids.take()
-        if kind in ("poster", "picture"):
-            o = centre + 0.004 * n
+        if kind in FLAT_KINDS:
+            # A framed picture's frame is a box 2-4 cm deep around it; the picture sits in it.
+            stand_off = 0.004 if kind != "framed_picture" else rng.uniform(0.02, 0.04)
+            o = centre + stand_off * n
             pos = _rect(o, along, -up, -w / 2, w / 2, -h / 2, h / 2)
             uv = np.array([[0, 0], [1, 0], [1, 1], [0, 0], [1, 1], [0, 1]], float)
-            img = tex.poster(rng, w, h)
+            img = tex.whiteboard(rng, w, h) if kind == "whiteboard" else tex.poster(rng, w, h)
             out.batches.append(Batch(pos, [oid, oid], uv=uv, texture_rgb=img, name=kind))
-            out.added.append(AddedObject(oid, kind, False, corners + 0.004 * n))
+            if kind in ("framed_picture", "whiteboard"):
+                _frame_bars(centre, along, up, n, w, h, stand_off, kind, oid, rng, out)
+            out.added.append(AddedObject(oid, kind, False, corners + stand_off * n))
         else:
             depth = rng.uniform(0.35, 0.55)
             body_centre = centre + (depth / 2 + 0.01) * n
@@ -363,6 +386,29 @@ def _distractors(
         placed.append((centre, radius))
 
 
+def _frame_bars(centre, along, up, n, w, h, depth, kind, oid, rng, out: DressedScene) -> None:
+    """Four boxes around a ``w`` × ``h`` picture or board (m) standing ``depth`` off the wall:
+    a picture's wooden or painted frame 3-9 cm wide, a whiteboard's aluminium rim of 2 cm."""
+    bar = 0.02 if kind == "whiteboard" else rng.uniform(0.03, 0.09)
+    d = max(depth, 0.015) + 0.003
+    mid = centre + 0.5 * d * n
+    half_w, half_h = 0.5 * w + 0.5 * bar, 0.5 * h + 0.5 * bar
+    bars = [
+        _box(mid + s * half_h * up, along, up, n, (w + 2 * bar, bar, d)) for s in (-1.0, 1.0)
+    ] + [_box(mid + s * half_w * along, along, up, n, (bar, h, d)) for s in (-1.0, 1.0)]
+    pos = np.concatenate(bars)
+    texture = tex.metal(rng) if kind == "whiteboard" else tex.furniture_wood(rng)
+    out.batches.append(
+        Batch(
+            pos,
+            np.full(len(pos) // 3, oid),
+            uv=planar_uv(pos.reshape(-1, 3, 3), 1.0),
+            texture_rgb=texture,
+            name=f"{kind}_frame",
+        )
+    )
+
+
 def front_corners(centre, along, up, w, h) -> np.ndarray:
     """Corners TL, TR, BR, BL of a w×h rectangle around ``centre`` (4×3)."""
     return np.array(
@@ -379,9 +425,12 @@ def dress_world(
     facing_map_m: np.ndarray | None = None,
     region: tuple[np.ndarray, np.ndarray] | None = None,
     distractors: int = 6,
+    distractor_kinds: tuple[str, ...] = DEFAULT_DISTRACTOR_KINDS,
 ) -> DressedScene:
-    """Textured batches of ``world`` plus door details and ``distractors`` objects on walls that
-    face ``facing_map_m`` inside the box ``region`` (min, max in map; None: anywhere)."""
+    """Textured batches of ``world`` plus door details and ``distractors`` objects of
+    ``distractor_kinds``
+    on walls that face ``facing_map_m`` inside the box ``region`` (min, max in map; None:
+    anywhere)."""
     first = int(world.object_ids.max(initial=0)) + 1000
     ids = _Ids(first)
     out = DressedScene(batches=[], first_added_id=first)
@@ -449,7 +498,8 @@ def dress_world(
         )
         _door_extras(door, ids, rng, out)
     if facing_map_m is not None and distractors > 0:
-        _distractors(world, np.asarray(facing_map_m, float), region, distractors, ids, rng, out)
+        facing = np.asarray(facing_map_m, float)
+        _distractors(world, facing, region, distractors, ids, rng, out, distractor_kinds)
     return out
 
 

@@ -64,11 +64,37 @@ SCENARIOS: dict[str, ScenarioDefaults] = {
 
 
 @dataclass(frozen=True)
+class DoorFreeScene:
+    """A kind of door-free image: distractors of ``kinds`` on the room's walls (none: bare
+    walls), and what the camera aims at: ``distractor`` (one of them), ``window`` (a model
+    window), ``wall`` (a random wall point), ``along`` (down the room's long axis, converging
+    wall, floor and ceiling lines as in a corridor), ``facade`` (an outside wall, from outside)."""
+
+    tag: str
+    kinds: tuple[str, ...]
+    aim: str
+
+
+# The door-free images beyond the first ``count // 4`` cycle through these, so that a false
+# positive rate is measured on the things a door detector confuses with doors.
+DOOR_FREE_SCENES = (
+    DoorFreeScene("posters", ("poster", "tall_poster", "framed_picture", "picture"), "distractor"),
+    DoorFreeScene("boards", ("whiteboard", "framed_picture", "poster"), "distractor"),
+    DoorFreeScene("furniture", ("cupboard", "shelf", "tall_poster"), "distractor"),
+    DoorFreeScene("windows", ("poster", "picture", "whiteboard"), "window"),
+    DoorFreeScene("bare", (), "wall"),
+    DoorFreeScene("corridor", ("poster", "cupboard", "framed_picture", "whiteboard"), "along"),
+    DoorFreeScene("outdoor", (), "facade"),
+)
+
+
+@dataclass(frozen=True)
 class SimulationRequest:
     """What to simulate. ``light``: ``good`` (M5), ``poor`` (M6) or None (drawn from the seed);
     ``duration_s`` overrides the scenario's length where it has one (``rest``; ``look-around``:
     as many 4 s turns as fill it, default six: 28 s); ``count`` is the
-    number of door images (door-free ones are a quarter of it on top)."""
+    number of door images; ``door_free`` the number of door-free ones on top (None: a quarter
+    of ``count``; beyond that quarter they come from ``DOOR_FREE_SCENES``)."""
 
     scenario: str
     seed: int = 0
@@ -78,6 +104,7 @@ class SimulationRequest:
     light: str | None = None
     duration_s: float | None = None
     count: int = 20
+    door_free: int | None = None
     screen: str = "portrait"
     phone: str = "nexus5"
 
@@ -410,9 +437,11 @@ def _door_image_pose(view: traj.DoorView, distance_m: float, angle_rad: float, r
 
 def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path) -> dict:
     """The labelled still-image set (thesis 5.3.1): ``request.count`` door images at 3-9 m and
-    up to 70°, tagged M1-M4 by distance/angle and M5/M6 by light, plus ``count // 4``
-    door-free images of walls with door-like distractors. Writes ``out/NNN.jpg`` and
-    ``out/labels.json``; returns the labels."""
+    up to 70°, tagged M1-M4 by distance/angle and M5/M6 by light, plus ``request.door_free``
+    door-free images (default ``count // 4``): up to ``count // 4`` of the walls around the door
+    views with door-like distractors (tag ``walls``), the rest from ``DOOR_FREE_SCENES`` (tagged
+    by scene), drawn from a second random stream so the door images do not depend on them.
+    Writes ``out/NNN.jpg`` and ``out/labels.json``; returns the labels."""
     width, height, _ = request.resolved()
     out = Path(out)
     if out.exists():
@@ -423,9 +452,10 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
     images: list[dict] = []
     out.mkdir(parents=True)
     per_view: dict[int, tuple[traj.DoorView, PhoneCamera]] = {}
-    n_free = max(request.count // 4, 1)
+    n_free = max(request.count // 4, 1) if request.door_free is None else request.door_free
+    n_walls = min(n_free, max(request.count // 4, 1))
     try:
-        for i in range(request.count + n_free):
+        for i in range(request.count + n_walls):
             door_free = i >= request.count
             vi = int(rng.integers(len(views)))
             view = views[vi]
@@ -481,6 +511,8 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
                 ]
             )
             tags.append("M6" if poor else "M5")
+            if door_free:
+                tags.append("walls")
             images.append(
                 {
                     "image": name,
@@ -500,6 +532,9 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
                     "t_map_from_cam": np.round(pose, 6).tolist(),
                 }
             )
+        images += _door_free_images(
+            world, request, camera, out, request.count + n_walls, n_free - n_walls
+        )
     finally:
         for _, cam in per_view.values():
             cam.release()
@@ -517,6 +552,171 @@ def simulate_door_images(world: SimWorld, request: SimulationRequest, out: Path)
     }
     (out / "labels.json").write_text(json.dumps(labels, indent=1) + "\n")
     return labels
+
+
+def _door_free_images(
+    world: SimWorld,
+    request: SimulationRequest,
+    camera: CameraModel,
+    out: Path,
+    first: int,
+    count: int,
+) -> list[dict]:
+    """``count`` door-free images cycling through ``DOOR_FREE_SCENES`` (outdoor only where the
+    model has no room), written as ``out/NNN.jpg`` from number ``first`` on; their labels. An
+    image shows no pixel of a door or of its frame, gap or handle."""
+    if count <= 0:
+        return []
+    rng = np.random.default_rng([request.seed, 1])
+    scenes = [sc for sc in DOOR_FREE_SCENES if world.rooms or sc.aim == "facade"]
+    images: list[dict] = []
+    cams: dict[str, tuple[PhoneCamera, set[int], DressedScene]] = {}
+    try:
+        for j in range(count):
+            scene = scenes[j % len(scenes)]
+            room = world.rooms[int(rng.integers(len(world.rooms)))] if world.rooms else None
+            if scene.aim == "facade":
+                room = None
+            key = f"{scene.tag}:{room.gml_id if room else ''}"
+            if key not in cams:
+                region = (room.min_map_m, room.max_map_m) if room else None
+                facing = 0.5 * (room.min_map_m + room.max_map_m) if room else None
+                dressed = dress_world(
+                    world,
+                    rng,
+                    facing,
+                    region,
+                    distractors=12 if scene.kinds else 0,
+                    distractor_kinds=scene.kinds or ("poster",),
+                )
+                door_parts = {d.object_id + 1 for d in world.doors} | {
+                    a.object_id + 1 for a in dressed.added if a.kind in ("frame", "gap", "handle")
+                }
+                cams[key] = (PhoneCamera(world, dressed, camera), door_parts, dressed)
+            cam, door_parts, dressed = cams[key]
+            poor = bool(rng.random() < 0.5) if request.light is None else request.light == "poor"
+            lighting = _lighting(rng, room is not None, poor, world)
+            exposure = fx.POOR_LIGHT if poor else fx.GOOD_LIGHT
+            background = (0.1, 0.1, 0.1, 1.0) if room else (0.62, 0.72, 0.85, 1.0)
+            for _ in range(30):
+                pose = _door_free_pose(world, room, scene, dressed, rng)
+                if pose is None:
+                    continue
+                jpeg, frame, _ = cam.shoot(pose, None, lighting, exposure, rng, background)
+                if not np.isin(frame.ids, list(door_parts)).any():
+                    break
+            else:
+                continue
+            name = f"{first + j:03d}.jpg"
+            (out / name).write_bytes(jpeg)
+            images.append(
+                {
+                    "image": name,
+                    "door_free": True,
+                    "tags": ["M6" if poor else "M5", scene.tag],
+                    "distance_m": None,
+                    "angle_deg": None,
+                    "doors": [],
+                    "t_map_from_cam": np.round(pose, 6).tolist(),
+                }
+            )
+    finally:
+        for cam, _, _ in cams.values():
+            cam.release()
+    return images
+
+
+def _door_free_pose(world: SimWorld, room, scene: DoorFreeScene, dressed: DressedScene, rng):
+    """A phone pose (``t_map_from_cam``) for a door-free image of ``scene``: held upright at
+    1.2-1.7 m, 1.5-7 m from what it aims at and up to 70° off its normal; None where the draw
+    does not fit the room."""
+    eye_z = rng.uniform(1.2, 1.7)
+    if scene.aim == "along":
+        lo, hi = room.min_map_m, room.max_map_m
+        axis = int(np.argmax((hi - lo)[:2]))
+        sign = float(rng.choice([-1.0, 1.0]))
+        pos = lo + rng.uniform(0.15, 0.85, 3) * (hi - lo)
+        pos[axis] = (lo[axis] + 0.5) if sign > 0 else (hi[axis] - 0.5)
+        pos[2] = lo[2] + eye_z
+        yaw = np.radians(rng.uniform(-20, 20))
+        forward = np.zeros(3)
+        forward[axis] = sign * np.cos(yaw)
+        forward[1 - axis] = np.sin(yaw)
+        target = pos + 5.0 * forward + [0.0, 0.0, rng.uniform(-0.8, 0.4)]
+    else:
+        target, normal = _door_free_target(world, room, scene, dressed, rng)
+        if target is None:
+            return None
+        distance = rng.uniform(1.5, 7.0)
+        angle = np.radians(rng.uniform(-MAX_VIEW_ANGLE_DEG, MAX_VIEW_ANGLE_DEG))
+        side = _unit_xy(np.cross([0.0, 0.0, 1.0], normal))
+        pos = target + distance * (np.cos(angle) * _unit_xy(normal) + np.sin(angle) * side)
+        walls = world.triangles_map_m[world.classes == "WallSurface"].reshape(-1, 3)
+        floor_z = room.min_map_m[2] if room else float(walls[:, 2].min())
+        pos[2] = floor_z + eye_z
+        if room is not None and not room.contains(pos, 0.3)[0]:
+            return None
+        # Outdoors: not inside the building's footprint (grown by half a metre).
+        if room is None and np.all(
+            (pos[:2] > walls.min(0)[:2] - 0.5) & (pos[:2] < walls.max(0)[:2] + 0.5)
+        ):
+            return None
+        target = target + rng.uniform(-0.3, 0.3, 3) * [1, 1, 1]
+    rot = traj.look_rotation((target - pos)[None], np.array([np.radians(rng.uniform(-4, 4))]))
+    t = np.eye(4)
+    t[:3, :3] = rot.as_matrix()[0]
+    t[:3, 3] = pos
+    return t
+
+
+def _door_free_target(world: SimWorld, room, scene: DoorFreeScene, dressed: DressedScene, rng):
+    """The point (map, m) a door-free image aims at and the normal of its surface toward the
+    camera's side; (None, None) where the scene has none."""
+    if scene.aim == "distractor":
+        flat = [a for a in dressed.added if a.corners_map_m is not None]
+        if not flat:
+            return None, None
+        c = flat[int(rng.integers(len(flat)))].corners_map_m
+        normal = np.cross(c[1] - c[0], c[3] - c[0])
+        inside = 0.5 * (room.min_map_m + room.max_map_m)
+        centre = c.mean(axis=0)
+        return centre, normal if np.dot(normal, inside - centre) > 0 else -normal
+    if scene.aim == "window":
+        ids = np.unique(world.object_ids[world.classes == "Window"])
+        if len(ids) == 0:
+            return None, None
+        tri = world.triangles_map_m[world.object_ids == ids[int(rng.integers(len(ids)))]]
+        tri = tri.astype(np.float64)
+        centre = tri.reshape(-1, 3).mean(axis=0)
+        normal = np.cross(tri[0, 1] - tri[0, 0], tri[0, 2] - tri[0, 0])
+        inside = 0.5 * (room.min_map_m + room.max_map_m)
+        return centre, normal if np.dot(normal, inside - centre) > 0 else -normal
+    classes = ("InteriorWallSurface",) if room is not None else ("WallSurface",)
+    sel = np.isin(world.classes, classes)
+    tri = world.triangles_map_m[sel].astype(np.float64)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(normal, axis=1)
+    vertical = np.abs(normal[:, 2]) < 0.1 * np.maximum(2 * area, 1e-12)
+    if room is not None:
+        vertical &= room.contains(tri.mean(axis=1), -0.3)
+    if not vertical.any():
+        return None, None
+    weights = np.where(vertical, area, 0.0)
+    k = int(rng.choice(len(tri), p=weights / weights.sum()))
+    a, b = rng.random(2)
+    if a + b > 1:
+        a, b = 1 - a, 1 - b
+    point = tri[k, 0] + a * (tri[k, 1] - tri[k, 0]) + b * (tri[k, 2] - tri[k, 0])
+    normal = normal[k]
+    # Indoors the normal points into the room; outdoors away from the building's centre.
+    toward = 0.5 * (room.min_map_m + room.max_map_m) - point if room else point - tri.mean((0, 1))
+    return point, normal if np.dot(normal, toward) > 0 else -normal
+
+
+def _unit_xy(v: np.ndarray) -> np.ndarray:
+    """The horizontal part of ``v``, of unit length."""
+    out = np.array([v[0], v[1], 0.0])
+    return out / max(float(np.linalg.norm(out)), 1e-12)
 
 
 def _away_from_doors(world: SimWorld, view: traj.DoorView, pose: np.ndarray, rng) -> np.ndarray:

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--count", type=int, default=20, help="door-images: images with a door")
     parser.add_argument(
+        "--door-free", type=int, help="door-images: door-free images (default: count / 4)"
+    )
+    parser.add_argument(
         "--screen", choices=["portrait", "landscape"], default="portrait", help="phone held so"
     )
     parser.add_argument("--phone", default="nexus5", help="IMU model: nexus5, xperia_z2, pixel2xl")
@@ -54,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         light=args.light,
         duration_s=args.duration,
         count=args.count,
+        door_free=args.door_free,
         screen=args.screen,
         phone=args.phone,
     )
@@ -63,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
             raise RenderError(f"--duration must be positive, got {args.duration}")
         if args.count <= 0:
             raise RenderError(f"--count must be positive, got {args.count}")
+        if args.door_free is not None and args.door_free < 0:
+            raise RenderError(f"--door-free must not be negative, got {args.door_free}")
         request.resolved()
         if args.out.exists():
             raise RenderError(f"{args.out} exists; choose a new --out path or remove it")
