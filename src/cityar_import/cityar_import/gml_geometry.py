@@ -113,6 +113,21 @@ def _dimension(el: etree._Element, inherited: int) -> int:
     return int(dim) if dim.isdigit() else inherited
 
 
+# What a polygon's child is: True an outer boundary, False an inner one (decided once per tag).
+_BOUNDARY_OUTER = {"exterior": True, "outerBoundaryIs": True, "interior": False,
+                   "innerBoundaryIs": False}  # fmt: skip
+_BOUNDARY_OF_TAG: dict[str, bool | None] = {}
+
+
+def _boundary(tag: str) -> bool | None:
+    outer = _BOUNDARY_OF_TAG.get(tag, 0)
+    if outer == 0:
+        outer = _BOUNDARY_OUTER.get(local_name(tag))
+        if len(_BOUNDARY_OF_TAG) < 10_000:
+            _BOUNDARY_OF_TAG[tag] = outer
+    return outer  # type: ignore[return-value]
+
+
 def _gml2_coordinates(el: etree._Element) -> np.ndarray:
     cs = el.get("cs", ",")
     ts = el.get("ts", " ")
@@ -183,19 +198,19 @@ def _polygon(
     rings: list[np.ndarray] = []
     error: str | None = None
     outer_found = False
+    srs_names = out.srs_names
     for child in el:
         tag = child.tag
         if type(tag) is not str:
             continue
-        boundary = _LOCAL_NAMES.get(tag) or local_name(tag)
-        if boundary not in ("exterior", "interior", "outerBoundaryIs", "innerBoundaryIs"):
+        is_outer = _boundary(tag)
+        if is_outer is None:
             continue
-        is_outer = boundary in ("exterior", "outerBoundaryIs")
         for ring_el in child:
             if type(ring_el.tag) is not str:
                 continue
             try:
-                ring = parse_ring(ring_el, dim, out.srs_names)
+                ring = parse_ring(ring_el, dim, srs_names)
             except ValueError as err:
                 error = f"unreadable coordinates: {err}"
                 ring = np.zeros((0, 3))

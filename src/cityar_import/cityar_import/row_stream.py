@@ -17,6 +17,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import multiprocessing
+import queue
+import threading
 import traceback
 from collections import Counter
 from collections.abc import Generator
@@ -33,6 +35,8 @@ from cityar_import.polygon_rows import PolygonBatch
 
 # Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
 MAX_HELD_BATCHES = 1000
+# Messages the worker queues for sending while the importer is busy (each ~1 MB pickled).
+OUTBOX_MESSAGES = 3
 # A Rows message goes out at least this often (bytes of the file), for the progress bar.
 _PROGRESS_BYTES = 1 << 20
 
@@ -171,15 +175,53 @@ def _start(
     return writer
 
 
+class _Outbox:
+    """Sends the worker's messages from a thread: the reader goes on with the next rows while the
+    importer is still busy with the last ones (a plain send blocks until the importer reads)."""
+
+    def __init__(self, pipe: Connection) -> None:
+        self._pipe = pipe
+        self._queue: queue.Queue[object] = queue.Queue(maxsize=OUTBOX_MESSAGES)
+        self._broken = False
+        self._thread = threading.Thread(target=self._send_all, daemon=True)
+        self._thread.start()
+
+    def _send_all(self) -> None:
+        while (message := self._queue.get()) is not None:
+            try:
+                self._pipe.send(message)
+            except OSError:
+                self._broken = True  # the importer went away
+                return
+
+    def put(self, message: object) -> None:
+        """Queue ``message``; BrokenPipeError once the importer has gone away."""
+        while True:
+            if self._broken or not self._thread.is_alive():
+                raise BrokenPipeError("the importer closed the pipe")
+            try:
+                self._queue.put(message, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def close(self) -> None:
+        """Send what is queued, then stop the thread."""
+        with contextlib.suppress(BrokenPipeError):
+            self.put(None)
+        self._thread.join()
+
+
 def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
     # The fork copied the importer's end of the pipe too: closed here, so that when the importer
     # dies the pipe has no reader left and the next send fails instead of blocking forever.
     importers_end.close()
+    outbox = _Outbox(pipe)
     try:
         rows = citygml_rows(path)
         message = next(rows)
         while True:
-            pipe.send(message)
+            outbox.put(message)
             if isinstance(message, Done):
                 break
             message = rows.send(pipe.recv() if isinstance(message, Header) else None)
@@ -189,9 +231,10 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
         details = traceback.format_exc()
         if not isinstance(err, CityImportError):
             err = RuntimeError(f"{type(err).__name__}: {err}")
-        with contextlib.suppress(OSError):
-            pipe.send(_Failed(err, details))
+        with contextlib.suppress(BrokenPipeError):
+            outbox.put(_Failed(err, details))
     finally:
+        outbox.close()
         pipe.close()
 
 
