@@ -223,3 +223,43 @@ def test_welded_shares_equal_vertices_in_order_of_first_use():
     assert len(np.unique(vertices)) == len(vertices) < len(records)
     # First use order: each new vertex index appears after all the smaller ones.
     assert index[0] == 0 and np.all(np.diff(np.maximum.accumulate(index)) <= 1)
+
+
+def test_culling_closed_surfaces_keeps_the_picture():
+    """Boxes wound at random (closed) and an open wall, rendered with and without back-face
+    culling from outside, from inside a box and just outside one (the near plane in it): the
+    same ids, the depth buffer within two of its 24-bit steps (the renderer's accuracy), only some of the triangles drawn."""
+    from test_closed_surfaces import box
+
+    rng = np.random.default_rng(8)
+    batches = []
+    for i in range(12):
+        lo = rng.uniform([-6, 4, -1], [6, 12, 2])
+        tri = box(lo, rng.uniform(0.5, 2.5, 3), rng)
+        batches.append(Batch(tri.reshape(-1, 3), [i] * 12, colour_rgba=(0.8, 0.3, 0.2, 1.0)))
+    wall = quad(np.array([[-8, 14, 4], [8, 14, 4], [8, 14, -2], [-8, 14, -2.0]]))
+    batches.append(Batch(wall, [20, 20]))
+    inside = batches[3].positions_map_m.reshape(-1, 3).mean(axis=0)
+    face_y = batches[5].positions_map_m[:, 1].min()
+    eyes = [(0.0, -2.0, 0.5), (4.0, 0.0, 3.0), tuple(inside), (-3.0, 16.0, 1.0)]
+    targets = [
+        (0.0, 8.0, 0.5),
+        (-2.0, 10.0, 0.0),
+        tuple(inside + np.array([0.0, 3.0, 0.0])),
+        (0, 8, 0),
+    ]
+    x5, z5 = batches[5].positions_map_m[:, [0, 2]].mean(axis=0)
+    eyes.append((x5, face_y - 0.03, z5))  # 3 cm before a face: the near plane (5 cm) cuts it
+    targets.append((x5, face_y + 5.0, z5))
+    camera = CameraModel(k=K, width=320, height=240)
+    with Renderer(camera) as renderer:
+        culled, plain = renderer.upload(batches), renderer.upload(batches, cull_closed=False)
+        assert culled.draw_calls == plain.draw_calls == len(batches)
+        for eye, target in zip(eyes, targets, strict=True):
+            t = look_at(np.array(eye), np.array(target))
+            a, b = renderer.render(culled, t), renderer.render(plain, t)
+            assert np.any(b.ids > 0)
+            assert np.array_equal(a.ids, b.ids), (eye, int((a.ids != b.ids).sum()))
+            # A triangle turned round interpolates its depth from its corners in another order.
+            step = np.abs(a.window_depth.astype(np.int64) - b.window_depth) / 2**8
+            assert step.max() <= 2.0

@@ -11,7 +11,8 @@ Frames and units
 Camera
     :class:`CameraModel` holds the OpenCV intrinsics ``k`` (3×3), the image size and optional
     plumb_bob distortion ``(k1, k2, p1, p2, k3)``. The projection matrix is the exact one of
-    PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding, so culling is off). With
+    PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding: front faces are clockwise
+    on screen). With
     distortion, the scene is rendered undistorted at a larger size that covers every output ray
     and warped with a map precomputed once from ``cv2.undistortPoints`` (tight criteria), so a
     rendered point lands where ``cv2.projectPoints`` with the same distortion puts it.
@@ -23,6 +24,14 @@ Scene
     on the GPU once (one vertex and one index buffer, one draw call per batch; vertices shared by
     triangles of one plane and object are stored once); :meth:`Renderer.render` draws it from any
     pose.
+
+Culling
+    Triangles that bound a closed solid (:mod:`cityar_render.closed_surfaces`: found from the
+    topology across all batches, turned to face out) are drawn with back-face culling, open
+    surfaces from both sides (a reversed copy of each triangle). The picture is the same as
+    without culling, except at the near plane: a batch with a closed surface whose bounding box
+    the near plane may reach (the camera inside a building) is drawn as uploaded, unculled. On
+    llvmpipe a street of buildings so costs about half the rasterization.
 
 Lighting
     :class:`Lighting`: a directional light given as the unit vector from the surface toward the
@@ -59,6 +68,7 @@ import cv2
 import moderngl
 import numpy as np
 
+from cityar_render.closed_surfaces import ClosedSurfaces, closed_surfaces, near_eye
 from cityar_render.errors import RenderError
 
 # Lighting is computed once per vertex and passed flat: a triangle is planar, so its normal and
@@ -285,6 +295,26 @@ def welded(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return records[first[order]], rank[inverse.ravel()].astype(np.uint32)
 
 
+def facing_out(triangles: np.ndarray, closed: np.ndarray, flip: np.ndarray) -> np.ndarray:
+    """T×3 vertex indices → the index list for drawing with back-face culling: closed triangles
+    once, facing out (``flip``: second and third vertex swapped), open ones twice, as given and
+    reversed (uint32, in the given order)."""
+    oriented = np.where(flip[:, None], triangles[:, [0, 2, 1]], triangles)
+    out = np.repeat(oriented, np.where(closed, 1, 2), axis=0)
+    second = np.cumsum(np.where(closed, 1, 2))[~closed] - 1
+    out[second] = out[second][:, [0, 2, 1]]
+    return out.astype(np.uint32).ravel()
+
+
+def near_reach(k: np.ndarray, width: int, height: int, near_m: float) -> float:
+    """Largest distance (m) from the eye to a point of the near plane inside the image of
+    intrinsics ``k`` (px): no point closer than ``near_m`` along z is seen farther away."""
+    fx, fy, cx, cy, skew = k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1]
+    y = max(cy + 0.5, height - 0.5 - cy) / fy
+    x = (max(cx + 0.5, width - 0.5 - cx) + abs(skew) * y) / fx
+    return near_m * float(np.sqrt(1.0 + x * x + y * y))
+
+
 @dataclass(frozen=True)
 class Lighting:
     """Directional light toward ``to_light_map`` (unit vector in ``map``) plus ambient."""
@@ -324,10 +354,16 @@ class Frame:
 
 @dataclass
 class _GpuBatch:
+    """``vao`` draws the triangles as given; ``culled_vao`` (None without closed surfaces or
+    culling) closed ones facing out and open ones twice, for drawing with back-face culling;
+    ``surfaces``: the indices of the closed surfaces among its triangles."""
+
     vao: moderngl.VertexArray
+    culled_vao: moderngl.VertexArray | None
     buffers: tuple[moderngl.Buffer, ...]
     texture: moderngl.Texture | None
     colour_rgba: tuple[float, float, float, float]
+    surfaces: np.ndarray
 
 
 @dataclass
@@ -336,6 +372,7 @@ class Scene:
 
     batches: list[_GpuBatch] = field(default_factory=list)
     ctx: moderngl.Context | None = None
+    closed: ClosedSurfaces | None = None
 
     @property
     def draw_calls(self) -> int:
@@ -349,6 +386,8 @@ class Scene:
         with self.ctx:
             for b in self.batches:
                 b.vao.release()
+                if b.culled_vao is not None:
+                    b.culled_vao.release()
                 for buffer in b.buffers:
                     buffer.release()
                 if b.texture is not None:
@@ -434,6 +473,7 @@ class Renderer:
             self._fbo_colour = self._ctx.framebuffer([self._colour_rb], self._depth_rb)
             self._fbo_ids = self._ctx.framebuffer([self._id_rb])
             proj = projection_matrix(self._internal_k, w, h, camera.near_m, camera.far_m)
+            self._near_reach_m = near_reach(self._internal_k, w, h, camera.near_m)
             for program in self._programs.values():
                 program["u_proj"].write(proj.T.astype(np.float32).tobytes())
             # Read-back buffers of the undistorted render, reused when a warp follows.
@@ -485,44 +525,69 @@ class Renderer:
         nearest = np.rint(uv_int[:, :2]).reshape(h, w, 2).astype(np.int16)
         return k_int, (wi, hi_), _Warp(map_x, map_y, nearest)
 
-    def upload(self, batches: list[Batch]) -> Scene:
-        """Put the batches on the GPU once; returns the scene to render."""
+    def upload(self, batches: list[Batch], cull_closed: bool = True) -> Scene:
+        """Put the batches on the GPU once; returns the scene to render. ``cull_closed``: draw
+        closed surfaces with back-face culling (the same picture, see the module docstring)."""
         with self._ctx:
-            return self._upload(batches)
+            return self._upload([b for b in batches if b.triangle_count], cull_closed)
 
-    def _upload(self, batches: list[Batch]) -> Scene:
-        scene = Scene(ctx=self._ctx)
+    def _upload(self, batches: list[Batch], cull_closed: bool) -> Scene:
+        closed = None
+        if cull_closed and batches:
+            closed = closed_surfaces(np.concatenate([b.positions_map_m for b in batches]))
+        scene = Scene(ctx=self._ctx, closed=closed if closed is not None and closed.count else None)
+        first = 0
         for batch in batches:
-            if batch.triangle_count == 0:
-                continue
-            textured = batch.texture_rgb is not None
-            fields = [("p", "f4", 3), ("n", "f4", 3), ("id", "i4")]
-            data = np.empty(
-                batch.positions_map_m.shape[0], dtype=fields + [("uv", "f4", 2)] * textured
-            )
-            data["p"] = batch.positions_map_m
-            data["n"] = triangle_normals(batch.positions_map_m)
-            data["id"] = np.repeat(batch.object_ids, 3)
-            if textured:
-                data["uv"] = batch.uv
-            vertices, index = welded(data)
-            vbo = self._ctx.buffer(vertices.tobytes())
-            ibo = self._ctx.buffer(index.tobytes())
-            layout = "3f 3f 1i 2f" if textured else "3f 3f 1i"
-            names = ["in_position", "in_normal", "in_id"] + ["in_uv"] * textured
-            vao = self._ctx.vertex_array(
+            triangles = slice(first, first + batch.triangle_count)
+            first = triangles.stop
+            scene.batches.append(self._upload_batch(batch, scene.closed, triangles))
+        return scene
+
+    def _upload_batch(
+        self, batch: Batch, closed: ClosedSurfaces | None, triangles: slice
+    ) -> _GpuBatch:
+        """One batch on the GPU; ``triangles``: its triangles' place in ``closed``."""
+        textured = batch.texture_rgb is not None
+        fields = [("p", "f4", 3), ("n", "f4", 3), ("id", "i4")]
+        data = np.empty(batch.positions_map_m.shape[0], dtype=fields + [("uv", "f4", 2)] * textured)
+        data["p"] = batch.positions_map_m
+        data["n"] = triangle_normals(batch.positions_map_m)
+        data["id"] = np.repeat(batch.object_ids, 3)
+        if textured:
+            data["uv"] = batch.uv
+        vertices, index = welded(data)
+        vbo = self._ctx.buffer(vertices.tobytes())
+        layout = "3f 3f 1i 2f" if textured else "3f 3f 1i"
+        names = ["in_position", "in_normal", "in_id"] + ["in_uv"] * textured
+        buffers = [vbo]
+
+        def vertex_array(triangle_index: np.ndarray) -> moderngl.VertexArray:
+            ibo = self._ctx.buffer(triangle_index.tobytes())
+            buffers.append(ibo)
+            return self._ctx.vertex_array(
                 self._programs[textured], [(vbo, layout, *names)], ibo, index_element_size=4
             )
-            texture = None
-            if batch.texture_rgb is not None:
-                th, tw = batch.texture_rgb.shape[:2]
-                texture = self._ctx.texture((tw, th), 3, batch.texture_rgb.tobytes())
-                texture.repeat_x = texture.repeat_y = True
-                texture.build_mipmaps()
-                texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-                texture.anisotropy = self._anisotropy
-            scene.batches.append(_GpuBatch(vao, (vbo, ibo), texture, tuple(batch.colour_rgba)))
-        return scene
+
+        vao = vertex_array(index)
+        culled_vao, surfaces = None, np.zeros(0, np.int64)
+        if closed is not None:
+            surface = closed.surface[triangles]
+            surfaces = np.unique(surface[surface >= 0])
+            if surfaces.size:
+                culled_vao = vertex_array(
+                    facing_out(index.reshape(-1, 3), surface >= 0, closed.flip[triangles])
+                )
+        texture = None
+        if batch.texture_rgb is not None:
+            th, tw = batch.texture_rgb.shape[:2]
+            texture = self._ctx.texture((tw, th), 3, batch.texture_rgb.tobytes())
+            texture.repeat_x = texture.repeat_y = True
+            texture.build_mipmaps()
+            texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            texture.anisotropy = self._anisotropy
+        return _GpuBatch(
+            vao, culled_vao, tuple(buffers), texture, tuple(batch.colour_rgba), surfaces
+        )
 
     def render(
         self,
@@ -570,13 +635,22 @@ class Renderer:
             # folds into the drawing instead of a separate pass over each buffer.
             self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         self._fbo.use()
-        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        ctx.disable(moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
+        ctx.front_face = "cw"  # the projection mirrors the winding (module docstring)
+        near = np.zeros(0, bool)
+        if scene.closed is not None:
+            near = near_eye(scene.closed, eye_map, self._near_reach_m)
         for b in scene.batches:
             self._programs[b.texture is not None]["u_colour"].value = b.colour_rgba
             if b.texture is not None:
                 b.texture.use(0)
-            b.vao.render(moderngl.TRIANGLES)
+            if b.culled_vao is not None and not near[b.surfaces].any():
+                ctx.enable(moderngl.CULL_FACE)
+                b.culled_vao.render(moderngl.TRIANGLES)
+            else:
+                ctx.disable(moderngl.CULL_FACE)
+                b.vao.render(moderngl.TRIANGLES)
         return self._read(background_rgba)
 
     def _read(self, background_rgba: tuple[float, float, float, float]) -> Frame:
