@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cityar_import.importer import import_files
-from cityar_import.polygon_rows import polygon_blob, polygon_wkb
+from cityar_import.polygon_rows import polygon_blob, polygon_blobs, polygon_wkb
 from cityar_import.spatialite import connect_spatialite
 
 SQUARE = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 10.0, 5.0], [0.0, 10.0, 5.0]])
@@ -33,6 +33,33 @@ def test_polygon_blob_is_geom_from_wkb(rings: list[np.ndarray]) -> None:
     expected = conn.execute("SELECT GeomFromWKB(?, 25832)", (polygon_wkb(rings),)).fetchone()[0]
     assert polygon_blob(rings, 25832, mbr) == expected
     assert polygon_blob([SQUARE[:2]], 25832, mbr) is None
+
+
+def test_polygon_blobs_are_polygon_blob_of_each() -> None:
+    rng = np.random.default_rng(3)
+    polygons = []
+    for k in range(60):
+        n_rings = 1 if k % 5 else 2
+        rings = []
+        for _ in range(n_rings):
+            ring = rng.uniform(-50, 50, (int(rng.integers(1, 9)), 3)) + UTM
+            if k % 3 == 0 and len(ring) > 1:
+                ring = np.vstack([ring, ring[:1]])  # already closed
+            rings.append(ring)
+        polygons.append(rings)
+    rings = [r for p in polygons for r in p]
+    mbr = np.array([(*p[0][:, :2].min(axis=0), *p[0][:, :2].max(axis=0)) for p in polygons])
+    wanted = rng.uniform(size=len(polygons)) < 0.8
+    blobs = polygon_blobs(
+        np.concatenate(rings), np.array([len(r) for r in rings]),
+        np.array([len(p) for p in polygons]), mbr, 25832, wanted,
+    )  # fmt: skip
+    expected = [
+        polygon_blob(p, 25832, tuple(m)) if w else None
+        for p, m, w in zip(polygons, mbr.tolist(), wanted, strict=True)
+    ]
+    assert blobs == expected
+    assert sum(b is not None for b in blobs) > 20
 
 
 def _ring(points: np.ndarray) -> str:

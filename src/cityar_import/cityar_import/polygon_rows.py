@@ -10,11 +10,11 @@ on the core that would otherwise wait for the worker.
 
 from __future__ import annotations
 
-import math
 import struct
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from itertools import repeat
 
 import numpy as np
 
@@ -59,6 +59,73 @@ def polygon_blob(rings: list[np.ndarray], srid: int, mbr: tuple[float, ...]) -> 
     if wkb is None:
         return None
     return b"".join((_BLOB_HEADER.pack(0, 1, srid, *mbr, 0x7C), wkb[1:], b"\xfe"))
+
+
+def _starts(sizes: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+
+
+def polygon_blobs(
+    points: np.ndarray,
+    ring_sizes: np.ndarray,
+    rings_per_polygon: np.ndarray,
+    outer_mbr: np.ndarray,
+    srid: int,
+    wanted: np.ndarray,
+) -> list[bytes | None]:
+    """:func:`polygon_blob` of every polygon where ``wanted`` (else None), from concatenated
+    rings (see PolygonBatch). Polygons of one ring are packed as numpy records, many at once, by
+    their number of points: per polygon, struct packing and joining cost 10× that.
+    """
+    blobs: list[bytes | None] = [None] * len(rings_per_polygon)
+    ring_start = _starts(ring_sizes)
+    first_ring = _starts(rings_per_polygon)
+    for p in np.flatnonzero(wanted & (rings_per_polygon != 1)).tolist():
+        r0 = first_ring[p]
+        rings = [
+            points[ring_start[r] : ring_start[r] + ring_sizes[r]]
+            for r in range(r0, r0 + rings_per_polygon[p])
+        ]
+        blobs[p] = polygon_blob(rings, srid, tuple(outer_mbr[p].tolist()))
+    polygon = np.flatnonzero(wanted & (rings_per_polygon == 1))
+    ring = first_ring[polygon]
+    n = ring_sizes[ring]
+    usable = n >= 3
+    polygon, ring, n = polygon[usable], ring[usable], n[usable]
+    start = ring_start[ring]
+    closed = np.all(points[start] == points[start + n - 1], axis=1)
+    n_closed = n + ~closed
+    for size in np.unique(n_closed).tolist():
+        group = n_closed == size
+        starts = start[group]
+        index = starts[:, None] + np.arange(size)
+        open_ = ~closed[group]
+        index[open_, -1] = starts[open_]
+        records = np.empty(len(starts), dtype=_single_ring_blob(size))
+        records["start"] = 0
+        records["little_endian"] = 1
+        records["srid"] = srid
+        records["mbr"] = outer_mbr[polygon[group]]
+        records["mbr_end"] = 0x7C
+        records["class"] = 1003
+        records["n_rings"] = 1
+        records["n_points"] = size
+        records["points"] = points[index]
+        records["end"] = 0xFE
+        data = records.tobytes()
+        k = records.dtype.itemsize
+        for j, p in enumerate(polygon[group].tolist()):
+            blobs[p] = data[j * k : (j + 1) * k]
+    return blobs
+
+
+def _single_ring_blob(n_points: int) -> np.dtype:
+    """The SpatiaLite BLOB of a POLYGON Z of one ring with ``n_points`` as a packed record."""
+    return np.dtype(
+        [("start", "u1"), ("little_endian", "u1"), ("srid", "<i4"), ("mbr", "<f8", 4),
+         ("mbr_end", "u1"), ("class", "<u4"), ("n_rings", "<u4"), ("n_points", "<u4"),
+         ("points", "<f8", (n_points, 3)), ("end", "u1")]
+    )  # fmt: skip
 
 
 @dataclass
@@ -112,81 +179,97 @@ class PolygonWriter:
 
     def write(self, polygons: PolygonBatch) -> None:
         """Triangulate ``polygons`` and pass on their rows."""
+        if not polygons.polygons:
+            return
         points = polygons.points
-        batch = triangulate_polygons(points, polygons.ring_sizes, polygons.rings_per_polygon)
-        ring_ends = np.cumsum(polygons.ring_sizes).tolist()
-        tris_map = (batch.triangles - self.origin).astype("<f4")
-        mbrs = polygons.outer_mbr.tolist()
-        offsets = batch.offsets.tolist()
-        counts = batch.triangle_counts.tolist()
-        areas = batch.area_m2.tolist()
-        tri_areas = batch.triangulated_area_m2.tolist()
-        valid = batch.valid.tolist()
-        n_points = batch.n_points.tolist()
-        finite = [r is None or "NaN" not in r for r in batch.reasons]
-        geometry_rows = []
-        render_rows = []
-        member_rows = []
-        terrain_rows = []
-        rtree_rows = []
+        rings_per_polygon = polygons.rings_per_polygon
+        batch = triangulate_polygons(points, polygons.ring_sizes, rings_per_polygon)
+        (obj_id, obj_gml_id, cls, model, building, part, room, gml_id, lod, prop, kind,
+         reversed_, parse_error, aggregates) = zip(*polygons.polygons, strict=True)  # fmt: skip
+        n = len(obj_id)
         stats = self.stats
         srid = self.srid
         source_file_id = self.source_file_id
-        ring = 0
-        start = 0
-        for i, (n_rings, meta) in enumerate(
-            zip(polygons.rings_per_polygon.tolist(), polygons.polygons, strict=True)
-        ):
-            obj_id, obj_gml_id, cls, model, building, part, room = meta[:7]
-            gml_id, lod, prop, kind, reversed_, parse_error, aggregates = meta[7:]
-            rings = []
-            for end in ring_ends[ring : ring + n_rings]:
-                rings.append(points[start:end])
-                start = end
-            ring += n_rings
-            reason = parse_error or batch.reasons[i]
-            is_valid = valid[i] and parse_error is None
-            if cls == "TINRelief" and kind == "Triangle":
+        counts = batch.triangle_counts.tolist()
+        offsets = batch.offsets.tolist()
+        # Row by row only where a polygon needs words (invalid) or is a TIN triangle, in order, so
+        # the reasons are counted in the order they first occur.
+        tin = [c == "TINRelief" and k == "Triangle" for c, k in zip(cls, kind, strict=True)]
+        special = (
+            ~batch.valid | np.array([e is not None for e in parse_error]) | np.array(tin, bool)
+        )
+        keep = list(range(n))
+        terrain_rows = []
+        next_id = self._next_geometry_id
+        geometry_id: list[int | None] = [None] * n
+        for i in range(n):
+            if not tin[i]:
+                geometry_id[i] = next_id
+                next_id += 1
+        self._next_geometry_id = next_id
+        for i in np.flatnonzero(special).tolist():
+            reason = parse_error[i] or batch.reasons[i]
+            if tin[i]:
                 if counts[i] == 1:
-                    t = batch.triangles[offsets[i]]
-                    tm = t - self.origin
-                    wkb = polygon_wkb([t])
-                    terrain_rows.append((obj_id, source_file_id, *tm.ravel().tolist(), wkb, srid))
+                    tm = batch.triangles[offsets[i]] - self.origin
+                    wkb = polygon_wkb([batch.triangles[offsets[i]]])
+                    terrain_rows.append(
+                        (obj_id[i], source_file_id, *tm.ravel().tolist(), wkb, srid)
+                    )
                     stats.terrain_triangles += 1
                 else:
                     stats.invalid_reasons[f"TIN triangle: {reason}"] += 1
                 continue
-            gid = self._next_geometry_id
-            self._next_geometry_id += 1
-            blob = polygon_blob(rings, srid, mbrs[i]) if finite[i] else None
-            geometry_rows.append(
-                (
-                    gid, gml_id, obj_id, obj_gml_id, cls, model, building, part, room, lod, prop,
-                    kind, int(reversed_), n_rings, n_points[i],
-                    areas[i] if math.isfinite(areas[i]) else None,
-                    int(is_valid), reason, counts[i], tri_areas[i], None, None, source_file_id,
-                    None, blob,
-                )
-            )  # fmt: skip
-            if blob is not None:
-                x0, y0, x1, y1 = mbrs[i]
-                rtree_rows.append((gid, x0, x1, y0, y1))
-            stats.polygons += 1
-            if not is_valid:
-                stats.invalid_polygons += 1
-                key = (reason or "invalid").split(" (")[0]
-                stats.invalid_reasons[key] += 1
-                stats.invalid_example.setdefault(key, gml_id or obj_gml_id or "")
-            if counts[i]:
-                stats.triangles += counts[i]
-                render_rows.append(
-                    (
-                        gid, obj_id, cls, model, building, part, room, lod, None, None,
-                        counts[i], tris_map[offsets[i] : offsets[i + 1]].tobytes(),
-                    )
-                )  # fmt: skip
-            for agg in aggregates:
-                member_rows.append((agg, gid))
+            stats.invalid_polygons += 1
+            key = (reason or "invalid").split(" (")[0]
+            stats.invalid_reasons[key] += 1
+            stats.invalid_example.setdefault(key, gml_id[i] or obj_gml_id[i] or "")
+        if any(tin):
+            keep = [i for i in keep if not tin[i]]
+        finite = np.array([r is None or "NaN" not in r for r in batch.reasons], dtype=bool)
+        blobs = polygon_blobs(
+            points, polygons.ring_sizes, rings_per_polygon, polygons.outer_mbr, srid,
+            finite & ~np.array(tin, dtype=bool),
+        )  # fmt: skip
+        areas = batch.area_m2
+        area = np.where(np.isfinite(areas), areas, 0.0).tolist()
+        for i in np.flatnonzero(~np.isfinite(areas)).tolist():
+            area[i] = None
+        valid = (batch.valid & np.array([e is None for e in parse_error])).astype(int).tolist()
+        reasons = [e or r for e, r in zip(parse_error, batch.reasons, strict=True)]
+
+        def pick(column: Sequence[object]) -> list[object]:
+            return column if len(keep) == n else [column[i] for i in keep]  # type: ignore[return-value]
+
+        ids = pick(geometry_id)
+        cols = (gml_id, obj_id, obj_gml_id, cls, model, building, part, room, lod, prop, kind)
+        geometry_rows = list(
+            zip(
+                ids, *(pick(c) for c in cols),
+                pick([int(r) for r in reversed_]), pick(rings_per_polygon.tolist()),
+                pick(batch.n_points.tolist()), pick(area), pick(valid), pick(reasons),
+                pick(counts), pick(batch.triangulated_area_m2.tolist()),
+                repeat(None), repeat(None), repeat(source_file_id), repeat(None), pick(blobs),
+                strict=False,
+            )
+        )  # fmt: skip
+        stats.polygons += len(keep)
+        mbrs = polygons.outer_mbr.tolist()
+        rtree_rows = [
+            (ids[j], mbrs[i][0], mbrs[i][2], mbrs[i][1], mbrs[i][3])
+            for j, i in enumerate(keep)
+            if blobs[i] is not None
+        ]
+        triangles_map = (batch.triangles - self.origin).astype("<f4").tobytes()
+        size = 9 * 4  # bytes of one triangle
+        render_rows = [
+            (ids[j], obj_id[i], cls[i], model[i], building[i], part[i], room[i], lod[i], None,
+             None, counts[i], triangles_map[offsets[i] * size : offsets[i + 1] * size])
+            for j, i in enumerate(keep)
+            if counts[i]
+        ]  # fmt: skip
+        stats.triangles += sum(counts[i] for i in keep)
+        member_rows = [(agg, ids[j]) for j, i in enumerate(keep) for agg in aggregates[i]]
         self._sink(_GEOMETRY_SQL, geometry_rows)
         self._sink(_RENDER_SQL, render_rows)
         if member_rows:
