@@ -15,7 +15,12 @@ of four corners formed by two vertical lines (the posts) and a top and a bottom 
 then scored, suppressed against overlapping candidates, and refined to sub-pixel accuracy on the
 full-resolution image, all quadrilaterals together (:mod:`cityar_tracker.quad_refinement`: the
 intensity step along each side's normal, a robust line fit per side, corners as intersections of
-adjacent sides). Edges within ``border_margin_px`` of the image border are ignored (an undistorted
+adjacent sides). Last, the world shape (:mod:`cityar_tracker.door_shape`): a refined
+quadrilateral is kept where the rectangle it images is as tall for its width as a door
+(``min_metric_aspect`` … ``max_metric_aspect``, with the camera matrix given or a phone's
+assumed) and, where its perspective places the horizon, where a phone's eye level crosses it
+as it crosses a door (``eye_level_share``); this is what tells a door from a poster, a framed
+picture or a window pane that a Yang & Tian quadrilateral alone does not. Edges within ``border_margin_px`` of the image border are ignored (an undistorted
 image's border is the edge of its black no-data region).
 
 Pixels: u right, v down, the centre of the top-left pixel is (0, 0), in the input image.
@@ -30,6 +35,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from cityar_tracker.door_shape import default_camera_matrix, eye_level_fraction, metric_aspect
 from cityar_tracker.quad_refinement import refine_quads
 
 # Order of the corners everywhere: top-left, top-right, bottom-right, bottom-left (image view).
@@ -94,6 +100,16 @@ class DoorDetectorConfig:
     refine: bool = True
     refine_search_px: float = 3.0
     refine_samples: int = 32
+    # World shape (door_shape). Focal length / larger image side where no camera matrix is
+    # given (phones: 26-30 mm equivalent, 0.75-0.9). A door leaf or frame is 2.0-2.2 m tall
+    # and 0.6-1.25 m wide. A phone held upright at 1.2-1.7 m has its eye level 0.5-0.85 up a
+    # 2.0-2.4 m door's posts (0.95: a door on a step, corner noise); the test needs the top and
+    # bottom lines to converge by this angle.
+    focal_rel: float = 0.85
+    min_metric_aspect: float = 1.6
+    max_metric_aspect: float = 3.5
+    eye_level_share: tuple[float, float] = (0.5, 0.95)
+    eye_level_min_convergence_deg: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -124,8 +140,10 @@ class DoorDetector:
     def __init__(self, config: DoorDetectorConfig | None = None) -> None:
         self.config = config or DoorDetectorConfig()
 
-    def detect(self, image: np.ndarray) -> DetectionResult:
-        """Doors in ``image`` (H×W or H×W×3 uint8, BGR), best first."""
+    def detect(self, image: np.ndarray, camera_matrix: np.ndarray | None = None) -> DetectionResult:
+        """Doors in ``image`` (H×W or H×W×3 uint8, BGR), best first. ``camera_matrix`` (3×3,
+        px of ``image``): the calibration where known, for the world-shape test; otherwise a
+        phone's (``focal_rel``)."""
         start = time.perf_counter()
         cfg = self.config
         height, width = image.shape[:2]
@@ -154,12 +172,31 @@ class DoorDetector:
             if cfg.refine:
                 search_px = cfg.refine_search_px / min(sx, sy)
                 quads = refine_quads(image, quads, search_px, cfg.refine_samples)
+            if camera_matrix is None:
+                camera_matrix = default_camera_matrix(width, height, cfg.focal_rel)
+            door_shaped = _door_shaped(quads, camera_matrix, cfg)
             n = 0
             for _, score, alternatives_small in kept:
                 count = 1 + len(alternatives_small)
-                doors.append(Door(quads[n], float(score), tuple(quads[n + 1 : n + count])))
+                # The best door-shaped quadrilateral of the group leads it (a frame may pass
+                # where its leaf's pane does not); a group with none is no door.
+                group = [quads[k] for k in range(n, n + count) if door_shaped[k]]
+                if group:
+                    doors.append(Door(group[0], float(score), tuple(group[1:])))
                 n += count
         return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
+
+
+def _door_shaped(quads_px: np.ndarray, camera_matrix: np.ndarray, cfg: DoorDetectorConfig):
+    """Q bools: the world rectangle of each quadrilateral (Q×4×2, input px) has a door's
+    aspect, and a phone's eye level crosses it where it crosses a door (where the perspective
+    says; see :mod:`cityar_tracker.door_shape`)."""
+    aspect = metric_aspect(quads_px, camera_matrix)
+    share, convergence = eye_level_fraction(quads_px)
+    ok = (aspect >= cfg.min_metric_aspect) & (aspect <= cfg.max_metric_aspect)
+    low, high = cfg.eye_level_share
+    placed = convergence >= cfg.eye_level_min_convergence_deg
+    return ok & (~placed | ((share >= low) & (share <= high)))
 
 
 def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
