@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 import signal
 import sqlite3
 import subprocess
@@ -11,10 +12,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from cityar_import.database_writer import FirstIds
 from cityar_import.errors import CityGMLSyntaxError, CityImportError
 from cityar_import.importer import import_files
+from cityar_import.polygon_rows import PolygonBatch, PolygonWriter
+from cityar_import.row_stream import Done, WriterStart, citygml_rows
 from cityar_import.spatialite import connect_spatialite
 
 # Appearances, xlink copies, rooms and openings; a large LoD2 tile; CityGML 1.0 and 2.0.
@@ -67,6 +72,37 @@ def test_worker_appends_like_in_process(shared_citygml: Path, tmp_path: Path) ->
         import_files([second, first], db, progress=False, worker=worker)
         dbs[worker] = table_contents(db)
     assert dbs[False] == dbs[True]
+
+
+def _rows(path: Path, triangulate_in_stream: bool) -> list[tuple[str, list[tuple]]]:
+    """Every statement of ``path``, its polygons triangulated in the row stream or after it."""
+    stream = citygml_rows(path, triangulate_here=lambda: triangulate_in_stream)
+    next(stream)
+    origin = np.array([280000.0, 5657000.0, 0.0])
+    out: list[tuple[str, list[tuple]]] = []
+    writer = PolygonWriter(
+        lambda sql, rows: out.append((sql, rows)),
+        srid=25832, origin=origin, source_file_id=1, first_geometry_id=1,
+    )  # fmt: skip
+    message = stream.send(WriterStart(25832, origin, 1, FirstIds(2, 1, 1)))
+    while not isinstance(message, Done):
+        for statement in message.statements:
+            if isinstance(statement, PolygonBatch):
+                statement = pickle.loads(pickle.dumps(statement))  # as over the pipe
+                assert (statement.triangulation is not None) == triangulate_in_stream
+                writer.write(statement)
+            else:
+                out.append(statement)
+        message = next(stream)
+    return out
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_rows_are_the_same_wherever_the_polygons_are_triangulated(
+    name: str, shared_citygml: Path
+) -> None:
+    there, here = _rows(shared_citygml / name, True), _rows(shared_citygml / name, False)
+    assert there == here and any("geometries" in sql for sql, _ in here)
 
 
 def _sha(path: Path) -> str:

@@ -12,7 +12,6 @@ targets, duplicate gml:ids, the city model's computed bbox — are settled after
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import struct
 from collections import Counter
@@ -321,23 +320,28 @@ class DatabaseWriter:
         outer_max = np.full((len(polygons), 2), -np.inf)
         np.minimum.at(outer_min, point_poly[outer], finite[outer, :2])
         np.maximum.at(outer_max, point_poly[outer], finite[outer, :2])
-        # Plain tuples from here: numpy's per-call cost dwarfs 3-element min/max.
-        own: dict[int, tuple[float, ...]] = {}
-        for obj, lo, hi in zip(owners, poly_min.tolist(), poly_max.tolist(), strict=True):
-            if lo[0] == math.inf:
-                continue
-            box = own.get(obj.id)
-            own[obj.id] = (*lo, *hi) if box is None else _union(box, (*lo, *hi))
+        # Each object's own polygons' bbox (owners are in object order).
+        owner = np.repeat(np.arange(len(objects)), [len(obj.polygons) for obj in objects])
+        own_box = np.hstack(
+            [np.full((len(objects), 3), np.inf), np.full((len(objects), 3), -np.inf)]
+        )
+        np.minimum.at(own_box[:, :3], owner, poly_min)
+        np.maximum.at(own_box[:, 3:], owner, poly_max)
+        own = {
+            objects[k].id: tuple(box)
+            for k, box in zip(np.flatnonzero(own_box[:, 0] != np.inf).tolist(),
+                              own_box[own_box[:, 0] != np.inf].tolist(), strict=True)
+        }  # fmt: skip
         self._bboxes(objects, own)
         self._insert_objects(objects)
-        meta = [
-            (
-                *(obj.id, obj.gml_id, obj.cls, *obj.context),
-                *(poly.gml_id, poly.lod, poly.property, poly.geometry_type, poly.reversed),
-                *(poly.parse_error, poly.aggregates),
-            )
-            for obj, poly in zip(owners, polygons, strict=True)
-        ]
+        meta = []
+        for obj, poly in zip(owners, polygons, strict=True):
+            model, building, part, room = obj.context
+            meta.append(
+                (obj.id, obj.gml_id, obj.cls, model, building, part, room, poly.gml_id, poly.lod,
+                 poly.property, poly.geometry_type, poly.reversed, poly.parse_error,
+                 poly.aggregates)
+            )  # fmt: skip
         self._polygon_sink(
             PolygonBatch(
                 points,

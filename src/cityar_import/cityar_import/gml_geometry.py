@@ -22,6 +22,9 @@ from cityar_import.citygml_model import GeometryRef, PolygonRecord
 GML_ID = "{http://www.opengis.net/gml}id"
 XLINK_HREF = "{http://www.w3.org/1999/xlink}href"
 
+_GML_POLYGON = "{http://www.opengis.net/gml}Polygon"
+_GML_LINEAR_RING = "{http://www.opengis.net/gml}LinearRing"
+_GML_POS_LIST = "{http://www.opengis.net/gml}posList"
 _POLYGONS = {"Polygon", "Triangle", "Rectangle", "PolygonPatch"}
 _AGGREGATES = {
     "MultiSurface",
@@ -184,6 +187,21 @@ def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None
     return np.concatenate(parts)
 
 
+def _linear_ring_pos_list(ring: etree._Element, dim: int, srs_names: set[str]) -> np.ndarray | None:
+    """parse_ring of the common case, a gml:LinearRing whose first child is its gml:posList, with
+    less Python on the way; None for anything else."""
+    if ring.tag != _GML_LINEAR_RING:
+        return None
+    for child in ring:
+        if child.tag != _GML_POS_LIST:
+            return None
+        srs = child.get("srsName")
+        if srs:
+            srs_names.add(srs)
+        return parse_coordinates(child.text or "", _dimension(child, _dimension(ring, dim)))
+    return None
+
+
 def _polygon(
     el: etree._Element,
     name: str,
@@ -210,7 +228,9 @@ def _polygon(
             if type(ring_el.tag) is not str:
                 continue
             try:
-                ring = parse_ring(ring_el, dim, srs_names)
+                ring = _linear_ring_pos_list(ring_el, dim, srs_names)
+                if ring is None:
+                    ring = parse_ring(ring_el, dim, srs_names)
             except ValueError as err:
                 error = f"unreadable coordinates: {err}"
                 ring = np.zeros((0, 3))
@@ -281,7 +301,15 @@ def parse_geometry(
             out.refs.append(GeometryRef(href_id(href), lod, prop, reversed_))
             continue
         for sub in member:
-            parse_geometry(sub, lod, prop, out, reversed_=reversed_, aggregates=aggregates, dim=dim)
+            if sub.tag == _GML_POLYGON:  # the common case, without the general dispatch
+                srs = sub.get("srsName")
+                if srs:
+                    out.srs_names.add(srs)
+                _polygon(sub, "Polygon", lod, prop, reversed_, aggregates, dim, out)
+            else:
+                parse_geometry(
+                    sub, lod, prop, out, reversed_=reversed_, aggregates=aggregates, dim=dim
+                )
 
 
 def parse_geometry_property(

@@ -3,9 +3,10 @@ geometries R*Tree, geometry_members and terrain_triangles.
 
 The database writer (database_writer.py) hands its polygons over as a :class:`PolygonBatch`:
 plain arrays and tuples, which pickle in one piece. The importer runs :class:`PolygonWriter` on
-them in its own process, so that with a worker process (row_stream.py) the triangulation and the
-polygon rows — about a fifth of an import's CPU time — run beside the reading instead of after it,
-on the core that would otherwise wait for the worker.
+them in its own process, so that with a worker process (row_stream.py) the polygon rows run beside
+the reading instead of after it, on the core that would otherwise wait for the worker; the
+triangulation runs on whichever side has time for it (the worker triangulates a batch while the
+importer is behind). Either way the rows are the same.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from itertools import repeat
 import numpy as np
 
 from cityar_import import schema
-from cityar_import.triangulation import triangulate_polygons
+from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
 _WKB_COUNT = struct.Struct("<I")
@@ -144,6 +145,16 @@ class PolygonBatch:
     rings_per_polygon: np.ndarray
     outer_mbr: np.ndarray
     polygons: list[tuple]
+    # Set where the polygons were triangulated before they came (see row_stream.py).
+    triangulation: TriangulatedBatch | None = None
+
+    def triangulate(self) -> TriangulatedBatch:
+        """The polygons' triangulation (computed once)."""
+        if self.triangulation is None:
+            self.triangulation = triangulate_polygons(
+                self.points, self.ring_sizes, self.rings_per_polygon
+            )
+        return self.triangulation
 
 
 @dataclass
@@ -183,7 +194,7 @@ class PolygonWriter:
             return
         points = polygons.points
         rings_per_polygon = polygons.rings_per_polygon
-        batch = triangulate_polygons(points, polygons.ring_sizes, rings_per_polygon)
+        batch = polygons.triangulate()
         (obj_id, obj_gml_id, cls, model, building, part, room, gml_id, lod, prop, kind,
          reversed_, parse_error, aggregates) = zip(*polygons.polygons, strict=True)  # fmt: skip
         n = len(obj_id)

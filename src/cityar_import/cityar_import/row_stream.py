@@ -21,7 +21,7 @@ import queue
 import threading
 import traceback
 from collections import Counter
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -107,8 +107,12 @@ def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
     return None
 
 
-def citygml_rows(path: Path) -> RowStream:
-    """Read ``path`` and yield its rows (see the module docstring for the protocol)."""
+def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None) -> RowStream:
+    """Read ``path`` and yield its rows (see the module docstring for the protocol).
+
+    ``triangulate_here``: asked for each PolygonBatch whether to triangulate it here (in a worker:
+    while the importer is behind) rather than leave that to the importer.
+    """
     digest = hashlib.sha256()
     read = [0]
 
@@ -125,6 +129,8 @@ def citygml_rows(path: Path) -> RowStream:
 
     def polygon_sink(polygons: PolygonBatch) -> None:
         if polygons.polygons:
+            if triangulate_here is not None and triangulate_here():
+                polygons.triangulate()
             statements.append(polygons)
 
     writer: DatabaseWriter | None = None
@@ -205,6 +211,10 @@ class _Outbox:
             except queue.Full:
                 continue
 
+    def behind(self) -> bool:
+        """Whether the importer has not yet taken every message sent."""
+        return self._queue.qsize() > 0
+
     def close(self) -> None:
         """Send what is queued, then stop the thread."""
         with contextlib.suppress(BrokenPipeError):
@@ -218,7 +228,7 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
     importers_end.close()
     outbox = _Outbox(pipe)
     try:
-        rows = citygml_rows(path)
+        rows = citygml_rows(path, triangulate_here=outbox.behind)
         message = next(rows)
         while True:
             outbox.put(message)
