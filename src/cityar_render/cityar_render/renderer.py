@@ -306,6 +306,16 @@ def facing_out(triangles: np.ndarray, closed: np.ndarray, flip: np.ndarray) -> n
     return out.astype(np.uint32).ravel()
 
 
+def triangle_planes(triangles: np.ndarray) -> np.ndarray:
+    """T×3×3 corners → T×4 planes (unit normal of the winding, n·corner; 0 for a degenerate
+    triangle), float64."""
+    p = np.asarray(triangles, dtype=np.float64)
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+    return np.c_[n, np.einsum("ij,ij->i", n, p[:, 0])]
+
+
 def near_reach(k: np.ndarray, width: int, height: int, near_m: float) -> float:
     """Largest distance (m) from the eye to a point of the near plane inside the image of
     intrinsics ``k`` (px): no point closer than ``near_m`` along z is seen farther away."""
@@ -352,14 +362,39 @@ class Frame:
         return depth_from_window(self.window_depth, self.ids, self.near_m, self.far_m)
 
 
+# A triangle is kept for the GPU's back-face culling unless the eye is this far (m) behind its
+# plane: nearly edge-on ones are left to the GPU, which sees them in float32.
+_BEHIND_TOLERANCE_M = 1e-6
+
+
+@dataclass
+class _CulledTriangles:
+    """A batch's triangles for drawing with back-face culling (see :func:`facing_out`): their
+    vertex indices (T×3 uint32), planes (T×4: unit normal n and n·p, m, in ``map``), and the
+    index buffer their front faces are written to per frame (:meth:`write_front`)."""
+
+    vao: moderngl.VertexArray
+    ibo: moderngl.Buffer
+    index: np.ndarray
+    plane: np.ndarray
+
+    def write_front(self, eye_map: np.ndarray) -> int:
+        """Write the triangles the eye sees from the front into the index buffer; returns the
+        number of indices. The GPU would cull the others after shading their vertices: on
+        llvmpipe that is its draw thread's time, serial with the rasterizer's."""
+        front = self.index[self.plane[:, :3] @ eye_map - self.plane[:, 3] > -_BEHIND_TOLERANCE_M]
+        self.ibo.write(front)
+        return front.size
+
+
 @dataclass
 class _GpuBatch:
-    """``vao`` draws the triangles as given; ``culled_vao`` (None without closed surfaces or
+    """``vao`` draws the triangles as given; ``culled`` (None without closed surfaces or
     culling) closed ones facing out and open ones twice, for drawing with back-face culling;
     ``surfaces``: the indices of the closed surfaces among its triangles."""
 
     vao: moderngl.VertexArray
-    culled_vao: moderngl.VertexArray | None
+    culled: _CulledTriangles | None
     buffers: tuple[moderngl.Buffer, ...]
     texture: moderngl.Texture | None
     colour_rgba: tuple[float, float, float, float]
@@ -386,8 +421,8 @@ class Scene:
         with self.ctx:
             for b in self.batches:
                 b.vao.release()
-                if b.culled_vao is not None:
-                    b.culled_vao.release()
+                if b.culled is not None:
+                    b.culled.vao.release()
                 for buffer in b.buffers:
                     buffer.release()
                 if b.texture is not None:
@@ -561,21 +596,26 @@ class Renderer:
         names = ["in_position", "in_normal", "in_id"] + ["in_uv"] * textured
         buffers = [vbo]
 
-        def vertex_array(triangle_index: np.ndarray) -> moderngl.VertexArray:
+        def vertex_array(
+            triangle_index: np.ndarray,
+        ) -> tuple[moderngl.VertexArray, moderngl.Buffer]:
             ibo = self._ctx.buffer(triangle_index.tobytes())
             buffers.append(ibo)
-            return self._ctx.vertex_array(
+            vao = self._ctx.vertex_array(
                 self._programs[textured], [(vbo, layout, *names)], ibo, index_element_size=4
             )
+            return vao, ibo
 
-        vao = vertex_array(index)
-        culled_vao, surfaces = None, np.zeros(0, np.int64)
+        vao, _ = vertex_array(index)
+        culled, surfaces = None, np.zeros(0, np.int64)
         if closed is not None:
             surface = closed.surface[triangles]
             surfaces = np.unique(surface[surface >= 0])
             if surfaces.size:
-                culled_vao = vertex_array(
-                    facing_out(index.reshape(-1, 3), surface >= 0, closed.flip[triangles])
+                out = facing_out(index.reshape(-1, 3), surface >= 0, closed.flip[triangles])
+                out = out.reshape(-1, 3)
+                culled = _CulledTriangles(
+                    *vertex_array(out), out, triangle_planes(vertices["p"][out])
                 )
         texture = None
         if batch.texture_rgb is not None:
@@ -585,9 +625,7 @@ class Renderer:
             texture.build_mipmaps()
             texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
             texture.anisotropy = self._anisotropy
-        return _GpuBatch(
-            vao, culled_vao, tuple(buffers), texture, tuple(batch.colour_rgba), surfaces
-        )
+        return _GpuBatch(vao, culled, tuple(buffers), texture, tuple(batch.colour_rgba), surfaces)
 
     def render(
         self,
@@ -645,9 +683,11 @@ class Renderer:
             self._programs[b.texture is not None]["u_colour"].value = b.colour_rgba
             if b.texture is not None:
                 b.texture.use(0)
-            if b.culled_vao is not None and not near[b.surfaces].any():
+            if b.culled is not None and not near[b.surfaces].any():
                 ctx.enable(moderngl.CULL_FACE)
-                b.culled_vao.render(moderngl.TRIANGLES)
+                count = b.culled.write_front(eye_map)
+                if count:
+                    b.culled.vao.render(moderngl.TRIANGLES, vertices=count)
             else:
                 ctx.disable(moderngl.CULL_FACE)
                 b.vao.render(moderngl.TRIANGLES)
