@@ -117,7 +117,7 @@ class AbsolutePoseEstimator:
         # undistorted image (same K, no distortion); report detections in input pixels.
         distorted_camera = camera
         image, camera = self._undistort(image, camera)
-        detection = self.detector.detect(image)
+        detection = self.detector.detect(image, camera_matrix=camera.k)
         reported = [
             Door(
                 _distort(d.corners_px, distorted_camera),
