@@ -325,27 +325,17 @@ def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
     return out
 
 
-# Columns whose values grow with the insert order (ids, or NULL while loading): their index entries
-# go to the B-tree's right edge, cheap to keep up to date during the load. Entries keyed by gml:id,
-# name or height land on random pages: kept up during the load they cost more per row the larger
-# the index grows past the page cache (measured: the import's CPU time per MB doubled from ×50 to
-# ×300 tiles), so those indices are built once after the load.
-_INSERT_ORDERED = frozenset(
-    {"parent_id", "building_id", "room_id", "object_id", "copy_of", "appearance_id", "relief_id",
-     "material_id"}
-)  # fmt: skip
+def create_indices(conn: sqlite3.Connection, *, plain: bool = True) -> None:
+    """Create the id / parent-id / selection indices (``plain``) and the SpatiaLite R*Tree indices.
 
-
-def create_indices(conn: sqlite3.Connection, *, insert_ordered_only: bool = False) -> None:
-    """Create the id / parent-id / selection indices and the SpatiaLite R*Tree indices.
-
-    The importer creates the R*Trees and the indices on insert-ordered columns before the bulk
-    load (its core has time to spare while a worker process reads the file), the rest after.
+    The importer creates the R*Trees before the bulk load (it fills the one of ``geometries``
+    itself) and the plain indices after it: built from the finished tables they cost a third of
+    what keeping them up row by row does (measured at ×50 tiles: 0.8 s of inserts less, 0.25 s
+    more at the end), and the load is what the two cores share while the end runs on one.
     """
-    for name, table, columns in _plain_indices():
-        if insert_ordered_only and not _INSERT_ORDERED.issuperset(columns):
-            continue
-        conn.execute(f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
+    if plain:
+        for name, table, columns in _plain_indices():
+            conn.execute(f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
     for table, column, _ in GEOMETRY_COLUMNS:
         has_index = conn.execute(
             "SELECT spatial_index_enabled FROM geometry_columns "
