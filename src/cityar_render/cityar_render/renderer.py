@@ -12,26 +12,32 @@ Camera
     :class:`CameraModel` holds the OpenCV intrinsics ``k`` (3×3), the image size and optional
     plumb_bob distortion ``(k1, k2, p1, p2, k3)``. The projection matrix is the exact one of
     PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding: front faces are clockwise
-    on screen). With
-    distortion, the scene is rendered undistorted at a larger size that covers every output ray
-    and warped with a map precomputed once from ``cv2.undistortPoints`` (tight criteria), so a
+    on screen). With distortion, the scene is rendered undistorted at a larger size that covers
+    every output ray and warped with a map precomputed once from ``cv2.undistortPoints`` (tight criteria), so a
     rendered point lands where ``cv2.projectPoints`` with the same distortion puts it.
 
 Scene
     :class:`Batch` is one material: a triangle soup (``positions_map_m`` N×3 with N = 3·T), one
     object id per triangle (int ≥ 0), an RGBA base colour in [0, 1] and optionally an RGB texture
     (uint8 H×W×3, repeated) with per-vertex ``uv``. :meth:`Renderer.upload` puts a list of batches
-    on the GPU once (one vertex and one index buffer, one draw call per batch; vertices shared by
-    triangles of one plane and object are stored once); :meth:`Renderer.render` draws it from any
-    pose.
+    on the GPU once (one vertex buffer and its index buffers, one draw call per batch; vertices
+    shared by triangles of one plane and object are stored once); :meth:`Renderer.render` draws
+    it from any pose.
 
 Culling
     Triangles that bound a closed solid (:mod:`cityar_render.closed_surfaces`: found from the
     topology across all batches, turned to face out) are drawn with back-face culling, open
-    surfaces from both sides (a reversed copy of each triangle). The picture is the same as
-    without culling, except at the near plane: a batch with a closed surface whose bounding box
-    the near plane may reach (the camera inside a building) is drawn as uploaded, unculled. On
-    llvmpipe a street of buildings so costs about half the rasterization.
+    surfaces from both sides (a reversed copy of each triangle); the back faces are dropped on
+    the CPU before the draw (one plane test per triangle), so llvmpipe's single draw thread does
+    not shade their vertices either. The ids and the picture are those without culling (depth
+    within two 24-bit steps; where coincident surfaces of two objects tie, either may win, as
+    the draw order decides). Exception, the near plane: a batch with a closed surface whose
+    bounding box the near plane may reach (the camera inside or at a building) is drawn as
+    uploaded, unculled. The overlay bench's 50k-triangle scenes at 1280×720 (load 3.4–3.8):
+    street canyon 52 → 29 ms CPU per rendering, scattered boxes 137 → 52 ms. Real models are
+    closed in part only (an NRW LoD2 tile: 39 % of the triangles; T-junctions and walls shared
+    by neighbours leave the rest open). Upload finds the surfaces once (~80 ms per 50k
+    triangles).
 
 Lighting
     :class:`Lighting`: a directional light given as the unit vector from the surface toward the
