@@ -7,6 +7,7 @@ import leaves the target byte-identical.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import datetime as dt
 import hashlib
@@ -15,6 +16,7 @@ import os
 import shutil
 import sqlite3
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -154,6 +156,11 @@ class _Session:
         stream = worker_rows(path) if worker else citygml_rows(path)
         source_file_id = 0
         polygon_writer: PolygonWriter | None = None
+        # The checksum in a thread: hashlib lets go of the GIL, so it runs in the time this process
+        # waits for the reader.
+        hashing = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        stop_hashing = threading.Event()
+        sha256 = hashing.submit(_sha256, path, stop_hashing)
         try:
             message = next(stream)
             while not isinstance(message, Done):
@@ -178,9 +185,12 @@ class _Session:
                 bar.update(message.bytes_read - bar.n)
                 bar.set_postfix(objects=message.n_objects, refresh=False)
                 message = next(stream)
+            checksum = sha256.result()
         finally:
             stream.close()
             bar.close()
+            stop_hashing.set()
+            hashing.shutdown(wait=False)
         stats = polygon_writer.stats if polygon_writer is not None else PolygonStats()
         fs.version = message.version
         fs.classes = message.classes
@@ -190,7 +200,7 @@ class _Session:
         fs.terrain_triangles = stats.terrain_triangles
         fs.skipped = message.skipped
         fs.invalid_reasons = stats.invalid_reasons
-        self._bookkeeping(source_file_id, fs, message.sha256, stats.invalid_example)
+        self._bookkeeping(source_file_id, fs, checksum, stats.invalid_example)
         fs.seconds = time.perf_counter() - start
         return fs
 
@@ -265,6 +275,15 @@ class _Session:
         )
         fs.seconds = time.perf_counter() - start
         return fs
+
+
+def _sha256(path: Path, stop: threading.Event) -> str:
+    """The file's SHA-256 (hex), or a partial one once ``stop`` is set (the import failed)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        while not stop.is_set() and (chunk := f.read(1 << 20)):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def import_files(

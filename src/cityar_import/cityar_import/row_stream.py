@@ -15,7 +15,6 @@ with its type and message (CityImportError and its subclass), so a worker change
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import multiprocessing
 import queue
 import threading
@@ -74,12 +73,11 @@ class Rows:
 
 @dataclass
 class Done:
-    """The file is through: objects by class, the reader's findings and the file's SHA-256."""
+    """The file is through: objects by class and the reader's findings."""
 
     classes: Counter[str]
     version: str | None
     skipped: Counter[str]
-    sha256: str
     bytes_read: int
     n_objects: int
 
@@ -113,11 +111,9 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
     ``triangulate_here``: asked for each PolygonBatch whether to triangulate it here (in a worker:
     while the importer is behind) rather than leave that to the importer.
     """
-    digest = hashlib.sha256()
     read = [0]
 
     def on_chunk(data: bytes) -> None:
-        digest.update(data)
         read[0] += len(data)
 
     reader = CityGMLReader(path, on_chunk=on_chunk)
@@ -156,9 +152,7 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
         writer = yield from _start(reader, held, sink, polygon_sink)
     writer.flush()
     yield Rows(statements[:], read[0], n_objects)
-    yield Done(
-        writer.classes, reader.version, reader.skipped, digest.hexdigest(), read[0], n_objects
-    )
+    yield Done(writer.classes, reader.version, reader.skipped, read[0], n_objects)
 
 
 def _start(
