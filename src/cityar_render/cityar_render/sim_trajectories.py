@@ -224,8 +224,10 @@ def look_around(
     for i in range(turns):
         direction = 1.0 if i < turns // 2 else -1.0
         yaw += direction * 2 * np.pi * _smoothstep((t - still_s - i * turn_s) / turn_s)
-    moving = (t > still_s) & (t < t[-1] - still_s)
-    sway = np.where(moving, 1.0, 0.0)
+    # The hand's sway fades in and out with the turns: switched on at once it stepped the
+    # attitude by ~1.6° within one IMU sample, which no phone does (and no filter follows).
+    ramp_s = 0.5
+    sway = _smoothstep((t - still_s) / ramp_s) * _smoothstep((t[-1] - still_s - t) / ramp_s)
     pos = np.repeat(start, t.size, axis=0)
     pos[:, :2] += np.outer(sway * _wobble(rng, t, 0.03, 0.1, 0.5), [1.0, 0.0])
     base = view.door.centre_map_m - start[0]

@@ -83,7 +83,7 @@ class AbsolutePoseEstimator:
         self.config = config or AbsolutePoseConfig()
         self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _undistort(self, image: np.ndarray, camera: CameraModel) -> tuple[np.ndarray, CameraModel]:
+    def undistort(self, image: np.ndarray, camera: CameraModel) -> tuple[np.ndarray, CameraModel]:
         """The image without lens distortion (same K) and its camera; maps cached per camera."""
         if not np.any(camera.dist):
             return image, camera
@@ -116,7 +116,7 @@ class AbsolutePoseEstimator:
         # Lens distortion bends a door's straight edges: detect, fit and refine on the
         # undistorted image (same K, no distortion); report detections in input pixels.
         distorted_camera = camera
-        image, camera = self._undistort(image, camera)
+        image, camera = self.undistort(image, camera)
         detection = self.detector.detect(image, camera_matrix=camera.k)
         reported = [
             Door(

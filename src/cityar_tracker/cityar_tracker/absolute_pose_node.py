@@ -1,10 +1,11 @@
 """Absolute pose node: camera image + CameraInfo + gravity + coarse position + city DB →
 `/cityar/absolute_pose` (PoseWithCovarianceStamped, camera_optical in map) and `/cityar/doors`.
 
-Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz, 0 = off: the
-first frame arriving once 1/rate has passed since the last run) and
-whenever the fused pose's position σ on `/cityar/camera_pose_with_covariance` grows past
-``max_position_sigma`` (m; 0 = off), at most every ``min_interval`` s. The algorithm is
+Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz of data time,
+0 = off: the newest frame that the orientation and the fused pose have caught up with, once 1/rate
+has passed since the frame last used) and whenever the fused pose's position σ on
+`/cityar/camera_pose_with_covariance` grows past ``max_position_sigma`` (m; 0 = off), at most
+every ``min_interval`` s. The algorithm is
 ``absolute_pose.AbsolutePoseEstimator``; this shell converts messages, parameters and the store's
 doors into its inputs.
 
@@ -13,9 +14,13 @@ fixed phone_imu → camera_optical rotation), ``fixed_frame`` (map), ``door_radi
 doors around the coarse position), ``gravity_sigma`` and ``heading_sigma`` (rad),
 ``use_heading`` (the orientation's heading is absolute, 9D), ``position_sigma`` (m, used when
 the coarse position carries no covariance), ``edge_refinement`` (bool), ``edge_radius`` (m:
-model edges around the door used to refine), ``max_fixes`` (stop the automatic runs — rate and
-uncertainty — after this many poses; 0 = never; requests are always served), ``max_turn_rate``
-(rad/s: no automatic run on a frame taken while the phone turns faster; 0 = off).
+model edges around the door used to refine), ``max_fixes`` (stop the automatic door fixes — rate
+and uncertainty — after this many poses; 0 = never; requests are always served),
+``max_turn_rate`` (rad/s: no automatic door fix on a frame taken while the phone turns faster;
+0 = off), ``edge_tracking`` (bool: when an automatic run finds no door, or the fixes are spent,
+track the room's model edges from the fused pose at the frame's stamp —
+``model_edge_tracking`` — and publish that pose the same way) and ``tracking_max_turn_rate``
+(rad/s: no tracking on a frame smeared by a faster turn).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import replace
 
 import numpy as np
@@ -40,6 +46,19 @@ FUSED = "/cityar/camera_pose_with_covariance"
 POSE_OUT = "/cityar/absolute_pose"
 DOORS_OUT = "/cityar/doors"
 SERVICE = "/cityar/estimate_absolute_pose"
+# The fused pose (published at IMU rate) nearest to a frame's stamp must be this close to serve as
+# the tracking prior. Its uncertainty weighs the prior, clipped: a pose fresh from an anchor
+# claims 0.05° where the search must still reach the edges' true place, and without a coarse
+# position source the fusion's position σ grows by 0.7 m/s while a user stands and looks around —
+# beyond ~15 cm (3° at 3 m) the edges are out of the search's reach anyway, and a prior that far
+# off fails the match checks rather than being freed by a looser σ.
+MAX_PRIOR_GAP_NS = 20_000_000
+TRACK_ROTATION_SIGMA_RAD = (math.radians(1.0), math.radians(3.0))
+TRACK_POSITION_SIGMA_M = (0.05, 0.15)
+# Frames kept while the IMU-derived inputs catch up (5 s at 10 fps); an input stream silent this
+# long (wall time) is dead or absent, and frames no longer wait for it.
+FRAME_QUEUE = 50
+STREAM_SILENT_S = 1.0
 
 
 class DoorCandidates:
@@ -153,6 +172,25 @@ class DoorCandidates:
             segments = np.concatenate([segments, self._room_edges(room)])
         return segments
 
+    def room_at(self, position_map_m: np.ndarray) -> str | None:
+        """The room (of a door's) whose bounding box holds the position, the smallest if several
+        do; None outside every room."""
+        best, best_volume = None, math.inf
+        for door_id, room in self._rooms.items():
+            box = self._space_boxes.get(door_id)
+            if box is None or not np.all((box[0] <= position_map_m) & (position_map_m <= box[1])):
+                continue
+            volume = float(np.prod(box[1] - box[0]))
+            if volume < best_volume:
+                best, best_volume = room, volume
+        return best
+
+    def tracking_edges(self, position_map_m: np.ndarray) -> np.ndarray | None:
+        """The model edges a camera at the position sees all around (S×2×3, map): the lines of
+        the room it stands in; None outside the rooms (a facade's edges are not all in view)."""
+        room = self.room_at(position_map_m)
+        return None if room is None else self._room_edges(room)
+
     def _room_edges(self, room_id: str) -> np.ndarray:
         if room_id not in self._room_edge_cache:
             self._room_edge_cache[room_id] = self.store.room_edges(room_id)
@@ -200,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from scipy.spatial.transform import Rotation
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
     from cityar_msgs.msg import DoorDetection, DoorDetections
@@ -208,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     from cityar_render.phone_camera import t_cam_from_imu
     from cityar_tracker.absolute_pose import AbsolutePoseEstimator
     from cityar_tracker.door_association import CoarsePose
+    from cityar_tracker.model_edge_tracking import EdgeTrack, track_model_edges
     from cityar_tracker.orientation_buffer import OrientationBuffer
     from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
     from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
@@ -231,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     edge_radius_m = float(node.declare_parameter("edge_radius", 6.0).value)
     max_fixes = int(node.declare_parameter("max_fixes", 0).value)
     max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.3).value)
+    use_tracking = bool(node.declare_parameter("edge_tracking", True).value)
+    tracking_turn_rate = float(node.declare_parameter("tracking_max_turn_rate", 0.5).value)
     if not db:
         log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
         rclpy.try_shutdown()
@@ -245,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     estimator = AbsolutePoseEstimator()
     state: dict = {"image": None, "stamp": None, "camera": None, "position": None, "sigma": None}
     orientations = OrientationBuffer(maxlen=400)
+    # (stamp ns, t_map_from_cam 4×4, covariance 6×6) of the fused pose, the tracking prior.
+    fused_poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=400)
     last_run = [0.0]
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -291,23 +335,55 @@ def main(argv: list[str] | None = None) -> int:
         detections.doors = detection_messages(result)
         doors_pub.publish(detections)
         if result.success:
-            pose = PoseWithCovarianceStamped()
-            pose.header.stamp = header.stamp
-            pose.header.frame_id = fixed_frame
-            pose.pose.pose = rt_to_pose_msg(
-                result.t_map_from_cam[:3, :3], result.t_map_from_cam[:3, 3]
-            )
-            pose.pose.covariance = result.covariance.ravel().tolist()
-            pose_pub.publish(pose)
+            publish_pose(header, result.t_map_from_cam, result.covariance)
         last_run[0] = time.monotonic()
         return result
 
+    def publish_pose(header, t_map_from_cam: np.ndarray, covariance: np.ndarray) -> None:
+        pose = PoseWithCovarianceStamped()
+        pose.header.stamp = header.stamp
+        pose.header.frame_id = fixed_frame
+        pose.pose.pose = rt_to_pose_msg(t_map_from_cam[:3, :3], t_map_from_cam[:3, 3])
+        pose.pose.covariance = covariance.ravel().tolist()
+        pose_pub.publish(pose)
+
+    def run_track(image, header, camera: CameraModel) -> EdgeTrack | None:
+        """Track the room's edges from the fused pose at the frame's stamp; None when there is
+        no prior near that stamp or no room around it."""
+        stamp_ns = stamp_to_ns(header.stamp)
+        near = min(fused_poses, key=lambda f: abs(f[0] - stamp_ns), default=None)
+        if near is None or abs(near[0] - stamp_ns) > MAX_PRIOR_GAP_NS:
+            return None
+        _, t_map_from_cam, cov = near
+        segments = candidates.tracking_edges(t_map_from_cam[:3, 3])
+        variances = np.diag(cov)
+        rotation_sigma = math.sqrt(max(float(np.mean(variances[3:])), 0.0))
+        if segments is None or not len(segments):
+            return None
+        position_sigma = math.sqrt(max(float(np.mean(variances[:3])), 0.0))
+        undistorted, pinhole = estimator.undistort(image, camera)
+        t_cam_from_map = np.linalg.inv(t_map_from_cam)
+        # Colour: a wall and a floor of one grey level still differ in hue.
+        track = track_model_edges(
+            undistorted.astype(np.float32),
+            pinhole.k,
+            None,
+            t_cam_from_map,
+            segments,
+            float(np.clip(rotation_sigma, *TRACK_ROTATION_SIGMA_RAD)),
+            float(np.clip(position_sigma, *TRACK_POSITION_SIGMA_M)),
+            t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0]),
+            gravity_sigma,
+        )
+        if track.success:
+            publish_pose(header, np.linalg.inv(track.t_cam_from_map), track.covariance)
+        return track
+
     def on_image(kind: str, msg) -> None:
         state["image"] = (kind, msg)
-        # On a rate, the frame that just came in is the one to use: waiting for a timer would
-        # add up to a frame interval of latency to every fix.
-        if rate_hz > 0 and time.monotonic() - last_run[0] >= 1.0 / rate_hz:
-            run_on_latest("rate")
+        if rate_hz > 0 or max_sigma_m > 0:
+            frames.append((kind, msg))
+            process_ready("rate")
 
     def on_compressed(msg: CompressedImage) -> None:
         on_image("compressed", msg)
@@ -325,6 +401,9 @@ def main(argv: list[str] | None = None) -> int:
         q = quat_msg_to_wxyz(msg.orientation)
         if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
             orientations.add(stamp_to_ns(msg.header.stamp), q)
+            last_input_wall["imu"] = time.monotonic()
+            if frames:
+                process_ready("rate")
 
     def on_position(msg: PoseWithCovarianceStamped) -> None:
         p = msg.pose.pose.position
@@ -390,33 +469,78 @@ def main(argv: list[str] | None = None) -> int:
         return response
 
     fixes = [0]
+    # Frames wait here for the IMU-derived inputs (orientation, fused pose) to reach their stamp:
+    # under load those streams lag the camera (measured 0.2–4 s with the CPU shared by benchmarks)
+    # and a frame used before them gets a stale gravity, no turn rate and no tracking prior.
+    frames: deque = deque(maxlen=FRAME_QUEUE)
+    last_frame_ns = [-(1 << 62)]
+    last_input_wall = {"imu": -math.inf, "fused": -math.inf}
 
-    def run_on_latest(reason: str) -> None:
-        if max_fixes and fixes[0] >= max_fixes:
+    def inputs_reached_ns() -> int:
+        """The newest stamp that every live IMU-derived input has reached; a stream silent for
+        ``STREAM_SILENT_S`` (or never heard) is not waited for."""
+        now = time.monotonic()
+        reached = 1 << 62
+        if now - last_input_wall["imu"] < STREAM_SILENT_S and len(orientations):
+            reached = min(reached, orientations.newest_stamp_ns())
+        if use_tracking and now - last_input_wall["fused"] < STREAM_SILENT_S and fused_poses:
+            reached = min(reached, fused_poses[-1][0])
+        return reached
+
+    def process_ready(reason: str, ignore_rate: bool = False) -> None:
+        """Run on the newest frame the inputs have caught up with, at most ``rate`` per second
+        of data time (any time with ``ignore_rate``); older ready frames are dropped."""
+        reached = inputs_reached_ns()
+        newest = None
+        while frames and stamp_to_ns(frames[0][1].header.stamp) <= reached:
+            newest = frames.popleft()
+        if newest is None:
             return
-        frame = state["image"]
-        if frame is not None and max_turn_rate > 0:
-            # A frame taken while the phone turns fast is smeared (90°/s × 10 ms ≈ 8 px here)
-            # and its stamp's error becomes a rotation error: wait for a steadier one.
-            rate = orientations.turn_rate_rad_per_s(stamp_to_ns(frame[1].header.stamp))
-            if rate > max_turn_rate:
-                return
+        stamp_ns = stamp_to_ns(newest[1].header.stamp)
+        if not ignore_rate and rate_hz > 0 and stamp_ns - last_frame_ns[0] < 1e9 / rate_hz:
+            return
+        run_on_frame(newest, stamp_ns, reason)
+
+    def run_on_frame(frame, stamp_ns: int, reason: str) -> None:
+        # A frame taken while the phone turns fast is smeared (90°/s × 10 ms ≈ 8 px here) and
+        # its stamp's error becomes a rotation error: wait for a steadier one.
+        rate = orientations.turn_rate_rad_per_s(stamp_ns)
+        want_fix = not (max_fixes and fixes[0] >= max_fixes)
+        want_fix = want_fix and not (max_turn_rate > 0 and rate > max_turn_rate)
+        want_track = use_tracking and rate <= tracking_turn_rate
+        if not (want_fix or want_track) or state["camera"] is None:
+            return
+        last_frame_ns[0] = stamp_ns
+        kind, msg = frame
         try:
-            got = latest()
-            if got is None:
-                return
-            result = run_estimate(got[0], got[1], state["camera"], "")
-            fixes[0] += int(result.success)
-            if not result.success:
+            image = _image_from_compressed(msg) if kind == "compressed" else _image_from_raw(msg)
+            if want_fix:
+                result = run_estimate(image, msg.header, state["camera"], "")
+                fixes[0] += int(result.success)
+                if result.success:
+                    return
                 log.info(f"{reason}: {result.message}", throttle_duration_sec=5.0)
+            if want_track:
+                track = run_track(image, msg.header, state["camera"])
+                if track is not None and not track.success:
+                    log.info(f"tracking: {track.message}", throttle_duration_sec=5.0)
         except TrackerError as err:
             log.warning(f"{reason}: {err}", throttle_duration_sec=5.0)
 
     def on_fused(msg: PoseWithCovarianceStamped) -> None:
         cov = np.array(msg.pose.covariance).reshape(6, 6)
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        t_map_from_cam = np.eye(4)
+        t_map_from_cam[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        t_map_from_cam[:3, 3] = (p.x, p.y, p.z)
+        fused_poses.append((stamp_to_ns(msg.header.stamp), t_map_from_cam, cov))
+        last_input_wall["fused"] = time.monotonic()
         sigma = math.sqrt(max(float(np.mean(np.diag(cov)[:3])), 0.0))
-        if sigma > max_sigma_m and time.monotonic() - last_run[0] >= min_interval_s:
-            run_on_latest(f"fused position sigma {sigma:.2f} m")
+        due = time.monotonic() - last_run[0] >= min_interval_s
+        if max_sigma_m > 0 and sigma > max_sigma_m and due:
+            process_ready(f"fused position sigma {sigma:.2f} m", ignore_rate=True)
+        else:
+            process_ready("rate")
 
     node.create_subscription(
         CompressedImage, IMAGE_COMPRESSED, on_compressed, qos_profile_sensor_data
@@ -425,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
     node.create_subscription(CameraInfo, CAMERA_INFO, on_info, qos_profile_sensor_data)
     node.create_subscription(Imu, IMU, on_imu, qos_profile_sensor_data)
     node.create_subscription(PoseWithCovarianceStamped, POSITION, on_position, reliable)
-    if max_sigma_m > 0:
+    if max_sigma_m > 0 or use_tracking:
         node.create_subscription(PoseWithCovarianceStamped, FUSED, on_fused, reliable)
     node.create_service(EstimateAbsolutePose, SERVICE, on_request)
     log.info(f"absolute pose from {len(candidates.doors)} model doors in {db}")

@@ -68,7 +68,7 @@ def _project(
     return uv.reshape(-1, 2), cam[:, 2]
 
 
-def _visible_samples(
+def visible_samples(
     points: np.ndarray,
     directions: np.ndarray,
     t_cam_from_map: np.ndarray,
@@ -138,6 +138,34 @@ def normal_search(
     return offset, strength
 
 
+def edge_distance_residuals(
+    points_map_m: np.ndarray,
+    normals_px: np.ndarray,
+    target_px: np.ndarray,
+    k: np.ndarray,
+    dist: np.ndarray,
+    edge_sigma_px: float,
+):
+    """A residual block for ``PoseProblem``: each point's projection's distance (px / σ) from
+    its found edge pixel along the image normal, with its Jacobian in (rvec, tvec)."""
+
+    def edge_residuals(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        projected, jac = cv2.projectPoints(points_map_m, rvec, tvec, k, dist)
+        distance = np.sum((projected.reshape(-1, 2) - target_px) * normals_px, axis=1)
+        # d distance / d x: the normal-projected rows of the projection Jacobian.
+        j = jac[:, :6].reshape(-1, 2, 6)
+        j_distance = np.einsum("nk,nkj->nj", normals_px, j)
+        # Huber-like: beyond 2σ the residual grows with the square root, so a wrong match
+        # (an edge of furniture beside the wall line) pulls less.
+        scaled = distance / edge_sigma_px
+        weight = np.ones_like(scaled)
+        big = np.abs(scaled) > 2.0
+        weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
+        return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
+
+    return edge_residuals
+
+
 def edge_support(
     image: np.ndarray,
     segments_map_m: np.ndarray,
@@ -152,7 +180,7 @@ def edge_support(
     points, directions = sample_segments(segments_map_m)
     if len(points) == 0:
         return 0.0
-    _, uv, normals, _ = _visible_samples(
+    _, uv, normals, _ = visible_samples(
         points, directions, t_cam_from_map, k, dist_coeffs(dist), image.shape[:2], radius_px + 2
     )
     if len(uv) == 0:
@@ -189,7 +217,7 @@ def refine_with_edges(
     for radius in radii_px:
         if len(points) == 0:
             break
-        p3, uv, normals, _ = _visible_samples(
+        p3, uv, normals, _ = visible_samples(
             points, directions, current, k, d, image.shape[:2], radius + 2
         )
         if len(p3) < MIN_MATCHES:
@@ -199,21 +227,9 @@ def refine_with_edges(
         if good.sum() < MIN_MATCHES:
             break
         target = uv[good] + offset[good, None] * normals[good]
-        p_good, n_good = p3[good], normals[good]
-
-        def edge_residuals(rvec, tvec, p_good=p_good, n_good=n_good, target=target):
-            projected, jac = cv2.projectPoints(p_good, rvec, tvec, k, d)
-            distance = np.sum((projected.reshape(-1, 2) - target) * n_good, axis=1)
-            # d distance / d x: the normal-projected rows of the projection Jacobian.
-            j = jac[:, :6].reshape(-1, 2, 6)
-            j_distance = np.einsum("nk,nkj->nj", n_good, j)
-            # Huber-like: beyond 2σ the residual grows with the square root, so a wrong match
-            # (an edge of furniture beside the wall line) pulls less.
-            scaled = distance / edge_sigma_px
-            weight = np.ones_like(scaled)
-            big = np.abs(scaled) > 2.0
-            weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
-            return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
+        edge_residuals = edge_distance_residuals(
+            p3[good], normals[good], target, k, d, edge_sigma_px
+        )
 
         # A few steps per radius: the next, narrower search re-solves from here anyway.
         current, _ = opening.solve(
@@ -228,6 +244,6 @@ def refine_with_edges(
         )
         rvec = cv2.Rodrigues(current[:3, :3])[0].ravel()
         final = edge_residuals(rvec, current[:3, 3])[0] * edge_sigma_px
-        n_used = len(p_good)
+        n_used = int(good.sum())
         rms = float(np.sqrt(np.mean(np.minimum(np.abs(final), 3 * edge_sigma_px) ** 2)))
     return EdgeRefinement(current, n_used, rms, cost_before, base.cost(current))

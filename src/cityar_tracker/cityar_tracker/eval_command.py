@@ -30,8 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fixes",
         type=int,
         default=0,
-        help="stop the automatic absolute pose after this many fixes, so the fused pose tracks "
-        "on the IMU alone from there (default 0: no limit)",
+        help="stop the automatic door fixes after this many, so the fused pose tracks on the "
+        "IMU and the model's edges from there (default 0: no limit)",
+    )
+    parser.add_argument(
+        "--no-tracking",
+        action="store_true",
+        help="no model-edge tracking between door fixes: the IMU alone carries the pose",
     )
 
 
@@ -54,6 +59,7 @@ def evaluate(
     rrd_path: Path | None = None,
     domain_id: int | None = None,
     max_fixes: int = 0,
+    edge_tracking: bool = True,
 ) -> dict:
     """Run the graph on ``bag`` (outputs recorded under ``workdir``) and score it."""
     from cityar_tracker.graph_run import run_graph_on_bag
@@ -67,7 +73,14 @@ def evaluate(
     points = door_corner_points(db)
     recorded = workdir / "recorded"
     code = run_graph_on_bag(
-        bag, db, recorded, rrd_path=rrd_path, rate=rate, domain_id=domain_id, max_fixes=max_fixes
+        bag,
+        db,
+        recorded,
+        rrd_path=rrd_path,
+        rate=rate,
+        domain_id=domain_id,
+        max_fixes=max_fixes,
+        edge_tracking=edge_tracking,
     )
     if not recorded.exists():
         raise TrackerError("the graph run recorded nothing (see the node logs above)")
@@ -97,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
             rrd_path=rrd,
             domain_id=args.domain_id,
             max_fixes=args.fixes,
+            edge_tracking=not args.no_tracking,
         )
     except TrackerError as err:
         print(f"cityar eval: {err}", file=sys.stderr)

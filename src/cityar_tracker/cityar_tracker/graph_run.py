@@ -44,10 +44,11 @@ def graph_specs(
     rrd_path: Path | None,
     rate: float,
     max_fixes: int = 0,
+    edge_tracking: bool = True,
 ) -> list[NodeSpec]:
     """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, the absolute
-    pose limited to ``max_fixes`` automatic fixes (0: no limit), plus the player and the
-    recorder."""
+    pose limited to ``max_fixes`` automatic door fixes (0: no limit) and tracking the model's
+    edges between them unless ``edge_tracking`` is off, plus the player and the recorder."""
     specs = []
     for spec in load_config(DEFAULT_CONFIG):
         if spec.name == "render" and rrd_path is None:
@@ -57,8 +58,11 @@ def graph_specs(
             params["db"] = str(db)
         if spec.name == "render" and rrd_path is not None:
             params["rrd_path"] = str(rrd_path)
-        if spec.name == "absolute_pose" and max_fixes:
-            params["max_fixes"] = max_fixes
+        if spec.name == "absolute_pose":
+            if max_fixes:
+                params["max_fixes"] = max_fixes
+            if not edge_tracking:
+                params["edge_tracking"] = False
         specs.append(replace(spec, parameters=params))
     specs.append(
         NodeSpec(
@@ -102,11 +106,12 @@ def run_graph_on_bag(
     domain_id: int | None = None,
     log=sys.stderr,
     max_fixes: int = 0,
+    edge_tracking: bool = True,
 ) -> int:
     """Play ``bag`` through the graph; the outputs land in the rosbag2 directory ``recorded``.
     Returns the launcher's exit code."""
     if recorded.exists():
         raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
-    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes)
+    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking)
     env = node_env(domain_id=domain_id, localhost_only=True)
     return Launcher(specs, env, log=log).run()

@@ -25,6 +25,10 @@ class OrientationBuffer:
     def add(self, stamp_ns: int, q_world_from_imu_wxyz: np.ndarray) -> None:
         self._samples.append((stamp_ns, np.asarray(q_world_from_imu_wxyz, dtype=np.float64)))
 
+    def newest_stamp_ns(self) -> int:
+        """The stamp of the last sample added (call only when not empty)."""
+        return self._samples[-1][0]
+
     def nearest(self, stamp_ns: int) -> Rotation | None:
         """The sample nearest to ``stamp_ns`` as world ← phone_imu; None when empty."""
         if not self._samples:

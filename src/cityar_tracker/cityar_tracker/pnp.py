@@ -12,6 +12,7 @@ Frames: object points in ``map`` (m), image points in pixels of the distorted im
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -185,6 +186,24 @@ def _in_front(t_cam_from_map: np.ndarray, obj: np.ndarray) -> bool:
 
 def _x_of(t_cam_from_map: np.ndarray) -> np.ndarray:
     return np.concatenate([cv2.Rodrigues(t_cam_from_map[:3, :3])[0].ravel(), t_cam_from_map[:3, 3]])
+
+
+# A residual block of ``PoseProblem``: (rvec, tvec) → (residuals R, Jacobian R×6).
+Extra = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def stacked_residuals(blocks: list[Extra]) -> Extra | None:
+    """One residual block made of several (None for none)."""
+    if not blocks:
+        return None
+    if len(blocks) == 1:
+        return blocks[0]
+
+    def extra(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        parts = [block(rvec, tvec) for block in blocks]
+        return np.concatenate([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+
+    return extra
 
 
 class PoseProblem:

@@ -52,6 +52,8 @@ class FusionConfig:
 
     buffer_s: float = 10.0
     blend_s: float = 0.5
+    # A tracked anchor's correction is small and comes every few frames: faded in faster.
+    tracked_blend_s: float = 0.1
     jump_threshold_m: float = 0.5
     jump_threshold_rad: float = np.deg2rad(5.0)
     rotation_drift_rad_per_s: float = np.deg2rad(0.05)
@@ -138,12 +140,13 @@ class PoseFusion:
         self._anchor: _Anchor | None = None
         self._blend_from: tuple[Rotation, np.ndarray] | None = None
         self._blend_start_ns = 0
+        self._blend_s = self._cfg.blend_s
         self._coarse: tuple[int, np.ndarray] | None = None
         self._yaw: tuple[float, float, int] | None = None
         self._motion: _MotionState | None = None
         self._motion_outliers = 0
         # Anchors newer than the newest orientation sample, oldest first.
-        self._waiting: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=8)
+        self._waiting: deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]] = deque(maxlen=8)
         self._tilt: tuple[np.ndarray, float, int] | None = None
         self.anchors_accepted = 0
         self.anchors_rejected = 0
@@ -202,18 +205,25 @@ class PoseFusion:
         r_map_from_cam: np.ndarray,
         p_map_cam_m: np.ndarray,
         covariance: np.ndarray,
+        tracked: bool = False,
     ) -> bool:
         """An optical pose of the image taken at ``stamp_ns``; False when the stamp is older than
         the orientation buffer (the anchor cannot be related to the IMU and is dropped). An
         anchor newer than the newest orientation sample (the filter's output is late) waits for
-        the orientation to reach its stamp."""
+        the orientation to reach its stamp.
+
+        ``tracked``: the pose was tracked from this fusion's own prediction (model-edge
+        tracking), so it already holds the prediction's information: it is taken as the new
+        estimate instead of being averaged with it again — which would also filter its rotation
+        and position apart, where the edges fix them together (a yaw traded against a sideways
+        shift that fits the same lines)."""
         if not self._stamps or stamp_ns < self._stamps[0]:
             self.anchors_rejected += 1
             return False
         if stamp_ns > self._stamps[-1]:
-            self._waiting.append((stamp_ns, r_map_from_cam, p_map_cam_m, covariance))
+            self._waiting.append((stamp_ns, r_map_from_cam, p_map_cam_m, covariance, tracked))
             return True
-        self._apply_anchor(stamp_ns, r_map_from_cam, p_map_cam_m, covariance)
+        self._apply_anchor(stamp_ns, r_map_from_cam, p_map_cam_m, covariance, tracked)
         return True
 
     def _apply_anchor(
@@ -222,6 +232,7 @@ class PoseFusion:
         r_map_from_cam: np.ndarray,
         p_map_cam_m: np.ndarray,
         covariance: np.ndarray,
+        tracked: bool = False,
     ) -> None:
         r_world_from_imu = self._world_from_imu_at(stamp_ns)
         assert r_world_from_imu is not None  # add_anchor checked the stamp
@@ -236,14 +247,18 @@ class PoseFusion:
             np.diag(np.asarray(covariance, np.float64).reshape(6, 6))[3:]
             + (rate_rad_per_s * self._cfg.anchor_timing_sigma_s) ** 2
         )
-        yaw = Rotation.from_euler(
-            "z", self._filtered_yaw(stamp_ns, anchor_yaw, float(rotation_variance[2]), previous)
-        )
         tilt = (anchor_offset * Rotation.from_euler("z", anchor_yaw).inv()).as_rotvec()[:2]
         tilt_variance = float(np.mean(rotation_variance[:2]))
-        r_map_from_world = (
-            Rotation.from_rotvec([*self._filtered_tilt(stamp_ns, tilt, tilt_variance), 0.0]) * yaw
-        )
+        if tracked:
+            self._yaw = (anchor_yaw, max(float(rotation_variance[2]), 1e-12), stamp_ns)
+            self._tilt = (tilt, max(tilt_variance, 1e-12), stamp_ns)
+            r_map_from_world = anchor_offset
+        else:
+            yaw = Rotation.from_euler(
+                "z", self._filtered_yaw(stamp_ns, anchor_yaw, float(rotation_variance[2]), previous)
+            )
+            filtered_tilt = self._filtered_tilt(stamp_ns, tilt, tilt_variance)
+            r_map_from_world = Rotation.from_rotvec([*filtered_tilt, 0.0]) * yaw
         position = np.asarray(p_map_cam_m, dtype=np.float64)
         self._anchor = _Anchor(
             stamp_ns=stamp_ns,
@@ -256,7 +271,12 @@ class PoseFusion:
         # The velocity first: the blend below compares the prediction with the pose this anchor
         # gives now, extrapolated as it will be.
         fit = self._motion_fit(stamp_ns, position, self._anchor.covariance)
-        if fit is not None:
+        # A tracked anchor holds the position it tracked: a velocity from tracked positions
+        # (noisy by the tracker's rotation-for-position trade) and the accelerometer through a
+        # turn (centripetal force, the filter's tilt error) moved a user who stood still by
+        # 0.2 m/s in the look-around; a walker's motion comes from door fixes and the coarse
+        # position.
+        if fit is not None and not tracked:
             self._anchor.p_map_cam_m, self._anchor.velocity_map_m_per_s = fit
         if previous is not None:
             target = self.current()
@@ -275,6 +295,7 @@ class PoseFusion:
                 )
                 self._blend_from = (corr_r, previous.p_map_cam_m - target.p_map_cam_m)
                 self._blend_start_ns = self._stamps[-1]
+                self._blend_s = self._cfg.tracked_blend_s if tracked else self._cfg.blend_s
         self.anchors_accepted += 1
 
     def _inertial_motion(
@@ -454,7 +475,7 @@ class PoseFusion:
         elif have_coarse:
             p += self._coarse[1] - a.coarse_at_anchor_m
         if self._blend_from is not None:
-            w = 1.0 - (stamp_ns - self._blend_start_ns) / 1e9 / self._cfg.blend_s
+            w = 1.0 - (stamp_ns - self._blend_start_ns) / 1e9 / self._blend_s
             if w <= 0.0:
                 self._blend_from = None
             else:

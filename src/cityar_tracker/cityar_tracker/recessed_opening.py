@@ -17,19 +17,16 @@ Frames: map (m), camera_optical, pixels of an undistorted image; poses ``t_cam_f
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
 import cv2
 import numpy as np
 
-from cityar_tracker.pnp import PoseProblem, invert_transform
+from cityar_tracker.pnp import Extra, PoseProblem, invert_transform, stacked_residuals
 
 # Rounds of "decide the visible sides, solve": one flip at most in practice.
 MAX_VISIBILITY_ROUNDS = 3
-
-Extra = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -108,7 +105,7 @@ class OpeningObservation:
             pixel_sigma_px,
             gravity_down_cam,
             gravity_sigma_rad,
-            extra=_stacked(blocks),
+            extra=stacked_residuals(blocks),
         )
 
     def solve(
@@ -154,19 +151,6 @@ class OpeningObservation:
         """RMS (px) of the corner residuals (point or line distances) at a pose."""
         residuals = self.problem(t_cam_from_map, k, dist, 1.0).residuals(t_cam_from_map)
         return float(np.sqrt(np.mean(residuals**2) * 2.0)) if len(residuals) else 0.0
-
-
-def _stacked(blocks: list[Extra]) -> Extra | None:
-    if not blocks:
-        return None
-    if len(blocks) == 1:
-        return blocks[0]
-
-    def extra(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        parts = [block(rvec, tvec) for block in blocks]
-        return np.concatenate([p[0] for p in parts]), np.vstack([p[1] for p in parts])
-
-    return extra
 
 
 def _line_residuals(
