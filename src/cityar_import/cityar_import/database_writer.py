@@ -311,15 +311,6 @@ class DatabaseWriter:
         ok = ~np.isnan(finite).any(axis=1)
         np.minimum.at(poly_min, point_poly[ok], finite[ok])
         np.maximum.at(poly_max, point_poly[ok], finite[ok])
-        # The outer rings' 2D bboxes: SpatiaLite's MBR of a polygon, in its BLOB and its R*Tree.
-        ring_poly = np.repeat(np.arange(len(polygons)), rings_per_polygon)
-        first_ring = np.concatenate([[0], np.cumsum(rings_per_polygon)[:-1]]).astype(np.intp)
-        point_ring = np.repeat(np.arange(len(ring_sizes)), ring_sizes_arr)
-        outer = ok & (point_ring == first_ring[ring_poly][point_ring])
-        outer_min = np.full((len(polygons), 2), np.inf)
-        outer_max = np.full((len(polygons), 2), -np.inf)
-        np.minimum.at(outer_min, point_poly[outer], finite[outer, :2])
-        np.maximum.at(outer_max, point_poly[outer], finite[outer, :2])
         # Each object's own polygons' bbox (owners are in object order).
         owner = np.repeat(np.arange(len(objects)), [len(obj.polygons) for obj in objects])
         own_box = np.hstack(
@@ -347,7 +338,6 @@ class DatabaseWriter:
                 points,
                 ring_sizes_arr,
                 np.array(rings_per_polygon, dtype=np.intp),
-                np.hstack([outer_min, outer_max]),
                 meta,
             )
         )

@@ -134,8 +134,7 @@ class PolygonBatch:
     """P polygons as concatenated rings, with what their rows say about their owners.
 
     ``points`` (N, 3) float64 in the model CRS, ``ring_sizes`` (R,), ``rings_per_polygon`` (P,)
-    outer ring first, ``outer_mbr`` (P, 4) min_x, min_y, max_x, max_y of each outer ring's finite
-    points; ``polygons`` one tuple a polygon: (object id, object gml_id, object class, city model
+    outer ring first; ``polygons`` one tuple a polygon: (object id, object gml_id, object class, city model
     id, building id, building part id, room id, gml_id, lod, property, geometry type, reversed,
     parse error, aggregate gml_ids).
     """
@@ -143,10 +142,24 @@ class PolygonBatch:
     points: np.ndarray
     ring_sizes: np.ndarray
     rings_per_polygon: np.ndarray
-    outer_mbr: np.ndarray
     polygons: list[tuple]
     # Set where the polygons were triangulated before they came (see row_stream.py).
     triangulation: TriangulatedBatch | None = None
+
+    def outer_mbr(self) -> np.ndarray:
+        """(P, 4) min_x, min_y, max_x, max_y of each outer ring's finite points: SpatiaLite's MBR
+        of a polygon, in its BLOB and its R*Tree."""
+        n_poly = len(self.rings_per_polygon)
+        ok = np.isfinite(self.points).all(axis=1)
+        ring_poly = np.repeat(np.arange(n_poly), self.rings_per_polygon)
+        point_ring = np.repeat(np.arange(len(self.ring_sizes)), self.ring_sizes)
+        point_poly = ring_poly[point_ring]
+        outer = ok & (point_ring == _starts(self.rings_per_polygon)[point_poly])
+        lo = np.full((n_poly, 2), np.inf)
+        hi = np.full((n_poly, 2), -np.inf)
+        np.minimum.at(lo, point_poly[outer], self.points[outer, :2])
+        np.maximum.at(hi, point_poly[outer], self.points[outer, :2])
+        return np.hstack([lo, hi])
 
     def triangulate(self) -> TriangulatedBatch:
         """The polygons' triangulation (computed once)."""
@@ -238,8 +251,9 @@ class PolygonWriter:
         if any(tin):
             keep = [i for i in keep if not tin[i]]
         finite = np.array([r is None or "NaN" not in r for r in batch.reasons], dtype=bool)
+        outer_mbr = polygons.outer_mbr()
         blobs = polygon_blobs(
-            points, polygons.ring_sizes, rings_per_polygon, polygons.outer_mbr, srid,
+            points, polygons.ring_sizes, rings_per_polygon, outer_mbr, srid,
             finite & ~np.array(tin, dtype=bool),
         )  # fmt: skip
         areas = batch.area_m2
@@ -265,7 +279,7 @@ class PolygonWriter:
             )
         )  # fmt: skip
         stats.polygons += len(keep)
-        mbrs = polygons.outer_mbr.tolist()
+        mbrs = outer_mbr.tolist()
         rtree_rows = [
             (ids[j], mbrs[i][0], mbrs[i][2], mbrs[i][1], mbrs[i][3])
             for j, i in enumerate(keep)
