@@ -56,7 +56,7 @@ FLAT_KINDS = {
     "picture": ((0.3, 0.8), (0.25, 0.6), (1.2, 1.7)),
     "tall_poster": ((0.5, 1.0), (1.4, 2.0), None),
     "framed_picture": ((0.4, 0.9), (0.5, 1.3), (1.25, 1.7)),
-    "whiteboard": ((1.2, 2.4), (0.9, 1.2), (1.35, 1.6)),
+    "whiteboard": ((1.0, 1.8), (0.8, 1.2), (1.35, 1.6)),
 }
 
 # Classes that are not drawn: ClosureSurfaces close a volume virtually, nothing is there.
@@ -270,9 +270,13 @@ def _distractors(
     rng: np.random.Generator,
     out: DressedScene,
     kinds: tuple[str, ...] = DEFAULT_DISTRACTOR_KINDS,
+    floor_of_wall: bool = False,
 ) -> None:
     """Distractors of ``kinds`` (flat ones in ``FLAT_KINDS``, cupboards, shelves) on walls
-    facing ``facing_map_m``."""
+    facing ``facing_map_m``. Heights are above the bottom of the wall each one is on
+    (``floor_of_wall``) or above the lowest point of all walls in its orientation, outside
+    ones included: below a raised room's floor, so that nothing standing fits on an inside
+    wall there (what the door scenes and the shipped bag were made with)."""
     wall_classes = {"InteriorWallSurface", "WallSurface"}
     wall_ids = {
         int(i) for i, c in zip(world.object_ids, world.classes, strict=True) if c in wall_classes
@@ -299,7 +303,10 @@ def _distractors(
             n = -n
         along = _unit(np.cross([0.0, 0.0, 1.0], n))
         up = np.array([0.0, 0.0, 1.0])
-        floor_z = float(tri[np.abs(_normals(tri) @ n) > 0.99][:, :, 2].min())
+        parallel = np.abs(_normals(tri) @ n) > 0.99
+        if floor_of_wall:
+            parallel &= np.abs(((tri[:, 0] - p) * n).sum(axis=1)) < 0.02
+        floor_z = float(tri[parallel][:, :, 2].min())
         kind = str(rng.choice(list(kinds)))
         if kind in FLAT_KINDS:
             w_range, h_range, z_range = FLAT_KINDS[kind]
@@ -426,9 +433,10 @@ def dress_world(
     region: tuple[np.ndarray, np.ndarray] | None = None,
     distractors: int = 6,
     distractor_kinds: tuple[str, ...] = DEFAULT_DISTRACTOR_KINDS,
+    floor_of_wall: bool = False,
 ) -> DressedScene:
     """Textured batches of ``world`` plus door details and ``distractors`` objects of
-    ``distractor_kinds``
+    ``distractor_kinds`` (heights: ``floor_of_wall``, see ``_distractors``)
     on walls that face ``facing_map_m`` inside the box ``region`` (min, max in map; None:
     anywhere)."""
     first = int(world.object_ids.max(initial=0)) + 1000
@@ -499,7 +507,9 @@ def dress_world(
         _door_extras(door, ids, rng, out)
     if facing_map_m is not None and distractors > 0:
         facing = np.asarray(facing_map_m, float)
-        _distractors(world, facing, region, distractors, ids, rng, out, distractor_kinds)
+        _distractors(
+            world, facing, region, distractors, ids, rng, out, distractor_kinds, floor_of_wall
+        )
     return out
 
 

@@ -588,6 +588,7 @@ def _door_free_images(
                     region,
                     distractors=12 if scene.kinds else 0,
                     distractor_kinds=scene.kinds or ("poster",),
+                    floor_of_wall=True,
                 )
                 door_parts = {d.object_id + 1 for d in world.doors} | {
                     a.object_id + 1 for a in dressed.added if a.kind in ("frame", "gap", "handle")
