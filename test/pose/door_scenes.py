@@ -290,3 +290,41 @@ def pose_errors(t_cam_from_map: np.ndarray, truth: np.ndarray) -> tuple[float, f
 def down_in_camera(t_cam_from_map: np.ndarray) -> np.ndarray:
     """Gravity's down (map −z) in camera_optical."""
     return t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0])
+
+
+def image_of_wall_rectangle(
+    k: np.ndarray,
+    width_m: float,
+    height_m: float,
+    bottom_m: float,
+    eye_m: float,
+    distance_m: float,
+    angle_deg: float,
+    pitch_deg: float = 0.0,
+) -> np.ndarray:
+    """Corners (TL, TR, BR, BL, px) through camera matrix ``k`` of a vertical rectangle
+    ``bottom_m`` above the floor seen by a camera at ``eye_m`` looking at its centre from
+    ``distance_m`` and ``angle_deg`` off its normal, pitched by ``pitch_deg`` on top of that
+    (world z up; camera x right, y down)."""
+    a = np.radians(angle_deg)
+    centre = np.array([0.0, 0.0, bottom_m + 0.5 * height_m])
+    eye = np.array([distance_m * np.sin(a), -distance_m * np.cos(a), eye_m])
+    forward = centre - eye
+    forward /= np.linalg.norm(forward)
+    p = np.radians(pitch_deg)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    forward = np.cos(p) * forward + np.sin(p) * np.cross(right, forward)
+    down = np.cross(forward, right)
+    r_cam_from_world = np.stack([right, down, forward])
+    corners = np.array(
+        [
+            [-0.5 * width_m, 0.0, bottom_m + height_m],
+            [0.5 * width_m, 0.0, bottom_m + height_m],
+            [0.5 * width_m, 0.0, bottom_m],
+            [-0.5 * width_m, 0.0, bottom_m],
+        ]
+    )
+    cam = (corners - eye) @ r_cam_from_world.T
+    uv = cam @ k.T
+    return uv[:, :2] / uv[:, 2:]

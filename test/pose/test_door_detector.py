@@ -11,9 +11,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from door_scenes import DOOR_KINDS, render_scene
+from door_scenes import DOOR_KINDS, image_of_wall_rectangle, render_scene
 
-from cityar_tracker.door_detector import DoorDetector
+from cityar_tracker.door_detector import DoorDetector, DoorDetectorConfig
+from cityar_tracker.door_shape import default_camera_matrix
 from cityar_tracker.quad_refinement import refine_quads
 
 
@@ -155,3 +156,33 @@ def test_line_fit_refinement_recovers_sub_pixel_corners():
     refined = refine_quads(image, np.stack([coarse, flat]), search_px=3.0)
     assert np.linalg.norm(refined[0] - truth, axis=1).max() < 0.2
     assert np.array_equal(refined[1], flat)
+
+
+def _wall_with_rectangle(width_m: float, height_m: float, bottom_m: float) -> np.ndarray:
+    """A 640×480 view, 55° off the normal of a plain wall on a darker floor, of one dark
+    rectangle on the wall (``bottom_m`` above the floor), drawn 4× larger and area-averaged."""
+    k = default_camera_matrix(640, 480, 0.87)
+    rect = image_of_wall_rectangle(k, width_m, height_m, bottom_m, 1.5, 4.0, 55.0)
+    wall = image_of_wall_rectangle(k, 8.0, 3.0, 0.0, 1.5, 4.0, 55.0)
+    up = 4
+    big = np.full((480 * up, 640 * up, 3), (60, 90, 120), np.uint8)
+    for quad, colour in ((wall, (190, 195, 200)), (rect, (70, 60, 50))):
+        pts = np.round(((quad + 0.5) * up - 0.5) * 16).astype(np.int32)
+        cv2.fillPoly(big, [pts], colour, lineType=cv2.LINE_AA, shift=4)
+    return cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA)
+
+
+def test_world_shape_tells_a_door_from_a_door_like_poster():
+    """At 55° an A-size poster (0.6 × 0.85 m, hung at 1.1 m) looks as tall and narrow in the
+    image as a door: the quadrilateral tests pass it, the world-shape test does not. The door
+    (0.9 × 2.0 m on the floor) passes both."""
+    door = _wall_with_rectangle(0.9, 2.0, 0.0)
+    poster = _wall_with_rectangle(0.6, 0.85, 1.1)
+    without_shape = DoorDetector(
+        DoorDetectorConfig(
+            min_metric_aspect=0.0, max_metric_aspect=np.inf, eye_level_share=(-np.inf, np.inf)
+        )
+    )
+    assert without_shape.detect(poster).doors
+    assert DoorDetector().detect(poster).doors == []
+    assert DoorDetector().detect(door).doors
