@@ -291,19 +291,23 @@ def edge_mask(
 def _draw_edges(
     dst_rgb: np.ndarray, edges: np.ndarray, colour_rgba: np.ndarray, weight: float
 ) -> None:
-    """In place: edges in the material colour brought to full brightness (visible on dark
-    shading), blended with ``weight``."""
-    mask = edges.view(np.uint8)
-    x, y, w, h = cv2.boundingRect(mask)
-    if weight <= 0.0 or w == 0 or h == 0:
+    """In place (``dst_rgb`` contiguous): edges in the material colour brought to full
+    brightness (visible on dark shading), blended with ``weight``.
+
+    Only the edge pixels are gathered and blended (as an N×1 image, through the same cv2 calls):
+    edges are a few per cent of a frame, and the whole model's bounding box cost 4.5 ms at 720p.
+    """
+    if weight <= 0.0:
         return
-    roi = (slice(y, y + h), slice(x, x + w))
-    rgb = cv2.cvtColor(colour_rgba[roi], cv2.COLOR_RGBA2RGB)
-    peak = cv2.max(cv2.max(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
-    gain = cv2.LUT(peak, _BRIGHTEN_GAIN)
+    at = np.flatnonzero(edges)
+    if at.size == 0:
+        return
+    dst = dst_rgb.reshape(-1, 3)
+    rgb = np.ascontiguousarray(colour_rgba.reshape(-1, 4)[at, :3]).reshape(-1, 1, 3)
+    gain = cv2.LUT(rgb.max(axis=2), _BRIGHTEN_GAIN)
     bright = cv2.multiply(rgb, cv2.merge([gain, gain, gain]), dtype=cv2.CV_8U)
-    blended = cv2.addWeighted(dst_rgb[roi], 1.0 - weight, bright, weight, 0.0)
-    cv2.copyTo(blended, mask[roi], dst_rgb[roi])
+    blended = cv2.addWeighted(dst[at].reshape(-1, 1, 3), 1.0 - weight, bright, weight, 0.0)
+    dst[at] = blended.reshape(-1, 3)
 
 
 # Gain that brings a colour whose largest channel is the index to 255.
@@ -361,7 +365,7 @@ def composite_xray(
     if inner is not None and inner.ids.shape != frame.ids.shape:
         raise RenderError("x-ray: the inner rendering differs in size from the full one")
     lookup = np.concatenate([[False], np.asarray(hull_object, bool)])
-    front_is_hull = lookup[frame.ids]
+    front_is_hull = np.take(lookup, frame.ids)  # a third faster than indexing
     if inner is None:
         hidden = np.zeros(frame.ids.shape, bool)
     else:
