@@ -278,3 +278,37 @@ def test_one_wild_anchor_does_not_throw_the_pose() -> None:
         wild_anchor=(10, np.array([0.3, 0.0, 0.0])),
     )
     assert np.max(errors) < 0.05
+
+
+def test_a_tracked_pose_replaces_the_estimate_a_door_fix_is_averaged() -> None:
+    """A pose tracked from the fusion's own prediction already holds it: it becomes the
+    estimate (rotation and position together, after a short blend; the position holds, no
+    velocity from it); the same pose as a door fix is averaged with what the yaw and tilt
+    filters hold."""
+    covariance = np.diag([0.03**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
+    offset = Rotation.from_euler("z", 1.0, degrees=True)
+    shift = np.array([0.05, -0.03, 0.0])
+    results = {}
+    for tracked in (False, True):
+        fusion = PoseFusion(R_CAM_FROM_IMU)
+        t_ns = 0
+        for k in range(600):
+            t_ns += 5_000_000
+            fusion.add_orientation(t_ns, _imu_quat_wxyz(t_ns / 1e9))
+            truth = _truth_map_from_cam(t_ns / 1e9)
+            if k == 10:
+                fusion.add_anchor(t_ns, truth, np.zeros(3), covariance)
+            if k == 300:
+                moved = (offset * Rotation.from_matrix(truth)).as_matrix()
+                fusion.add_anchor(t_ns, moved, shift, covariance, tracked=tracked)
+        pose = fusion.current()
+        assert pose is not None
+        results[tracked] = (
+            _angle_deg(pose.r_map_from_cam, _truth_map_from_cam(t_ns / 1e9)),
+            pose.p_map_cam_m,
+        )
+    angle, position = results[True]
+    assert abs(angle - 1.0) < 1e-3
+    np.testing.assert_allclose(position, shift, atol=1e-9)
+    averaged_angle, _ = results[False]
+    assert 0.1 < averaged_angle < 0.9

@@ -230,3 +230,18 @@ def test_all_bad_input_gives_an_empty_track_and_counts():
     )
     assert track.quat_map_from_imu.shape == (0, 4)
     assert track.drops.non_finite == n
+
+
+def test_the_output_is_the_attitude_at_the_sample_stamp_not_half_a_step_later():
+    """Ideal sensors, fast turns (a circle in 2 s, up to ~6 rad/s): the attitude change from rest
+    to mid-turn is right at the sample's stamp; VQF's own output is half a sample (2.5 ms)
+    ahead, 0.8° at that rate."""
+    traj, _ = horizontal_turns(n_turns=2, turn_s=2.0, pause_s=1.0, lead_s=2.0)
+    rec = record(traj, seed=0, ideal=True)
+    track = _run(rec, aachen_config("6d"))
+    rate = np.linalg.norm(rec.gyro_radps, axis=1)
+    fast = np.flatnonzero(rate > 0.8 * rate.max())
+    rest = int(np.flatnonzero(rate[: fast[0]] < 1e-6)[-1])
+    error = relative_error_deg(track.quat_map_from_imu, rec.truth_quat, rest, fast)
+    assert rate.max() > 1.5
+    assert np.median(error) < 0.05, np.median(error)

@@ -240,6 +240,13 @@ def test_look_around_ends_where_it_started(world, tmp_path):
     rates = np.array([[g.x, g.y, g.z] for g in gz])
     turned = np.sum(np.linalg.norm(rates, axis=1)) / 200.0
     assert turned > 6 * 2 * np.pi * 0.95  # six full turns
+    # The attitude moves smoothly: no step between two truth samples much beyond its neighbours'
+    # (switching the hand's sway on at once stepped it by 1.6° within 5 ms: a 6 rad/s spike).
+    r = Rotation.from_quat([[o.x, o.y, o.z, o.w] for o in q])
+    stamps = [m.header.stamp for _, m in msgs["/ground_truth/imu_pose"]]
+    t_s = np.array([s.sec + s.nanosec * 1e-9 for s in stamps])
+    rate = (r[:-1].inv() * r[1:]).magnitude() / np.diff(t_s)
+    assert np.max(np.abs(np.diff(rate))) < 0.5  # rad/s from one sample to the next
 
 
 def test_door_images_labels(world, tmp_path):

@@ -1,5 +1,6 @@
 """Absolute pose node: camera image + CameraInfo + gravity + coarse position + city DB →
-`/cityar/absolute_pose` (PoseWithCovarianceStamped, camera_optical in map) and `/cityar/doors`.
+`/cityar/absolute_pose` (PoseWithCovarianceStamped, camera_optical in map), `/cityar/doors` and,
+between door fixes, `/cityar/tracked_pose` (the same type: the pose tracked on the model's edges).
 
 Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz of data time,
 0 = off: the newest frame that the orientation and the fused pose have caught up with, once 1/rate
@@ -19,7 +20,7 @@ and uncertainty — after this many poses; 0 = never; requests are always served
 ``max_turn_rate`` (rad/s: no automatic door fix on a frame taken while the phone turns faster;
 0 = off), ``edge_tracking`` (bool: when an automatic run finds no door, or the fixes are spent,
 track the room's model edges from the fused pose at the frame's stamp —
-``model_edge_tracking`` — and publish that pose the same way) and ``tracking_max_turn_rate``
+``model_edge_tracking`` — and publish that pose on `/cityar/tracked_pose`) and ``tracking_max_turn_rate``
 (rad/s: no tracking on a frame smeared by a faster turn).
 """
 
@@ -44,6 +45,7 @@ IMU = "/cityar/imu/data"
 POSITION = "/cityar/position"
 FUSED = "/cityar/camera_pose_with_covariance"
 POSE_OUT = "/cityar/absolute_pose"
+TRACKED_OUT = "/cityar/tracked_pose"
 DOORS_OUT = "/cityar/doors"
 SERVICE = "/cityar/estimate_absolute_pose"
 # The fused pose (published at IMU rate) nearest to a frame's stamp must be this close to serve as
@@ -293,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pose_pub = node.create_publisher(PoseWithCovarianceStamped, POSE_OUT, reliable)
+    tracked_pub = node.create_publisher(PoseWithCovarianceStamped, TRACKED_OUT, reliable)
     doors_pub = node.create_publisher(DoorDetections, DOORS_OUT, reliable)
 
     def detection_messages(result: AbsolutePose) -> list:
@@ -335,17 +338,17 @@ def main(argv: list[str] | None = None) -> int:
         detections.doors = detection_messages(result)
         doors_pub.publish(detections)
         if result.success:
-            publish_pose(header, result.t_map_from_cam, result.covariance)
+            publish_pose(pose_pub, header, result.t_map_from_cam, result.covariance)
         last_run[0] = time.monotonic()
         return result
 
-    def publish_pose(header, t_map_from_cam: np.ndarray, covariance: np.ndarray) -> None:
+    def publish_pose(publisher, header, t_map_from_cam: np.ndarray, covariance: np.ndarray) -> None:
         pose = PoseWithCovarianceStamped()
         pose.header.stamp = header.stamp
         pose.header.frame_id = fixed_frame
         pose.pose.pose = rt_to_pose_msg(t_map_from_cam[:3, :3], t_map_from_cam[:3, 3])
         pose.pose.covariance = covariance.ravel().tolist()
-        pose_pub.publish(pose)
+        publisher.publish(pose)
 
     def run_track(image, header, camera: CameraModel) -> EdgeTrack | None:
         """Track the room's edges from the fused pose at the frame's stamp; None when there is
@@ -376,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
             gravity_sigma,
         )
         if track.success:
-            publish_pose(header, np.linalg.inv(track.t_cam_from_map), track.covariance)
+            publish_pose(tracked_pub, header, np.linalg.inv(track.t_cam_from_map), track.covariance)
         return track
 
     def on_image(kind: str, msg) -> None:

@@ -1,6 +1,8 @@
-"""Fusion node: `/cityar/absolute_pose` anchors + `/cityar/imu/data` rotation (+ `/cityar/position`)
-→ `/cityar/camera_pose` and `/tf` (map → camera_optical) at IMU rate. The algorithm is
-``pose_fusion.PoseFusion``; this shell only converts messages and parameters."""
+"""Fusion node: `/cityar/absolute_pose` anchors (door fixes) and `/cityar/tracked_pose` (model-edge
+tracking from this node's own prediction, taken as the new estimate) + `/cityar/imu/data`
+rotation (+ `/cityar/position`) → `/cityar/camera_pose` and `/tf` (map → camera_optical) at IMU
+rate. The algorithm is ``pose_fusion.PoseFusion``; this shell only converts messages and
+parameters."""
 
 from __future__ import annotations
 
@@ -78,10 +80,10 @@ def main(argv: list[str] | None = None) -> int:
             tf.transform.rotation = pose.orientation
             tf_pub.publish(TFMessage(transforms=[tf]))
 
-    def on_anchor(msg: PoseWithCovarianceStamped) -> None:
+    def on_anchor(msg: PoseWithCovarianceStamped, tracked: bool = False) -> None:
         r, p = pose_msg_to_rt(msg.pose.pose)
         cov = np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
-        if not fusion.add_anchor(stamp_to_ns(msg.header.stamp), r, p, cov):
+        if not fusion.add_anchor(stamp_to_ns(msg.header.stamp), r, p, cov, tracked):
             log.warning(
                 "absolute pose older than the orientation buffer (or before any IMU): dropped"
             )
@@ -96,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     node.create_subscription(Imu, "/cityar/imu/data", on_imu, imu_qos)
     node.create_subscription(
         PoseWithCovarianceStamped, "/cityar/absolute_pose", on_anchor, reliable
+    )
+    node.create_subscription(
+        PoseWithCovarianceStamped,
+        "/cityar/tracked_pose",
+        lambda msg: on_anchor(msg, tracked=True),
+        reliable,
     )
     if use_coarse:
         node.create_subscription(

@@ -18,6 +18,7 @@ OUTPUT_TOPICS = (
     "/phone/imu/data_raw",
     "/phone/camera/image_raw/compressed",
     "/cityar/absolute_pose",
+    "/cityar/tracked_pose",
     "/cityar/camera_pose",
     "/cityar/camera_pose_with_covariance",
     "/cityar/doors",

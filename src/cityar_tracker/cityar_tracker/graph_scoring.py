@@ -118,7 +118,9 @@ def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarr
     truth = read_tracks(source_bag, (TRUTH_TOPIC,))[TRUTH_TOPIC]
     if len(truth) == 0:
         raise TrackerError(f"{source_bag} has no {TRUTH_TOPIC}: only simulated bags can be scored")
-    out_tracks = read_tracks(recorded_bag, ("/cityar/absolute_pose", "/cityar/camera_pose"))
+    out_tracks = read_tracks(
+        recorded_bag, ("/cityar/absolute_pose", "/cityar/tracked_pose", "/cityar/camera_pose")
+    )
     absolute = out_tracks["/cityar/absolute_pose"]
     fused = out_tracks["/cityar/camera_pose"]
     k, dist, size = read_camera_info(source_bag)
@@ -129,11 +131,15 @@ def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarr
         truth.stamps_ns[ok], truth.r_map_from_cam[ok], truth.p_map_cam_m[ok]
     )
     fus_pos, fus_rot = pose_errors(truth_at_frames, fused_at_frames, MAX_TRUTH_GAP_NS)
+    tracked_pos, tracked_rot = pose_errors(
+        truth, out_tracks["/cityar/tracked_pose"], MAX_TRUTH_GAP_NS
+    )
     px = reprojection_px(truth, fused, door_corners_map_m, k, dist, size, MAX_FUSED_GAP_NS)
     px_stats = stats(px)
     result = {
         "absolute_pose": _summary(abs_pos, abs_rot),
         "fused": _summary(fus_pos, fus_rot),
+        "tracked_pose": _summary(tracked_pos, tracked_rot),
         "overlay_px": px_stats["mean"],
         "overlay": {"n": len(px), "px_median": px_stats["median"], "px_p95": px_stats["p95"]},
         "frames": len(truth),
