@@ -228,7 +228,7 @@ def test_welded_shares_equal_vertices_in_order_of_first_use():
 def test_culling_closed_surfaces_keeps_the_picture():
     """Boxes wound at random (closed) and an open wall, rendered with and without back-face
     culling from outside, from inside a box and just outside one (the near plane in it): the
-    same ids, the depth buffer within two of its 24-bit steps (the renderer's accuracy), only some of the triangles drawn."""
+    same ids, the depth buffer within two of its 24-bit steps (the renderer's accuracy)."""
     from test_closed_surfaces import box
 
     rng = np.random.default_rng(8)

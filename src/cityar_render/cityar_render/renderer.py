@@ -13,8 +13,9 @@ Camera
     plumb_bob distortion ``(k1, k2, p1, p2, k3)``. The projection matrix is the exact one of
     PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding: front faces are clockwise
     on screen). With distortion, the scene is rendered undistorted at a larger size that covers
-    every output ray and warped with a map precomputed once from ``cv2.undistortPoints`` (tight criteria), so a
-    rendered point lands where ``cv2.projectPoints`` with the same distortion puts it.
+    every output ray and warped with a map precomputed once from ``cv2.undistortPoints`` (tight
+    criteria), so a rendered point lands where ``cv2.projectPoints`` with the same distortion
+    puts it.
 
 Scene
     :class:`Batch` is one material: a triangle soup (``positions_map_m`` N×3 with N = 3·T), one
