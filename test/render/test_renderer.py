@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 from render_truth_check import misclassified_far_from_edge
+from test_closed_surfaces import box
 
 from cityar_render.errors import RenderError
 from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer, welded
@@ -229,8 +230,6 @@ def test_culling_closed_surfaces_keeps_the_picture():
     """Boxes wound at random (closed) and an open wall, rendered with and without back-face
     culling from outside, from inside a box and just outside one (the near plane in it): the
     same ids, the depth buffer within two of its 24-bit steps (the renderer's accuracy)."""
-    from test_closed_surfaces import box
-
     rng = np.random.default_rng(8)
     batches = []
     for i in range(12):
