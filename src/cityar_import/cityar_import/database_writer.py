@@ -24,7 +24,9 @@ from cityar_import import schema
 from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
 from cityar_import.polygon_rows import PolygonBatch
 
-FLUSH_POLYGONS = 4000
+# Polygons a flush gathers: 4000 cost both processes 6-11 MB more peak RSS (×50 tiles) for no
+# measurable CPU time.
+FLUSH_POLYGONS = 2000
 # Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially. Surfaces,
 # openings and furniture are reached through their building / room ids instead (an R*Tree insert
 # costs ~20 µs, as much as the rest of an object's row).
