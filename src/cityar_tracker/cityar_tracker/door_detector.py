@@ -102,12 +102,14 @@ class DoorDetectorConfig:
     refine_samples: int = 32
     # World shape (door_shape). Focal length / larger image side where no camera matrix is
     # given (phones: 26-30 mm equivalent, 0.75-0.9; the door-images figures move by one image
-    # over 0.75-0.95). A door leaf or frame is 2.0-2.2 m tall and 0.6-1.25 m wide. A phone
-    # held upright at 1.2-1.7 m has its eye level 0.5-0.86 up a 2.0-2.4 m door's posts (0.9:
-    # with corner noise); the test needs the top and bottom lines to converge by this angle.
+    # over 0.75-0.95). A door leaf or frame is 2.0-2.2 m tall and 0.6-1.3 m wide: 1.55-3.7,
+    # widened to 1.5-4.0 for a focal length off by a third at 70° (a wide-angle or a zoomed
+    # photo). A phone held upright at 1.2-1.7 m has its eye level 0.5-0.86 up a 2.0-2.4 m
+    # door's posts (0.9: with corner noise); the test needs the top and bottom lines to
+    # converge by this angle.
     focal_rel: float = 0.85
-    min_metric_aspect: float = 1.6
-    max_metric_aspect: float = 3.5
+    min_metric_aspect: float = 1.5
+    max_metric_aspect: float = 4.0
     eye_level_share: tuple[float, float] = (0.5, 0.9)
     eye_level_min_convergence_deg: float = 3.0
 

@@ -4,9 +4,10 @@ from door-like things on walls (posters, framed pictures, whiteboards, window pa
 - ``metric_aspect``: the height / width of the world rectangle whose image the quadrilateral
   is, from the camera matrix (Zhang & He, "Whiteboard scanning and image enhancement", 2007:
   the rectangle's plane and its aspect follow from the four corners and the focal length). A
-  door leaf or its frame is 2.0-2.2 m by 0.6-1.25 m: 1.6-3.5. A poster seen at 60° may look
+  door leaf or its frame is 2.0-2.2 m by 0.6-1.3 m: 1.55-3.7. A poster seen at 60° may look
   as tall and narrow in the image as a door; its world aspect stays that of an A-size sheet
-  (1.41), a picture or a window pane.
+  (1.41), a picture or a window pane. A focal length 10 % off moves the aspect of a door at
+  60° by 7 %; a frontal view's aspect does not depend on it.
 - ``eye_level_fraction``: where the camera's eye level crosses the posts, as a share of the
   post from the bottom. The top and bottom lines of a vertical rectangle meet on the horizon;
   the horizon through that point, across the posts, is the height of the camera. A phone held
