@@ -110,7 +110,7 @@ class DoorDetectorConfig:
     focal_rel: float = 0.85
     min_metric_aspect: float = 1.5
     max_metric_aspect: float = 4.0
-    eye_level_share: tuple[float, float] = (0.5, 0.9)
+    eye_level_share: tuple[float, float] = (0.5, 1.0)
     eye_level_min_convergence_deg: float = 3.0
 
 
