@@ -105,8 +105,11 @@ class DoorDetectorConfig:
     # over 0.75-0.95). A door leaf or frame is 2.0-2.2 m tall and 0.6-1.3 m wide: 1.55-3.7,
     # widened to 1.5-4.0 for a focal length off by a third at 70° (a wide-angle or a zoomed
     # photo). A phone held upright at 1.2-1.7 m has its eye level 0.5-0.86 up a 2.0-2.4 m
-    # door's posts (0.9: with corner noise); the test needs the top and bottom lines to
-    # converge by this angle.
+    # door's posts; allowed up to the door's top (1.0): walking up to a door the shares
+    # measured 0.92-1.0 (corner noise, a frame cut by the image), and at 0.9 the shipped door
+    # approach lost its last 2 s of fixes — worth more than door-images' TN (85 -> 82.5 %);
+    # the association still rejects a poster against the model. The test needs the top and
+    # bottom lines to converge by this angle.
     focal_rel: float = 0.85
     min_metric_aspect: float = 1.5
     max_metric_aspect: float = 4.0
