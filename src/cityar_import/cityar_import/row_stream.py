@@ -1,10 +1,13 @@
 """One CityGML file -> a stream of database rows, produced here or in a worker process.
 
-Reading (lxml, the Python walk over the elements), triangulation and row building take most of an
-import; the SQLite inserts and the index updates the rest. :func:`citygml_rows` does the first part
-as a generator of messages; the importer runs the statements it yields. :func:`worker_rows` runs
-the same generator in a forked worker process and passes its messages over a pipe, so the two parts
-use two cores (the rows pickle at ~2 µs a row, the records with their numpy rings would cost 10×).
+Reading (lxml, the Python walk over the elements) and the object rows are :func:`citygml_rows`, a
+generator of messages; the importer runs the statements it yields, triangulates the polygon
+batches among them into rows (polygon_rows.py) and runs the SQLite inserts. :func:`worker_rows`
+runs the same generator in a forked worker process and passes its messages over a pipe, from a
+sending thread with a short queue, so the two parts use two cores (the rows pickle at ~2 µs a row,
+the records with their numpy rings would cost 10×). While the importer is behind (messages wait in
+the queue) the worker triangulates the batches itself: the work splits evenly whichever side the
+file or the machine makes slower.
 
 The protocol, identical in both: first a :class:`Header` (the file's srsNames and first point),
 answered with a :class:`WriterStart` (SRID, origin, ids — what only the database knows); then
