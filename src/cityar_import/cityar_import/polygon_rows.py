@@ -216,7 +216,7 @@ class PolygonWriter:
         source_file_id = self.source_file_id
         counts = batch.triangle_counts.tolist()
         offsets = batch.offsets.tolist()
-        # Row by row only where a polygon needs words (invalid) or is a TIN triangle, in order, so
+        # Polygon by polygon only for the invalid ones and the TIN triangles, in order, so that
         # the reasons are counted in the order they first occur.
         tin = [c == "TINRelief" and k == "Triangle" for c, k in zip(cls, kind, strict=True)]
         special = (
