@@ -49,15 +49,16 @@ TRACKED_OUT = "/cityar/tracked_pose"
 DOORS_OUT = "/cityar/doors"
 SERVICE = "/cityar/estimate_absolute_pose"
 # The fused pose (published at IMU rate) nearest to a frame's stamp must be this close to serve as
-# the tracking prior. Its uncertainty weighs the prior, clipped: a pose fresh from an anchor
+# the tracking prior (the orientation carries its rotation to the stamp; its position holds).
+# Its uncertainty weighs the prior, clipped: a pose fresh from an anchor
 # claims 0.05° where the search must still reach the edges' true place, and without a coarse
 # position source the fusion's position σ grows by 0.7 m/s while a user stands and looks around —
 # beyond ~15 cm (3° at 3 m) the edges are out of the search's reach anyway, and a prior that far
 # off fails the match checks rather than being freed by a looser σ.
-MAX_PRIOR_GAP_NS = 20_000_000
+MAX_PRIOR_GAP_NS = 200_000_000
 TRACK_ROTATION_SIGMA_RAD = (math.radians(1.0), math.radians(3.0))
 TRACK_POSITION_SIGMA_M = (0.05, 0.15)
-# Frames kept while the IMU-derived inputs catch up (5 s at 10 fps); an input stream silent this
+# Frames kept while the orientation catches up (5 s at 10 fps); an orientation stream silent this
 # long (wall time) is dead or absent, and frames no longer wait for it.
 FRAME_QUEUE = 50
 STREAM_SILENT_S = 1.0
@@ -357,7 +358,15 @@ def main(argv: list[str] | None = None) -> int:
         near = min(fused_poses, key=lambda f: abs(f[0] - stamp_ns), default=None)
         if near is None or abs(near[0] - stamp_ns) > MAX_PRIOR_GAP_NS:
             return None
-        _, t_map_from_cam, cov = near
+        fused_ns, t_map_from_cam, cov = near
+        at_fused, at_frame = orientations.nearest(fused_ns), orientations.nearest(stamp_ns)
+        if at_fused is not None and at_frame is not None:
+            # The fusion may lag the camera: turn its pose on by the phone's rotation since.
+            turn_imu = (at_fused.inv() * at_frame).as_matrix()
+            t_map_from_cam = t_map_from_cam.copy()
+            t_map_from_cam[:3, :3] = (
+                t_map_from_cam[:3, :3] @ r_imu_from_cam.T @ turn_imu @ r_imu_from_cam
+            )
         segments = candidates.tracking_edges(t_map_from_cam[:3, 3])
         variances = np.diag(cov)
         rotation_sigma = math.sqrt(max(float(np.mean(variances[3:])), 0.0))
@@ -404,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         q = quat_msg_to_wxyz(msg.orientation)
         if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
             orientations.add(stamp_to_ns(msg.header.stamp), q)
-            last_input_wall["imu"] = time.monotonic()
+            last_imu_wall[0] = time.monotonic()
             if frames:
                 process_ready("rate")
 
@@ -472,23 +481,19 @@ def main(argv: list[str] | None = None) -> int:
         return response
 
     fixes = [0]
-    # Frames wait here for the IMU-derived inputs (orientation, fused pose) to reach their stamp:
-    # under load those streams lag the camera (measured 0.2–4 s with the CPU shared by benchmarks)
-    # and a frame used before them gets a stale gravity, no turn rate and no tracking prior.
+    # Frames wait here for the orientation to reach their stamp: under load that stream lags
+    # the camera (measured 0.2–4 s with the CPU shared by benchmarks), and a frame used before it
+    # gets a stale gravity, no turn rate and a tracking prior turned the wrong way.
     frames: deque = deque(maxlen=FRAME_QUEUE)
     last_frame_ns = [-(1 << 62)]
-    last_input_wall = {"imu": -math.inf, "fused": -math.inf}
+    last_imu_wall = [-math.inf]
 
     def inputs_reached_ns() -> int:
-        """The newest stamp that every live IMU-derived input has reached; a stream silent for
+        """The newest stamp the orientation has reached; a stream silent for
         ``STREAM_SILENT_S`` (or never heard) is not waited for."""
-        now = time.monotonic()
-        reached = 1 << 62
-        if now - last_input_wall["imu"] < STREAM_SILENT_S and len(orientations):
-            reached = min(reached, orientations.newest_stamp_ns())
-        if use_tracking and now - last_input_wall["fused"] < STREAM_SILENT_S and fused_poses:
-            reached = min(reached, fused_poses[-1][0])
-        return reached
+        if time.monotonic() - last_imu_wall[0] < STREAM_SILENT_S and len(orientations):
+            return orientations.newest_stamp_ns()
+        return 1 << 62
 
     def process_ready(reason: str, ignore_rate: bool = False) -> None:
         """Run on the newest frame the inputs have caught up with, at most ``rate`` per second
@@ -537,13 +542,13 @@ def main(argv: list[str] | None = None) -> int:
         t_map_from_cam[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
         t_map_from_cam[:3, 3] = (p.x, p.y, p.z)
         fused_poses.append((stamp_to_ns(msg.header.stamp), t_map_from_cam, cov))
-        last_input_wall["fused"] = time.monotonic()
         sigma = math.sqrt(max(float(np.mean(np.diag(cov)[:3])), 0.0))
-        due = time.monotonic() - last_run[0] >= min_interval_s
-        if max_sigma_m > 0 and sigma > max_sigma_m and due:
+        if (
+            max_sigma_m > 0
+            and sigma > max_sigma_m
+            and time.monotonic() - last_run[0] >= min_interval_s
+        ):
             process_ready(f"fused position sigma {sigma:.2f} m", ignore_rate=True)
-        else:
-            process_ready("rate")
 
     node.create_subscription(
         CompressedImage, IMAGE_COMPRESSED, on_compressed, qos_profile_sensor_data
