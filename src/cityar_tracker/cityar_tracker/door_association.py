@@ -130,13 +130,13 @@ def associate(
             if door_id
             else "no candidate model doors (is the selection empty?)"
         )
+    best: Association | None = None
     rejected: dict[str, int] = {}
     hypotheses = [
         (index, quad, rank)
         for index, detection in enumerate(detections)
         for rank, quad in enumerate((detection.corners_px, *detection.alternatives))
     ]
-    scored: list[tuple[float, Association]] = []
     for index, quad, rank in hypotheses:
         for door in pool:
             try:
@@ -166,22 +166,13 @@ def associate(
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
                 continue
+            if support is not None:
+                terms["support"] = -SUPPORT_WEIGHT * support(door, solution.t_cam_from_map)
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
             cost = float(sum(terms.values()))
-            scored.append((cost, Association(index, quad, door, solution, cost, terms)))
-    # The neighbourhood's support lowers a cost by at most SUPPORT_WEIGHT: scored best first, it
-    # is measured only while it could still change the choice (the same choice, fewer searches).
-    best: Association | None = None
-    for cost, hypothesis in sorted(scored, key=lambda pair: pair[0]):
-        if best is not None and cost - (SUPPORT_WEIGHT if support else 0.0) >= best.cost:
-            break
-        if support is not None:
-            bonus = -SUPPORT_WEIGHT * support(hypothesis.door, hypothesis.solution.t_cam_from_map)
-            hypothesis.terms["support"] = bonus
-            hypothesis = replace(hypothesis, cost=cost + bonus)
-        if best is None or hypothesis.cost < best.cost:
-            best = hypothesis
+            if best is None or cost < best.cost:
+                best = Association(index, quad, door, solution, cost, terms)
     if best is None:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
