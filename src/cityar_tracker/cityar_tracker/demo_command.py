@@ -87,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
         png = out / "augmented.png"
         frame_note = write_augmented_png(bag, db, run_dir / "recorded", png)
         elapsed = time.monotonic() - t0
-        (out / "scores.json").write_text(json.dumps(result, indent=2))
+        from cityar_tracker.graph_scoring import json_ready
+
+        (out / "scores.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
         (out / "report.md").write_text(report_markdown(result, bag, elapsed, png, frame_note))
     except TrackerError as err:
         print(f"cityar demo: {err}", file=sys.stderr)

@@ -119,15 +119,18 @@ def run(args: argparse.Namespace) -> int:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
-        print(json.dumps(result))
+        from cityar_tracker.graph_scoring import json_ready
+
+        print(json.dumps(json_ready(result), allow_nan=False))
     else:
-        a, f = result["absolute_pose"], result["fused"]
-        print(
-            f"absolute pose: n={a['n']}  {a['position_err_m']:.3f} m  {a['rotation_err_deg']:.2f}°"
-        )
-        print(
-            f"fused pose:    n={f['n']}  {f['position_err_m']:.3f} m  {f['rotation_err_deg']:.2f}°"
-        )
+        for label, key in (("absolute pose", "absolute_pose"), ("tracked pose", "tracked_pose"),
+                           ("fused pose", "fused")):  # fmt: skip
+            s = result[key]
+            if s["n"]:
+                print(
+                    f"{label + ':':14} n={s['n']}  {s['position_err_m']:.3f} m  "
+                    f"{s['rotation_err_deg']:.2f}°"
+                )
         p95 = result["overlay"]["px_p95"]
         print(f"overlay:       {result['overlay_px']:.2f} px mean, p95 {p95:.2f} px")
     return 0 if result["launch_exit_code"] == 0 else 1

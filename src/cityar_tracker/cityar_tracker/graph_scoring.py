@@ -112,6 +112,18 @@ def _summary(pos: np.ndarray, rot: np.ndarray) -> dict:
     }
 
 
+def json_ready(value):
+    """The scores with every non-finite number (a statistic of nothing) as None, so that the
+    JSON written is strict (NaN is not JSON; jq and browsers refuse it)."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarray) -> dict:
     """The eval JSON for one run; ``door_corners_map_m`` (N×3) are the model points whose overlay
     misalignment is scored in pixels."""
