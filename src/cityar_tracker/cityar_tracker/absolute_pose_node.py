@@ -58,9 +58,10 @@ SERVICE = "/cityar/estimate_absolute_pose"
 MAX_PRIOR_GAP_NS = 200_000_000
 TRACK_ROTATION_SIGMA_RAD = (math.radians(1.0), math.radians(3.0))
 TRACK_POSITION_SIGMA_M = (0.05, 0.15)
-# Frames kept while the orientation catches up (5 s at 10 fps); an orientation stream silent this
-# long (wall time) is dead or absent, and frames no longer wait for it.
-FRAME_QUEUE = 50
+# Frames kept while the orientation catches up (3 s at 10 fps; raw 1280×720 frames: 80 MB at
+# most); an orientation stream silent this long (wall time) is dead or absent, and frames no
+# longer wait for it.
+FRAME_QUEUE = 30
 STREAM_SILENT_S = 1.0
 
 
