@@ -23,6 +23,7 @@ absolute_pose:
     max_position_sigma: 0.3   # m: also re-detect when the fused pose's uncertainty grows past this
     use_heading: true         # the orientation's (magnetometer) heading tells a door's two faces apart
     heading_sigma: 0.6        # rad: indoor magnetometer headings are off by up to 25 deg (thesis 5.4.2)
+    edge_tracking: true       # no door in view: track the room's model edges from the fused pose
 fusion:
   launch: {node: cityar_tracker.fusion_node}
   ros__parameters:
