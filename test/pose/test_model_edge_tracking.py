@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cityar_tracker.model_edge_tracking import pose_prior_residuals, track_model_edges
+from cityar_tracker.model_edge_tracking import (
+    pose_prior_residuals,
+    prior_from_fused,
+    track_model_edges,
+)
 
 ROOM_MIN_M = np.array([0.0, 0.0, 0.0])
 ROOM_MAX_M = np.array([5.0, 4.0, 2.8])
@@ -148,3 +152,18 @@ def test_prior_residuals_have_the_jacobian_they_claim() -> None:
         numeric[:, i] = (block(*np.split(x + step, 2))[0] - block(*np.split(x - step, 2))[0]) / 2e-7
     np.testing.assert_allclose(jacobian, numeric, rtol=1e-4, atol=1e-3)
     assert residual.shape == (6,)
+
+
+def test_the_fused_pose_as_prior_is_turned_on_and_its_sigma_clipped():
+    fused = _t_map_from_cam(35.0, np.array([0.8, 0.8, 1.5]))
+    turn = Rotation.from_euler("y", 2.0, degrees=True).as_matrix()  # camera axes: a pan
+    fresh = np.diag([1e-6] * 3 + [np.radians(0.05) ** 2] * 3)
+    prior = prior_from_fused(fused, fresh, turn)
+    turned = np.linalg.inv(prior.t_cam_from_map)
+    np.testing.assert_allclose(turned[:3, 3], fused[:3, 3])
+    np.testing.assert_allclose(turned[:3, :3], fused[:3, :3] @ turn, atol=1e-12)
+    assert prior.rotation_sigma_rad == pytest.approx(np.radians(1.0))
+    assert prior.position_sigma_m == pytest.approx(0.05)
+    loose = prior_from_fused(fused, np.diag([4.0] * 3 + [0.5] * 3))
+    assert loose.rotation_sigma_rad == pytest.approx(np.radians(3.0))
+    assert loose.position_sigma_m == pytest.approx(0.15)

@@ -50,14 +50,7 @@ DOORS_OUT = "/cityar/doors"
 SERVICE = "/cityar/estimate_absolute_pose"
 # The fused pose (published at IMU rate) nearest to a frame's stamp must be this close to serve as
 # the tracking prior (the orientation carries its rotation to the stamp; its position holds).
-# Its uncertainty weighs the prior, clipped: a pose fresh from an anchor
-# claims 0.05° where the search must still reach the edges' true place, and without a coarse
-# position source the fusion's position σ grows by 0.7 m/s while a user stands and looks around —
-# beyond ~15 cm (3° at 3 m) the edges are out of the search's reach anyway, and a prior that far
-# off fails the match checks rather than being freed by a looser σ.
 MAX_PRIOR_GAP_NS = 200_000_000
-TRACK_ROTATION_SIGMA_RAD = (math.radians(1.0), math.radians(3.0))
-TRACK_POSITION_SIGMA_M = (0.05, 0.15)
 # Frames kept while the orientation catches up (3 s at 10 fps; raw 1280×720 frames: 80 MB at
 # most); an orientation stream silent this long (wall time) is dead or absent, and frames no
 # longer wait for it.
@@ -251,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     from cityar_render.phone_camera import t_cam_from_imu
     from cityar_tracker.absolute_pose import AbsolutePoseEstimator
     from cityar_tracker.door_association import CoarsePose
-    from cityar_tracker.model_edge_tracking import EdgeTrack, track_model_edges
+    from cityar_tracker.model_edge_tracking import EdgeTrack, prior_from_fused, track_model_edges
     from cityar_tracker.orientation_buffer import OrientationBuffer
     from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
     from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
@@ -360,32 +353,27 @@ def main(argv: list[str] | None = None) -> int:
         if near is None or abs(near[0] - stamp_ns) > MAX_PRIOR_GAP_NS:
             return None
         fused_ns, t_map_from_cam, cov = near
-        at_fused, at_frame = orientations.nearest(fused_ns), orientations.nearest(stamp_ns)
-        if at_fused is not None and at_frame is not None:
-            # The fusion may lag the camera: turn its pose on by the phone's rotation since.
-            turn_imu = (at_fused.inv() * at_frame).as_matrix()
-            t_map_from_cam = t_map_from_cam.copy()
-            t_map_from_cam[:3, :3] = (
-                t_map_from_cam[:3, :3] @ r_imu_from_cam.T @ turn_imu @ r_imu_from_cam
-            )
         segments = candidates.tracking_edges(t_map_from_cam[:3, 3])
-        variances = np.diag(cov)
-        rotation_sigma = math.sqrt(max(float(np.mean(variances[3:])), 0.0))
         if segments is None or not len(segments):
             return None
-        position_sigma = math.sqrt(max(float(np.mean(variances[:3])), 0.0))
+        at_fused, at_frame = orientations.nearest(fused_ns), orientations.nearest(stamp_ns)
+        r_turn_cam = (
+            None
+            if at_fused is None or at_frame is None
+            else r_imu_from_cam.T @ (at_fused.inv() * at_frame).as_matrix() @ r_imu_from_cam
+        )
+        prior = prior_from_fused(t_map_from_cam, cov, r_turn_cam)
         undistorted, pinhole = estimator.undistort(image, camera)
-        t_cam_from_map = np.linalg.inv(t_map_from_cam)
         # Colour: a wall and a floor of one grey level still differ in hue.
         track = track_model_edges(
             undistorted.astype(np.float32),
             pinhole.k,
             None,
-            t_cam_from_map,
+            prior.t_cam_from_map,
             segments,
-            float(np.clip(rotation_sigma, *TRACK_ROTATION_SIGMA_RAD)),
-            float(np.clip(position_sigma, *TRACK_POSITION_SIGMA_M)),
-            t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0]),
+            prior.rotation_sigma_rad,
+            prior.position_sigma_m,
+            prior.t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0]),
             gravity_sigma,
         )
         if track.success:

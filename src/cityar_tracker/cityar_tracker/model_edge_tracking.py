@@ -54,6 +54,40 @@ class EdgeTrackingConfig:
     correlated_samples: float = 5.0
 
 
+# The fused pose's uncertainty weighs the prior, clipped: a pose fresh from an anchor claims 0.05°
+# where the search must still reach the edges' true place, and without a coarse position source
+# the fusion's position σ grows by 0.7 m/s while a user stands and looks around — beyond ~15 cm
+# (3° at 3 m) the edges are out of the search's reach anyway, and a prior that far off fails the
+# match checks rather than being freed by a looser σ.
+PRIOR_ROTATION_SIGMA_RAD = (np.radians(1.0), np.radians(3.0))
+PRIOR_POSITION_SIGMA_M = (0.05, 0.15)
+
+
+@dataclass(frozen=True)
+class TrackingPrior:
+    """Where to track from: ``t_cam_from_map`` and its 1-σ rotation (rad) and position (m)."""
+
+    t_cam_from_map: np.ndarray
+    rotation_sigma_rad: float
+    position_sigma_m: float
+
+
+def prior_from_fused(
+    t_map_from_cam: np.ndarray, covariance: np.ndarray, r_turn_cam: np.ndarray | None = None
+) -> TrackingPrior:
+    """The fused pose (camera_optical → map, 6×6 covariance x y z rx ry rz) as the prior at a
+    frame: turned on by ``r_turn_cam`` (3×3, the camera's rotation from the fused pose's stamp
+    to the frame's, in the camera's axes at the former — the fusion may lag the camera), the
+    position held, the σ clipped to what the search can use."""
+    t = np.array(t_map_from_cam, dtype=np.float64)
+    if r_turn_cam is not None:
+        t[:3, :3] = t[:3, :3] @ r_turn_cam
+    variances = np.maximum(np.diag(np.asarray(covariance, np.float64).reshape(6, 6)), 0.0)
+    rotation = float(np.clip(np.sqrt(np.mean(variances[3:])), *PRIOR_ROTATION_SIGMA_RAD))
+    position = float(np.clip(np.sqrt(np.mean(variances[:3])), *PRIOR_POSITION_SIGMA_M))
+    return TrackingPrior(np.linalg.inv(t), rotation, position)
+
+
 @dataclass(frozen=True)
 class EdgeTrack:
     """The tracked ``t_cam_from_map`` (the prior when refused) and its 6×6 covariance (None when
