@@ -3,8 +3,8 @@
 between door fixes, `/cityar/tracked_pose` (the same type: the pose tracked on the model's edges).
 
 Runs on request (service `/cityar/estimate_absolute_pose`), on a rate (``rate`` Hz of data time,
-0 = off: the newest frame that the orientation and the fused pose have caught up with, once 1/rate
-has passed since the frame last used) and whenever the fused pose's position σ on
+0 = off: the newest frame the orientation has caught up with, once 1/rate has passed since the
+frame last used) and whenever the fused pose's position σ on
 `/cityar/camera_pose_with_covariance` grows past ``max_position_sigma`` (m; 0 = off), at most
 every ``min_interval`` s. The algorithm is
 ``absolute_pose.AbsolutePoseEstimator``; this shell converts messages, parameters and the store's
@@ -19,9 +19,9 @@ model edges around the door used to refine), ``max_fixes`` (stop the automatic d
 and uncertainty — after this many poses; 0 = never; requests are always served),
 ``max_turn_rate`` (rad/s: no automatic door fix on a frame taken while the phone turns faster;
 0 = off), ``edge_tracking`` (bool: when an automatic run finds no door, or the fixes are spent,
-track the room's model edges from the fused pose at the frame's stamp —
-``model_edge_tracking`` — and publish that pose on `/cityar/tracked_pose`) and ``tracking_max_turn_rate``
-(rad/s: no tracking on a frame smeared by a faster turn).
+track the room's model edges from the fused pose at the frame's stamp — ``model_edge_tracking``
+— and publish that pose on `/cityar/tracked_pose`) and ``tracking_max_turn_rate`` (rad/s: no
+tracking on a frame smeared by a faster turn).
 """
 
 from __future__ import annotations
@@ -235,7 +235,6 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-    from scipy.spatial.transform import Rotation
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
     from cityar_msgs.msg import DoorDetection, DoorDetections
@@ -246,7 +245,12 @@ def main(argv: list[str] | None = None) -> int:
     from cityar_tracker.door_association import CoarsePose
     from cityar_tracker.model_edge_tracking import EdgeTrack, prior_from_fused, track_model_edges
     from cityar_tracker.orientation_buffer import OrientationBuffer
-    from cityar_tracker.ros_conversions import quat_msg_to_wxyz, rt_to_pose_msg, stamp_to_ns
+    from cityar_tracker.ros_conversions import (
+        pose_msg_to_rt,
+        quat_msg_to_wxyz,
+        rt_to_pose_msg,
+        stamp_to_ns,
+    )
     from cityar_tracker.ros_env import apply_to_current_process, spin_until_shutdown
 
     apply_to_current_process()
@@ -284,8 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     estimator = AbsolutePoseEstimator()
     state: dict = {"image": None, "stamp": None, "camera": None, "position": None, "sigma": None}
     orientations = OrientationBuffer(maxlen=400)
-    # (stamp ns, t_map_from_cam 4×4, covariance 6×6) of the fused pose, the tracking prior.
-    fused_poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=400)
+    # (stamp ns, message) of the fused pose, the tracking prior: converted only when used.
+    fused_poses: deque[tuple[int, PoseWithCovarianceStamped]] = deque(maxlen=400)
     last_run = [0.0]
 
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -352,7 +356,10 @@ def main(argv: list[str] | None = None) -> int:
         near = min(fused_poses, key=lambda f: abs(f[0] - stamp_ns), default=None)
         if near is None or abs(near[0] - stamp_ns) > MAX_PRIOR_GAP_NS:
             return None
-        fused_ns, t_map_from_cam, cov = near
+        fused_ns, fused = near
+        t_map_from_cam = np.eye(4)
+        t_map_from_cam[:3, :3], t_map_from_cam[:3, 3] = pose_msg_to_rt(fused.pose.pose)
+        cov = np.array(fused.pose.covariance, dtype=np.float64).reshape(6, 6)
         segments = candidates.tracking_edges(t_map_from_cam[:3, 3])
         if segments is None or not len(segments):
             return None
@@ -525,18 +532,12 @@ def main(argv: list[str] | None = None) -> int:
             log.warning(f"{reason}: {err}", throttle_duration_sec=5.0)
 
     def on_fused(msg: PoseWithCovarianceStamped) -> None:
-        cov = np.array(msg.pose.covariance).reshape(6, 6)
-        p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        t_map_from_cam = np.eye(4)
-        t_map_from_cam[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-        t_map_from_cam[:3, 3] = (p.x, p.y, p.z)
-        fused_poses.append((stamp_to_ns(msg.header.stamp), t_map_from_cam, cov))
-        sigma = math.sqrt(max(float(np.mean(np.diag(cov)[:3])), 0.0))
-        if (
-            max_sigma_m > 0
-            and sigma > max_sigma_m
-            and time.monotonic() - last_run[0] >= min_interval_s
-        ):
+        fused_poses.append((stamp_to_ns(msg.header.stamp), msg))
+        if max_sigma_m <= 0:
+            return
+        c = msg.pose.covariance
+        sigma = math.sqrt(max((c[0] + c[7] + c[14]) / 3.0, 0.0))
+        if sigma > max_sigma_m and time.monotonic() - last_run[0] >= min_interval_s:
             process_ready(f"fused position sigma {sigma:.2f} m", ignore_rate=True)
 
     node.create_subscription(

@@ -33,7 +33,9 @@ correct it, far and loose ones barely move it. A frame taken while the phone tur
 
 A new anchor close to the prediction (≤ ``jump_threshold``) is blended in over ``blend_s`` so the
 overlay does not jump; a larger disagreement replaces the pose at once. Uncertainty grows with
-the time since the anchor (gyro drift, walking). Frames and conventions: docs/CONVENTIONS.md.
+the time since the anchor (gyro drift, walking). A pose tracked on the model's edges from this
+fusion's own prediction (``tracked``) is taken as the new estimate, rotation and position together,
+not filtered again. Frames and conventions: docs/CONVENTIONS.md.
 """
 
 from __future__ import annotations
