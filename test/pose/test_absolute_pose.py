@@ -20,7 +20,12 @@ from door_scenes import (
 from cityar_tracker.absolute_pose import AbsolutePoseEstimator, CameraModel
 from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
 from cityar_tracker.door_detector import Door
-from cityar_tracker.edge_refinement import edge_support, refine_with_edges
+from cityar_tracker.edge_refinement import (
+    edge_support,
+    refine_with_edges,
+    sample_segments,
+    visible_samples,
+)
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.pnp import invert_transform, solve_pnp
 from cityar_tracker.recessed_opening import OpeningObservation
@@ -125,6 +130,20 @@ def test_edges_refine_a_corner_pose(scene):
     support_truth = edge_support(scene.image, _scene_edges(), truth, scene.k, None)
     far = look_at(np.array([2.0, 4.0, 1.4]), np.array([1.5, 0.0, 1.0]))
     assert support_truth > 0.8 > edge_support(scene.image, _scene_edges(), far, scene.k, None)
+
+
+def test_visible_samples_without_distortion_match_opencv(scene):
+    """The pinhole projection taken by hand (no distortion) puts the samples, their normals and
+    depths where cv2.projectPoints does, and drops the same ones: behind the camera, outside."""
+    segments = np.concatenate([_scene_edges(), [[[0.0, 9.0, 1.0], [0.0, 7.0, 1.0]]]])
+    points, directions = sample_segments(segments)
+    truth = scene.t_cam_from_map
+    by_hand = visible_samples(points, directions, truth, scene.k, np.zeros(5), (480, 640), 5.0)
+    # A distortion too small to move a pixel sends the projection through OpenCV.
+    opencv = visible_samples(points, directions, truth, scene.k, np.full(5, 1e-15), (480, 640), 5.0)
+    assert 50 < len(by_hand[0]) < len(points)
+    for a, b in zip(by_hand, opencv, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-9)
 
 
 def test_whole_estimate_from_an_image(scene):

@@ -22,7 +22,9 @@ from cityar_tracker.recessed_opening import OpeningObservation
 
 SAMPLE_SPACING_M = 0.1
 MIN_MATCHES = 12
-LM_STEPS_PER_RADIUS = 5
+# (search radius px, Levenberg–Marquardt steps) per round: a few steps per radius, the next,
+# narrower search re-solves from there anyway.
+STAGES = ((8.0, 5), (3.0, 5), (1.5, 5))
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,12 @@ def _project(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pixels of the points and their depth (m) in camera_optical."""
     cam = points_map_m @ t_cam_from_map[:3, :3].T + t_cam_from_map[:3, 3]
+    if not np.any(dist):
+        # Pinhole by hand: cv2.projectPoints always computes its Jacobian from Python, which
+        # costs seven times the projection of a thousand samples.
+        homogeneous = cam @ np.asarray(k, np.float64).T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return homogeneous[:, :2] / homogeneous[:, 2:3], cam[:, 2]
     rvec = cv2.Rodrigues(t_cam_from_map[:3, :3])[0]
     uv, _ = cv2.projectPoints(points_map_m, rvec, t_cam_from_map[:3, 3], k, dist)
     return uv.reshape(-1, 2), cam[:, 2]
@@ -200,7 +208,7 @@ def refine_with_edges(
     gravity_sigma_rad: float = np.radians(1.0),
     corner_sigma_px: float = 0.5,
     edge_sigma_px: float = 1.0,
-    radii_px: tuple[float, ...] = (8.0, 3.0, 1.5),
+    stages: tuple[tuple[float, int], ...] = STAGES,
     min_step: float = 8.0,
 ) -> EdgeRefinement:
     """Refine ``t_cam_from_map`` with the door's corners as ``opening`` observes them and the
@@ -214,7 +222,7 @@ def refine_with_edges(
     cost_before = base.cost(t_cam_from_map)
     current = t_cam_from_map
     n_used, rms = 0, float("nan")
-    for radius in radii_px:
+    for radius, steps in stages:
         if len(points) == 0:
             break
         p3, uv, normals, _ = visible_samples(
@@ -230,8 +238,6 @@ def refine_with_edges(
         edge_residuals = edge_distance_residuals(
             p3[good], normals[good], target, k, d, edge_sigma_px
         )
-
-        # A few steps per radius: the next, narrower search re-solves from here anyway.
         current, _ = opening.solve(
             current,
             k,
@@ -240,7 +246,7 @@ def refine_with_edges(
             gravity_down_cam,
             gravity_sigma_rad,
             edge_residuals,
-            iterations=LM_STEPS_PER_RADIUS,
+            iterations=steps,
         )
         rvec = cv2.Rodrigues(current[:3, :3])[0].ravel()
         final = edge_residuals(rvec, current[:3, 3])[0] * edge_sigma_px
