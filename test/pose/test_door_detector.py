@@ -158,12 +158,15 @@ def test_line_fit_refinement_recovers_sub_pixel_corners():
     assert np.array_equal(refined[1], flat)
 
 
-def _wall_with_rectangle(width_m: float, height_m: float, bottom_m: float) -> np.ndarray:
-    """A 640×480 view, 55° off the normal of a plain wall on a darker floor, of one dark
-    rectangle on the wall (``bottom_m`` above the floor), drawn 4× larger and area-averaged."""
+def _wall_with_rectangle(
+    width_m: float, height_m: float, bottom_m: float, angle_deg: float = 55.0
+) -> np.ndarray:
+    """A 640×480 view, ``angle_deg`` off the normal of a plain wall on a darker floor, of one
+    dark rectangle on the wall (``bottom_m`` above the floor), drawn 4× larger and
+    area-averaged."""
     k = default_camera_matrix(640, 480, 0.87)
-    rect = image_of_wall_rectangle(k, width_m, height_m, bottom_m, 1.5, 4.0, 55.0)
-    wall = image_of_wall_rectangle(k, 8.0, 3.0, 0.0, 1.5, 4.0, 55.0)
+    rect = image_of_wall_rectangle(k, width_m, height_m, bottom_m, 1.5, 4.0, angle_deg)
+    wall = image_of_wall_rectangle(k, 8.0, 3.0, 0.0, 1.5, 4.0, angle_deg)
     up = 4
     big = np.full((480 * up, 640 * up, 3), (60, 90, 120), np.uint8)
     for quad, colour in ((wall, (190, 195, 200)), (rect, (70, 60, 50))):
@@ -178,11 +181,29 @@ def test_world_shape_tells_a_door_from_a_door_like_poster():
     (0.9 × 2.0 m on the floor) passes both."""
     door = _wall_with_rectangle(0.9, 2.0, 0.0)
     poster = _wall_with_rectangle(0.6, 0.85, 1.1)
+    # The floor-line test off: it rejects the poster as well (wall below it).
     without_shape = DoorDetector(
         DoorDetectorConfig(
-            min_metric_aspect=0.0, max_metric_aspect=np.inf, eye_level_share=(-np.inf, np.inf)
+            min_metric_aspect=0.0,
+            max_metric_aspect=np.inf,
+            eye_level_share=(-np.inf, np.inf),
+            floor_line=False,
         )
     )
     assert without_shape.detect(poster).doors
-    assert DoorDetector().detect(poster).doors == []
+    assert DoorDetector(DoorDetectorConfig(floor_line=False)).detect(poster).doors == []
     assert DoorDetector().detect(door).doors
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 8.0])
+def test_floor_line_tells_a_door_from_a_door_shaped_poster_seen_frontally(angle_deg):
+    """Seen frontally the world shape cannot place the eye level, and a 0.6 × 1.2 m poster
+    hung 1 m up has a door's aspect; it has wall below it where a door's bottom continues
+    into the floor line. A door on the floor and one 0.3 m up a plinth (the wall's foot
+    below it) stand on a floor line."""
+    poster = _wall_with_rectangle(0.6, 1.2, 1.0, angle_deg)
+    without_floor = DoorDetector(DoorDetectorConfig(floor_line=False))
+    assert without_floor.detect(poster).doors
+    assert DoorDetector().detect(poster).doors == []
+    for bottom_m in (0.0, 0.3):
+        assert DoorDetector().detect(_wall_with_rectangle(0.9, 2.0, bottom_m, angle_deg)).doors

@@ -19,8 +19,12 @@ adjacent sides). Last, the world shape (:mod:`cityar_tracker.door_shape`): a ref
 quadrilateral is kept where the rectangle it images is as tall for its width as a door
 (``min_metric_aspect`` … ``max_metric_aspect``, with the camera matrix given or a phone's
 assumed) and, where its perspective places the horizon, where a phone's eye level crosses it
-as it crosses a door (``eye_level_share``); this is what tells a door from a poster, a framed
-picture or a window pane that a Yang & Tian quadrilateral alone does not. Edges within ``border_margin_px`` of the image border are ignored (an undistorted
+as it crosses a door (``eye_level_share``); and a door stands on the floor: its bottom line
+continues beside it into the floor line, the wall's foot, at it or a plinth's height below it
+(``floor_line``; a poster, a picture or a door's own glass pane has bare wall there, a
+cupboard's floor line runs behind it, above its bottom). This is what tells a door from a
+poster, a framed picture, a cupboard or a window pane that a Yang & Tian quadrilateral alone
+does not. Edges within ``border_margin_px`` of the image border are ignored (an undistorted
 image's border is the edge of its black no-data region).
 
 Pixels: u right, v down, the centre of the top-left pixel is (0, 0), in the input image.
@@ -115,6 +119,19 @@ class DoorDetectorConfig:
     max_metric_aspect: float = 4.0
     eye_level_share: tuple[float, float] = (0.5, 1.0)
     eye_level_min_convergence_deg: float = 3.0
+    # Standing on the floor (_floor_line_fills): a door's bottom continues into the floor line
+    # beside it (the wall's foot: at the bottom line indoors, up to a plinth or step below it
+    # outside, 0.3 of 2 m); a poster or picture has bare wall there, a cupboard's front stands
+    # in front of the wall, its floor line above its bottom. The line is looked for over
+    # 0.1-0.6 of the door's width beyond each bottom corner (past a casing, short of the next
+    # piece of furniture), on one side at least (a door next to a room's corner); where the
+    # image does not show the bottom line's continuation (a close-up, a door cut by the
+    # border) the test does not apply. Door-images at 640×480: TN 87.5 -> 96.2 %, no door lost.
+    floor_line: bool = True
+    floor_line_reach: tuple[float, float] = (0.1, 0.6)
+    floor_line_below_rel: float = 0.3
+    floor_line_min_fill: float = 0.5
+    floor_line_min_inside: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -180,6 +197,10 @@ class DoorDetector:
             if camera_matrix is None:
                 camera_matrix = default_camera_matrix(width, height, cfg.focal_rel)
             door_shaped = _door_shaped(quads, camera_matrix, cfg)
+            if cfg.floor_line:
+                fill, shown = _floor_line_fills(small_quads, oriented, cfg)
+                on_floor = (fill >= cfg.floor_line_min_fill).any(axis=1)
+                door_shaped &= on_floor | ~shown.any(axis=1)
             n = 0
             for _, score, alternatives_small in kept:
                 count = 1 + len(alternatives_small)
@@ -202,6 +223,86 @@ def _door_shaped(quads_px: np.ndarray, camera_matrix: np.ndarray, cfg: DoorDetec
     low, high = cfg.eye_level_share
     placed = convergence >= cfg.eye_level_min_convergence_deg
     return ok & (~placed | ((share >= low) & (share <= high)))
+
+
+def _floor_line_fills(
+    quads_px: np.ndarray, oriented: np.ndarray, cfg: DoorDetectorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per quadrilateral (Q×4×2, working px) and side (left, right): the best fill ratio of a
+    floor line beside the door (Q×2) and whether the image shows where it would be (Q×2 bool).
+
+    A floor line continues the door's bottom beside it: an edge across the line, through the
+    vanishing point of the door's top and bottom lines (the wall's horizontal lines), from the
+    bottom line itself down to ``floor_line_below_rel`` of the posts below it, over
+    ``floor_line_reach`` of the door's width outward from each bottom corner. A line counts
+    where ``floor_line_min_inside`` of it lies inside the image (border margin excluded); a
+    side is shown where the bottom line's own continuation does."""
+    q = np.asarray(quads_px, np.float64)
+    n_quads = len(q)
+    h, w = oriented.shape
+    tl, tr, br, bl = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    width = np.linalg.norm(br - bl, axis=1)
+    post = 0.5 * (np.linalg.norm(bl - tl, axis=1) + np.linalg.norm(br - tr, axis=1))
+    along = (br - bl) / np.maximum(width, 1e-9)[:, None]
+    down = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    down *= np.where(down[:, 1] < 0, -1.0, 1.0)[:, None]
+    ones = np.ones((n_quads, 1))
+    vanishing = np.cross(
+        np.cross(np.hstack([tl, ones]), np.hstack([tr, ones])),
+        np.cross(np.hstack([bl, ones]), np.hstack([br, ones])),
+    )
+    # Offsets below the bottom line: one px above it (corner noise) down to the band's depth,
+    # in 1 px steps (the oriented map is dilated by fill_tolerance_px).
+    depth = cfg.floor_line_below_rel * post + 1.0
+    steps = np.arange(-1.0, math.ceil(depth.max(initial=0.0)) + 1.0)
+    shift = np.minimum(steps[None], depth[:, None])  # Q×K
+    t = np.linspace(cfg.floor_line_reach[0], cfg.floor_line_reach[1], cfg.fill_samples)
+    sides = []
+    for corner, sign in ((bl, -1.0), (br, 1.0)):
+        base = corner[:, None] + sign * (t[None] * width[:, None])[..., None] * along[:, None]
+        # The line through the vanishing point and the corner shifted down; each sample is the
+        # base sample moved along `down` onto that line.
+        through = corner[:, None] + shift[..., None] * down[:, None]  # Q×K×2
+        lines = np.cross(
+            vanishing[:, None], np.concatenate([through, np.ones_like(shift)[..., None]], axis=2)
+        )
+        num = np.einsum("qkj,qsj->qks", lines[..., :2], base) + lines[..., 2:3]
+        den = np.einsum("qkj,qj->qk", lines[..., :2], down)[..., None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_down = np.where(np.abs(den) > 1e-9, -num / den, np.nan)
+        pts = base[:, None] + s_down[..., None] * down[:, None, None]  # Q×K×S×2
+        sides.append(pts)
+    pts = np.stack(sides, axis=1)  # Q×2×K×S×2
+    m = cfg.border_margin_px
+    inside = (
+        (pts[..., 0] >= m)
+        & (pts[..., 0] <= w - 1 - m)
+        & (pts[..., 1] >= m)
+        & (pts[..., 1] <= h - 1 - m)
+    )
+    # Degenerate lines (NaN) read outside the image.
+    flat = np.nan_to_num(pts.reshape(-1, len(t), 2), nan=-1.0).astype(np.float32)
+    codes = np.concatenate(
+        [
+            cv2.remap(
+                oriented,
+                flat[k : k + REMAP_MAX_ROWS, :, 0],
+                flat[k : k + REMAP_MAX_ROWS, :, 1],
+                cv2.INTER_NEAREST,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            for k in range(0, len(flat), REMAP_MAX_ROWS)
+        ]
+    ).reshape(inside.shape)
+    normal_angle = np.mod(np.arctan2(down[:, 1], down[:, 0]), np.pi)
+    bins = np.floor(normal_angle * (ORIENTATION_BINS / np.pi)).astype(np.int64) % ORIENTATION_BINS
+    hit = ((codes >> bins[:, None, None, None].astype(np.uint8)) & 1).astype(bool) & inside
+    fill = hit.sum(axis=3) / np.maximum(inside.sum(axis=3), 1)
+    fill = np.where(inside.mean(axis=3) >= cfg.floor_line_min_inside, fill, 0.0)
+    # steps[1] == 0: the bottom line's own continuation.
+    shown = inside[:, :, 1].mean(axis=2) >= cfg.floor_line_min_inside
+    return fill.max(axis=2), shown
 
 
 def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
