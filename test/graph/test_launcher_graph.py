@@ -105,3 +105,37 @@ broken:
     assert result.returncode == 1
     assert "restart 2/2" in result.stdout
     assert "failed for good: broken" in result.stdout
+
+
+def test_a_terminated_eval_stops_its_graph(
+    tmp_path: Path, ros_env: dict[str, str], lod4_db: Path
+) -> None:
+    """SIGTERM to `cityar eval` (a job runner's stop): the nodes, in their own sessions, are
+    stopped with it, and the eval says the run is incomplete instead of scoring it."""
+    bag = Path(__file__).resolve().parents[2] / "bags" / "door_approach_lod4"
+    log = tmp_path / "eval.log"
+    with log.open("w") as out:
+        evaluation = subprocess.Popen(
+            [sys.executable, "-m", "cityar_tracker.cli", "eval", str(bag), "--db", str(lod4_db)],
+            env=ros_env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    try:
+        deadline = time.monotonic() + 60
+        while _pid_of(log, "player") is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _pid_of(log, "player") is not None, log.read_text()
+        evaluation.send_signal(signal.SIGTERM)
+        evaluation.wait(timeout=15)
+        text = log.read_text()
+        assert evaluation.returncode != 0 and "stopped by SIGTERM" in text, text[-2000:]
+        names = re.findall(r"\[launch\] started (\w+) \(pid", text)
+        assert {"absolute_pose", "fusion", "player"} <= set(names)
+        for name in names:
+            with pytest.raises(ProcessLookupError):
+                os.kill(_pid_of(log, name), 0)
+    finally:
+        if evaluation.poll() is None:
+            evaluation.kill()
+            evaluation.wait()

@@ -110,9 +110,14 @@ def run_graph_on_bag(
     edge_tracking: bool = True,
 ) -> int:
     """Play ``bag`` through the graph; the outputs land in the rosbag2 directory ``recorded``.
-    Returns the launcher's exit code."""
+    Returns the launcher's exit code; raises TrackerError when SIGINT or SIGTERM stopped it
+    (the graph is stopped first)."""
     if recorded.exists():
         raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
     specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking)
     env = node_env(domain_id=domain_id, localhost_only=True)
-    return Launcher(specs, env, log=log).run()
+    launcher = Launcher(specs, env, log=log)
+    code = launcher.run()
+    if launcher.interrupted_by:
+        raise TrackerError(f"stopped by {launcher.interrupted_by}: the run is incomplete")
+    return code

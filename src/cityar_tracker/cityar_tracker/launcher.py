@@ -65,13 +65,17 @@ class Launcher:
         self._tmp = tempfile.TemporaryDirectory(prefix="cityar-launch-")
         self._workdir = workdir
         self.failed: list[str] = []
+        self.interrupted_by: str | None = None
 
     def log(self, source: str, line: str) -> None:
         with self._log_lock:
             self._log.write(f"[{source}] {line.rstrip()}\n")
             self._log.flush()
 
-    def request_stop(self, *_: object) -> None:
+    def request_stop(self, signum: int | None = None, _frame: object = None) -> None:
+        """Stop the graph; ``signum``: the signal that asked (kept in ``interrupted_by``)."""
+        if signum is not None:
+            self.interrupted_by = signal.Signals(signum).name
         self._stop.set()
 
     def command(self, spec: NodeSpec) -> list[str]:
@@ -126,6 +130,24 @@ class Launcher:
         return None
 
     def run(self) -> int:
+        """Start the nodes, supervise them until the required ones end or a stop is requested,
+        stop them all (also when interrupted) and return the launch's exit code. In the main
+        thread SIGINT and SIGTERM request the stop: the children run in their own sessions, so
+        neither reaches them, and a killed launcher must not leave its graph running."""
+        handled = (signal.SIGINT, signal.SIGTERM)
+        in_main = threading.current_thread() is threading.main_thread()
+        previous = (
+            {sig: signal.signal(sig, self.request_stop) for sig in handled} if in_main else {}
+        )
+        try:
+            return self._supervise()
+        finally:
+            self._stop_all()
+            self._tmp.cleanup()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _supervise(self) -> int:
         for child in self._children:
             self._start(child)
         exit_code = 0
@@ -147,8 +169,6 @@ class Launcher:
                 exit_code = exit_code or code
             if all(c.state in ("done", "failed") for c in self._children):
                 break
-        self._stop_all()
-        self._tmp.cleanup()
         if self.failed:
             self.log("launch", f"failed for good: {', '.join(self.failed)}")
             return 1
@@ -272,6 +292,4 @@ def run(args: argparse.Namespace) -> int:
         for spec in specs:
             print(" ".join(launcher.command(spec)))
         return 0
-    signal.signal(signal.SIGINT, launcher.request_stop)
-    signal.signal(signal.SIGTERM, launcher.request_stop)
     return launcher.run()
