@@ -156,19 +156,19 @@ def edge_distance_residuals(
 ):
     """A residual block for ``PoseProblem``: each point's projection's distance (px / σ) from
     its found edge pixel along the image normal, with its Jacobian in (rvec, tvec)."""
+    normal_u, normal_v = normals_px[:, 0], normals_px[:, 1]
+    offset_px = normal_u * target_px[:, 0] + normal_v * target_px[:, 1]
 
     def edge_residuals(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         projected, jac = cv2.projectPoints(points_map_m, rvec, tvec, k, dist)
-        distance = np.sum((projected.reshape(-1, 2) - target_px) * normals_px, axis=1)
-        # d distance / d x: the normal-projected rows of the projection Jacobian.
-        j = jac[:, :6].reshape(-1, 2, 6)
-        j_distance = np.einsum("nk,nkj->nj", normals_px, j)
+        scaled = (normal_u * projected[:, 0, 0] + normal_v * projected[:, 0, 1] - offset_px) / (
+            edge_sigma_px
+        )
         # Huber-like: beyond 2σ the residual grows with the square root, so a wrong match
         # (an edge of furniture beside the wall line) pulls less.
-        scaled = distance / edge_sigma_px
-        weight = np.ones_like(scaled)
-        big = np.abs(scaled) > 2.0
-        weight[big] = np.sqrt(2.0 / np.abs(scaled[big]))
+        weight = np.sqrt(np.minimum(1.0, 2.0 / np.maximum(np.abs(scaled), 1e-12)))
+        # d distance / d x: the normal-projected rows of the projection Jacobian.
+        j_distance = normal_u[:, None] * jac[0::2, :6] + normal_v[:, None] * jac[1::2, :6]
         return scaled * weight, j_distance * (weight / edge_sigma_px)[:, None]
 
     return edge_residuals

@@ -167,17 +167,20 @@ def _line_residuals(
     d = np.zeros(5) if dist is None else np.asarray(dist, np.float64)
 
     def extra(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Plain arithmetic on the few lines: einsum and norm cost more than the projection.
         projected, jac = cv2.projectPoints(ends, rvec, tvec, k, d)
-        p = projected.reshape(-1, 2, 2)
-        j = jac[:, :6].reshape(-1, 2, 2, 6)  # line, end, uv, parameter
-        u = p[:, 1] - p[:, 0]
-        length = np.maximum(np.linalg.norm(u, axis=1), 1e-9)
-        normal = np.stack([u[:, 1], -u[:, 0]], axis=1) / length[:, None]
-        w = targets_px - p[:, 0]
-        t = np.sum(w * u, axis=1) / length**2
-        distance = np.sum(w * normal, axis=1)
-        j_end = np.einsum("lk,lekj->lej", normal, j)
-        j_distance = -((1.0 - t)[:, None] * j_end[:, 0] + t[:, None] * j_end[:, 1])
+        p0, p1 = projected[0::2, 0], projected[1::2, 0]  # L×2: the lines' ends in the image
+        j = jac[:, :6]
+        j0u, j0v, j1u, j1v = j[0::4], j[1::4], j[2::4], j[3::4]  # L×6 each: end, u or v
+        ux, uy = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
+        length_sq = np.maximum(ux * ux + uy * uy, 1e-18)
+        length = np.sqrt(length_sq)
+        nx, ny = uy / length, -ux / length
+        wx, wy = targets_px[:, 0] - p0[:, 0], targets_px[:, 1] - p0[:, 1]
+        t = ((wx * ux + wy * uy) / length_sq)[:, None]
+        distance = wx * nx + wy * ny
+        nx, ny = nx[:, None], ny[:, None]
+        j_distance = -((1.0 - t) * (nx * j0u + ny * j0v) + t * (nx * j1u + ny * j1v))
         return distance / sigma_px, j_distance / sigma_px
 
     return extra
