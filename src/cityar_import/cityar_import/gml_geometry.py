@@ -119,16 +119,15 @@ def _dimension(el: etree._Element, inherited: int) -> int:
 # What a polygon's child is: True an outer boundary, False an inner one (decided once per tag).
 _BOUNDARY_OUTER = {"exterior": True, "outerBoundaryIs": True, "interior": False,
                    "innerBoundaryIs": False}  # fmt: skip
-_BOUNDARY_OF_TAG: dict[str, bool | None] = {}
+_BOUNDARY_OF_TAG: dict[object, bool | None] = {}
+_UNSEEN = object()
 
 
 def _boundary(tag: str) -> bool | None:
-    outer = _BOUNDARY_OF_TAG.get(tag, 0)
-    if outer == 0:
-        outer = _BOUNDARY_OUTER.get(local_name(tag))
-        if len(_BOUNDARY_OF_TAG) < 10_000:
-            _BOUNDARY_OF_TAG[tag] = outer
-    return outer  # type: ignore[return-value]
+    outer = _BOUNDARY_OUTER.get(local_name(tag))
+    if len(_BOUNDARY_OF_TAG) < 10_000:
+        _BOUNDARY_OF_TAG[tag] = outer
+    return outer
 
 
 def _gml2_coordinates(el: etree._Element) -> np.ndarray:
@@ -187,19 +186,8 @@ def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None
     return np.concatenate(parts)
 
 
-def _linear_ring_pos_list(ring: etree._Element, dim: int, srs_names: set[str]) -> np.ndarray | None:
-    """parse_ring of the common case, a gml:LinearRing whose first child is its gml:posList, with
-    less Python on the way; None for anything else."""
-    if ring.tag != _GML_LINEAR_RING:
-        return None
-    for child in ring:
-        if child.tag != _GML_POS_LIST:
-            return None
-        srs = child.get("srsName")
-        if srs:
-            srs_names.add(srs)
-        return parse_coordinates(child.text or "", _dimension(child, _dimension(ring, dim)))
-    return None
+# srsDimension values as they are written; any other spelling goes through _dimension.
+_DIMENSIONS = {"2": 2, "3": 3}
 
 
 def _polygon(
@@ -212,25 +200,40 @@ def _polygon(
     dim: int,
     out: GeometryCollector,
 ) -> None:
-    dim = _dimension(el, dim)
     rings: list[np.ndarray] = []
     error: str | None = None
     outer_found = False
     srs_names = out.srs_names
     for child in el:
         tag = child.tag
-        if type(tag) is not str:
-            continue
-        is_outer = _boundary(tag)
+        is_outer = _BOUNDARY_OF_TAG.get(tag, _UNSEEN)
+        if is_outer is _UNSEEN:
+            if type(tag) is not str:
+                continue
+            is_outer = _boundary(tag)
         if is_outer is None:
             continue
         for ring_el in child:
-            if type(ring_el.tag) is not str:
+            ring_tag = ring_el.tag
+            if type(ring_tag) is not str:
                 continue
             try:
-                ring = _linear_ring_pos_list(ring_el, dim, srs_names)
-                if ring is None:
-                    ring = parse_ring(ring_el, dim, srs_names)
+                # The common case, a gml:LinearRing of one gml:posList, with less Python on the
+                # way; the dimensions of the polygon and the ring only matter where the posList
+                # does not give its own.
+                pos_list = (
+                    ring_el[0] if ring_tag == _GML_LINEAR_RING and len(ring_el) == 1 else None
+                )
+                if pos_list is not None and pos_list.tag == _GML_POS_LIST:
+                    srs = pos_list.get("srsName")
+                    if srs:
+                        srs_names.add(srs)
+                    pos_dim = _DIMENSIONS.get(pos_list.get("srsDimension") or "")
+                    if pos_dim is None:
+                        pos_dim = _dimension(pos_list, _dimension(ring_el, _dimension(el, dim)))
+                    ring = parse_coordinates(pos_list.text or "", pos_dim)
+                else:
+                    ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
             except ValueError as err:
                 error = f"unreadable coordinates: {err}"
                 ring = np.zeros((0, 3))
@@ -246,14 +249,14 @@ def _polygon(
         rings.insert(0, np.zeros((0, 3)))
     out.polygons.append(
         PolygonRecord(
-            rings=rings,
-            gml_id=el.get(GML_ID),
-            geometry_type="Polygon" if name == "PolygonPatch" else name,
-            lod=lod,
-            property=prop,
-            reversed=reversed_,
-            aggregates=aggregates,
-            parse_error=error,
+            rings,
+            el.get(GML_ID),
+            "Polygon" if name == "PolygonPatch" else name,
+            lod,
+            prop,
+            reversed_,
+            aggregates,
+            error,
         )
     )
 

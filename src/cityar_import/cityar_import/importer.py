@@ -10,6 +10,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import datetime as dt
+import gc
 import hashlib
 import json
 import os
@@ -32,7 +33,14 @@ from cityar_import.database_finish import finish_database
 from cityar_import.database_writer import first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
 from cityar_import.polygon_rows import PolygonBatch, PolygonStats, PolygonWriter
-from cityar_import.row_stream import Done, Header, WriterStart, citygml_rows, worker_rows
+from cityar_import.row_stream import (
+    IMPORT_GC_THRESHOLD,
+    Done,
+    Header,
+    WriterStart,
+    citygml_rows,
+    worker_rows,
+)
 from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
 from cityar_import.terrain_reader import read_terrain_points
@@ -315,6 +323,8 @@ def import_files(
     start = time.perf_counter()
     tmp = db.with_name(f".{db.name}.{os.getpid()}.importing")
     summary = ImportSummary(db=db)
+    gc_threshold = gc.get_threshold()
+    gc.set_threshold(IMPORT_GC_THRESHOLD, *gc_threshold[1:])
     try:
         if db.exists() and not replace:
             shutil.copyfile(db, tmp)
@@ -363,6 +373,8 @@ def import_files(
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        gc.set_threshold(*gc_threshold)
     summary.seconds = time.perf_counter() - start
     return summary
 

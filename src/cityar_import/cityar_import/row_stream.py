@@ -18,6 +18,7 @@ with its type and message (CityImportError and its subclass), so a worker change
 from __future__ import annotations
 
 import contextlib
+import gc
 import multiprocessing
 import queue
 import threading
@@ -41,6 +42,11 @@ MAX_HELD_BATCHES = 1000
 OUTBOX_MESSAGES = 3
 # A Rows message goes out at least this often (bytes of the file), for the progress bar.
 _PROGRESS_BYTES = 1 << 20
+# The youngest-generation collection threshold during an import (CPython's default is 700): reader
+# and writer allocate millions of short-lived, acyclic objects (elements, records, arrays, rows)
+# that reference counting frees; collecting every 700 of them cost ~5 % of the worker's time and
+# ~10 % of the importer's.
+IMPORT_GC_THRESHOLD = 20_000
 
 
 @dataclass
@@ -223,6 +229,9 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
     # The fork copied the importer's end of the pipe too: closed here, so that when the importer
     # dies the pipe has no reader left and the next send fails instead of blocking forever.
     importers_end.close()
+    # What the fork inherited (and the collection threshold import_files set) stays as it is:
+    # never traversed by the collector, nor copied by it touching the pages.
+    gc.freeze()
     outbox = _Outbox(pipe)
     try:
         rows = citygml_rows(path, triangulate_here=outbox.behind)
