@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from door_scenes import DOOR_KINDS, image_of_wall_rectangle, render_scene
+from door_scenes import DOOR_KINDS, render_scene
 
 from cityar_tracker.door_detector import DoorDetector, DoorDetectorConfig
 from cityar_tracker.door_shape import default_camera_matrix
@@ -158,18 +158,31 @@ def test_line_fit_refinement_recovers_sub_pixel_corners():
     assert np.array_equal(refined[1], flat)
 
 
-def _wall_with_rectangle(
-    width_m: float, height_m: float, bottom_m: float, angle_deg: float = 55.0
+def _wall_view(
+    rectangles_m: list[tuple[float, float, float, float]], angle_deg: float
 ) -> np.ndarray:
-    """A 640×480 view, ``angle_deg`` off the normal of a plain wall on a darker floor, of one
-    dark rectangle on the wall (``bottom_m`` above the floor), drawn 4× larger and
-    area-averaged."""
+    """A 640×480 view of a plain wall (world y = 0, x -4…2 m, z up 0…3 m) on a darker floor from 4 m and
+    ``angle_deg`` off its normal, eye at 1.5 m, looking at (0, 0, 1.2 m); each rectangle
+    (x0, x1, z0, z1 in m on the wall) dark; drawn 4× larger and area-averaged."""
     k = default_camera_matrix(640, 480, 0.87)
-    rect = image_of_wall_rectangle(k, width_m, height_m, bottom_m, 1.5, 4.0, angle_deg)
-    wall = image_of_wall_rectangle(k, 8.0, 3.0, 0.0, 1.5, 4.0, angle_deg)
+    a = np.radians(angle_deg)
+    eye = np.array([4.0 * np.sin(a), -4.0 * np.cos(a), 1.5])
+    forward = np.array([0.0, 0.0, 1.2]) - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    r_cam_from_world = np.stack([right, np.cross(forward, right), forward])
+
+    def image_of(x0: float, x1: float, z0: float, z1: float) -> np.ndarray:
+        corners = np.array([[x0, 0.0, z1], [x1, 0.0, z1], [x1, 0.0, z0], [x0, 0.0, z0]])
+        uv = ((corners - eye) @ r_cam_from_world.T) @ k.T
+        return uv[:, :2] / uv[:, 2:]
+
     up = 4
     big = np.full((480 * up, 640 * up, 3), (60, 90, 120), np.uint8)
-    for quad, colour in ((wall, (190, 195, 200)), (rect, (70, 60, 50))):
+    shapes = [(image_of(-4.0, 2.0, 0.0, 3.0), (190, 195, 200))]
+    shapes += [(image_of(*r), (70, 60, 50)) for r in rectangles_m]
+    for quad, colour in shapes:
         pts = np.round(((quad + 0.5) * up - 0.5) * 16).astype(np.int32)
         cv2.fillPoly(big, [pts], colour, lineType=cv2.LINE_AA, shift=4)
     return cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA)
@@ -179,8 +192,8 @@ def test_world_shape_tells_a_door_from_a_door_like_poster():
     """At 55° an A-size poster (0.6 × 0.85 m, hung at 1.1 m) looks as tall and narrow in the
     image as a door: the quadrilateral tests pass it, the world-shape test does not. The door
     (0.9 × 2.0 m on the floor) passes both."""
-    door = _wall_with_rectangle(0.9, 2.0, 0.0)
-    poster = _wall_with_rectangle(0.6, 0.85, 1.1)
+    door = _wall_view([(-0.45, 0.45, 0.0, 2.0)], 55.0)
+    poster = _wall_view([(-0.3, 0.3, 1.1, 1.95)], 55.0)
     # The floor-line test off: it rejects the poster as well (wall below it).
     without_shape = DoorDetector(
         DoorDetectorConfig(
@@ -201,9 +214,20 @@ def test_floor_line_tells_a_door_from_a_door_shaped_poster_seen_frontally(angle_
     hung 1 m up has a door's aspect; it has wall below it where a door's bottom continues
     into the floor line. A door on the floor and one 0.3 m up a plinth (the wall's foot
     below it) stand on a floor line."""
-    poster = _wall_with_rectangle(0.6, 1.2, 1.0, angle_deg)
+    poster = _wall_view([(-0.3, 0.3, 1.0, 2.2)], angle_deg)
     without_floor = DoorDetector(DoorDetectorConfig(floor_line=False))
     assert without_floor.detect(poster).doors
     assert DoorDetector().detect(poster).doors == []
     for bottom_m in (0.0, 0.3):
-        assert DoorDetector().detect(_wall_with_rectangle(0.9, 2.0, bottom_m, angle_deg)).doors
+        door = _wall_view([(-0.45, 0.45, bottom_m, bottom_m + 2.0)], angle_deg)
+        assert DoorDetector().detect(door).doors
+
+
+def test_a_floor_line_below_the_bottom_runs_on_under_the_door():
+    """A picture hung beside a poster, its bottom 0.2 m lower, continues no floor line under
+    the poster: the wall's foot below a plinth would."""
+    poster_and_picture = _wall_view([(-0.3, 0.3, 1.0, 2.2), (0.33, 1.5, 0.8, 1.6)], 0.0)
+    # The picture is too wide for a door; the poster is found where a line beside it will do.
+    beside_is_enough = DoorDetector(DoorDetectorConfig(floor_line_near_rel=1.0))
+    assert beside_is_enough.detect(poster_and_picture).doors
+    assert DoorDetector().detect(poster_and_picture).doors == []

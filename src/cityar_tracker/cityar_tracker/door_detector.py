@@ -119,19 +119,23 @@ class DoorDetectorConfig:
     max_metric_aspect: float = 4.0
     eye_level_share: tuple[float, float] = (0.5, 1.0)
     eye_level_min_convergence_deg: float = 3.0
-    # Standing on the floor (_floor_line_fills): a door's bottom continues into the floor line
-    # beside it (the wall's foot: at the bottom line indoors, up to a plinth or step below it
-    # outside, 0.3 of 2 m); a poster or picture has bare wall there, a cupboard's front stands
-    # in front of the wall, its floor line above its bottom. The line is looked for over
-    # 0.1-0.6 of the door's width beyond each bottom corner (past a casing, short of the next
-    # piece of furniture), on one side at least (a door next to a room's corner); where the
-    # image does not show the bottom line's continuation (a close-up, a door cut by the
-    # border) the test does not apply. Door-images at 640×480: TN 87.5 -> 96.2 %, no door lost.
+    # Standing on the floor (_stands_on_floor): a door's bottom continues into the floor line
+    # beside it (the wall's foot: at the bottom line indoors, a recess's threshold within 0.05
+    # of the posts; outside up to a plinth or step below it, 0.3 of the posts, where the line
+    # also runs on under the door); a poster or picture has bare wall there, a cupboard's
+    # front stands in front of the wall, its floor line above its bottom. The line is looked
+    # for over 0.1-0.6 of the door's width beyond each bottom corner (past a casing, short of
+    # the next piece of furniture), on one side at least (a door next to a room's corner);
+    # where the image does not show the bottom line's continuation (a close-up, a door cut by
+    # the border) the test does not apply. Door-images at 640×480: TN 87.5 -> 97.5 %, no door
+    # lost.
     floor_line: bool = True
     floor_line_reach: tuple[float, float] = (0.1, 0.6)
     floor_line_below_rel: float = 0.3
+    floor_line_near_rel: float = 0.05
     floor_line_min_fill: float = 0.5
     floor_line_min_inside: float = 0.5
+    floor_line_samples: int = 24
 
 
 @dataclass(frozen=True)
@@ -198,9 +202,8 @@ class DoorDetector:
                 camera_matrix = default_camera_matrix(width, height, cfg.focal_rel)
             door_shaped = _door_shaped(quads, camera_matrix, cfg)
             if cfg.floor_line:
-                fill, shown = _floor_line_fills(small_quads, oriented, cfg)
-                on_floor = (fill >= cfg.floor_line_min_fill).any(axis=1)
-                door_shaped &= on_floor | ~shown.any(axis=1)
+                on_floor, shown = _stands_on_floor(small_quads, oriented, cfg)
+                door_shaped &= on_floor | ~shown
             n = 0
             for _, score, alternatives_small in kept:
                 count = 1 + len(alternatives_small)
@@ -225,20 +228,22 @@ def _door_shaped(quads_px: np.ndarray, camera_matrix: np.ndarray, cfg: DoorDetec
     return ok & (~placed | ((share >= low) & (share <= high)))
 
 
-def _floor_line_fills(
+def _stands_on_floor(
     quads_px: np.ndarray, oriented: np.ndarray, cfg: DoorDetectorConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per quadrilateral (Q×4×2, working px) and side (left, right): the best fill ratio of a
-    floor line beside the door (Q×2) and whether the image shows where it would be (Q×2 bool).
+    """Per quadrilateral (Q×4×2, working px): does a floor line continue its bottom beside it
+    (Q bool), and does the image show where it would be (Q bool)?
 
-    A floor line continues the door's bottom beside it: an edge across the line, through the
-    vanishing point of the door's top and bottom lines (the wall's horizontal lines), from the
-    bottom line itself down to ``floor_line_below_rel`` of the posts below it, over
-    ``floor_line_reach`` of the door's width outward from each bottom corner. A line counts
-    where ``floor_line_min_inside`` of it lies inside the image (border margin excluded); a
-    side is shown where the bottom line's own continuation does."""
+    Floor lines are the lines through the vanishing point of the door's top and bottom lines
+    (the wall's horizontal lines), from the bottom line itself down to
+    ``floor_line_below_rel`` of the posts below it. One is there where the edge map fills it
+    (``floor_line_min_fill``, edges across the line) over ``floor_line_reach`` of the door's
+    width outward from one bottom corner at least; one below ``floor_line_near_rel`` of the
+    posts (a plinth or a step, not the recess's threshold) also runs on under the door, as the
+    wall's foot does and a neighbouring picture's bottom edge does not. A line is read where
+    ``floor_line_min_inside`` of it lies inside the image (border margin excluded); the floor
+    line is shown where the bottom line's own continuation is read on one side at least."""
     q = np.asarray(quads_px, np.float64)
-    n_quads = len(q)
     h, w = oriented.shape
     tl, tr, br, bl = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     width = np.linalg.norm(br - bl, axis=1)
@@ -246,33 +251,38 @@ def _floor_line_fills(
     along = (br - bl) / np.maximum(width, 1e-9)[:, None]
     down = np.stack([-along[:, 1], along[:, 0]], axis=1)
     down *= np.where(down[:, 1] < 0, -1.0, 1.0)[:, None]
-    ones = np.ones((n_quads, 1))
+    ones = np.ones((len(q), 1))
     vanishing = np.cross(
         np.cross(np.hstack([tl, ones]), np.hstack([tr, ones])),
         np.cross(np.hstack([bl, ones]), np.hstack([br, ones])),
     )
-    # Offsets below the bottom line: one px above it (corner noise) down to the band's depth,
-    # in 1 px steps (the oriented map is dilated by fill_tolerance_px).
+    # Offsets below the bottom line: the line itself, one px above it (corner noise) and down
+    # to the band's depth in steps of the edge map's dilation (2 r + 1 px wide: no gaps).
     depth = cfg.floor_line_below_rel * post + 1.0
-    steps = np.arange(-1.0, math.ceil(depth.max(initial=0.0)) + 1.0)
+    step = 2 * cfg.fill_tolerance_px
+    steps = np.concatenate([[0.0, -1.0], np.arange(step, depth.max(initial=0.0) + step, step)])
     shift = np.minimum(steps[None], depth[:, None])  # Q×K
-    t = np.linspace(cfg.floor_line_reach[0], cfg.floor_line_reach[1], cfg.fill_samples)
-    sides = []
-    for corner, sign in ((bl, -1.0), (br, 1.0)):
-        base = corner[:, None] + sign * (t[None] * width[:, None])[..., None] * along[:, None]
-        # The line through the vanishing point and the corner shifted down; each sample is the
-        # base sample moved along `down` onto that line.
-        through = corner[:, None] + shift[..., None] * down[:, None]  # Q×K×2
-        lines = np.cross(
-            vanishing[:, None], np.concatenate([through, np.ones_like(shift)[..., None]], axis=2)
-        )
-        num = np.einsum("qkj,qsj->qks", lines[..., :2], base) + lines[..., 2:3]
-        den = np.einsum("qkj,qj->qk", lines[..., :2], down)[..., None]
+    t = np.linspace(*cfg.floor_line_reach, cfg.floor_line_samples)
+    under = np.linspace(0.1, 0.9, cfg.floor_line_samples)
+    v, vz = vanishing[:, :2], vanishing[:, 2]
+    segments = []
+    # Left of the door, right of it, under it.
+    for corner, along_rel in ((bl, -t), (br, t), (bl, under)):
+        # The lines through the vanishing point and the corner shifted down by `shift` are a
+        # pencil: at `tau` px along the bottom line their offset is shift · (1 + g · tau)
+        # (g = 0 where the vanishing point is at infinity), g = −det[V, d, a] / det[V, c, d]
+        # with V the vanishing point, c the corner, d = down and a = along as directions.
+        det_vda = vz * (down[:, 0] * along[:, 1] - down[:, 1] * along[:, 0])
+        rel = corner * vz[:, None] - v
+        det_vcd = rel[:, 0] * down[:, 1] - rel[:, 1] * down[:, 0]
         with np.errstate(divide="ignore", invalid="ignore"):
-            s_down = np.where(np.abs(den) > 1e-9, -num / den, np.nan)
-        pts = base[:, None] + s_down[..., None] * down[:, None, None]  # Q×K×S×2
-        sides.append(pts)
-    pts = np.stack(sides, axis=1)  # Q×2×K×S×2
+            g = np.where(np.abs(det_vcd) > 1e-12, -det_vda / det_vcd, 0.0)
+        tau = along_rel[None] * width[:, None]  # Q×S
+        stretch = 1.0 + g[:, None] * tau  # Q×S
+        base = corner[:, None] + tau[..., None] * along[:, None]  # Q×S×2
+        offset = shift[:, :, None] * stretch[:, None]  # Q×K×S
+        segments.append(base[:, None] + offset[..., None] * down[:, None, None])  # Q×K×S×2
+    pts = np.stack(segments, axis=1)  # Q×3×K×S×2
     m = cfg.border_margin_px
     inside = (
         (pts[..., 0] >= m)
@@ -280,7 +290,7 @@ def _floor_line_fills(
         & (pts[..., 1] >= m)
         & (pts[..., 1] <= h - 1 - m)
     )
-    # Degenerate lines (NaN) read outside the image.
+    # Degenerate quadrilaterals (NaN) read outside the image.
     flat = np.nan_to_num(pts.reshape(-1, len(t), 2), nan=-1.0).astype(np.float32)
     codes = np.concatenate(
         [
@@ -298,11 +308,11 @@ def _floor_line_fills(
     normal_angle = np.mod(np.arctan2(down[:, 1], down[:, 0]), np.pi)
     bins = np.floor(normal_angle * (ORIENTATION_BINS / np.pi)).astype(np.int64) % ORIENTATION_BINS
     hit = ((codes >> bins[:, None, None, None].astype(np.uint8)) & 1).astype(bool) & inside
-    fill = hit.sum(axis=3) / np.maximum(inside.sum(axis=3), 1)
-    fill = np.where(inside.mean(axis=3) >= cfg.floor_line_min_inside, fill, 0.0)
-    # steps[1] == 0: the bottom line's own continuation.
-    shown = inside[:, :, 1].mean(axis=2) >= cfg.floor_line_min_inside
-    return fill.max(axis=2), shown
+    read = inside.mean(axis=3) >= cfg.floor_line_min_inside  # Q×3×K
+    filled = read & (hit.sum(axis=3) >= cfg.floor_line_min_fill * np.maximum(inside.sum(axis=3), 1))
+    near = shift <= cfg.floor_line_near_rel * post[:, None] + 1.0  # Q×K
+    line = (filled[:, 0] | filled[:, 1]) & (near | filled[:, 2])
+    return line.any(axis=1), read[:, :2, 0].any(axis=1)
 
 
 def _canny(blurred: np.ndarray, cfg: DoorDetectorConfig) -> tuple[np.ndarray, np.ndarray]:
