@@ -167,3 +167,41 @@ def test_the_fused_pose_as_prior_is_turned_on_and_its_sigma_clipped():
     loose = prior_from_fused(fused, np.diag([4.0] * 3 + [0.5] * 3))
     assert loose.rotation_sigma_rad == pytest.approx(np.radians(3.0))
     assert loose.position_sigma_m == pytest.approx(0.15)
+
+
+def _tilt_deg(t_cam_from_map: np.ndarray, truth_cam_from_map: np.ndarray) -> float:
+    down = t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0])
+    true_down = truth_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0])
+    return float(np.degrees(np.arccos(np.clip(down @ true_down, -1.0, 1.0))))
+
+
+def test_the_filters_gravity_holds_the_tilt_a_far_wall_leaves_free() -> None:
+    """Facing the far wall (its floor and ceiling lines in view, no corner), pitch fits the
+    lines as well as height does (0.5° ≈ 3 cm at 3.8 m): tracked from a pitched prior with the
+    prior's own down most of the pitch stays (0.34°); with the orientation filter's down
+    (through prior_from_fused) it comes back (0.07°)."""
+    truth_map_from_cam = _t_map_from_cam(90.0, np.array([2.5, 0.2, 1.7]))
+    truth = np.linalg.inv(truth_map_from_cam)
+    image = _render(truth_map_from_cam)
+    pitched = truth_map_from_cam.copy()
+    pitched[:3, :3] = (
+        truth_map_from_cam[:3, :3] @ Rotation.from_euler("x", 0.5, degrees=True).as_matrix()
+    )
+    covariance = np.diag([0.05**2] * 3 + [np.radians(1.0) ** 2] * 3)
+    tilts = {}
+    for name, filter_pose in (("own", None), ("filter", truth_map_from_cam[:3, :3])):
+        prior = prior_from_fused(pitched, covariance, None, filter_pose)
+        track = track_model_edges(
+            image,
+            K,
+            None,
+            prior.t_cam_from_map,
+            _room_edges(),
+            prior.rotation_sigma_rad,
+            prior.position_sigma_m,
+            prior.gravity_down_cam,
+            np.radians(0.5),
+        )
+        assert track.success, track.message
+        tilts[name] = _tilt_deg(track.t_cam_from_map, truth)
+    assert tilts["own"] > 0.25 and tilts["filter"] < 0.12, tilts

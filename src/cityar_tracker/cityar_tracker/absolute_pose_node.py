@@ -20,8 +20,9 @@ and uncertainty — after this many poses; 0 = never; requests are always served
 ``max_turn_rate`` (rad/s: no automatic door fix on a frame taken while the phone turns faster;
 0 = off), ``edge_tracking`` (bool: when an automatic run finds no door, or the fixes are spent,
 track the room's model edges from the fused pose at the frame's stamp — ``model_edge_tracking``
-— and publish that pose on `/cityar/tracked_pose`) and ``tracking_max_turn_rate`` (rad/s: no
-tracking on a frame smeared by a faster turn).
+— and publish that pose on `/cityar/tracked_pose`), ``tracking_max_turn_rate`` (rad/s: no
+tracking on a frame smeared by a faster turn) and ``tracking_gravity_sigma`` (rad: the
+orientation filter's gravity at the frame's stamp holds the tracked pose's tilt).
 """
 
 from __future__ import annotations
@@ -274,6 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.3).value)
     use_tracking = bool(node.declare_parameter("edge_tracking", True).value)
     tracking_turn_rate = float(node.declare_parameter("tracking_max_turn_rate", 0.5).value)
+    # The filter's tilt (VQF in the simulations: 0.13° median, 0.3° p95 off), see prior_from_fused.
+    tracking_gravity_sigma = float(
+        node.declare_parameter("tracking_gravity_sigma", math.radians(0.5)).value
+    )
     if not db:
         log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
         rclpy.try_shutdown()
@@ -369,7 +374,8 @@ def main(argv: list[str] | None = None) -> int:
             if at_fused is None or at_frame is None
             else r_imu_from_cam.T @ (at_fused.inv() * at_frame).as_matrix() @ r_imu_from_cam
         )
-        prior = prior_from_fused(t_map_from_cam, cov, r_turn_cam)
+        r_map_from_cam = None if at_frame is None else at_frame.as_matrix() @ r_imu_from_cam
+        prior = prior_from_fused(t_map_from_cam, cov, r_turn_cam, r_map_from_cam)
         undistorted, pinhole = estimator.undistort(image, camera)
         # Colour: a wall and a floor of one grey level still differ in hue.
         track = track_model_edges(
@@ -380,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
             segments,
             prior.rotation_sigma_rad,
             prior.position_sigma_m,
-            prior.t_cam_from_map[:3, :3] @ np.array([0.0, 0.0, -1.0]),
-            gravity_sigma,
+            prior.gravity_down_cam,
+            tracking_gravity_sigma,
         )
         if track.success:
             publish_pose(tracked_pub, header, np.linalg.inv(track.t_cam_from_map), track.covariance)

@@ -33,7 +33,7 @@ from cityar_tracker.edge_refinement import (
     sample_segments,
     visible_samples,
 )
-from cityar_tracker.pnp import PoseProblem, dist_coeffs, stacked_residuals
+from cityar_tracker.pnp import DOWN_MAP, PoseProblem, dist_coeffs, stacked_residuals
 
 
 @dataclass(frozen=True)
@@ -65,27 +65,38 @@ PRIOR_POSITION_SIGMA_M = (0.05, 0.15)
 
 @dataclass(frozen=True)
 class TrackingPrior:
-    """Where to track from: ``t_cam_from_map`` and its 1-σ rotation (rad) and position (m)."""
+    """Where to track from: ``t_cam_from_map`` and its 1-σ rotation (rad) and position (m), and
+    the down direction to hold its tilt (unit, camera_optical)."""
 
     t_cam_from_map: np.ndarray
     rotation_sigma_rad: float
     position_sigma_m: float
+    gravity_down_cam: np.ndarray
 
 
 def prior_from_fused(
-    t_map_from_cam: np.ndarray, covariance: np.ndarray, r_turn_cam: np.ndarray | None = None
+    t_map_from_cam: np.ndarray,
+    covariance: np.ndarray,
+    r_turn_cam: np.ndarray | None = None,
+    r_map_from_cam_filter: np.ndarray | None = None,
 ) -> TrackingPrior:
     """The fused pose (camera_optical → map, 6×6 covariance x y z rx ry rz) as the prior at a
     frame: turned on by ``r_turn_cam`` (3×3, the camera's rotation from the fused pose's stamp
     to the frame's, in the camera's axes at the former — the fusion may lag the camera), the
-    position held, the σ clipped to what the search can use."""
+    position held, the σ clipped to what the search can use. Down is the orientation filter's
+    at the frame (``r_map_from_cam_filter``, its heading unused) where given: the filter's tilt
+    is absolute, the fused pose's only what the last track made of it — on a far wall a degree
+    of tilt fits the lines as well as centimetres of height, and tracking from its own tilt
+    drifted there (1° and 6 cm in the simulated look-around)."""
     t = np.array(t_map_from_cam, dtype=np.float64)
     if r_turn_cam is not None:
         t[:3, :3] = t[:3, :3] @ r_turn_cam
     variances = np.maximum(np.diag(np.asarray(covariance, np.float64).reshape(6, 6)), 0.0)
     rotation = float(np.clip(np.sqrt(np.mean(variances[3:])), *PRIOR_ROTATION_SIGMA_RAD))
     position = float(np.clip(np.sqrt(np.mean(variances[:3])), *PRIOR_POSITION_SIGMA_M))
-    return TrackingPrior(np.linalg.inv(t), rotation, position)
+    r_map_from_cam = t[:3, :3] if r_map_from_cam_filter is None else r_map_from_cam_filter
+    down_cam = np.asarray(r_map_from_cam, np.float64).T @ DOWN_MAP
+    return TrackingPrior(np.linalg.inv(t), rotation, position, down_cam)
 
 
 @dataclass(frozen=True)
