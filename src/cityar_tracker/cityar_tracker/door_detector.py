@@ -201,9 +201,11 @@ class DoorDetector:
             if camera_matrix is None:
                 camera_matrix = default_camera_matrix(width, height, cfg.focal_rel)
             door_shaped = _door_shaped(quads, camera_matrix, cfg)
-            if cfg.floor_line:
-                on_floor, shown = _stands_on_floor(small_quads, oriented, cfg)
-                door_shaped &= on_floor | ~shown
+            if cfg.floor_line and door_shaped.any():
+                # The refined corners in working pixels: their lines are the straighter guide.
+                refined_small = (quads[door_shaped] + 0.5) * scale_uv - 0.5
+                on_floor, shown = _stands_on_floor(refined_small, oriented, cfg)
+                door_shaped[door_shaped] = on_floor | ~shown
             n = 0
             for _, score, alternatives_small in kept:
                 count = 1 + len(alternatives_small)
