@@ -105,6 +105,25 @@ def _classify(tag: str) -> tuple[int, str, int | None]:
     return kind
 
 
+# What a geometry property (``lod2MultiSurface``, ``lod1TerrainIntersection``, ``tin``, …) holds,
+# decided once per name.
+_SURFACES, _CURVES, _IMPLICIT = range(3)
+_GEOMETRY_PROPERTY_KINDS: dict[str, int] = {}
+
+
+def _geometry_property_kind(name: str) -> int:
+    kind = name[4:] if name.startswith("lod") else name
+    if kind in _CURVE_PROPERTIES or kind.endswith("Curve"):
+        found = _CURVES
+    elif kind == "ImplicitRepresentation":
+        found = _IMPLICIT
+    else:
+        found = _SURFACES
+    if len(_GEOMETRY_PROPERTY_KINDS) < 10_000:
+        _GEOMETRY_PROPERTY_KINDS[name] = found
+    return found
+
+
 @dataclass
 class FeatureBatch:
     """Records of one top-level member (a feature tree, or CityModel-level appearances)."""
@@ -353,9 +372,12 @@ class CityGMLReader:
         batch.objects.append(obj)
         for child in el:
             tag = child.tag
-            if type(tag) is not str:
-                continue
-            kind, name, lod = _TAG_KINDS.get(tag) or _classify(tag)
+            known = _TAG_KINDS.get(tag)
+            if known is None:
+                if type(tag) is not str:
+                    continue
+                known = _classify(tag)
+            kind, name, lod = known
             if kind == _GEOMETRY:
                 self._geometry_property(child, obj, lod, name)
             elif kind == _ATTRIBUTE:
@@ -407,13 +429,15 @@ class CityGMLReader:
     def _geometry_property(
         self, prop: etree._Element, obj: CityObjectRecord, lod: int | None, name: str
     ) -> None:
-        kind = name[4:] if name.startswith("lod") else name
-        if kind in _CURVE_PROPERTIES or kind.endswith("Curve"):
+        kind = _GEOMETRY_PROPERTY_KINDS.get(name)
+        if kind is None:
+            kind = _geometry_property_kind(name)
+        if kind == _CURVES:
             self.skipped[f"curve geometry {name}"] += 1
             return
         out = GeometryCollector(obj.polygons, obj.refs, self.skipped, self._srs_seen)
         before = len(obj.polygons) + len(obj.refs)
-        if kind == "ImplicitRepresentation":
+        if kind == _IMPLICIT:
             self._implicit(prop, lod, name, out)
         else:
             parse_geometry_property(prop, lod, name, out)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cityar_import import schema
-from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
+from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord
 from cityar_import.polygon_rows import PolygonBatch
 
 # Polygons a flush gathers: 4000 cost both processes 6-11 MB more peak RSS (×50 tiles) for no
@@ -287,29 +287,31 @@ class DatabaseWriter:
             self._target_rows = []
 
     def _write_objects(self, objects: list[CityObjectRecord]) -> None:
-        owners: list[CityObjectRecord] = []
-        polygons: list[PolygonRecord] = []
-        ring_sizes: list[int] = []
+        # One tuple a polygon (see PolygonBatch): the owner's ids (set by add_objects) and its own.
+        meta: list[tuple] = []
         rings_per_polygon: list[int] = []
         point_arrays: list[np.ndarray] = []
         for obj in objects:
+            if not obj.polygons:
+                continue
+            owner_columns = (obj.id, obj.gml_id, obj.cls, *obj.context)
             for poly in obj.polygons:
-                owners.append(obj)
-                polygons.append(poly)
-                rings_per_polygon.append(len(poly.rings))
-                for ring in poly.rings:
-                    ring_sizes.append(len(ring))
-                    point_arrays.append(ring)
+                rings = poly.rings
+                rings_per_polygon.append(len(rings))
+                point_arrays.extend(rings)
+                meta.append(
+                    (*owner_columns, poly.gml_id, poly.lod, poly.property, poly.geometry_type,
+                     poly.reversed, poly.parse_error, poly.aggregates)
+                )  # fmt: skip
+        ring_sizes = [len(ring) for ring in point_arrays]
         points = np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3))
 
         # Per-polygon bbox (finite points only) for the objects' computed bboxes.
         finite = np.where(np.isfinite(points), points, np.nan)
         ring_sizes_arr = np.array(ring_sizes, dtype=np.intp)
-        point_poly = np.repeat(
-            np.repeat(np.arange(len(polygons)), rings_per_polygon), ring_sizes_arr
-        )
-        poly_min = np.full((len(polygons), 3), np.inf)
-        poly_max = np.full((len(polygons), 3), -np.inf)
+        point_poly = np.repeat(np.repeat(np.arange(len(meta)), rings_per_polygon), ring_sizes_arr)
+        poly_min = np.full((len(meta), 3), np.inf)
+        poly_max = np.full((len(meta), 3), -np.inf)
         ok = ~np.isnan(finite).any(axis=1)
         np.minimum.at(poly_min, point_poly[ok], finite[ok])
         np.maximum.at(poly_max, point_poly[ok], finite[ok])
@@ -327,14 +329,6 @@ class DatabaseWriter:
         }  # fmt: skip
         self._bboxes(objects, own)
         self._insert_objects(objects)
-        meta = []
-        for obj, poly in zip(owners, polygons, strict=True):
-            model, building, part, room = obj.context
-            meta.append(
-                (obj.id, obj.gml_id, obj.cls, model, building, part, room, poly.gml_id, poly.lod,
-                 poly.property, poly.geometry_type, poly.reversed, poly.parse_error,
-                 poly.aggregates)
-            )  # fmt: skip
         self._polygon_sink(
             PolygonBatch(
                 points,
@@ -368,38 +362,42 @@ class DatabaseWriter:
         rows_by_table: dict[str, list[tuple]] = {}
         object_rows = []
         rtree_rows = []
+        source_file_id = self.source_file_id
+        no_bbox = (None,) * 6
         for obj in objects:
-            table = schema.TABLE_OF_CLASS[obj.cls]
-            model, building, part, room = obj.context
-            bbox = obj.bbox or (None,) * 6
-            common = (
+            cls = obj.cls
+            table = schema.TABLE_OF_CLASS[cls]
+            parent = obj.parent
+            bbox = obj.bbox
+            attributes = obj.attributes
+            generic = obj.generic_attributes
+            row = (
                 obj.id,
                 obj.gml_id,
-                obj.cls,
-                obj.parent.id if obj.parent is not None else None,
-                obj.parent.gml_id if obj.parent is not None else None,
-                model,
-                building,
-                part,
-                room,
+                cls,
+                None if parent is None else parent.id,
+                None if parent is None else parent.gml_id,
+                *obj.context,
                 obj.lod,
-                *bbox,
+                *(bbox or no_bbox),
                 obj.bbox_source,
                 " | ".join(obj.names) if obj.names else None,
                 obj.description,
-                _to_json(obj.attributes) if obj.attributes else "{}",
-                _to_json(obj.generic_attributes) if obj.generic_attributes else "{}",
-                self.source_file_id,
+                _to_json(attributes) if attributes else "{}",
+                _to_json(generic) if generic else "{}",
+                source_file_id,
             )
             extra_columns = schema.EXTRA_COLUMNS[table]
             if extra_columns:
                 typed = _typed(table, obj)
-                common += tuple(typed.get(name) for name, _ in extra_columns)
-            rows_by_table.setdefault(table, []).append(common)
-            object_rows.append((obj.id, obj.gml_id, obj.cls, table))
-            if obj.bbox is not None and obj.cls in RTREE_CLASSES:
-                b = obj.bbox
-                rtree_rows.append((obj.id, b[0], b[3], b[1], b[4], b[2], b[5]))
+                row += tuple(typed.get(name) for name, _ in extra_columns)
+            rows = rows_by_table.get(table)
+            if rows is None:
+                rows = rows_by_table[table] = []
+            rows.append(row)
+            object_rows.append((obj.id, obj.gml_id, cls, table))
+            if bbox is not None and cls in RTREE_CLASSES:
+                rtree_rows.append((obj.id, bbox[0], bbox[3], bbox[1], bbox[4], bbox[2], bbox[5]))
             obj.attributes = {}
         for table, rows in rows_by_table.items():
             marks = ", ".join("?" * len(rows[0]))

@@ -330,8 +330,10 @@ def import_files(
             shutil.copyfile(db, tmp)
         conn = connect_spatialite(tmp)
         try:
+            # The temporary file is thrown away on any failure, so it needs neither a rollback
+            # journal (which, in memory, grew with the pages an append changes) nor syncing.
             conn.execute("PRAGMA synchronous = OFF")
-            conn.execute("PRAGMA journal_mode = MEMORY")
+            conn.execute("PRAGMA journal_mode = OFF")
             conn.execute("PRAGMA cache_size = -8000")
             if db.exists() and not replace:
                 _check_existing(conn, db)
