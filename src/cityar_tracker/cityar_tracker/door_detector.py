@@ -127,7 +127,7 @@ class DoorDetectorConfig:
     # for over 0.1-0.6 of the door's width beyond each bottom corner (past a casing, short of
     # the next piece of furniture), on one side at least (a door next to a room's corner);
     # where the image does not show the bottom line's continuation (a close-up, a door cut by
-    # the border) the test does not apply. Door-images at 640×480: TN 87.5 -> 97.5 %, no door
+    # the border) the test does not apply. Door-images at 640×480: TN 87.5 -> 98.8 %, no door
     # lost.
     floor_line: bool = True
     floor_line_reach: tuple[float, float] = (0.1, 0.6)
