@@ -19,7 +19,7 @@ from cityar_import.database_writer import FirstIds
 from cityar_import.errors import CityGMLSyntaxError, CityImportError
 from cityar_import.importer import import_files
 from cityar_import.polygon_rows import PolygonBatch, PolygonWriter
-from cityar_import.row_stream import Done, WriterStart, citygml_rows
+from cityar_import.row_stream import AwaitingStart, Done, WriterStart, citygml_rows
 from cityar_import.spatialite import connect_spatialite
 
 # Appearances, xlink copies, rooms and openings; a large LoD2 tile; CityGML 1.0 and 2.0.
@@ -74,8 +74,14 @@ def test_worker_appends_like_in_process(shared_citygml: Path, tmp_path: Path) ->
     assert dbs[False] == dbs[True]
 
 
-def _rows(path: Path, triangulate_in_stream: bool) -> list[tuple[str, list[tuple]]]:
-    """Every statement of ``path``, its polygons triangulated in the row stream or after it."""
+def _rows(
+    path: Path, triangulate_in_stream: bool, late: int | None = None
+) -> list[tuple[str, list[tuple]]]:
+    """Every statement of ``path``, its polygons triangulated in the row stream or after it.
+
+    ``late``: the Header is answered with None and so are up to ``late`` AwaitingStart (as a
+    worker does while the importer prepares the database), the WriterStart comes after them.
+    """
     stream = citygml_rows(path, triangulate_here=lambda: triangulate_in_stream)
     next(stream)
     origin = np.array([280000.0, 5657000.0, 0.0])
@@ -84,7 +90,16 @@ def _rows(path: Path, triangulate_in_stream: bool) -> list[tuple[str, list[tuple
         lambda sql, rows: out.append((sql, rows)),
         srid=25832, origin=origin, source_file_id=1, first_geometry_id=1,
     )  # fmt: skip
-    message = stream.send(WriterStart(25832, origin, 1, FirstIds(2, 1, 1)))
+    start = WriterStart(25832, origin, 1, FirstIds(2, 1, 1))
+    if late is None:
+        message = stream.send(start)
+    else:
+        message = stream.send(None)
+        while isinstance(message, AwaitingStart) and not message.block and late > 0:
+            late -= 1
+            message = stream.send(None)
+        assert isinstance(message, AwaitingStart)
+        message = stream.send(start)
     while not isinstance(message, Done):
         for statement in message.statements:
             if isinstance(statement, PolygonBatch):
@@ -103,6 +118,15 @@ def test_rows_are_the_same_wherever_the_polygons_are_triangulated(
 ) -> None:
     there, here = _rows(shared_citygml / name, True), _rows(shared_citygml / name, False)
     assert there == here and any("geometries" in sql for sql, _ in here)
+
+
+@pytest.mark.parametrize("late", [0, 5, 10**6])
+def test_rows_are_the_same_however_late_the_writer_start_comes(
+    late: int, shared_citygml: Path
+) -> None:
+    # 10**6: the file ends first, and the stream then asks with block=True.
+    path = shared_citygml / "LoD2_32_280_5657_1_NW.gml"
+    assert _rows(path, False, late) == _rows(path, False)
 
 
 def _sha(path: Path) -> str:

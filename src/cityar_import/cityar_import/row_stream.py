@@ -11,7 +11,10 @@ file or the machine makes slower.
 
 The protocol, identical in both: first a :class:`Header` (the file's srsNames and first point),
 answered with a :class:`WriterStart` (SRID, origin, ids — what only the database knows); then
-:class:`Rows` messages; last a :class:`Done`. An error in the worker is re-raised in the importer
+:class:`Rows` messages; last a :class:`Done`. The worker does not wait idle for the answer (the
+importer creates the database's tables meanwhile, ~0.15 s): it answers the Header with None
+itself and reads on, holding the batches, asking with :class:`AwaitingStart` after each whether
+the answer has come (never when the Header was answered at once). An error in the worker is re-raised in the importer
 with its type and message (CityImportError and its subclass), so a worker changes no failure mode.
 """
 
@@ -38,6 +41,8 @@ from cityar_import.polygon_rows import PolygonBatch
 
 # Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
 MAX_HELD_BATCHES = 1000
+# Bytes of the file a worker reads on after its Header while the importer prepares the database.
+READ_AHEAD_BYTES = 4 << 20
 # Messages the worker queues for sending while the importer is busy (each ~1 MB pickled).
 OUTBOX_MESSAGES = 3
 # A Rows message goes out at least this often (bytes of the file), for the progress bar.
@@ -71,6 +76,14 @@ class WriterStart:
 Statement = tuple[str, list[tuple]] | PolygonBatch
 
 
+@dataclass(frozen=True)
+class AwaitingStart:
+    """Asked after a Header answered with None: the WriterStart if it has come, else None (reads
+    on); with ``block`` it must be the WriterStart."""
+
+    block: bool
+
+
 @dataclass
 class Rows:
     """Statements in the order to run them; ``bytes_read`` / ``n_objects`` so far (progress)."""
@@ -97,7 +110,7 @@ class _Failed:
     details: str = field(default="")
 
 
-RowStream = Generator[Header | Rows | Done, WriterStart | None, None]
+RowStream = Generator[Header | AwaitingStart | Rows | Done, WriterStart | None, None]
 
 
 def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
@@ -140,15 +153,25 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
 
     writer: DatabaseWriter | None = None
     held: list[FeatureBatch] = []
+    header_at: int | None = None  # bytes read when the Header went out
+    start: WriterStart | None = None
     n_objects = 0
     reported = 0
     for batch in reader:
         n_objects += len(batch.objects)
         if writer is None:
             held.append(batch)
-            if _first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
+            if header_at is None:
+                if _first_point(held[-1:]) is None and len(held) < MAX_HELD_BATCHES:
+                    continue
+                header_at = read[0]
+                start = yield Header(reader.srs_names, _first_point(held))
+            else:
+                block = read[0] - header_at >= READ_AHEAD_BYTES or len(held) >= MAX_HELD_BATCHES
+                start = yield AwaitingStart(block)
+            if start is None:
                 continue
-            writer = yield from _start(reader, held, sink, polygon_sink)
+            writer = _writer(start, held, sink, polygon_sink)
             held = []
         else:
             writer.add_objects(batch.objects)
@@ -158,18 +181,22 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
             statements.clear()
             reported = read[0]
     if writer is None:
-        writer = yield from _start(reader, held, sink, polygon_sink)
+        if header_at is None:
+            start = yield Header(reader.srs_names, _first_point(held))
+        if start is None:
+            start = yield AwaitingStart(True)
+        if start is None:
+            raise RuntimeError("the importer did not answer the row stream's header")
+        writer = _writer(start, held, sink, polygon_sink)
     writer.flush()
     yield Rows(statements[:], read[0], n_objects)
     yield Done(writer.classes, reader.version, reader.skipped, read[0], n_objects)
 
 
-def _start(
-    reader: CityGMLReader, held: list[FeatureBatch], sink: RowSink, polygon_sink: PolygonSink
-) -> Generator[Header, WriterStart | None, DatabaseWriter]:
-    start = yield Header(reader.srs_names, _first_point(held))
-    if start is None:
-        raise RuntimeError("the importer did not answer the row stream's header")
+def _writer(
+    start: WriterStart, held: list[FeatureBatch], sink: RowSink, polygon_sink: PolygonSink
+) -> DatabaseWriter:
+    """The file's writer, given the importer's answer, with the batches held until then added."""
     writer = DatabaseWriter(
         sink,
         polygon_sink,
@@ -237,10 +264,14 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
         rows = citygml_rows(path, triangulate_here=outbox.behind)
         message = next(rows)
         while True:
+            if isinstance(message, AwaitingStart):
+                answer = pipe.recv() if message.block or pipe.poll() else None
+                message = rows.send(answer)
+                continue
             outbox.put(message)
             if isinstance(message, Done):
                 break
-            message = rows.send(pipe.recv() if isinstance(message, Header) else None)
+            message = rows.send(None)
     except (EOFError, BrokenPipeError):
         return  # the importer went away (it failed or was interrupted)
     except BaseException as err:
