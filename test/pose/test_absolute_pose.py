@@ -73,6 +73,25 @@ def test_coarse_position_picks_the_right_one_of_two_like_doors(view):
     assert associate(detections, [DOOR_A, DOOR_B], k, None, coarse_b).door.door_id == "b"
 
 
+def test_the_neighbourhood_support_ranks_two_like_doors_and_is_spared_for_one(view):
+    """Without a coarse position two like doors both fit the corners: the support (the model
+    neighbourhood in the image) decides; a single plausible hypothesis is not searched."""
+    k, truth, detections = view
+    coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))
+    asked: list[str] = []
+
+    def support(door: CandidateDoor, t_cam_from_map: np.ndarray) -> float:
+        asked.append(door.door_id)
+        return 1.0 if door.door_id == "b" else 0.0
+
+    chosen = associate(detections, [DOOR_A, DOOR_B], k, None, coarse, support=support)
+    assert sorted(asked) == ["a", "b"] and chosen.door.door_id == "b"
+    assert chosen.terms["support"] == -4.0
+    asked.clear()
+    alone = associate(detections, [DOOR_A], k, None, coarse, support=support)
+    assert alone.door.door_id == "a" and not asked and "support" not in alone.terms
+
+
 def test_explicit_door_id_and_itspose_errors(view):
     k, truth, detections = view
     coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))

@@ -130,7 +130,7 @@ def associate(
             if door_id
             else "no candidate model doors (is the selection empty?)"
         )
-    best: Association | None = None
+    plausible: list[Association] = []
     rejected: dict[str, int] = {}
     hypotheses = [
         (index, quad, rank)
@@ -166,17 +166,20 @@ def associate(
             if reason:
                 rejected[reason] = rejected.get(reason, 0) + 1
                 continue
-            if support is not None:
-                terms["support"] = -SUPPORT_WEIGHT * support(door, solution.t_cam_from_map)
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            cost = float(sum(terms.values()))
-            if best is None or cost < best.cost:
-                best = Association(index, quad, door, solution, cost, terms)
-    if best is None:
+            plausible.append(Association(index, quad, door, solution, 0.0, terms))
+    if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
-    return best
+    # The neighbourhood's support only ranks hypotheses: one alone needs none (it is the
+    # association's dearest term, an edge search per hypothesis).
+    if support is not None and len(plausible) > 1:
+        for a in plausible:
+            a.terms["support"] = -SUPPORT_WEIGHT * support(a.door, a.solution.t_cam_from_map)
+    return min(
+        (replace(a, cost=float(sum(a.terms.values()))) for a in plausible), key=lambda a: a.cost
+    )
 
 
 def _seen_past_the_reveal(
