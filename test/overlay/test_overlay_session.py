@@ -14,6 +14,7 @@ from overlay_scenes import DIST, K, scene_of_boxes, t_cam_from_map_looking_north
 from cityar_render.errors import RenderError
 from cityar_render.overlay import OverlayStyle
 from cityar_render.render_node import (
+    FrameWait,
     OverlaySession,
     PoseBuffer,
     camera_from_info,
@@ -148,3 +149,20 @@ def test_pose_timeline_is_thinned_to_50_hz(tmp_path: Path) -> None:
     finally:
         session.close()
     assert rrd_row_counts(rrd)["/pose/position/x"] == 50
+
+
+def test_frames_wait_for_the_poses_to_reach_their_stamp() -> None:
+    """A frame goes out once a pose at or past its stamp is in, once it waited its time, when
+    too many wait, or at a flush — oldest first."""
+    wait = FrameWait(max_wait_ns=1_000, depth=3)
+    for stamp in (10, 20, 30):
+        wait.add(stamp, received_ns=stamp, frame=f"f{stamp}")
+    assert wait.ready(pose_reached_ns=None, now_ns=100) == []
+    assert wait.ready(pose_reached_ns=19, now_ns=100) == ["f10"]
+    assert wait.ready(pose_reached_ns=25, now_ns=100) == ["f20"]
+    assert wait.ready(pose_reached_ns=25, now_ns=1_031) == ["f30"]  # waited past 1000 ns
+    for stamp in (40, 50, 60, 70):
+        wait.add(stamp, received_ns=2_000, frame=f"f{stamp}")
+    assert wait.ready(pose_reached_ns=25, now_ns=2_000) == ["f40"]  # four wait, depth 3
+    assert wait.ready(pose_reached_ns=None, now_ns=2_000, flush=True) == ["f50", "f60", "f70"]
+    assert len(wait) == 0

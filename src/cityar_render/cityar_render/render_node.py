@@ -10,8 +10,8 @@ Asks ``/cityar/store/select_scene`` for the scene around the camera at the first
 whenever the camera moved more than ``reselect_distance_m`` from where the scene was selected
 (``reselect_distance_indoor_m`` inside a building, so a change of room is noticed); an answer
 with the same objects keeps the uploaded scene.
-Each camera frame is composited with the pose nearest in time (at most ``max_pose_dt_s`` away)
-and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
+Each camera frame waits for the pose stream to reach its stamp (at most ``max_frame_wait_s``),
+then is composited with the pose nearest in time (at most ``max_pose_dt_s`` away) and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
 ``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8).
 Serves ``/cityar/pick`` (cityar_msgs/srv/Pick) from the latest id buffer, with the object's info
 from ``/cityar/store/object_info``.
@@ -21,7 +21,8 @@ Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (f
 ``publish_overlay`` (false), ``pose_topic`` (/cityar/camera_pose; a simulated bag's
 /ground_truth/camera_pose draws the overlay from the truth), ``reselect_distance_m`` (5.0),
 ``reselect_distance_indoor_m`` (1.0), ``scene_radius_m`` (0 = the store's default),
-``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30).
+``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30),
+``max_frame_wait_s`` (1.0: how long a frame waits for the poses to reach its stamp).
 
 SIGINT and SIGTERM end the node: the camera frames already queued are still rendered (at most
 2 s; a second signal skips that), then the .rrd is flushed and closed.
@@ -102,6 +103,38 @@ class PoseBuffer:
 
     def latest(self) -> tuple[int, np.ndarray] | None:
         return (self._stamps[-1], self._poses[-1]) if self._stamps else None
+
+
+class FrameWait:
+    """Camera frames waiting for the pose stream to pass their stamp: a frame's fused pose comes
+    after the frame (the fusion needs the IMU up to that stamp; under load seconds after), and
+    composited on arrival 97 of a demo's 126 frames found no pose yet (load 2.7). Each frame
+    waits at most ``max_wait_ns`` (monotonic clock), at most ``depth`` frames wait."""
+
+    def __init__(self, max_wait_ns: int, depth: int) -> None:
+        self.max_wait_ns = max_wait_ns
+        self.depth = depth
+        self._frames: deque[tuple[int, int, Any]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def add(self, stamp_ns: int, received_ns: int, frame: Any) -> None:
+        self._frames.append((stamp_ns, received_ns, frame))
+
+    def ready(self, pose_reached_ns: int | None, now_ns: int, flush: bool = False) -> list[Any]:
+        """The frames, oldest first, that the poses have reached (``pose_reached_ns``: the newest
+        pose's stamp), that waited long enough, that overflow the depth, or all (``flush``)."""
+        out = []
+        reached = -1 if pose_reached_ns is None else pose_reached_ns
+        while self._frames and (
+            flush
+            or self._frames[0][0] <= reached
+            or now_ns - self._frames[0][1] > self.max_wait_ns
+            or len(self._frames) > self.depth
+        ):
+            out.append(self._frames.popleft()[2])
+        return out
 
 
 @dataclass
@@ -427,6 +460,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("use_sun", True),
                 ("jpeg_quality", 80),
                 ("queue_depth", 30),
+                ("max_frame_wait_s", 1.0),
             )
         }
         style = parse_style(str(p["style"]))
@@ -468,6 +502,7 @@ def main(argv: list[str] | None = None) -> int:
         else None
     )
     pending: dict[str, Any] = {"select": None, "source": None, "warned": set(), "failed": None}
+    waiting = FrameWait(int(float(p["max_frame_wait_s"]) * 1e9), int(p["queue_depth"]))
 
     def warn_once(key: str, text: str) -> None:
         if key not in pending["warned"]:
@@ -524,6 +559,7 @@ def main(argv: list[str] | None = None) -> int:
         session.add_pose(stamp_to_ns(msg.header.stamp), t_map_from_cam)
         if session.wants_scene(t):
             request_scene(t)
+        release_frames()
 
     def on_camera_info(msg: CameraInfo) -> None:
         try:
@@ -539,6 +575,19 @@ def main(argv: list[str] | None = None) -> int:
             log.info(f"camera frames from {source}")
         if pending["source"] != source:
             return
+        waiting.add(stamp_to_ns(msg.header.stamp), received_ns, (msg, source, decode, received_ns))
+        release_frames()
+
+    def release_frames(flush: bool = False) -> None:
+        latest = session.poses.latest()
+        for frame in waiting.ready(
+            None if latest is None else latest[0], time.monotonic_ns(), flush
+        ):
+            if len(stop) >= 2:  # a second signal: end now
+                return
+            render_frame(*frame)
+
+    def render_frame(msg: Any, source: str, decode: Any, received_ns: int) -> None:
         try:
             image = decode(msg)
             # A JPEG frame is logged as it came: no second encode.
@@ -618,6 +667,9 @@ def main(argv: list[str] | None = None) -> int:
     ):
         node.create_subscription(PoseWithCovarianceStamped, topic, on_uncertainty(name), qos)
     node.create_service(Pick, "/cityar/pick", on_pick, callback_group=pick_group)
+    # Frames whose poses stopped coming (the fusion lost its anchor, a replay ended) go out
+    # when their wait is over.
+    node.create_timer(0.05, release_frames)
     log.info(
         f"rendering in style {style.value}"
         + (f", logging to {p['rrd_path']}" if p["rrd_path"] else "")
@@ -635,9 +687,11 @@ def main(argv: list[str] | None = None) -> int:
         seen = session.stats.frames
         while len(stop) < 2 and rclpy.ok() and time.monotonic() < min(deadline, quiet_until):
             executor.spin_once(timeout_sec=0.05)
-            if session.stats.frames != seen:
+            if session.stats.frames != seen or len(waiting):
                 seen = session.stats.frames
                 quiet_until = time.monotonic() + DRAIN_QUIET_S
+        if len(stop) < 2:
+            release_frames(flush=True)
     finally:
         log.info(session.stats.summary() + (f"; {session.sun_note}" if session.sun_note else ""))
         session.close()

@@ -1,14 +1,21 @@
 """Fusion node: `/cityar/absolute_pose` anchors (door fixes) and `/cityar/tracked_pose` (model-edge
 tracking from this node's own prediction, taken as the new estimate) + `/cityar/imu/data`
 rotation (+ `/cityar/position`) → `/cityar/camera_pose` and `/tf` (map → camera_optical) at IMU
-rate. The algorithm is ``pose_fusion.PoseFusion``; this shell only converts messages and
-parameters."""
+rate — while the node keeps up: on samples it takes more than 20 ms after their arrival, every
+50 ms at least. The algorithm is ``pose_fusion.PoseFusion``; this shell only converts messages
+and parameters."""
 
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
+
+# A sample taken this long (ns) after it arrived finds the node behind: then the newest pose
+# goes out at this interval (ns) only, until it has caught up.
+MAX_BACKLOG_NS = 20_000_000
+MIN_PUBLISH_INTERVAL_NS = 50_000_000
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     tf_pub = node.create_publisher(TFMessage, "/tf", 100) if publish_tf else None
 
-    def on_imu(msg: Imu) -> None:
+    # A sample taken in while behind is published by the timer (the newest at most 50 ms late).
+    unpublished = [False]
+
+    def on_imu(msg: Imu, info: dict) -> None:
         q = quat_msg_to_wxyz(msg.orientation)
         if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
             return
@@ -56,6 +66,18 @@ def main(argv: list[str] | None = None) -> int:
         # An all-zero reading is "not measured" (a publisher without an accelerometer).
         usable = bool(np.all(np.isfinite(force)) and np.any(force))
         fusion.add_orientation(stamp_to_ns(msg.header.stamp), q, force if usable else None)
+        # Every sample goes into the fusion, but a pose goes out only for those the node is not
+        # behind on: publishing each of a backlog costs ~4x taking it in, and on a starved CPU
+        # the backlog then only grew (the fused pose 1.3 s late in a demo at load 2.7, most
+        # camera frames without an overlay).
+        received_ns = int(info.get("received_timestamp", 0)) or time.time_ns()
+        if time.time_ns() - received_ns > MAX_BACKLOG_NS:
+            unpublished[0] = True
+            return
+        publish_current()
+
+    def publish_current() -> None:
+        unpublished[0] = False
         fused = fusion.current()
         if fused is None:
             return
@@ -80,6 +102,10 @@ def main(argv: list[str] | None = None) -> int:
             tf.transform.rotation = pose.orientation
             tf_pub.publish(TFMessage(transforms=[tf]))
 
+    def publish_if_behind() -> None:
+        if unpublished[0]:
+            publish_current()
+
     def on_anchor(msg: PoseWithCovarianceStamped, tracked: bool = False) -> None:
         r, p = pose_msg_to_rt(msg.pose.pose)
         cov = np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
@@ -93,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         fusion.add_coarse_position(stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z]))
 
     # Best effort matches any orientation publisher; a deep queue rides out a busy CPU without
-    # dropping samples (every sample is a fused pose).
+    # dropping samples (every sample goes into the fusion).
     imu_qos = QoSProfile(depth=400, reliability=ReliabilityPolicy.BEST_EFFORT)
     node.create_subscription(Imu, "/cityar/imu/data", on_imu, imu_qos)
     node.create_subscription(
@@ -109,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         node.create_subscription(
             PoseWithCovarianceStamped, "/cityar/position", on_position, reliable
         )
+    node.create_timer(MIN_PUBLISH_INTERVAL_NS / 1e9, publish_if_behind)
     log.info(f"fusing into {fixed_frame} -> {camera_frame} ({screen})")
     spin_until_shutdown(node)
     return 0
