@@ -72,10 +72,13 @@ def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
         " WHERE m.aggregate_gml_id = geometry_refs.target_gml_id) "
         "WHERE n_polygons IS NULL"
     )
+    # A scan of the table, not of the target index (the planner's choice for DISTINCT), which
+    # looked up every reference's row at random for its count: x300 tiles 0.5 -> 0.03 s.
     return [
         r[0]
         for r in conn.execute(
-            "SELECT DISTINCT target_gml_id FROM geometry_refs WHERE n_polygons = 0"
+            "SELECT DISTINCT target_gml_id FROM geometry_refs NOT INDEXED WHERE n_polygons = 0 "
+            "ORDER BY target_gml_id"
         )
     ]
 

@@ -42,7 +42,7 @@ from cityar_import.polygon_rows import PolygonBatch
 # Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
 MAX_HELD_BATCHES = 1000
 # Bytes of the file a worker reads on after its Header while the importer prepares the database.
-READ_AHEAD_BYTES = 4 << 20
+READ_AHEAD_BYTES = 2 << 20
 # Messages the worker queues for sending while the importer is busy (each ~1 MB pickled).
 OUTBOX_MESSAGES = 3
 # A Rows message goes out at least this often (bytes of the file), for the progress bar.
