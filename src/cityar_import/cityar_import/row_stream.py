@@ -14,8 +14,9 @@ answered with a :class:`WriterStart` (SRID, origin, ids — what only the databa
 :class:`Rows` messages; last a :class:`Done`. The worker does not wait idle for the answer (the
 importer creates the database's tables meanwhile, ~0.15 s): it answers the Header with None
 itself and reads on, holding the batches, asking with :class:`AwaitingStart` after each whether
-the answer has come (never when the Header was answered at once). An error in the worker is re-raised in the importer
-with its type and message (CityImportError and its subclass), so a worker changes no failure mode.
+the answer has come (never when the Header was answered at once). An error in the worker is
+re-raised in the importer with its type and message (CityImportError and its subclass), so a
+worker changes no failure mode.
 """
 
 from __future__ import annotations
