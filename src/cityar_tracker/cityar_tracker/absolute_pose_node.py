@@ -274,7 +274,9 @@ def main(argv: list[str] | None = None) -> int:
     max_fixes = int(node.declare_parameter("max_fixes", 0).value)
     max_turn_rate = float(node.declare_parameter("max_turn_rate", 0.3).value)
     use_tracking = bool(node.declare_parameter("edge_tracking", True).value)
-    tracking_turn_rate = float(node.declare_parameter("tracking_max_turn_rate", 0.5).value)
+    # Up to 1 rad/s the smeared edges still track (look-around, 4 s turns: 54 tracked poses
+    # instead of 40 at 0.5, overlay p95 6.2 -> 5.8 px on the worse gyro); beyond, none match.
+    tracking_turn_rate = float(node.declare_parameter("tracking_max_turn_rate", 1.0).value)
     # The filter's tilt (VQF in the simulations: 0.13° median, 0.3° p95 off), see prior_from_fused.
     tracking_gravity_sigma = float(
         node.declare_parameter("tracking_gravity_sigma", math.radians(0.5)).value
