@@ -376,8 +376,7 @@ def main(argv: list[str] | None = None) -> int:
             if at_fused is None or at_frame is None
             else r_imu_from_cam.T @ (at_fused.inv() * at_frame).as_matrix() @ r_imu_from_cam
         )
-        r_map_from_cam = None if at_frame is None else at_frame.as_matrix() @ r_imu_from_cam
-        prior = prior_from_fused(t_map_from_cam, cov, r_turn_cam, r_map_from_cam)
+        prior = prior_from_fused(t_map_from_cam, cov, r_turn_cam, r_map_from_cam_at(stamp_ns))
         undistorted, pinhole = estimator.undistort(image, camera)
         # Colour: a wall and a floor of one grey level still differ in hue.
         track = track_model_edges(

@@ -70,8 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         # behind on: publishing each of a backlog costs ~4x taking it in, and on a starved CPU
         # the backlog then only grew (the fused pose 1.3 s late in a demo at load 2.7, most
         # camera frames without an overlay).
-        received_ns = int(info.get("received_timestamp", 0)) or time.time_ns()
-        if time.time_ns() - received_ns > MAX_BACKLOG_NS:
+        now_ns = time.time_ns()
+        if now_ns - (int(info.get("received_timestamp", 0)) or now_ns) > MAX_BACKLOG_NS:
             unpublished[0] = True
             return
         publish_current()
