@@ -52,17 +52,26 @@ def test_paced_samples_each_give_a_pose_and_a_burst_ends_current(ros_env: dict[s
                 30.0,
             ), stop_node(node)
             stamp = T0_NS
-            for _ in range(100):  # 0.5 s of orientation before the anchor's stamp
-                imu_pub.publish(_imu(stamp))
-                stamp += SAMPLE_NS
-                time.sleep(0.002)
-            anchor = PoseWithCovarianceStamped()
-            anchor.header.stamp.sec, anchor.header.stamp.nanosec = divmod(stamp - SAMPLE_NS, 10**9)
-            anchor.header.frame_id = "map"
-            anchor.pose.pose.orientation.w = 1.0
-            anchor.pose.covariance = (np.eye(6) * 1e-4).ravel().tolist()
-            anchor_pub.publish(anchor)
-            time.sleep(0.5)
+            # Orientation, then an anchor inside it, again until the first pose comes out: the
+            # first best-effort samples may go before the node's subscription has matched, and
+            # an anchor older than every sample the node has is dropped.
+            deadline = time.monotonic() + 20.0
+            while not listener.count("/cityar/camera_pose") and time.monotonic() < deadline:
+                for _ in range(20):
+                    imu_pub.publish(_imu(stamp))
+                    stamp += SAMPLE_NS
+                    time.sleep(0.002)
+                anchor = PoseWithCovarianceStamped()
+                anchor.header.stamp.sec, anchor.header.stamp.nanosec = divmod(
+                    stamp - 10 * SAMPLE_NS, 10**9
+                )
+                anchor.header.frame_id = "map"
+                anchor.pose.pose.orientation.w = 1.0
+                anchor.pose.covariance = (np.eye(6) * 1e-4).ravel().tolist()
+                anchor_pub.publish(anchor)
+                time.sleep(0.05)
+            assert listener.count("/cityar/camera_pose"), stop_node(node)
+            first_paced = stamp
             paced = []
             for _ in range(200):  # 100 samples a second: a node keeping up publishes each
                 imu_pub.publish(_imu(stamp))
@@ -87,6 +96,8 @@ def test_paced_samples_each_give_a_pose_and_a_burst_ends_current(ros_env: dict[s
             ), stop_node(node)
             stamps = [_stamp_ns(m) for m in listener.messages["/cityar/camera_pose"]]
             assert np.all(np.diff(stamps) > 0)
-            assert set(stamps) <= set(paced) | set(burst) | set(range(T0_NS, paced[0], SAMPLE_NS))
+            assert set(stamps) <= set(paced) | set(burst) | set(
+                range(T0_NS, first_paced, SAMPLE_NS)
+            )
     finally:
         stop_node(node)
