@@ -312,3 +312,40 @@ def test_a_tracked_pose_replaces_the_estimate_a_door_fix_is_averaged() -> None:
     np.testing.assert_allclose(position, shift, atol=1e-9)
     averaged_angle, _ = results[False]
     assert 0.1 < averaged_angle < 0.9
+
+
+def _look_around_map_from_imu(yaw_rad: float) -> Rotation:
+    return Rotation.from_euler("z", yaw_rad) * Rotation.from_euler("x", 90.0, degrees=True)
+
+
+def test_learns_the_gyro_scale_from_the_corrections_after_turns() -> None:
+    """A gyro reading 0.2 % high about the vertical: full turns one way, then back, each ending
+    on an anchor at the true pose. Before the next anchor the fused yaw is off by 0.72° a turn
+    without a scale; once a few turns have taught it, by a fraction of that."""
+    scale_error, turn_s, rate_hz = 0.002, 4.0, 200
+    fusion = PoseFusion(R_CAM_FROM_IMU)
+    errors_before_anchor = []
+    directions = [1.0] * 4 + [-1.0] * 4
+    yaw_true = 0.0
+    t_ns = 0
+    step_ns = 1_000_000_000 // rate_hz
+    for i, direction in enumerate(directions):
+        for k in range(int(turn_s * rate_hz)):
+            s = k / (turn_s * rate_hz)
+            yaw_true = (sum(directions[:i]) + direction * (3 * s**2 - 2 * s**3)) * 2 * np.pi
+            truth = _look_around_map_from_imu(yaw_true)
+            x, y, z, w = (
+                R_WORLD_FROM_MAP * _look_around_map_from_imu((1 + scale_error) * yaw_true)
+            ).as_quat()
+            fusion.add_orientation(t_ns, np.array([w, x, y, z]))
+            t_ns += step_ns
+        stamp = t_ns - step_ns
+        r_true = (truth * Rotation.from_matrix(R_CAM_FROM_IMU).inv()).as_matrix()
+        if i > 0:
+            pose = fusion.current()
+            assert pose is not None
+            errors_before_anchor.append(_angle_deg(pose.r_map_from_cam, r_true))
+        cov = np.diag([1e-4] * 3 + [np.radians(0.1) ** 2] * 3)
+        assert fusion.add_anchor(stamp, r_true, np.zeros(3), cov)
+    assert errors_before_anchor[0] > 0.6
+    assert max(errors_before_anchor[3:]) < 0.2

@@ -162,7 +162,7 @@ def test_the_fused_pose_as_prior_is_turned_on_and_its_sigma_clipped():
     turned = np.linalg.inv(prior.t_cam_from_map)
     np.testing.assert_allclose(turned[:3, 3], fused[:3, 3])
     np.testing.assert_allclose(turned[:3, :3], fused[:3, :3] @ turn, atol=1e-12)
-    assert prior.rotation_sigma_rad == pytest.approx(np.radians(1.0))
+    assert prior.rotation_sigma_rad == pytest.approx(np.radians(0.3))
     assert prior.position_sigma_m == pytest.approx(0.05)
     loose = prior_from_fused(fused, np.diag([4.0] * 3 + [0.5] * 3))
     assert loose.rotation_sigma_rad == pytest.approx(np.radians(3.0))

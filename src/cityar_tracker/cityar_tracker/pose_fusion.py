@@ -24,8 +24,11 @@ coarse position's change since the anchor moves it when a coarse source (GNSS/PD
 Rotation: both ``map`` and ``world`` have z up, so ``r_map_from_world`` is mostly a rotation about
 z, the yaw offset. The optical yaw of one door fix scatters by degrees (a small, far
 quadrilateral) while the offset only drifts with the gyro bias, so the anchors' yaws are averaged
-by their covariance (a scalar Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``, restarted
-by a jump). The filter's gravity is off by up to 2° while the user walks (measured on the door
+by their covariance (a Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``, restarted by a
+jump). A phone gyro's scale error (0.1–0.3 %) turns the offset by that share of every turn — 0.7°
+a full turn, the look-around's largest error left — so the filter also estimates the offset's
+change per radian the filter turned about its vertical (``gyro_scale_prior``), learnt from the
+corrections anchors make after turns, and the pose turns by it between anchors. The filter's gravity is off by up to 2° while the user walks (measured on the door
 approach) where a near door's pose is good to 0.1°, so the small tilt between ``world`` and
 ``map`` is filtered the same way (random walk ``tilt_drift_rad_per_sqrt_s``): near, sharp anchors
 correct it, far and loose ones barely move it. A frame taken while the phone turns counts less
@@ -41,6 +44,8 @@ not filtered again. Frames and conventions: docs/CONVENTIONS.md.
 from __future__ import annotations
 
 import bisect
+import dataclasses
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -64,6 +69,10 @@ class FusionConfig:
     position_drift_no_coarse_m_per_s: float = 0.7
     # Random walk of the 6D filter's yaw against map (its gyro bias left over).
     yaw_drift_rad_per_sqrt_s: float = np.deg2rad(0.1)
+    # The yaw offset's change per radian turned (the gyro's scale error about the vertical, sign
+    # reversed): prior σ, and a random walk (1/√s) for the posture changing which axes carry it.
+    gyro_scale_prior: float = 0.003
+    gyro_scale_drift_per_sqrt_s: float = 2e-5
     # Timing uncertainty of an anchor's image (exposure, rolling shutter, stamp jitter; s): its
     # rotation σ grows by the turn rate (measured over ±turn_rate_window_s) times this.
     anchor_timing_sigma_s: float = 0.02
@@ -115,6 +124,19 @@ class _Anchor:
 
 
 @dataclass(frozen=True)
+class _YawState:
+    """The yaw offset of ``map`` from the filter's world at ``stamp_ns`` (rad) and its change
+    per radian the filter turned about its vertical since (``scale``), with their 2×2
+    covariance; ``turned_rad``: the filter's accumulated turn at ``stamp_ns``."""
+
+    stamp_ns: int
+    turned_rad: float
+    offset_rad: float
+    scale: float
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
 class _MotionState:
     """The constant-velocity filter at ``stamp_ns``: position and velocity (map) and, per axis,
     the covariance entries (pp m², pv m²/s, vv m²/s²); ``n`` anchors filtered."""
@@ -144,7 +166,9 @@ class PoseFusion:
         self._blend_start_ns = 0
         self._blend_s = self._cfg.blend_s
         self._coarse: tuple[int, np.ndarray] | None = None
-        self._yaw: tuple[float, float, int] | None = None
+        # The filter's turn about its vertical accumulated per sample (rad, unwrapped).
+        self._turned_rad: deque[float] = deque()
+        self._yaw: _YawState | None = None
         self._motion: _MotionState | None = None
         self._motion_outliers = 0
         # Anchors newer than the newest orientation sample, oldest first.
@@ -170,6 +194,11 @@ class PoseFusion:
             return
         q = np.asarray(q_world_from_imu_wxyz, dtype=np.float64)
         q_xyzw = np.array([q[1], q[2], q[3], q[0]])
+        self._turned_rad.append(
+            self._turned_rad[-1] + _world_z_turn(self._quats_xyzw[-1], q_xyzw)
+            if self._quats_xyzw
+            else 0.0
+        )
         self._stamps.append(stamp_ns)
         self._quats_xyzw.append(q_xyzw)
         self._forces_world.append(
@@ -182,6 +211,7 @@ class PoseFusion:
             self._stamps.popleft()
             self._quats_xyzw.popleft()
             self._forces_world.popleft()
+            self._turned_rad.popleft()
         while self._waiting and self._waiting[0][0] <= stamp_ns:
             self._apply_anchor(*self._waiting.popleft())
 
@@ -200,6 +230,16 @@ class PoseFusion:
             [0.0, 1.0], Rotation.from_quat([self._quats_xyzw[i - 1], self._quats_xyzw[i]])
         )
         return slerp([(stamp_ns - t0) / (t1 - t0)])[0]
+
+    def _turned_at(self, stamp_ns: int) -> float:
+        """The filter's accumulated turn about its vertical at ``stamp_ns`` (rad), interpolated;
+        ``stamp_ns`` within the buffer."""
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        if self._stamps[i] == stamp_ns:
+            return self._turned_rad[i]
+        t0, t1 = self._stamps[i - 1], self._stamps[i]
+        w = (stamp_ns - t0) / (t1 - t0)
+        return (1.0 - w) * self._turned_rad[i - 1] + w * self._turned_rad[i]
 
     def add_anchor(
         self,
@@ -252,7 +292,9 @@ class PoseFusion:
         tilt = (anchor_offset * Rotation.from_euler("z", anchor_yaw).inv()).as_rotvec()[:2]
         tilt_variance = float(np.mean(rotation_variance[:2]))
         if tracked:
-            self._yaw = (anchor_yaw, max(float(rotation_variance[2]), 1e-12), stamp_ns)
+            # Taken as it tracked; the correction it makes still teaches the gyro's scale.
+            self._filtered_yaw(stamp_ns, anchor_yaw, float(rotation_variance[2]), previous)
+            self._yaw = dataclasses.replace(self._yaw, offset_rad=anchor_yaw)
             self._tilt = (tilt, max(tilt_variance, 1e-12), stamp_ns)
             r_map_from_world = anchor_offset
         else:
@@ -437,20 +479,42 @@ class PoseFusion:
     def _filtered_yaw(
         self, stamp_ns: int, yaw_rad: float, variance_rad2: float, previous: FusedPose | None
     ) -> float:
-        """The yaw offset (rad) after an anchor's measurement of it: a scalar Kalman filter
-        (random walk of ``yaw_drift_rad_per_sqrt_s``), so sharp anchors weigh more than loose
-        ones; a disagreement beyond the jump threshold (or no pose yet) restarts it there."""
+        """The yaw offset (rad) after an anchor's measurement of it: a Kalman filter of the offset
+        and its change per radian turned (random walks ``yaw_drift_rad_per_sqrt_s``,
+        ``gyro_scale_drift_per_sqrt_s``), so sharp anchors weigh more than loose ones; a
+        disagreement beyond the jump threshold (or no pose yet) restarts the offset there, the
+        scale kept."""
         variance_rad2 = max(variance_rad2, 1e-12)
-        if self._yaw is not None and previous is not None:
-            estimate, p, last_ns = self._yaw
-            innovation = _wrap(yaw_rad - estimate)
+        turned = self._turned_at(stamp_ns)
+        state = self._yaw
+        if state is not None and previous is not None:
+            d_turn = turned - state.turned_rad
+            dt_s = abs(stamp_ns - state.stamp_ns) / 1e9
+            f = np.array([[1.0, d_turn], [0.0, 1.0]])
+            p = f @ state.covariance @ f.T + np.diag(
+                [
+                    self._cfg.yaw_drift_rad_per_sqrt_s**2 * dt_s,
+                    self._cfg.gyro_scale_drift_per_sqrt_s**2 * dt_s,
+                ]
+            )
+            predicted = state.offset_rad + state.scale * d_turn
+            innovation = _wrap(yaw_rad - predicted)
             if abs(innovation) <= self._cfg.jump_threshold_rad:
-                p += self._cfg.yaw_drift_rad_per_sqrt_s**2 * abs(stamp_ns - last_ns) / 1e9
-                gain = p / (p + variance_rad2)
-                estimate = _wrap(estimate + gain * innovation)
-                self._yaw = (estimate, (1.0 - gain) * p, stamp_ns)
-                return estimate
-        self._yaw = (yaw_rad, variance_rad2, stamp_ns)
+                gain = p[:, 0] / (p[0, 0] + variance_rad2)
+                self._yaw = _YawState(
+                    stamp_ns,
+                    turned,
+                    _wrap(predicted + gain[0] * innovation),
+                    state.scale + gain[1] * innovation,
+                    p - np.outer(gain, p[0]),
+                )
+                return self._yaw.offset_rad
+        scale, scale_var = (
+            (0.0, self._cfg.gyro_scale_prior**2)
+            if state is None
+            else (state.scale, float(state.covariance[1, 1]))
+        )
+        self._yaw = _YawState(stamp_ns, turned, yaw_rad, scale, np.diag([variance_rad2, scale_var]))
         return yaw_rad
 
     def current(self) -> FusedPose | None:
@@ -460,7 +524,16 @@ class PoseFusion:
         a = self._anchor
         stamp_ns = self._stamps[-1]
         r_world_from_imu = Rotation.from_quat(self._quats_xyzw[-1])
-        r_map_from_cam = a.r_map_from_world * r_world_from_imu * self._r_cam_from_imu.inv()
+        r_map_from_world = a.r_map_from_world
+        scale_var_turn = 0.0
+        if self._yaw is not None:
+            # The yaw state was last set by this anchor, at its stamp.
+            d_turn = self._turned_rad[-1] - self._yaw.turned_rad
+            r_map_from_world = Rotation.from_rotvec([0.0, 0.0, self._yaw.scale * d_turn]) * (
+                r_map_from_world
+            )
+            scale_var_turn = float(self._yaw.covariance[1, 1]) * d_turn**2
+        r_map_from_cam = r_map_from_world * r_world_from_imu * self._r_cam_from_imu.inv()
         p = a.p_map_cam_m.copy()
         dt = max(0.0, (stamp_ns - a.stamp_ns) / 1e9)
         have_coarse = a.coarse_at_anchor_m is not None and self._coarse is not None
@@ -492,6 +565,7 @@ class PoseFusion:
         cov = a.covariance.copy()
         cov[:3, :3] += np.eye(3) * (drift_p * dt) ** 2
         cov[3:, 3:] += np.eye(3) * (self._cfg.rotation_drift_rad_per_s * dt) ** 2
+        cov[5, 5] += scale_var_turn
         return FusedPose(
             stamp_ns=stamp_ns,
             r_map_from_cam=r_map_from_cam.as_matrix(),
@@ -505,6 +579,16 @@ def _yaw_of(r: Rotation) -> float:
     """Rotation about z (rad) of a rotation between two z-up frames (its x axis's azimuth)."""
     m = r.as_matrix()
     return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def _world_z_turn(q0_xyzw: np.ndarray, q1_xyzw: np.ndarray) -> float:
+    """The turn about the world's z from attitude q0 to q1 (world_from_body, rad): the twist
+    about z of q1·q0⁻¹, in plain floats (once per orientation sample)."""
+    x0, y0, z0, w0 = -q0_xyzw[0], -q0_xyzw[1], -q0_xyzw[2], q0_xyzw[3]
+    x1, y1, z1, w1 = q1_xyzw
+    w = w1 * w0 - x1 * x0 - y1 * y0 - z1 * z0
+    z = w1 * z0 + x1 * y0 - y1 * x0 + z1 * w0
+    return _wrap(2.0 * math.atan2(z, w))
 
 
 def _wrap(angle_rad: float) -> float:
