@@ -3,8 +3,8 @@
 Duplicate gml:ids are renamed, xlink:href geometry references counted against the polygons they
 name (0 = dangling), polygons get their X3DMaterial / texture from appearance targets (directly or
 through an aggregate's gml:id), city models without an envelope get their bbox from their
-features, the plain indices are built (schema.create_indices: not kept up during the load), and the
-database bbox goes into metadata.
+features, the plain indices not yet built during the load are built (schema.create_indices), and
+the database bbox goes into metadata.
 """
 
 from __future__ import annotations
@@ -31,12 +31,12 @@ _GEOMETRY_COPY_COLUMNS = (
 
 
 def _rename_duplicates(conn: sqlite3.Connection) -> list[str]:
-    dups = conn.execute(
-        "SELECT gml_id, group_concat(id) FROM objects GROUP BY gml_id HAVING count(*) > 1"
-    ).fetchall()
+    # The gml:ids first, their ids after: group_concat over every gml:id cost twice the scan.
+    dups = conn.execute("SELECT gml_id FROM objects GROUP BY gml_id HAVING count(*) > 1").fetchall()
     renamed: list[str] = []
-    for gml_id, ids in dups:
-        for n, object_id in enumerate(sorted(int(i) for i in ids.split(","))[1:], start=2):
+    for (gml_id,) in dups:
+        ids = conn.execute("SELECT id FROM objects WHERE gml_id = ? ORDER BY id", (gml_id,))
+        for n, (object_id,) in enumerate(ids.fetchall()[1:], start=2):
             new_id = f"{gml_id}~dup{n}"
             table = conn.execute(
                 "SELECT table_name FROM objects WHERE id = ?", (object_id,)
