@@ -22,17 +22,18 @@ a constant velocity. A velocity the filter cannot tell from zero is shrunk towar
 coarse position's change since the anchor moves it when a coarse source (GNSS/PDR) is given.
 
 Rotation: both ``map`` and ``world`` have z up, so ``r_map_from_world`` is mostly a rotation about
-z, the yaw offset. The optical yaw of one door fix scatters by degrees (a small, far
-quadrilateral) while the offset only drifts with the gyro bias, so the anchors' yaws are averaged
-by their covariance (a Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``, restarted by a
-jump). A phone gyro's scale error (0.1–0.3 %) turns the offset by that share of every turn — 0.7°
-a full turn, the look-around's largest error left — so the filter also estimates the offset's
-change per radian the filter turned about its vertical (``gyro_scale_prior``), learnt from the
-corrections anchors make after turns, and the pose turns by it between anchors. The filter's gravity is off by up to 2° while the user walks (measured on the door
-approach) where a near door's pose is good to 0.1°, so the small tilt between ``world`` and
+z, the yaw offset. The optical yaw of one door fix scatters by degrees (a small, far quadrilateral)
+while the offset only drifts with the gyro bias, so the anchors' yaws are averaged by their
+covariance (a Kalman filter, random walk ``yaw_drift_rad_per_sqrt_s``, restarted by a jump). A
+phone gyro's scale error (0.1–0.3 %) turns the offset by that share of every turn — 0.7° a full
+turn, on the simulated look-around the largest error left after tracking — so the filter also
+estimates the offset's change per radian the filter turned about its vertical
+(``gyro_scale_prior``), learnt from the corrections anchors make after turns, and the pose turns by
+it between anchors. The filter's gravity is off by up to 2° while the user walks (measured on the
+door approach) where a near door's pose is good to 0.1°, so the small tilt between ``world`` and
 ``map`` is filtered the same way (random walk ``tilt_drift_rad_per_sqrt_s``): near, sharp anchors
-correct it, far and loose ones barely move it. A frame taken while the phone turns counts less
-(its rotation σ grows with the turn rate times ``anchor_timing_sigma_s``).
+correct it, far and loose ones barely move it. A frame taken while the phone turns counts less (its
+rotation σ grows with the turn rate times ``anchor_timing_sigma_s``).
 
 A new anchor close to the prediction (≤ ``jump_threshold``) is blended in over ``blend_s`` so the
 overlay does not jump; a larger disagreement replaces the pose at once. Uncertainty grows with
