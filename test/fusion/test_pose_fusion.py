@@ -318,34 +318,70 @@ def _look_around_map_from_imu(yaw_rad: float) -> Rotation:
     return Rotation.from_euler("z", yaw_rad) * Rotation.from_euler("x", 90.0, degrees=True)
 
 
+class _TurningPhone:
+    """A phone turning about the vertical, its gyro reading ``scale_error`` high: feeds the
+    fusion at 200 Hz and makes anchors at the true pose (plus a yaw error)."""
+
+    def __init__(self, fusion: PoseFusion, scale_error: float) -> None:
+        self.fusion, self.scale_error = fusion, scale_error
+        self.yaw_rad, self.t_ns, self.step_ns = 0.0, 0, 5_000_000
+
+    def turn(self, turns: float, duration_s: float = 4.0) -> None:
+        start = self.yaw_rad
+        n = int(duration_s * 1e9 / self.step_ns)
+        for k in range(1, n + 1):
+            s = k / n
+            self.yaw_rad = start + turns * 2 * np.pi * (3 * s**2 - 2 * s**3)
+            x, y, z, w = (
+                R_WORLD_FROM_MAP * _look_around_map_from_imu((1 + self.scale_error) * self.yaw_rad)
+            ).as_quat()
+            self.fusion.add_orientation(self.t_ns, np.array([w, x, y, z]))
+            self.t_ns += self.step_ns
+
+    def truth_map_from_cam(self) -> np.ndarray:
+        r = _look_around_map_from_imu(self.yaw_rad) * Rotation.from_matrix(R_CAM_FROM_IMU).inv()
+        return r.as_matrix()
+
+    def yaw_error_deg(self) -> float:
+        pose = self.fusion.current()
+        assert pose is not None
+        return _angle_deg(pose.r_map_from_cam, self.truth_map_from_cam())
+
+    def anchor(self, yaw_error_deg: float = 0.0) -> None:
+        r = Rotation.from_euler("z", yaw_error_deg, degrees=True).as_matrix()
+        cov = np.diag([1e-4] * 3 + [np.radians(0.1) ** 2] * 3)
+        stamp = self.t_ns - self.step_ns
+        assert self.fusion.add_anchor(stamp, r @ self.truth_map_from_cam(), np.zeros(3), cov)
+
+
 def test_learns_the_gyro_scale_from_the_corrections_after_turns() -> None:
     """A gyro reading 0.2 % high about the vertical: full turns one way, then back, each ending
     on an anchor at the true pose. Before the next anchor the fused yaw is off by 0.72° a turn
     without a scale; once a few turns have taught it, by a fraction of that."""
-    scale_error, turn_s, rate_hz = 0.002, 4.0, 200
-    fusion = PoseFusion(R_CAM_FROM_IMU)
+    phone = _TurningPhone(PoseFusion(R_CAM_FROM_IMU), 0.002)
+    phone.turn(0.0, 1.0)
+    phone.anchor()
     errors_before_anchor = []
-    directions = [1.0] * 4 + [-1.0] * 4
-    yaw_true = 0.0
-    t_ns = 0
-    step_ns = 1_000_000_000 // rate_hz
-    for i, direction in enumerate(directions):
-        for k in range(int(turn_s * rate_hz)):
-            s = k / (turn_s * rate_hz)
-            yaw_true = (sum(directions[:i]) + direction * (3 * s**2 - 2 * s**3)) * 2 * np.pi
-            truth = _look_around_map_from_imu(yaw_true)
-            x, y, z, w = (
-                R_WORLD_FROM_MAP * _look_around_map_from_imu((1 + scale_error) * yaw_true)
-            ).as_quat()
-            fusion.add_orientation(t_ns, np.array([w, x, y, z]))
-            t_ns += step_ns
-        stamp = t_ns - step_ns
-        r_true = (truth * Rotation.from_matrix(R_CAM_FROM_IMU).inv()).as_matrix()
-        if i > 0:
-            pose = fusion.current()
-            assert pose is not None
-            errors_before_anchor.append(_angle_deg(pose.r_map_from_cam, r_true))
-        cov = np.diag([1e-4] * 3 + [np.radians(0.1) ** 2] * 3)
-        assert fusion.add_anchor(stamp, r_true, np.zeros(3), cov)
+    for direction in [1.0] * 4 + [-1.0] * 4:
+        phone.turn(direction)
+        errors_before_anchor.append(phone.yaw_error_deg())
+        phone.anchor()
     assert errors_before_anchor[0] > 0.6
     assert max(errors_before_anchor[3:]) < 0.2
+
+
+def test_an_anchor_far_off_after_a_turn_does_not_teach_the_scale() -> None:
+    """An anchor 4° off after a quarter turn (a wrong match) would teach a scale of 0.6 % while
+    nothing is known of it yet — 2° a turn from then on (2.8° measured without the gate); it
+    moves the offset only, so after a correct anchor the next turn is off by the gyro's own
+    0.2 % (0.72°) and what is left of the offset's pull (1.1° in all)."""
+    phone = _TurningPhone(PoseFusion(R_CAM_FROM_IMU), 0.002)
+    phone.turn(0.0, 1.0)
+    phone.anchor()
+    phone.turn(0.25, 1.0)
+    phone.anchor(yaw_error_deg=4.0)
+    phone.turn(0.0, 1.0)
+    assert phone.yaw_error_deg() > 2.0
+    phone.anchor()
+    phone.turn(1.0)
+    assert phone.yaw_error_deg() < 1.5

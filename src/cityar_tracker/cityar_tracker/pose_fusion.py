@@ -74,6 +74,8 @@ class FusionConfig:
     # reversed): prior σ, and a random walk (1/√s) for the posture changing which axes carry it.
     gyro_scale_prior: float = 0.003
     gyro_scale_drift_per_sqrt_s: float = 2e-5
+    # χ² (1 dof) beyond which an anchor's yaw innovation does not teach the scale (99.7 %).
+    scale_gate_chi2: float = 9.0
     # Timing uncertainty of an anchor's image (exposure, rolling shutter, stamp jitter; s): its
     # rotation σ grows by the turn rate (measured over ±turn_rate_window_s) times this.
     anchor_timing_sigma_s: float = 0.02
@@ -502,6 +504,12 @@ class PoseFusion:
             innovation = _wrap(yaw_rad - predicted)
             if abs(innovation) <= self._cfg.jump_threshold_rad:
                 gain = p[:, 0] / (p[0, 0] + variance_rad2)
+                if innovation**2 > self._cfg.scale_gate_chi2 * (p[0, 0] + variance_rad2):
+                    # Beyond what the scale's uncertainty explains (a wrong door, a smeared
+                    # track): 4° after a quarter turn would teach it 0.6 %, 2° a turn from
+                    # then on. The offset alone takes it, as without a scale.
+                    p = np.diag([p[0, 0], p[1, 1]])
+                    gain = np.array([p[0, 0] / (p[0, 0] + variance_rad2), 0.0])
                 self._yaw = _YawState(
                     stamp_ns,
                     turned,
