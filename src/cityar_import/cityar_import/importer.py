@@ -51,7 +51,7 @@ from cityar_import.terrain_reader import read_terrain_points
 WORKER_MIN_BYTES = 4 << 20
 # SQLite's page cache during the load (kept small: peak memory stays flat) and for the end.
 LOAD_CACHE_KB = 8000
-FINISH_CACHE_KB = 32000
+FINISH_CACHE_KB = 24000
 # With a worker reading the last file, the plain indices are built while it reads its last quarter
 # (see _LateIndices).
 LATE_INDICES_FROM = 0.75
@@ -403,8 +403,8 @@ def import_files(
             write_rtree(conn, schema.GEOMETRIES_RTREE, session.spatial_index)
             schema.restore_triggers(conn, session.suspended_triggers)
             # The end looks polygons and references up by gml:id all over their indices: with
-            # them in the cache (x300 tiles: 8 -> 32 MB) counting the references took 1.9 -> 1.2 s.
-            # After the load, so its peak and the cache's do not add up.
+            # more of them in the cache counting the references takes less (x300 tiles, 8 -> 24 MB:
+            # 1.9 -> 1.0 s). Only now: the memory the load leaves behind adds up with the cache.
             conn.execute(f"PRAGMA cache_size = -{FINISH_CACHE_KB}")
             summary.warnings = finish_database(conn)
             conn.executemany(
