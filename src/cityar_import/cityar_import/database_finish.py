@@ -3,8 +3,8 @@
 Duplicate gml:ids are renamed, xlink:href geometry references counted against the polygons they
 name (0 = dangling), polygons get their X3DMaterial / texture from appearance targets (directly or
 through an aggregate's gml:id), city models without an envelope get their bbox from their
-features, the plain indices not yet built during the load are built (schema.create_indices), and
-the database bbox goes into metadata.
+features, the plain indices are built (schema.create_indices: not kept up during the load), and the
+database bbox goes into metadata.
 """
 
 from __future__ import annotations

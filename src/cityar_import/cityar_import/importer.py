@@ -49,49 +49,6 @@ from cityar_import.terrain_reader import read_terrain_points
 # Files at least this large are read in a worker process (row_stream.py): a fork costs ~10 ms, and
 # below a few MB the two cores have too little to share.
 WORKER_MIN_BYTES = 4 << 20
-# SQLite's page cache during the load (kept small: peak memory stays flat) and for the end.
-LOAD_CACHE_KB = 8000
-FINISH_CACHE_KB = 24000
-# With a worker reading the last file, the plain indices are built while it reads its last quarter
-# (see _LateIndices).
-LATE_INDICES_FROM = 0.75
-
-
-class _LateIndices:
-    """Builds the plain indices during the end of the load, one index on a table with rows per
-    ``due`` call, spread evenly over the last part of the file.
-
-    The end of the import (database_finish.py) runs on one core while the worker's is idle; built
-    here, between the worker's messages, the indices use the time this process waits for them.
-    Built over most of the table and kept up for the last rows, they cost about what they cost
-    built at the end (x300 tiles: finish 4.7 -> 1.9 s, load the same).
-    """
-
-    def __init__(self, conn: sqlite3.Connection, size_bytes: int) -> None:
-        self._conn = conn
-        self._start = LATE_INDICES_FROM * size_bytes
-        self._size = size_bytes
-        self._pending: list[tuple[str, str]] | None = None
-        self._next = 0.0
-        self._step = 0.0
-
-    def due(self, bytes_read: int) -> None:
-        """Build what is due once ``bytes_read`` bytes of the file are read."""
-        if bytes_read < self._start or self._pending == []:
-            return
-        if self._pending is None:
-            self._pending = schema.plain_index_statements()
-            n_full = sum(self._has_rows(table) for table, _ in self._pending)
-            self._next = bytes_read
-            self._step = (self._size - bytes_read) / (n_full + 1)
-        while self._pending and bytes_read >= self._next:
-            table, statement = self._pending.pop(0)
-            self._conn.execute(statement)
-            if self._has_rows(table):
-                self._next += self._step
-
-    def _has_rows(self, table: str) -> bool:
-        return self._conn.execute(f"SELECT EXISTS (SELECT 1 FROM {table})").fetchone()[0] == 1
 
 
 @dataclass
@@ -195,7 +152,7 @@ class _Session:
             )
         return srid
 
-    def citygml(self, path: Path, worker: bool, late_indices: bool = False) -> FileSummary:
+    def citygml(self, path: Path, worker: bool) -> FileSummary:
         fs = FileSummary(path=path, kind="citygml", size_bytes=path.stat().st_size)
         start = time.perf_counter()
         bar = tqdm(
@@ -208,7 +165,6 @@ class _Session:
             mininterval=0.5,
         )
         stream = worker_rows(path) if worker else citygml_rows(path)
-        indices = _LateIndices(self.conn, fs.size_bytes) if late_indices else None
         source_file_id = 0
         polygon_writer: PolygonWriter | None = None
         # The checksum in a thread: hashlib lets go of the GIL, so it runs in the time this process
@@ -238,8 +194,6 @@ class _Session:
                         polygon_writer.write(statement)
                     else:
                         self.conn.executemany(*statement)
-                if indices is not None:
-                    indices.due(message.bytes_read)
                 bar.update(message.bytes_read - bar.n)
                 bar.set_postfix(objects=message.n_objects, refresh=False)
                 message = next(stream)
@@ -384,14 +338,13 @@ def import_files(
             # journal (which, in memory, grew with the pages an append changes) nor syncing.
             conn.execute("PRAGMA synchronous = OFF")
             conn.execute("PRAGMA journal_mode = OFF")
-            conn.execute(f"PRAGMA cache_size = -{LOAD_CACHE_KB}")
+            conn.execute("PRAGMA cache_size = -8000")
             if db.exists() and not replace:
                 _check_existing(conn, db)
             session = _Session(conn, summary, progress)
-            for k, path in enumerate(citygml):
+            for path in citygml:
                 use_worker = path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
-                last = k == len(citygml) - 1
-                fs = session.citygml(path, use_worker, late_indices=use_worker and last)
+                fs = session.citygml(path, use_worker)
                 summary.files.append(fs)
                 if on_file is not None:
                     on_file(fs)
@@ -402,10 +355,6 @@ def import_files(
                     on_file(fs)
             write_rtree(conn, schema.GEOMETRIES_RTREE, session.spatial_index)
             schema.restore_triggers(conn, session.suspended_triggers)
-            # The end looks polygons and references up by gml:id all over their indices: with
-            # more of them in the cache counting the references takes less (x300 tiles, 8 -> 24 MB:
-            # 1.9 -> 1.0 s). Only now: the memory the load leaves behind adds up with the cache.
-            conn.execute(f"PRAGMA cache_size = -{FINISH_CACHE_KB}")
             summary.warnings = finish_database(conn)
             conn.executemany(
                 "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",

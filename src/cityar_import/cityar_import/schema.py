@@ -325,26 +325,17 @@ def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
     return out
 
 
-def plain_index_statements() -> list[tuple[str, str]]:
-    """(table, CREATE INDEX IF NOT EXISTS statement) of every plain index, in creation order."""
-    return [
-        (table, f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
-        for name, table, columns in _plain_indices()
-    ]
-
-
 def create_indices(conn: sqlite3.Connection, *, plain: bool = True) -> None:
     """Create the id / parent-id / selection indices (``plain``) and the SpatiaLite R*Tree indices.
 
     The importer creates the R*Trees before the bulk load (it writes the one of ``geometries``
-    itself after the load, rtree_pack.py) and the plain indices late (while a worker reads the
-    file's last quarter, else at the end): built from the finished tables they cost a third of
+    itself after the load, rtree_pack.py) and the plain indices after it: built from the finished tables they cost a third of
     what keeping them up row by row does (measured at ×50 tiles: 0.8 s of inserts less, 0.25 s
     more at the end), and the load is what the two cores share while the end runs on one.
     """
     if plain:
-        for _, statement in plain_index_statements():
-            conn.execute(statement)
+        for name, table, columns in _plain_indices():
+            conn.execute(f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})")
     for table, column, _ in GEOMETRY_COLUMNS:
         has_index = conn.execute(
             "SELECT spatial_index_enabled FROM geometry_columns "
