@@ -20,7 +20,6 @@ from cityar_import.errors import CityGMLSyntaxError, CityImportError
 from cityar_import.importer import import_files
 from cityar_import.polygon_rows import PolygonBatch, PolygonWriter
 from cityar_import.row_stream import AwaitingStart, Done, WriterStart, citygml_rows
-from cityar_import.rtree_pack import RTreeEntries
 from cityar_import.spatialite import connect_spatialite
 
 # Appearances, xlink copies, rooms and openings; a large LoD2 tile; CityGML 1.0 and 2.0.
@@ -87,9 +86,8 @@ def _rows(
     next(stream)
     origin = np.array([280000.0, 5657000.0, 0.0])
     out: list[tuple[str, list[tuple]]] = []
-    entries = RTreeEntries()
     writer = PolygonWriter(
-        lambda sql, rows: out.append((sql, rows)), entries,
+        lambda sql, rows: out.append((sql, rows)),
         srid=25832, origin=origin, source_file_id=1, first_geometry_id=1,
     )  # fmt: skip
     start = WriterStart(25832, origin, 1, FirstIds(2, 1, 1))
@@ -111,8 +109,6 @@ def _rows(
             else:
                 out.append(statement)
         message = next(stream)
-    ids, bounds = entries.arrays()
-    out.append(("geometries R*Tree", [ids.tobytes(), bounds.tobytes()]))
     return out
 
 

@@ -41,7 +41,6 @@ from cityar_import.row_stream import (
     citygml_rows,
     worker_rows,
 )
-from cityar_import.rtree_pack import RTreeEntries, write_rtree
 from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
 from cityar_import.terrain_reader import read_terrain_points
@@ -95,8 +94,6 @@ class _Session:
         origin = schema.get_metadata(conn, "origin")
         self.origin = None if origin is None else np.array(origin, dtype=np.float64)
         self.suspended_triggers: list[str] = []
-        # The polygons' bounds for the geometries R*Tree, written after the load (rtree_pack.py).
-        self.spatial_index = RTreeEntries()
         if self.srid is not None:
             self._tables_ready()
 
@@ -180,7 +177,6 @@ class _Session:
                     source_file_id = answer.source_file_id
                     polygon_writer = PolygonWriter(
                         self.conn.executemany,
-                        self.spatial_index,
                         srid=answer.srid,
                         origin=answer.origin,
                         source_file_id=source_file_id,
@@ -353,7 +349,6 @@ def import_files(
                 summary.files.append(fs)
                 if on_file is not None:
                     on_file(fs)
-            write_rtree(conn, schema.GEOMETRIES_RTREE, session.spatial_index)
             schema.restore_triggers(conn, session.suspended_triggers)
             summary.warnings = finish_database(conn)
             conn.executemany(

@@ -19,7 +19,7 @@ from itertools import repeat
 
 import numpy as np
 
-from cityar_import.rtree_pack import RTreeEntries
+from cityar_import import schema
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -183,13 +183,11 @@ class PolygonStats:
 
 
 class PolygonWriter:
-    """Triangulates PolygonBatches of one source file, hands their rows to ``sink`` and their
-    bounds to ``spatial_index`` (the geometries R*Tree, written after the load: rtree_pack.py)."""
+    """Triangulates PolygonBatches of one source file and hands their rows to ``sink``."""
 
     def __init__(
         self,
         sink: Callable[[str, list[tuple]], None],
-        spatial_index: RTreeEntries,
         *,
         srid: int,
         origin: np.ndarray,
@@ -197,7 +195,6 @@ class PolygonWriter:
         first_geometry_id: int,
     ) -> None:
         self._sink = sink
-        self._spatial_index = spatial_index
         self.srid = srid
         self.origin = np.asarray(origin, dtype=np.float64)
         self.source_file_id = source_file_id
@@ -282,10 +279,12 @@ class PolygonWriter:
             )
         )  # fmt: skip
         stats.polygons += len(keep)
-        indexed = [i for i in keep if blobs[i] is not None]
-        self._spatial_index.add(
-            np.array([geometry_id[i] for i in indexed], dtype=np.int64), outer_mbr[indexed]
-        )
+        mbrs = outer_mbr.tolist()
+        rtree_rows = [
+            (ids[j], mbrs[i][0], mbrs[i][2], mbrs[i][1], mbrs[i][3])
+            for j, i in enumerate(keep)
+            if blobs[i] is not None
+        ]
         triangles_map = (batch.triangles - self.origin).astype("<f4").tobytes()
         size = 9 * 4  # bytes of one triangle
         render_rows = [
@@ -300,5 +299,12 @@ class PolygonWriter:
         self._sink(_RENDER_SQL, render_rows)
         if member_rows:
             self._sink("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
+        # The spatial index's own trigger is suspended during the load (schema.py): it costs 3×
+        # this direct insert of the bbox the polygon's geometry blob carries.
+        self._sink(
+            f"INSERT INTO {schema.GEOMETRIES_RTREE}(pkid, xmin, xmax, ymin, ymax) "
+            "VALUES (?, ?, ?, ?, ?)",
+            rtree_rows,
+        )
         if terrain_rows:
             self._sink(_TERRAIN_SQL, terrain_rows)

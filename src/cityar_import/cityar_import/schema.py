@@ -256,7 +256,7 @@ GEOMETRY_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 # The SpatiaLite R*Tree of geometries.geom and its insert trigger, which the bulk load suspends:
-# the importer writes the R*Tree of the polygons' bboxes after the load (rtree_pack.py).
+# the writer inserts each polygon's bbox into the R*Tree itself.
 GEOMETRIES_RTREE = "idx_geometries_geom"
 _GEOMETRIES_RTREE_TRIGGER = "gii_geometries_geom"
 
@@ -328,8 +328,8 @@ def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
 def create_indices(conn: sqlite3.Connection, *, plain: bool = True) -> None:
     """Create the id / parent-id / selection indices (``plain``) and the SpatiaLite R*Tree indices.
 
-    The importer creates the R*Trees before the bulk load (it writes the one of ``geometries``
-    itself after the load, rtree_pack.py) and the plain indices after it: built from the finished tables they cost a third of
+    The importer creates the R*Trees before the bulk load (it fills the one of ``geometries``
+    itself) and the plain indices after it: built from the finished tables they cost a third of
     what keeping them up row by row does (measured at ×50 tiles: 0.8 s of inserts less, 0.25 s
     more at the end), and the load is what the two cores share while the end runs on one.
     """
@@ -370,8 +370,7 @@ def suspend_geometry_triggers(conn: sqlite3.Connection) -> list[str]:
     Each insert otherwise re-checks the geometry constraint and rewrites
     ``geometry_columns_time`` (3× the insert's cost). The importer builds the WKB itself with the
     column's type and SRID, inside a temporary file, and restores the triggers at the end. The
-    trigger that fills the R*Tree of ``geometries`` goes too: the importer writes it after the
-    load (rtree_pack.py).
+    trigger that fills the R*Tree of ``geometries`` goes too: the writer fills it directly.
     """
     tables = [t for t, _, _ in GEOMETRY_COLUMNS]
     marks = ", ".join("?" * len(tables))
