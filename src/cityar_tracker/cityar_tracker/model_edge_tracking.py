@@ -59,10 +59,10 @@ class EdgeTrackingConfig:
 # radius). Not looser: facing one wall, a yaw and a sideways shift fit its lines alike, and with a
 # 1° floor the track wandered along that trade (±1°, ±8 cm) where the gyro, its scale learnt by
 # the fusion, had the yaw to 0.3° (look-around: fused 0.52 -> 0.46°, 5.5 -> 4.6 cm on one phone,
-# 0.64 -> 0.40°, 5.0 -> 4.2 cm on the other). Without a coarse position source
-# the fusion's position σ grows by 0.7 m/s while a user stands and looks around — beyond ~15 cm
-# (3° at 3 m) the edges are out of the search's reach anyway, and a prior that far off fails the
-# match checks rather than being freed by a looser σ.
+# 0.64 -> 0.40°, 5.0 -> 4.2 cm on the other). Without a coarse position source the fusion's
+# position σ grows by 0.7 m/s while a user stands and looks around — beyond ~15 cm (3° at 3 m) the
+# edges are out of the search's reach anyway, and a prior that far off fails the match checks
+# rather than being freed by a looser σ.
 PRIOR_ROTATION_SIGMA_RAD = (np.radians(0.3), np.radians(3.0))
 PRIOR_POSITION_SIGMA_M = (0.05, 0.15)
 

@@ -503,13 +503,13 @@ class PoseFusion:
             predicted = state.offset_rad + state.scale * d_turn
             innovation = _wrap(yaw_rad - predicted)
             if abs(innovation) <= self._cfg.jump_threshold_rad:
-                gain = p[:, 0] / (p[0, 0] + variance_rad2)
-                if innovation**2 > self._cfg.scale_gate_chi2 * (p[0, 0] + variance_rad2):
+                total = p[0, 0] + variance_rad2
+                if innovation**2 > self._cfg.scale_gate_chi2 * total:
                     # Beyond what the scale's uncertainty explains (a wrong door, a smeared
                     # track): 4° after a quarter turn would teach it 0.6 %, 2° a turn from
-                    # then on. The offset alone takes it, as without a scale.
-                    p = np.diag([p[0, 0], p[1, 1]])
-                    gain = np.array([p[0, 0] / (p[0, 0] + variance_rad2), 0.0])
+                    # then on. Uncorrelated, the offset alone takes it, as without a scale.
+                    p = np.diag(np.diag(p))
+                gain = p[:, 0] / total
                 self._yaw = _YawState(
                     stamp_ns,
                     turned,
