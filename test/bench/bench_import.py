@@ -1,12 +1,16 @@
 """Import benchmark: the shared NRW tile tiled 50×/150×/300× (ids and coordinates offset).
 
-For each size, in fresh subprocesses: a bare lxml iterparse pass over the file (every element's
-end event, cleared) and the full ``cityar`` import; prints MB/s, objects/s, peak RSS of the importer
-and of its worker process (which reads the file), their peak PSS together (the memory they use;
-sampled) and the time ratio import / bare pass. CPU seconds include the worker's. Targets
-(issue 3): peak memory ≤ 150 MB at every size, ratio ≤ 3.
+For each size, in fresh subprocesses, ``BENCH_ROUNDS`` (default 3) rounds of a bare lxml iterparse
+pass over the file (every element's end event, cleared) followed by the full ``cityar`` import;
+prints MB/s, objects/s, peak RSS of the importer and of its worker process (which reads the file),
+their peak PSS together (the memory they use; sampled) and the time ratio import / bare pass, of
+the best round of each and of their medians. This machine's speed swings by up to 1.6× within
+minutes, and more for the import (both cores) than for the bare pass (one), so one pair of runs
+says little: the best of each is the figure least disturbed by other load, the medians show the
+spread. CPU seconds include the worker's. Targets (issue 3): peak memory ≤ 150 MB at every size,
+ratio ≤ 3.
 Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
-e.g. ``BENCH_TILES=5,20``).
+e.g. ``BENCH_TILES=5,20``; rounds via BENCH_ROUNDS).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import json
 import math
 import os
 import re
+import statistics
 import subprocess
 import sys
 import time
@@ -24,6 +29,7 @@ import pytest
 
 TILE = "LoD2_32_280_5657_1_NW.gml"
 SIZES = [int(n) for n in os.environ.get("BENCH_TILES", "50,150,300").split(",")]
+ROUNDS = int(os.environ.get("BENCH_ROUNDS", "3"))
 
 _BARE = """
 import json, resource, sys, time
@@ -148,30 +154,35 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
         db = tmp_path / f"tiled_{n}.sqlite"
         make_tiled(src, gml, n)
         mb = gml.stat().st_size / 1e6
-        # The machine is shared: the bare pass runs before and after the import and the faster
-        # one counts; CPU seconds (user + sys) are reported beside wall time, being less
-        # sensitive to other load.
-        bare = _run(_BARE, str(gml))
-        full = _run(_IMPORT, str(gml), str(db))
-        again = _run(_BARE, str(gml))
-        bare = min(bare, again, key=lambda r: r["s"])
-        rows.append((n, mb, bare, full, db.stat().st_size / 1e6))
+        bares, fulls = [], []
+        for _ in range(ROUNDS):
+            bares.append(_run(_BARE, str(gml)))
+            fulls.append(_run(_IMPORT, str(gml), str(db)))
+        rows.append((n, mb, bares, fulls, db.stat().st_size / 1e6))
         gml.unlink()
         db.unlink()
     print()
     print(
         f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
-        f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'cpu ratio':>9} {'RSS MB':>7} "
+        f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'median':>6} {'cpu ratio':>9} {'RSS MB':>7} "
         f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7}"
     )
-    for n, mb, bare, full, db_mb in rows:
+    for n, mb, bares, fulls, db_mb in rows:
+        bare = min(bares, key=lambda r: r["s"])
+        full = min(fulls, key=lambda r: r["s"])
+        median = statistics.median(f["s"] for f in fulls) / statistics.median(b["s"] for b in bares)
         print(
             f"{n:>5} {mb:>8.1f} {bare['s']:>7.2f} {full['s']:>8.2f} {mb / full['s']:>6.1f} "
             f"{full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
-            f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} "
-            f"{full['cpu_s'] / bare['cpu_s']:>9.2f} {full['rss_mb']:>7.1f} "
-            f"{full['worker_rss_mb']:>10.1f} {full['pss_mb']:>7.1f} {bare['rss_mb']:>8.1f} "
-            f"{db_mb:>7.1f}"
+            f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} {median:>6.2f} "
+            f"{full['cpu_s'] / bare['cpu_s']:>9.2f} "
+            f"{max(f['rss_mb'] for f in fulls):>7.1f} "
+            f"{max(f['worker_rss_mb'] for f in fulls):>10.1f} "
+            f"{max(f['pss_mb'] for f in fulls):>7.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
         )
-    per_tile = {(full["objects"] - 1) / n for n, _, _, full, _ in rows}
+    print(
+        f"(best of {ROUNDS} rounds of each; 'median': the ratio of the medians; memory: the peak "
+        "over the rounds)"
+    )
+    per_tile = {(f["objects"] - 1) / n for n, _, _, fulls, _ in rows for f in fulls}
     assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"
