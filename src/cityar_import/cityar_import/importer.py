@@ -162,6 +162,9 @@ class _Session:
             mininterval=0.5,
         )
         stream = worker_rows(path) if worker else citygml_rows(path)
+        if self.srid is None:
+            # While the worker reads the first features: the SRID has to wait for them, this not.
+            schema.init_spatial_metadata(self.conn)
         source_file_id = 0
         polygon_writer: PolygonWriter | None = None
         # The checksum in a thread: hashlib lets go of the GIL, so it runs in the time this process

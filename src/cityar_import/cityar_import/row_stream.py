@@ -31,6 +31,7 @@ from collections import Counter
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 
 import numpy as np
@@ -289,14 +290,20 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
 def worker_rows(path: Path) -> RowStream:
     """:func:`citygml_rows` run in a forked worker process; the same messages, the same errors.
 
-    Fork, not spawn: the worker needs nothing but the reader's modules, already imported, and
-    starts in milliseconds instead of re-importing numpy, lxml and shapely (~0.3 s).
+    The worker starts reading now, before the first message is asked for. Fork, not spawn: the
+    worker needs nothing but the reader's modules, already imported, and starts in milliseconds
+    instead of re-importing numpy, lxml and shapely (~0.3 s).
     """
     context = multiprocessing.get_context("fork")
     ours, theirs = context.Pipe()
     process = context.Process(target=_worker, args=(path, theirs, ours), daemon=True)
     process.start()
     theirs.close()
+    return _relay(path, process, ours)
+
+
+def _relay(path: Path, process: BaseProcess, ours: Connection) -> RowStream:
+    """The worker's messages, and the importer's answer to its Header back to it."""
     done = False
     try:
         while True:

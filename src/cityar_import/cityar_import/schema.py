@@ -283,17 +283,23 @@ _PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
 )
 
 
+def init_spatial_metadata(conn: sqlite3.Connection) -> None:
+    """SpatiaLite's metadata tables with the full EPSG ``spatial_ref_sys`` (idempotent, ~0.08 s:
+    the importer runs it while its worker reads the first features)."""
+    has_spatial = conn.execute(
+        "SELECT count(*) FROM sqlite_master WHERE name = 'spatial_ref_sys'"
+    ).fetchone()[0]
+    if not has_spatial:
+        conn.execute("SELECT InitSpatialMetadata(1)")
+
+
 def create_tables(conn: sqlite3.Connection, srid: int) -> None:
     """Create every table (idempotent) with SpatiaLite metadata and geometry columns in ``srid``.
 
     ``srid`` 0 means "CRS unknown" (kept verbatim in metadata ``srs_name``). Indices are created
     separately by :func:`create_indices`.
     """
-    has_spatial = conn.execute(
-        "SELECT count(*) FROM sqlite_master WHERE name = 'spatial_ref_sys'"
-    ).fetchone()[0]
-    if not has_spatial:
-        conn.execute("SELECT InitSpatialMetadata(1)")
+    init_spatial_metadata(conn)
     for ddl in _PLAIN_DDL:
         conn.execute(ddl)
     for table in OBJECT_TABLES:
