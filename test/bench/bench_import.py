@@ -4,10 +4,10 @@ For each size, in fresh subprocesses, ``BENCH_ROUNDS`` (default 3) rounds of a b
 pass over the file (every element's end event, cleared) followed by the full ``cityar`` import;
 prints MB/s, objects/s, peak RSS of the importer and of its worker process (which reads the file),
 their peak PSS together (the memory they use; sampled) and the time ratio import / bare pass, of
-the best round of each and of their medians. This machine's speed swings by up to 1.6× within
-minutes, and more for the import (both cores) than for the bare pass (one), so one pair of runs
-says little: the best of each is the figure least disturbed by other load, the medians show the
-spread. CPU seconds include the worker's. Targets (issue 3): peak memory ≤ 150 MB at every size,
+the best round of each and of their medians. This machine is a guest whose hypervisor at times
+gives its CPU time to others ("steal", /proc/stat; printed): the import, on both cores, loses up to
+1.6× then, the bare pass, on one, less, so one pair of runs says little: the best of each is the
+figure least disturbed, the medians show the spread. CPU seconds include the worker's. Targets (issue 3): peak memory ≤ 150 MB at every size,
 ratio ≤ 3.
 Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
 e.g. ``BENCH_TILES=5,20``; rounds via BENCH_ROUNDS).
@@ -130,8 +130,19 @@ def _pss_mb(pid: int) -> float:
     return total_kb / 1024
 
 
+def _steal_ticks() -> int:
+    """CPU time the hypervisor gave to other guests, all CPUs (clock ticks, /proc/stat)."""
+    for line in Path("/proc/stat").read_text().splitlines():
+        fields = line.split()
+        if fields[0] == "cpu":
+            return int(fields[8]) if len(fields) > 8 else 0
+    return 0
+
+
 def _run(script: str, *args: str) -> dict[str, float]:
-    """Run ``script`` in a fresh interpreter; its JSON line plus the peak PSS sampled every 20 ms."""
+    """Run ``script`` in a fresh interpreter; its JSON line plus the peak PSS sampled every 20 ms
+    and the share of the machine's CPU time stolen by the hypervisor meanwhile (%)."""
+    steal_before, start = _steal_ticks(), time.perf_counter()
     proc = subprocess.Popen(
         [sys.executable, "-c", script, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True,
@@ -142,7 +153,9 @@ def _run(script: str, *args: str) -> dict[str, float]:
         time.sleep(0.02)
     out, err = proc.communicate()
     assert proc.returncode == 0, err
-    return {**json.loads(out.strip().splitlines()[-1]), "pss_mb": peak_pss}
+    ticks = (time.perf_counter() - start) * os.sysconf("SC_CLK_TCK") * (os.cpu_count() or 1)
+    steal_pct = 100 * (_steal_ticks() - steal_before) / ticks
+    return {**json.loads(out.strip().splitlines()[-1]), "pss_mb": peak_pss, "steal_pct": steal_pct}
 
 
 @pytest.mark.timeout(3600)
@@ -165,7 +178,7 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
     print(
         f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
         f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'median':>6} {'cpu ratio':>9} {'RSS MB':>7} "
-        f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7}"
+        f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7} {'steal %':>7}"
     )
     for n, mb, bares, fulls, db_mb in rows:
         bare = min(bares, key=lambda r: r["s"])
@@ -178,11 +191,13 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
             f"{full['cpu_s'] / bare['cpu_s']:>9.2f} "
             f"{max(f['rss_mb'] for f in fulls):>7.1f} "
             f"{max(f['worker_rss_mb'] for f in fulls):>10.1f} "
-            f"{max(f['pss_mb'] for f in fulls):>7.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f}"
+            f"{max(f['pss_mb'] for f in fulls):>7.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f} "
+            f"{max(bare['steal_pct'], full['steal_pct']):>7.1f}"
         )
     print(
         f"(best of {ROUNDS} rounds of each; 'median': the ratio of the medians; memory: the peak "
-        "over the rounds)"
+        "over the rounds; steal: CPU time the hypervisor gave other guests during the best rounds, "
+        "share of this machine's)"
     )
     per_tile = {(f["objects"] - 1) / n for n, _, _, fulls, _ in rows for f in fulls}
     assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"
