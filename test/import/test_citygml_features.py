@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sqlite3
 from pathlib import Path
@@ -232,6 +233,15 @@ def test_hierarchy_denormalised(db: Path) -> None:
     assert conn.execute(
         "SELECT count(*), sum(n_triangles) FROM render_triangles WHERE room_id = ?", (room_id,)
     ).fetchone() == (1, 2)
+
+
+def test_source_files_checksums(db: Path) -> None:
+    rows = sqlite3.connect(db).execute("SELECT path, kind, sha256 FROM source_files ORDER BY id")
+    sums = [(Path(path).name, kind, sha) for path, kind, sha in rows]
+    assert sums == [
+        (name, kind, hashlib.sha256((db.parent / name).read_bytes()).hexdigest())
+        for name, kind in (("house.gml", "citygml"), ("dtm.xyz", "terrain"))
+    ]
 
 
 def test_terrain_points(db: Path) -> None:

@@ -94,6 +94,11 @@ class _Session:
         origin = schema.get_metadata(conn, "origin")
         self.origin = None if origin is None else np.array(origin, dtype=np.float64)
         self.suspended_triggers: list[str] = []
+        # Checksums in a thread, started once a file is read: hashlib lets go of the GIL, so they
+        # run beside the finish (SQLite lets go of it too), which leaves the second core idle.
+        self._hashing = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        self._stop_hashing = threading.Event()
+        self._checksums: list[tuple[int, concurrent.futures.Future[str]]] = []
         if self.srid is not None:
             self._tables_ready()
 
@@ -167,11 +172,6 @@ class _Session:
             schema.init_spatial_metadata(self.conn)
         source_file_id = 0
         polygon_writer: PolygonWriter | None = None
-        # The checksum in a thread: hashlib lets go of the GIL, so it runs in the time this process
-        # waits for the reader.
-        hashing = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-        stop_hashing = threading.Event()
-        sha256 = hashing.submit(_sha256, path, stop_hashing)
         try:
             message = next(stream)
             while not isinstance(message, Done):
@@ -196,12 +196,10 @@ class _Session:
                 bar.update(message.bytes_read - bar.n)
                 bar.set_postfix(objects=message.n_objects, refresh=False)
                 message = next(stream)
-            checksum = sha256.result()
         finally:
             stream.close()
             bar.close()
-            stop_hashing.set()
-            hashing.shutdown(wait=False)
+        self._checksum(source_file_id, path)
         stats = polygon_writer.stats if polygon_writer is not None else PolygonStats()
         fs.version = message.version
         fs.classes = message.classes
@@ -211,7 +209,7 @@ class _Session:
         fs.terrain_triangles = stats.terrain_triangles
         fs.skipped = message.skipped
         fs.invalid_reasons = stats.invalid_reasons
-        self._bookkeeping(source_file_id, fs, checksum, stats.invalid_example)
+        self._bookkeeping(source_file_id, fs, stats.invalid_example)
         fs.seconds = time.perf_counter() - start
         return fs
 
@@ -228,9 +226,22 @@ class _Session:
             first_ids=first_free_ids(self.conn),
         )
 
-    def _bookkeeping(
-        self, file_id: int, fs: FileSummary, sha256: str, examples: dict[str, str]
-    ) -> None:
+    def _checksum(self, file_id: int, path: Path) -> None:
+        self._checksums.append((file_id, self._hashing.submit(_sha256, path, self._stop_hashing)))
+
+    def store_checksums(self) -> None:
+        """Wait for the files' checksums and store them in ``source_files``."""
+        self.conn.executemany(
+            "UPDATE source_files SET sha256 = ? WHERE id = ?",
+            [(future.result(), file_id) for file_id, future in self._checksums],
+        )
+
+    def close(self) -> None:
+        """Stop the checksum thread (the import is over, or failed)."""
+        self._stop_hashing.set()
+        self._hashing.shutdown(wait=False)
+
+    def _bookkeeping(self, file_id: int, fs: FileSummary, examples: dict[str, str]) -> None:
         versions = schema.get_metadata(self.conn, "citygml_versions", []) or []
         if fs.version and fs.version not in versions:
             schema.set_metadata(self.conn, "citygml_versions", [*versions, fs.version])
@@ -243,9 +254,8 @@ class _Session:
             "skipped": dict(fs.skipped),
         }
         self.conn.execute(
-            "UPDATE source_files SET sha256 = ?, citygml_version = ?, srs_name = ?, summary = ? "
-            "WHERE id = ?",
-            (sha256, fs.version, fs.srs_name, json.dumps(summary), file_id),
+            "UPDATE source_files SET citygml_version = ?, srs_name = ?, summary = ? WHERE id = ?",
+            (fs.version, fs.srs_name, json.dumps(summary), file_id),
         )
         rows = [(file_id, f"skipped {name}", n, None) for name, n in fs.skipped.items()]
         rows += [
@@ -265,7 +275,6 @@ class _Session:
             schema.set_metadata(self.conn, "srid", 0)
             fs.warnings["terrain imported before any CityGML: SRID 0 (CRS unknown)"] += 1
         file_id = self._source_file(path, "terrain")
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
         for chunk in read_terrain_points(path):
             if self.origin is None:
                 self.origin = np.floor(chunk[0])
@@ -281,9 +290,10 @@ class _Session:
             )
             fs.terrain_points += len(chunk)
         self.conn.execute(
-            "UPDATE source_files SET sha256 = ?, summary = ? WHERE id = ?",
-            (digest, json.dumps({"terrain_points": fs.terrain_points}), file_id),
+            "UPDATE source_files SET summary = ? WHERE id = ?",
+            (json.dumps({"terrain_points": fs.terrain_points}), file_id),
         )
+        self._checksum(file_id, path)
         fs.seconds = time.perf_counter() - start
         return fs
 
@@ -340,28 +350,31 @@ def import_files(
             conn.execute("PRAGMA cache_size = -8000")
             if db.exists() and not replace:
                 _check_existing(conn, db)
-            session = _Session(conn, summary, progress)
-            for path in citygml:
-                use_worker = path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
-                fs = session.citygml(path, use_worker)
-                summary.files.append(fs)
-                if on_file is not None:
-                    on_file(fs)
-            for path in terrain:
-                fs = session.terrain(path)
-                summary.files.append(fs)
-                if on_file is not None:
-                    on_file(fs)
-            schema.restore_triggers(conn, session.suspended_triggers)
-            summary.warnings = finish_database(conn)
-            conn.executemany(
-                "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",
-                list(summary.warnings.items()),
-            )
-            summary.srid = int(session.srid or 0)
-            summary.origin = [
-                float(v) for v in (session.origin if session.origin is not None else [])
-            ]
+            with contextlib.closing(_Session(conn, summary, progress)) as session:
+                for path in citygml:
+                    use_worker = (
+                        path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
+                    )
+                    fs = session.citygml(path, use_worker)
+                    summary.files.append(fs)
+                    if on_file is not None:
+                        on_file(fs)
+                for path in terrain:
+                    fs = session.terrain(path)
+                    summary.files.append(fs)
+                    if on_file is not None:
+                        on_file(fs)
+                schema.restore_triggers(conn, session.suspended_triggers)
+                summary.warnings = finish_database(conn)
+                session.store_checksums()
+                conn.executemany(
+                    "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",
+                    list(summary.warnings.items()),
+                )
+                summary.srid = int(session.srid or 0)
+                summary.origin = [
+                    float(v) for v in (session.origin if session.origin is not None else [])
+                ]
             conn.commit()
         finally:
             conn.close()
