@@ -88,6 +88,7 @@ def _rows(
     out: list[tuple[str, list[tuple]]] = []
     writer = PolygonWriter(
         lambda sql, rows: out.append((sql, rows)),
+        lambda ids, mbr: out.append(("geometries R*Tree", [ids.tolist(), mbr.tolist()])),
         srid=25832, origin=origin, source_file_id=1, first_geometry_id=1,
     )  # fmt: skip
     start = WriterStart(25832, origin, 1, FirstIds(2, 1, 1))

@@ -261,8 +261,11 @@ def finish_database(conn: sqlite3.Connection) -> Counter[str]:
         "FROM city_models"
     ).fetchone()
     schema.set_metadata(conn, "bbox", list(bbox) if bbox[0] is not None else None)
-    # Statistics for the query planner from a sample of each index: enough to choose indices,
-    # and it keeps ANALYZE from reading the whole database.
+    return warnings
+
+
+def analyze(conn: sqlite3.Connection) -> None:
+    """Statistics for the query planner, last (the R*Tree's included), from a sample of each
+    index: enough to choose indices, and it keeps ANALYZE from reading the whole database."""
     conn.execute("PRAGMA analysis_limit = 1000")
     conn.execute("ANALYZE")
-    return warnings

@@ -29,7 +29,7 @@ import pyproj
 from tqdm import tqdm
 
 from cityar_import import schema
-from cityar_import.database_finish import finish_database
+from cityar_import.database_finish import analyze, finish_database
 from cityar_import.database_writer import first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
 from cityar_import.polygon_rows import PolygonBatch, PolygonStats, PolygonWriter
@@ -41,6 +41,7 @@ from cityar_import.row_stream import (
     citygml_rows,
     worker_rows,
 )
+from cityar_import.rtree_pack import PackedRTree
 from cityar_import.spatialite import connect_spatialite
 from cityar_import.srs import horizontal_epsg
 from cityar_import.terrain_reader import read_terrain_points
@@ -86,14 +87,17 @@ class ImportSummary:
 class _Session:
     """One import run over an open temporary database."""
 
-    def __init__(self, conn: sqlite3.Connection, summary: ImportSummary, progress: bool) -> None:
+    def __init__(
+        self, conn: sqlite3.Connection, summary: ImportSummary, progress: bool, scratch: Path
+    ) -> None:
         self.conn = conn
         self.summary = summary
         self.progress = progress
         self.srid: int | None = schema.get_metadata(conn, "srid")  # type: ignore[assignment]
         origin = schema.get_metadata(conn, "origin")
         self.origin = None if origin is None else np.array(origin, dtype=np.float64)
-        self.suspended_triggers: list[str] = []
+        self.suspended_triggers: dict[str, str] = {}
+        self.spatial_index = PackedRTree(scratch, schema.GEOMETRIES_RTREE)
         # Checksums in a thread, started once a file is read: hashlib lets go of the GIL, so they
         # run beside the finish (SQLite lets go of it too), which leaves the second core idle.
         self._hashing = concurrent.futures.ThreadPoolExecutor(max_workers=1)
@@ -180,6 +184,7 @@ class _Session:
                     source_file_id = answer.source_file_id
                     polygon_writer = PolygonWriter(
                         self.conn.executemany,
+                        self.spatial_index.add,
                         srid=answer.srid,
                         origin=answer.origin,
                         source_file_id=source_file_id,
@@ -236,10 +241,32 @@ class _Session:
             [(future.result(), file_id) for file_id, future in self._checksums],
         )
 
+    def finish(self) -> Counter[str]:
+        """Settle the whole database once every file is in; returns database-wide warnings."""
+        conn = self.conn
+        last_loaded = conn.execute("SELECT coalesce(max(id), 0) FROM geometries").fetchone()[0]
+        self.spatial_index.start(conn)
+        rtree_trigger = self.suspended_triggers.pop(schema.GEOMETRIES_RTREE_TRIGGER, None)
+        schema.restore_triggers(conn, self.suspended_triggers.values())
+        warnings = finish_database(conn)
+        self.spatial_index.install(conn)
+        # The polygons the finish copied (xlink:href), indexed as SpatiaLite's trigger does.
+        conn.execute(
+            "SELECT RTreeAlign(?, id, geom) FROM geometries WHERE id > ?",
+            (schema.GEOMETRIES_RTREE, last_loaded),
+        ).fetchall()
+        if rtree_trigger is not None:
+            schema.restore_triggers(conn, [rtree_trigger])
+        self.store_checksums()
+        analyze(conn)
+        return warnings
+
     def close(self) -> None:
-        """Stop the checksum thread (the import is over, or failed)."""
+        """Stop the checksum and packing threads, drop the scratch file (the import is over, or
+        failed)."""
         self._stop_hashing.set()
         self._hashing.shutdown(wait=False)
+        self.spatial_index.close()
 
     def _bookkeeping(self, file_id: int, fs: FileSummary, examples: dict[str, str]) -> None:
         versions = schema.get_metadata(self.conn, "citygml_versions", []) or []
@@ -350,7 +377,8 @@ def import_files(
             conn.execute("PRAGMA cache_size = -8000")
             if db.exists() and not replace:
                 _check_existing(conn, db)
-            with contextlib.closing(_Session(conn, summary, progress)) as session:
+            scratch = db.with_name(f".{db.name}.{os.getpid()}.rtree")
+            with contextlib.closing(_Session(conn, summary, progress, scratch)) as session:
                 for path in citygml:
                     use_worker = (
                         path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
@@ -364,9 +392,7 @@ def import_files(
                     summary.files.append(fs)
                     if on_file is not None:
                         on_file(fs)
-                schema.restore_triggers(conn, session.suspended_triggers)
-                summary.warnings = finish_database(conn)
-                session.store_checksums()
+                summary.warnings = session.finish()
                 conn.executemany(
                     "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",
                     list(summary.warnings.items()),

@@ -1,5 +1,5 @@
-"""Polygons of a batch of city objects -> triangulated rows of geometries, render_triangles, the
-geometries R*Tree, geometry_members and terrain_triangles.
+"""Polygons of a batch of city objects -> triangulated rows of geometries, render_triangles,
+geometry_members and terrain_triangles, and the entries of the geometries R*Tree.
 
 The database writer (database_writer.py) hands its polygons over as a :class:`PolygonBatch`:
 plain arrays and tuples, which pickle in one piece. The importer runs :class:`PolygonWriter` on
@@ -19,7 +19,6 @@ from itertools import repeat
 
 import numpy as np
 
-from cityar_import import schema
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -183,11 +182,13 @@ class PolygonStats:
 
 
 class PolygonWriter:
-    """Triangulates PolygonBatches of one source file and hands their rows to ``sink``."""
+    """Triangulates PolygonBatches of one source file and hands their rows to ``sink``, each
+    polygon's id and MBR (min x, min y, max x, max y) to ``spatial_index`` (rtree_pack.py)."""
 
     def __init__(
         self,
         sink: Callable[[str, list[tuple]], None],
+        spatial_index: Callable[[np.ndarray, np.ndarray], None],
         *,
         srid: int,
         origin: np.ndarray,
@@ -195,6 +196,7 @@ class PolygonWriter:
         first_geometry_id: int,
     ) -> None:
         self._sink = sink
+        self._spatial_index = spatial_index
         self.srid = srid
         self.origin = np.asarray(origin, dtype=np.float64)
         self.source_file_id = source_file_id
@@ -279,12 +281,10 @@ class PolygonWriter:
             )
         )  # fmt: skip
         stats.polygons += len(keep)
-        mbrs = outer_mbr.tolist()
-        rtree_rows = [
-            (ids[j], mbrs[i][0], mbrs[i][2], mbrs[i][1], mbrs[i][3])
-            for j, i in enumerate(keep)
-            if blobs[i] is not None
-        ]
+        indexed = [i for i in keep if blobs[i] is not None]
+        self._spatial_index(
+            np.array([geometry_id[i] for i in indexed], dtype=np.int64), outer_mbr[indexed]
+        )
         triangles_map = (batch.triangles - self.origin).astype("<f4").tobytes()
         size = 9 * 4  # bytes of one triangle
         render_rows = [
@@ -299,12 +299,5 @@ class PolygonWriter:
         self._sink(_RENDER_SQL, render_rows)
         if member_rows:
             self._sink("INSERT INTO geometry_members VALUES (?, ?)", member_rows)
-        # The spatial index's own trigger is suspended during the load (schema.py): it costs 3×
-        # this direct insert of the bbox the polygon's geometry blob carries.
-        self._sink(
-            f"INSERT INTO {schema.GEOMETRIES_RTREE}(pkid, xmin, xmax, ymin, ymax) "
-            "VALUES (?, ?, ?, ?, ?)",
-            rtree_rows,
-        )
         if terrain_rows:
             self._sink(_TERRAIN_SQL, terrain_rows)

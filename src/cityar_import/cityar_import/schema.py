@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from collections.abc import Iterable
 
 SCHEMA_VERSION = 1
 
@@ -256,9 +257,9 @@ GEOMETRY_COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 
 # The SpatiaLite R*Tree of geometries.geom and its insert trigger, which the bulk load suspends:
-# the writer inserts each polygon's bbox into the R*Tree itself.
+# the importer builds the R*Tree after the load (rtree_pack.py).
 GEOMETRIES_RTREE = "idx_geometries_geom"
-_GEOMETRIES_RTREE_TRIGGER = "gii_geometries_geom"
+GEOMETRIES_RTREE_TRIGGER = "gii_geometries_geom"
 
 _COMMON_INDEXED = ("gml_id", "parent_id", "parent_gml_id", "building_id", "room_id")
 
@@ -334,8 +335,8 @@ def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
 def create_indices(conn: sqlite3.Connection, *, plain: bool = True) -> None:
     """Create the id / parent-id / selection indices (``plain``) and the SpatiaLite R*Tree indices.
 
-    The importer creates the R*Trees before the bulk load (it fills the one of ``geometries``
-    itself) and the plain indices after it: built from the finished tables they cost a third of
+    The importer creates the R*Trees before the bulk load (it builds the one of ``geometries``
+    after it: rtree_pack.py) and the plain indices after it: built from the finished tables they cost a third of
     what keeping them up row by row does (measured at ×50 tiles: 0.8 s of inserts less, 0.25 s
     more at the end), and the load is what the two cores share while the end runs on one.
     """
@@ -370,13 +371,14 @@ def get_metadata(conn: sqlite3.Connection, key: str, default: object = None) -> 
     return default if row is None else json.loads(row[0])
 
 
-def suspend_geometry_triggers(conn: sqlite3.Connection) -> list[str]:
-    """Drop SpatiaLite's per-row geometry triggers for a bulk load; returns their DDL.
+def suspend_geometry_triggers(conn: sqlite3.Connection) -> dict[str, str]:
+    """Drop SpatiaLite's per-row geometry triggers for a bulk load; returns their DDL by name.
 
     Each insert otherwise re-checks the geometry constraint and rewrites
     ``geometry_columns_time`` (3× the insert's cost). The importer builds the WKB itself with the
     column's type and SRID, inside a temporary file, and restores the triggers at the end. The
-    trigger that fills the R*Tree of ``geometries`` goes too: the writer fills it directly.
+    trigger that fills the R*Tree of ``geometries`` goes too: the importer builds it after the
+    load.
     """
     tables = [t for t, _, _ in GEOMETRY_COLUMNS]
     marks = ", ".join("?" * len(tables))
@@ -384,14 +386,14 @@ def suspend_geometry_triggers(conn: sqlite3.Connection) -> list[str]:
         f"SELECT name, sql FROM sqlite_master WHERE type = 'trigger' AND tbl_name IN ({marks}) "
         "AND (name LIKE 'ggi_%' OR name LIKE 'ggu_%' OR name LIKE 'tmi_%' OR name LIKE 'tmu_%' "
         "OR name LIKE 'tmd_%' OR name = ?)",
-        (*tables, _GEOMETRIES_RTREE_TRIGGER),
+        (*tables, GEOMETRIES_RTREE_TRIGGER),
     ).fetchall()
     for name, _ in rows:
         conn.execute(f'DROP TRIGGER "{name}"')
-    return [sql for _, sql in rows]
+    return dict(rows)
 
 
-def restore_triggers(conn: sqlite3.Connection, ddl: list[str]) -> None:
+def restore_triggers(conn: sqlite3.Connection, ddl: Iterable[str]) -> None:
     """Recreate triggers dropped by :func:`suspend_geometry_triggers`."""
     for sql in ddl:
         conn.execute(sql)
