@@ -32,8 +32,10 @@ _MAX_CELLS = 51
 _TOWARDS = 1.0 - 1.0 / 8388608.0
 _AWAY = 1.0 + 1.0 / 8388608.0
 _CELL = np.dtype([("id", ">i8"), ("bounds", ">f4", (4,))])
-# Leaves packed per scratch read (memory: ~60 bytes an entry while packing).
-_LEAVES_PER_READ = 1000
+# Leaves packed per scratch read (memory: ~250 bytes an entry while packing).
+_LEAVES_PER_READ = 100
+# The scratch database's page cache, which also bounds its sorter's memory (KiB).
+_SCRATCH_CACHE_KIB = 2000
 _SCHEMA = (
     "CREATE TABLE entries(id INTEGER PRIMARY KEY, xmin REAL, xmax REAL, ymin REAL, ymax REAL)",
     "CREATE TABLE leaf_order(rank INTEGER PRIMARY KEY, id INTEGER, xmin REAL, xmax REAL, "
@@ -112,7 +114,11 @@ class PackedRTree:
         scratch.unlink(missing_ok=True)
         # Used by the load's thread, then the packing thread, never by both at once.
         self._conn = sqlite3.connect(scratch, check_same_thread=False)
-        for pragma in ("journal_mode = OFF", "synchronous = OFF", "cache_size = -8000"):
+        for pragma in (
+            "journal_mode = OFF",
+            "synchronous = OFF",
+            f"cache_size = -{_SCRATCH_CACHE_KIB}",
+        ):
             self._conn.execute(f"PRAGMA {pragma}")
         for ddl in _SCHEMA:
             self._conn.execute(ddl)
