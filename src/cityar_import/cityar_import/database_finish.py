@@ -178,6 +178,8 @@ def _resolve_appearances(conn: sqlite3.Connection) -> str | None:
 
 def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
     """Objects whose only geometry came by xlink:href get their bbox from the copied polygons."""
+    # "copy_of > 0", not "IS NOT NULL": that the planner answered with a scan of every polygon,
+    # once a table (LOD4 x120: 0.15 s -> 0.006 s).
     for table in schema.OBJECT_TABLES:
         if table == "city_models":
             continue
@@ -186,7 +188,7 @@ def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
             "(SELECT min(MbrMinX(geom)), min(MbrMinY(geom)), min(ST_MinZ(geom)), "
             " max(MbrMaxX(geom)), max(MbrMaxY(geom)), max(ST_MaxZ(geom)), 'computed' "
             f" FROM geometries g WHERE g.object_id = {table}.id) "
-            f"WHERE min_x IS NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of IS NOT NULL)"
+            f"WHERE min_x IS NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of > 0)"
         )
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cityar_import import schema
+from cityar_import import schema, segments
 from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord
 from cityar_import.polygon_rows import PolygonBatch
 
@@ -307,21 +307,24 @@ class DatabaseWriter:
         points = np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3))
 
         # Per-polygon bbox (finite points only) for the objects' computed bboxes.
-        finite = np.where(np.isfinite(points), points, np.nan)
         ring_sizes_arr = np.array(ring_sizes, dtype=np.intp)
-        point_poly = np.repeat(np.repeat(np.arange(len(meta)), rings_per_polygon), ring_sizes_arr)
-        poly_min = np.full((len(meta), 3), np.inf)
-        poly_max = np.full((len(meta), 3), -np.inf)
-        ok = ~np.isnan(finite).any(axis=1)
-        np.minimum.at(poly_min, point_poly[ok], finite[ok])
-        np.maximum.at(poly_max, point_poly[ok], finite[ok])
-        # Each object's own polygons' bbox (owners are in object order).
-        owner = np.repeat(np.arange(len(objects)), [len(obj.polygons) for obj in objects])
-        own_box = np.hstack(
-            [np.full((len(objects), 3), np.inf), np.full((len(objects), 3), -np.inf)]
+        finite = points.copy()
+        finite[~np.isfinite(points).all(axis=1)] = np.nan
+        poly_sizes = (
+            np.add.reduceat(ring_sizes_arr, segments.starts(np.array(rings_per_polygon)))
+            if meta
+            else np.zeros(0, np.intp)
         )
-        np.minimum.at(own_box[:, :3], owner, poly_min)
-        np.maximum.at(own_box[:, 3:], owner, poly_max)
+        poly_first = segments.starts(poly_sizes)
+        poly_min = segments.segment_min(finite, poly_first, poly_first + poly_sizes)
+        poly_max = segments.segment_max(finite, poly_first, poly_first + poly_sizes)
+        # Each object's own polygons' bbox (owners are in object order).
+        counts = np.array([len(obj.polygons) for obj in objects], dtype=np.intp)
+        first = segments.starts(counts)
+        own_box = np.hstack(
+            [segments.segment_min(poly_min, first, first + counts),
+             segments.segment_max(poly_max, first, first + counts)]
+        )  # fmt: skip
         own = {
             objects[k].id: tuple(box)
             for k, box in zip(np.flatnonzero(own_box[:, 0] != np.inf).tolist(),

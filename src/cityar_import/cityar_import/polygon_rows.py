@@ -19,6 +19,7 @@ from itertools import repeat
 
 import numpy as np
 
+from cityar_import import segments
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -61,10 +62,6 @@ def polygon_blob(rings: list[np.ndarray], srid: int, mbr: tuple[float, ...]) -> 
     return b"".join((_BLOB_HEADER.pack(0, 1, srid, *mbr, 0x7C), wkb[1:], b"\xfe"))
 
 
-def _starts(sizes: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-
-
 def polygon_blobs(
     points: np.ndarray,
     ring_sizes: np.ndarray,
@@ -78,8 +75,8 @@ def polygon_blobs(
     their number of points: per polygon, struct packing and joining cost 10× that.
     """
     blobs: list[bytes | None] = [None] * len(rings_per_polygon)
-    ring_start = _starts(ring_sizes)
-    first_ring = _starts(rings_per_polygon)
+    ring_start = segments.starts(ring_sizes)
+    first_ring = segments.starts(rings_per_polygon)
     for p in np.flatnonzero(wanted & (rings_per_polygon != 1)).tolist():
         r0 = first_ring[p]
         rings = [
@@ -148,17 +145,14 @@ class PolygonBatch:
     def outer_mbr(self) -> np.ndarray:
         """(P, 4) min_x, min_y, max_x, max_y of each outer ring's finite points: SpatiaLite's MBR
         of a polygon, in its BLOB and its R*Tree."""
-        n_poly = len(self.rings_per_polygon)
-        ok = np.isfinite(self.points).all(axis=1)
-        ring_poly = np.repeat(np.arange(n_poly), self.rings_per_polygon)
-        point_ring = np.repeat(np.arange(len(self.ring_sizes)), self.ring_sizes)
-        point_poly = ring_poly[point_ring]
-        outer = ok & (point_ring == _starts(self.rings_per_polygon)[point_poly])
-        lo = np.full((n_poly, 2), np.inf)
-        hi = np.full((n_poly, 2), -np.inf)
-        np.minimum.at(lo, point_poly[outer], self.points[outer, :2])
-        np.maximum.at(hi, point_poly[outer], self.points[outer, :2])
-        return np.hstack([lo, hi])
+        xy = self.points[:, :2].copy()
+        xy[~np.isfinite(self.points).all(axis=1)] = np.nan
+        outer = segments.starts(self.rings_per_polygon)
+        first = segments.starts(self.ring_sizes)[outer]
+        end = first + self.ring_sizes[outer]
+        return np.hstack(
+            [segments.segment_min(xy, first, end), segments.segment_max(xy, first, end)]
+        )
 
     def triangulate(self) -> TriangulatedBatch:
         """The polygons' triangulation (computed once)."""

@@ -25,6 +25,8 @@ import mapbox_earcut
 import numpy as np
 import shapely
 
+from cityar_import import segments
+
 # A polygon deviating more than this from its plane (m) is flagged non-planar (still triangulated).
 PLANARITY_TOLERANCE_M = 0.01
 _AREA_RELATIVE_TOLERANCE = 1e-6
@@ -52,10 +54,6 @@ class TriangulatedBatch:
     @property
     def offsets(self) -> np.ndarray:
         return np.concatenate([[0], np.cumsum(self.triangle_counts)])
-
-
-def _starts(sizes: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
 
 
 def local_bases(normals: np.ndarray) -> np.ndarray:
@@ -161,10 +159,10 @@ def triangulate_polygons(
             np.zeros(n_poly, bool), ["too few points"] * n_poly, np.zeros(n_poly, np.intp),
         )  # fmt: skip
     ring_poly = np.repeat(np.arange(n_poly), rings_per_polygon)
-    poly_first_ring = _starts(rings_per_polygon)
+    poly_first_ring = segments.starts(rings_per_polygon)
 
     # Drop the closing point and repeated points: a point equal to its cyclic successor.
-    ring_start = _starts(ring_sizes)
+    ring_start = segments.starts(ring_sizes)
     point_ring = np.repeat(np.arange(n_ring), ring_sizes)
     nxt = np.arange(len(points)) + 1
     ring_last = ring_start + ring_sizes - 1
@@ -176,7 +174,7 @@ def triangulate_polygons(
     points = points[keep]
     point_ring = point_ring[keep]
     ring_sizes = np.bincount(point_ring, minlength=n_ring)
-    ring_start = _starts(ring_sizes)
+    ring_start = segments.starts(ring_sizes)
     n_points = np.bincount(ring_poly, weights=ring_sizes, minlength=n_poly).astype(np.intp)
 
     finite_point = np.isfinite(points).all(axis=1)
