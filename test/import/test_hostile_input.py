@@ -102,7 +102,7 @@ def test_bad_input_exits_1_with_position_and_leaves_db_unchanged(
     assert needle in parts[-1]
     assert parts[0].isdigit() and parts[1].isdigit(), "expected file:line:col"
     assert _sha(existing_db) == before
-    assert not list(tmp_path.glob(".*importing"))
+    assert not list(tmp_path.glob(".*importing")) and not list(tmp_path.glob(".*.rtree"))
 
 
 def test_replace_failure_leaves_db_unchanged(

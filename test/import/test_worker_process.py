@@ -157,7 +157,7 @@ def test_worker_failure_is_the_same_error_and_leaves_the_db(
         messages.append(str(caught.value))
     assert messages[0] == messages[1] and messages[0].startswith(f"{bad}:")
     assert _sha(db) == before
-    assert not list(tmp_path.glob(".*importing"))
+    assert not list(tmp_path.glob(".*importing")) and not list(tmp_path.glob(".*.rtree"))
 
 
 def test_worker_crs_mismatch_stops_the_worker(shared_citygml: Path, tmp_path: Path) -> None:

@@ -2,7 +2,8 @@
 
 The import writes into a temporary file beside the target (a copy of it when appending) and moves
 it over the target with ``os.replace`` only when everything succeeded, so a failed or interrupted
-import leaves the target byte-identical.
+import leaves the target byte-identical. The geometries R*Tree's entries wait in a second scratch
+file beside it during the load (rtree_pack.py), deleted either way.
 """
 
 from __future__ import annotations
