@@ -285,13 +285,15 @@ _PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 
 def init_spatial_metadata(conn: sqlite3.Connection) -> None:
-    """SpatiaLite's metadata tables with the full EPSG ``spatial_ref_sys`` (idempotent, ~0.08 s:
-    the importer runs it while its worker reads the first features)."""
+    """SpatiaLite's metadata tables (idempotent; the importer runs it while its worker reads the
+    first features). ``spatial_ref_sys`` starts with WGS84 (EPSG:4326 and its UTM zones) and the
+    undefined SRIDs; :func:`create_tables` adds the model's. The full EPSG list was 6 MB in every
+    database and 0.05 s of every import; ``SELECT InsertEpsgSrid(n)`` adds any other."""
     has_spatial = conn.execute(
         "SELECT count(*) FROM sqlite_master WHERE name = 'spatial_ref_sys'"
     ).fetchone()[0]
     if not has_spatial:
-        conn.execute("SELECT InitSpatialMetadata(1)")
+        conn.execute("SELECT InitSpatialMetadata(1, 'WGS84')")
 
 
 def create_tables(conn: sqlite3.Connection, srid: int) -> None:
@@ -301,6 +303,9 @@ def create_tables(conn: sqlite3.Connection, srid: int) -> None:
     separately by :func:`create_indices`.
     """
     init_spatial_metadata(conn)
+    known = conn.execute("SELECT count(*) FROM spatial_ref_sys WHERE srid = ?", (srid,))
+    if not known.fetchone()[0]:
+        conn.execute("SELECT InsertEpsgSrid(?)", (srid,))
     for ddl in _PLAIN_DDL:
         conn.execute(ddl)
     for table in OBJECT_TABLES:
