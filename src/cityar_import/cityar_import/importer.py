@@ -235,7 +235,7 @@ class _Session:
     def _checksum(self, file_id: int, path: Path) -> None:
         self._checksums.append((file_id, self._hashing.submit(_sha256, path, self._stop_hashing)))
 
-    def store_checksums(self) -> None:
+    def _store_checksums(self) -> None:
         """Wait for the files' checksums and store them in ``source_files``."""
         self.conn.executemany(
             "UPDATE source_files SET sha256 = ? WHERE id = ?",
@@ -258,7 +258,7 @@ class _Session:
         ).fetchall()
         if rtree_trigger is not None:
             schema.restore_triggers(conn, [rtree_trigger])
-        self.store_checksums()
+        self._store_checksums()
         analyze(conn)
         return warnings
 
