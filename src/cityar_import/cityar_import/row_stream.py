@@ -258,9 +258,12 @@ def _worker(path: Path, pipe: Connection, importers_end: Connection) -> None:
     # The fork copied the importer's end of the pipe too: closed here, so that when the importer
     # dies the pipe has no reader left and the next send fails instead of blocking forever.
     importers_end.close()
-    # What the fork inherited (and the collection threshold import_files set) stays as it is:
-    # never traversed by the collector, nor copied by it touching the pages.
+    # What the fork inherited stays as it is: never traversed by the collector, nor copied by it
+    # touching the pages. And the collector is off: the reader makes no reference cycles (records
+    # point to their parents, not back; the NRW tile x50, the Berlin sample x1 and x40 each leave
+    # the same ~700 unreachable objects, from start-up), and collecting was 2 % of its work.
     gc.freeze()
+    gc.disable()
     outbox = _Outbox(pipe)
     try:
         rows = citygml_rows(path, triangulate_here=outbox.behind)
