@@ -126,7 +126,6 @@ class PackedRTree:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._rebuild = False
 
     def add(self, ids: np.ndarray, mbr: np.ndarray) -> None:
         """``ids`` (k,) row ids (not yet in the tree); ``mbr`` (k, 4) float64 min x, min y,
@@ -149,7 +148,6 @@ class PackedRTree:
         existing = conn.execute(f'SELECT count(*) FROM "{self.name}_rowid"').fetchone()[0]
         if existing > self._n_new:
             return
-        self._rebuild = True
         node_size = conn.execute(
             f'SELECT length(data) FROM "{self.name}_node" WHERE nodeno = 1'
         ).fetchone()[0]
@@ -234,7 +232,7 @@ class PackedRTree:
         self._conn.commit()
         conn.commit()
         conn.execute("ATTACH DATABASE ? AS rtree_pack", (str(self.scratch),))
-        if self._rebuild:
+        if self._thread is not None:  # packed: it replaces the tree
             for table in ("node", "rowid", "parent"):
                 conn.execute(f'DELETE FROM "{self.name}_{table}"')
                 conn.execute(
