@@ -28,8 +28,10 @@ _WKB_COUNT = struct.Struct("<I")
 # (class type, rings) and an end byte 0xFE.
 _BLOB_HEADER = struct.Struct("<BBi4dB")
 
-_GEOMETRY_SQL = "INSERT INTO geometries VALUES (" + ", ".join("?" * 25) + ")"
-_RENDER_SQL = f"INSERT INTO render_triangles VALUES ({', '.join('?' * 12)})"
+# Material, texture and copy_of are settled by the finish (database_finish.py): NULL in the SQL,
+# not bound per row (binding None costs sqlite3 0.3-0.6 µs, more than an int).
+_GEOMETRY_SQL = f"INSERT INTO geometries VALUES ({', '.join('?' * 20)}, NULL, NULL, ?, NULL, ?)"
+_RENDER_SQL = f"INSERT INTO render_triangles VALUES ({', '.join('?' * 8)}, NULL, NULL, ?, ?)"
 _TERRAIN_SQL = (
     "INSERT INTO terrain_triangles(relief_id, source_file_id, x0_map_m, y0_map_m, z0_map_m, "
     "x1_map_m, y1_map_m, z1_map_m, x2_map_m, y2_map_m, z2_map_m, geom) "
@@ -270,7 +272,7 @@ class PolygonWriter:
                 pick([int(r) for r in reversed_]), pick(rings_per_polygon.tolist()),
                 pick(batch.n_points.tolist()), pick(area), pick(valid), pick(reasons),
                 pick(counts), pick(batch.triangulated_area_m2.tolist()),
-                repeat(None), repeat(None), repeat(source_file_id), repeat(None), pick(blobs),
+                repeat(source_file_id), pick(blobs),
                 strict=False,
             )
         )  # fmt: skip
@@ -282,8 +284,8 @@ class PolygonWriter:
         triangles_map = (batch.triangles - self.origin).astype("<f4").tobytes()
         size = 9 * 4  # bytes of one triangle
         render_rows = [
-            (ids[j], obj_id[i], cls[i], model[i], building[i], part[i], room[i], lod[i], None,
-             None, counts[i], triangles_map[offsets[i] * size : offsets[i + 1] * size])
+            (ids[j], obj_id[i], cls[i], model[i], building[i], part[i], room[i], lod[i],
+             counts[i], triangles_map[offsets[i] * size : offsets[i + 1] * size])
             for j, i in enumerate(keep)
             if counts[i]
         ]  # fmt: skip
