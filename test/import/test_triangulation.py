@@ -108,3 +108,46 @@ def test_invalid_polygons_are_flagged_not_dropped() -> None:
     assert result.n_points[7] == 4 and abs(result.triangulated_area_m2[7] - 16) < 1e-9
     # The non-planar one is still triangulated so it can be drawn.
     assert result.triangle_counts[3] == 2
+
+
+def test_convex_shortcut_is_what_earcut_returns(monkeypatch) -> None:
+    """Triangles and strictly convex quadrilaterals skip the earcut call: the same triangles, in
+    the same vertex order, as earcut's — either winding, any first vertex, near-degenerate ones
+    (left to earcut) included."""
+    import mapbox_earcut
+
+    from cityar_import import triangulation
+
+    rng = np.random.default_rng(7)
+    rings, flat = [], []
+    for k in range(600):
+        size = 3 + k % 2
+        angles = np.sort(rng.uniform(0, 2 * np.pi, size))
+        xy = np.column_stack([np.cos(angles), np.sin(angles)]) * rng.uniform(0.5, 30.0, (size, 1))
+        if k % 7 == 0:  # a corner within ~1e-9 rad of straight
+            xy[1] = 0.5 * (xy[0] + xy[2]) + 1e-9 * rng.standard_normal(2)
+        if k % 2:
+            xy = xy[::-1]
+        flat.append(xy)
+        rings.append(_place(xy, Rotation.from_quat(rng.standard_normal(4))))
+    sizes = [len(r) for r in rings]
+    fast = triangulate_polygons(np.concatenate(rings), sizes, [1] * len(rings))
+
+    xy_local = np.concatenate(flat)
+    starts = np.cumsum([0, *sizes[:-1]])
+    parts = triangulation._convex_parts(
+        xy_local, starts, np.array(sizes), np.ones(len(rings), np.intp), np.arange(len(rings))
+    )
+    # Convex quadrilaterals and triangles take the shortcut; concave and near-straight ones not.
+    assert 0.5 * len(rings) < len(parts) < 0.95 * len(rings)
+    for p, triangles in parts.items():
+        ring = xy_local[starts[p] : starts[p] + sizes[p]]
+        assert np.array_equal(
+            triangles, mapbox_earcut.triangulate_float64(ring, np.array([sizes[p]], np.uint32))
+        )
+
+    monkeypatch.setattr(triangulation, "_convex_parts", lambda *args: {})
+    slow = triangulate_polygons(np.concatenate(rings), sizes, [1] * len(rings))
+    assert np.array_equal(fast.triangle_counts, slow.triangle_counts)
+    assert np.array_equal(fast.triangles, slow.triangles)
+    assert fast.reasons == slow.reasons

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from itertools import repeat
 
 import mapbox_earcut
 import numpy as np
@@ -31,6 +32,18 @@ from cityar_import import segments
 PLANARITY_TOLERANCE_M = 0.01
 _AREA_RELATIVE_TOLERANCE = 1e-6
 _TOUCH_TOLERANCE_M = 1e-6
+# What earcut returns for a triangle and for a strictly convex quadrilateral, by winding (True:
+# counter-clockwise), whichever vertex comes first: the polygons of most LoD2 models (85 % of an
+# NRW tile's, 60 % of the Berlin sample's), given without the call (~3 µs each). Only where no
+# corner's sine is below _CONVEX_MIN_SINE, so that earcut's own collinearity tests cannot see them
+# otherwise; test_triangulation compares the two.
+_EARCUT_OF_CONVEX = {
+    (3, True): np.array([1, 2, 0], np.uint32),
+    (3, False): np.array([1, 0, 2], np.uint32),
+    (4, True): np.array([2, 3, 0, 2, 0, 1], np.uint32),
+    (4, False): np.array([1, 0, 3, 1, 3, 2], np.uint32),
+}
+_CONVEX_MIN_SINE = 1e-6
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,9 +107,10 @@ def _assemble(
     order = sorted(parts)
     if not order:
         return np.zeros((0, 3), np.intp), counts, np.zeros(n_poly)
-    lengths = np.array([len(parts[p]) for p in order], np.intp)
+    arrays = list(map(parts.__getitem__, order))
+    lengths = np.fromiter(map(len, arrays), np.intp, len(arrays))
     counts[order] = lengths // 3
-    index = np.concatenate([parts[p] for p in order]).astype(np.intp)
+    index = np.concatenate(arrays).astype(np.intp)
     index += np.repeat(starts[order], lengths)
     index = index.reshape(-1, 3)
     t2 = xy[index]
@@ -137,6 +151,28 @@ def _ccw_area(tri2d: np.ndarray) -> tuple[np.ndarray, float]:
     tri2d = tri2d.copy()
     tri2d[flip] = tri2d[flip][:, [0, 2, 1]]
     return tri2d, 0.5 * float(np.abs(signed).sum())
+
+
+def _convex_parts(
+    xy: np.ndarray, start: np.ndarray, n_points: np.ndarray, n_rings: np.ndarray, poly: np.ndarray
+) -> dict[int, np.ndarray]:
+    """earcut's triangles (_EARCUT_OF_CONVEX) of those polygons ``poly`` that are triangles or
+    quadrilaterals of one ring, strictly convex; ``start`` / ``n_points`` their points in ``xy``."""
+    parts: dict[int, np.ndarray] = {}
+    for size in (3, 4):
+        pick = (n_rings == 1) & (n_points == size)
+        if not pick.any():
+            continue
+        corners = xy[start[pick, None] + np.arange(size)]  # (F, size, 2)
+        edges = np.roll(corners, -1, axis=1) - corners
+        following = np.roll(edges, -1, axis=1)
+        cross = edges[..., 0] * following[..., 1] - edges[..., 1] * following[..., 0]
+        bound = _CONVEX_MIN_SINE * np.linalg.norm(edges, axis=2) * np.linalg.norm(following, axis=2)
+        ccw = np.all(cross > bound, axis=1)
+        cw = np.all(cross < -bound, axis=1)
+        for winding, is_ccw in ((ccw, True), (cw, False)):
+            parts.update(zip(poly[pick][winding].tolist(), repeat(_EARCUT_OF_CONVEX[size, is_ccw])))
+    return parts
 
 
 def triangulate_polygons(
@@ -231,7 +267,8 @@ def triangulate_polygons(
         np.cumsum(ring_sizes) - np.repeat(poly_point_start, rings_per_polygon)
     ).astype(np.uint32)
     todo = np.flatnonzero(~skip)
-    parts: dict[int, np.ndarray] = {}
+    parts = _convex_parts(xy, poly_point_start[todo], n_points[todo], rings_per_polygon[todo], todo)
+    todo = todo[~np.isin(todo, np.fromiter(parts, np.intp, len(parts)))] if parts else todo
     for p, a, b, r0, nr in zip(
         todo.tolist(),
         poly_point_start[todo].tolist(),
