@@ -159,6 +159,43 @@ def test_xlinks_resolve_and_semantics(imported: dict[str, Path]) -> None:
     assert heights > 0
 
 
+@pytest.mark.parametrize(
+    "name",
+    ["lod4_building_v2.gml", "b1_lod2_cs_w_sem.gml", "Building_and_garage_LOD2-EPSG25832.gml"],
+)
+def test_reversed_xlink_references(
+    imported: dict[str, Path], shared_citygml: Path, name: str
+) -> None:
+    """An OrientableSurface "-" over an xlink:href'd base surface is a reversed reference, and
+    the copy made for an opening or a surface (the LOD4 room's door and windows) is the source
+    polygon with its ring reversed."""
+    gml = etree.parse(str(shared_citygml / name))
+    gml_ns, xlink = "{http://www.opengis.net/gml}", "{http://www.w3.org/1999/xlink}href"
+    expected = sum(
+        1
+        for el in gml.iter(f"{gml_ns}OrientableSurface")
+        if el.get("orientation", "+").strip() == "-"
+        and any(b.get(xlink) for b in el.iter(f"{gml_ns}baseSurface"))
+    )
+    assert expected > 0
+    conn = connect_spatialite(imported[name], read_only=True)
+    assert conn.execute("SELECT count(*) FROM geometry_refs WHERE reversed = 1").fetchone() == (
+        expected,
+    )
+    copies = conn.execute(
+        "SELECT g.reversed, s.reversed, AsBinary(g.geom), AsBinary(ST_Reverse(s.geom)), r.reversed "
+        "FROM geometries g JOIN geometries s ON s.id = g.copy_of "
+        "JOIN geometry_refs r ON r.object_id = g.object_id AND r.target_gml_id = s.gml_id"
+    ).fetchall()
+    for copy_reversed, source_reversed, copy_wkb, reversed_source_wkb, ref_reversed in copies:
+        if ref_reversed:
+            assert copy_reversed == 1 - source_reversed and copy_wkb == reversed_source_wkb
+        else:
+            assert copy_reversed == source_reversed
+    if name == "lod4_building_v2.gml":
+        assert sum(c[4] for c in copies) == 3  # the room's door and its two windows
+
+
 def test_lod4_room_and_openings(imported: dict[str, Path]) -> None:
     conn = sqlite3.connect(imported["lod4_building_v2.gml"])
     (room_id,) = conn.execute("SELECT id FROM rooms").fetchone()

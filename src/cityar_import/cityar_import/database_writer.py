@@ -408,13 +408,13 @@ class DatabaseWriter:
         self._sink("INSERT INTO objects VALUES (?, ?, ?, ?)", object_rows)
         self._sink("INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows)
         ref_rows = [
-            (obj.id, ref.lod, ref.property, ref.target_gml_id)
+            (obj.id, ref.lod, ref.property, ref.target_gml_id, int(ref.reversed))
             for obj in objects
             for ref in obj.refs
         ]
         if ref_rows:
             self._sink(
-                "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id) "
-                "VALUES (?, ?, ?, ?)",
+                "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id, reversed) "
+                "VALUES (?, ?, ?, ?, ?)",
                 ref_rows,
             )
