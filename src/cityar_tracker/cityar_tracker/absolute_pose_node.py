@@ -57,6 +57,11 @@ MAX_PRIOR_GAP_NS = 200_000_000
 # longer wait for it.
 FRAME_QUEUE = 30
 STREAM_SILENT_S = 1.0
+# An orientation sample farther than this from a frame's stamp is no prior for it (the filter
+# publishes at the IMU's rate, 100-200 Hz): a frame let through because the stream went silent
+# gets none, and no automatic fix — a stale heading had the door's far face win (a fix 8 m off,
+# seen once under load).
+ORIENTATION_MAX_GAP_NS = 50_000_000
 
 
 class DoorCandidates:
@@ -319,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         return out
 
     def r_map_from_cam_at(stamp_ns: int) -> np.ndarray | None:
-        r_map_from_imu = orientations.nearest(stamp_ns)
+        r_map_from_imu = orientations.nearest(stamp_ns, ORIENTATION_MAX_GAP_NS)
         return None if r_map_from_imu is None else r_map_from_imu.as_matrix() @ r_imu_from_cam
 
     def run_estimate(image, header, camera: CameraModel, door_id: str) -> AbsolutePose:
@@ -370,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
         segments = candidates.tracking_edges(t_map_from_cam[:3, 3])
         if segments is None or not len(segments):
             return None
-        at_fused, at_frame = orientations.nearest(fused_ns), orientations.nearest(stamp_ns)
+        at_fused = orientations.nearest(fused_ns, ORIENTATION_MAX_GAP_NS)
+        at_frame = orientations.nearest(stamp_ns, ORIENTATION_MAX_GAP_NS)
         r_turn_cam = (
             None
             if at_fused is None or at_frame is None
@@ -516,6 +522,13 @@ def main(argv: list[str] | None = None) -> int:
         # A frame taken while the phone turns fast is smeared (90°/s × 10 ms ≈ 8 px here) and
         # its stamp's error becomes a rotation error: wait for a steadier one.
         rate = orientations.turn_rate_rad_per_s(stamp_ns)
+        if len(orientations) and orientations.nearest(stamp_ns, ORIENTATION_MAX_GAP_NS) is None:
+            log.info(
+                f"{reason}: no orientation within {ORIENTATION_MAX_GAP_NS / 1e6:.0f} ms of the "
+                "frame's stamp; frame skipped",
+                throttle_duration_sec=5.0,
+            )
+            return
         want_fix = not (max_fixes and fixes[0] >= max_fixes)
         want_fix = want_fix and not (max_turn_rate > 0 and rate > max_turn_rate)
         want_track = use_tracking and rate <= tracking_turn_rate

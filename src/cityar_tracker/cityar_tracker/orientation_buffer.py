@@ -29,11 +29,15 @@ class OrientationBuffer:
         """The stamp of the last sample added (call only when not empty)."""
         return self._samples[-1][0]
 
-    def nearest(self, stamp_ns: int) -> Rotation | None:
-        """The sample nearest to ``stamp_ns`` as world ← phone_imu; None when empty."""
+    def nearest(self, stamp_ns: int, max_gap_ns: int | None = None) -> Rotation | None:
+        """The sample nearest to ``stamp_ns`` as world ← phone_imu; None when empty or when that
+        sample is more than ``max_gap_ns`` away (then it tells nothing of the phone's attitude at
+        the stamp: a phone turning at 90°/s is 90° further after 1 s)."""
         if not self._samples:
             return None
-        _, q = min(self._samples, key=lambda s: abs(s[0] - stamp_ns))
+        t, q = min(self._samples, key=lambda s: abs(s[0] - stamp_ns))
+        if max_gap_ns is not None and abs(t - stamp_ns) > max_gap_ns:
+            return None
         return Rotation.from_quat(q, scalar_first=True)
 
     def turn_rate_rad_per_s(self, stamp_ns: int, half_window_ns: int = 50_000_000) -> float:
