@@ -60,7 +60,7 @@ def _unchanged(value: object) -> object:
 # which for None and bytes ends in a failed attribute lookup that raises and clears an
 # AttributeError: 0.6 µs a None, more than the rest of its binding, in rows that are a third None.
 # A registered adapter is found by a dict lookup instead (×50 tiles: importer CPU in the load
-# -11 %). Binding the value unchanged, it changes nothing else.
+# -11 to -13 %). Binding the value unchanged, it changes nothing else.
 sqlite3.register_adapter(type(None), _unchanged)
 sqlite3.register_adapter(bytes, _unchanged)
 

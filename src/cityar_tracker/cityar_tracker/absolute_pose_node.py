@@ -59,8 +59,8 @@ FRAME_QUEUE = 30
 STREAM_SILENT_S = 1.0
 # An orientation sample farther than this from a frame's stamp is no prior for it (the filter
 # publishes at the IMU's rate, 100-200 Hz): a frame let through because the stream went silent
-# gets none, and no automatic fix — a stale heading had the door's far face win (a fix 8 m off,
-# seen once under load).
+# gets none, and no automatic fix: a stale heading can make the door's far face win (the likely
+# cause of one look-around fix 8 m off, seen once under load and not reproduced).
 ORIENTATION_MAX_GAP_NS = 50_000_000
 
 
