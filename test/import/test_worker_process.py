@@ -1,4 +1,5 @@
-"""Reading in a worker process (row_stream.worker_rows) writes the same database and fails alike."""
+"""Reading in a worker process (row_stream.worker_rows) writes the same database and fails alike;
+so does parsing the coordinates in the importer rather than the reader."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cityar_import import gml_geometry
 from cityar_import.database_writer import FirstIds
 from cityar_import.errors import CityGMLSyntaxError, CityImportError
 from cityar_import.importer import import_files
@@ -198,3 +200,71 @@ def test_worker_exits_when_the_importer_dies(shared_citygml: Path) -> None:
     if alive:
         os.kill(pid, signal.SIGKILL)
     assert not alive, "the worker outlived its importer"
+
+
+_GML = 'xmlns:gml="http://www.opengis.net/gml"'
+
+
+def _ring(coords: str, tag: str = "exterior", dim: str = "") -> str:
+    return (
+        f"<gml:{tag}><gml:LinearRing><gml:posList{dim}>{coords}</gml:posList>"
+        f"</gml:LinearRing></gml:{tag}>"
+    )
+
+
+SQUARE = "0 0 5 4 0 5 4 4 5 0 4 5 0 0 5"
+HOLE = "1 1 5 1 2 5 2 2 5 2 1 5 1 1 5"
+# Polygons the reader leaves as posList texts (plain, holed, reversed, unreadable, odd count, NaN)
+# and ones it parses itself (2D, gml:pos, exterior after interior), in one building.
+POLYGONS = [
+    _ring(SQUARE),
+    _ring(SQUARE) + _ring(HOLE, "interior"),
+    _ring(SQUARE) + _ring("1 1 5 1 2 5 x 2 5 1 1 5", "interior"),
+    _ring("0 0 5 4 0 5 4 4"),
+    _ring("0 0 5 4 0 nan 4 4 5 0 0 5"),
+    _ring("0 0 4 0 4 4 0 0", dim=' srsDimension="2"'),
+    "<gml:exterior><gml:LinearRing><gml:pos>0 0 1</gml:pos><gml:pos>3 0 1</gml:pos>"
+    "<gml:pos>3 3 1</gml:pos><gml:pos>0 0 1</gml:pos></gml:LinearRing></gml:exterior>",
+    _ring(HOLE, "interior") + _ring(SQUARE),
+]
+
+
+def _mixed_document() -> str:
+    members = "".join(
+        f'<gml:surfaceMember><gml:Polygon gml:id="p{k}">{rings}</gml:Polygon></gml:surfaceMember>'
+        for k, rings in enumerate(POLYGONS)
+    )
+    reversed_ = (
+        '<gml:surfaceMember><gml:OrientableSurface orientation="-"><gml:baseSurface>'
+        f'<gml:Polygon gml:id="rev">{_ring(SQUARE)}{_ring(HOLE, "interior")}</gml:Polygon>'
+        "</gml:baseSurface></gml:OrientableSurface></gml:surfaceMember>"
+    )
+    return (
+        '<core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0" '
+        f'xmlns:bldg="http://www.opengis.net/citygml/building/2.0" {_GML}>'
+        '<core:cityObjectMember><bldg:Building gml:id="b"><bldg:boundedBy>'
+        '<bldg:WallSurface gml:id="w"><bldg:lod2MultiSurface>'
+        f'<gml:MultiSurface srsName="EPSG:25832">{members}{reversed_}</gml:MultiSurface>'
+        "</bldg:lod2MultiSurface></bldg:WallSurface></bldg:boundedBy>"
+        "</bldg:Building></core:cityObjectMember></core:CityModel>"
+    )
+
+
+@pytest.mark.parametrize("worker", [False, True])
+def test_coordinates_parsed_in_the_importer_write_what_the_reader_would(
+    worker: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    gml = tmp_path / "mixed.gml"
+    gml.write_text(_mixed_document())
+    deferred, eager = tmp_path / "deferred.sqlite", tmp_path / "eager.sqlite"
+    a = import_files([gml], deferred, progress=False, worker=worker)
+    monkeypatch.setattr(gml_geometry, "_pos_list_texts", lambda *_: None)
+    b = import_files([gml], eager, progress=False, worker=worker)
+    assert a.files[0].invalid_reasons == b.files[0].invalid_reasons
+    assert set(a.files[0].invalid_reasons) == {
+        "unreadable coordinates: could not convert string to float: 'x'",
+        "unreadable coordinates: 8 numbers do not form points of dimension 3",
+        "NaN or infinite coordinate",
+    }
+    assert table_contents(deferred) == table_contents(eager)
+    assert len(table_contents(deferred)["geometries"]) == len(POLYGONS) + 1

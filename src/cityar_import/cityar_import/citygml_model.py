@@ -13,7 +13,12 @@ import numpy as np
 
 @dataclass(slots=True)
 class PolygonRecord:
-    """One gml:Polygon / Triangle / Rectangle: rings (N_i, 3) float64, outer ring first."""
+    """One gml:Polygon / Triangle / Rectangle: rings (N_i, 3) float64, outer ring first.
+
+    Or, where ``ring_texts`` is set, ``rings`` is empty and the rings are still these gml:posList
+    texts (3D, outer ring first, in document order), parsed where there is time for it: by the
+    importer (polygon_rows.py), or by gml_geometry.polygon_rings where the reader needs them.
+    """
 
     rings: list[np.ndarray]
     gml_id: str | None
@@ -23,6 +28,7 @@ class PolygonRecord:
     reversed: bool
     aggregates: tuple[str, ...]
     parse_error: str | None = None
+    ring_texts: list[str] | None = None
 
 
 @dataclass(slots=True)

@@ -1,10 +1,12 @@
 """Reader records -> rows of the city database (schema.py).
 
-Objects and polygons are buffered and flushed in batches of a few thousand polygons: the objects'
-rows go to a sink as ``(INSERT statement, rows)`` pairs, which the importer runs with executemany,
-their polygons as one PolygonBatch, which the importer triangulates into rows (polygon_rows.py) —
-in this process, or after they came over a pipe from a worker process (row_stream.py), so the
-writer never touches the database itself. Things that need the whole file — xlink:href geometry references, appearance
+Objects and polygons are buffered and flushed in batches of a few thousand polygons: the rows of
+``objects`` and ``geometry_refs`` go to a sink as ``(INSERT statement, rows)`` pairs, which the
+importer runs with executemany; the polygons as one PolygonBatch, their coordinates mostly still
+gml:posList texts, with the objects' own rows, whose bboxes need those coordinates: the importer
+parses and triangulates them into rows (polygon_rows.py, object_bboxes.py) — in this process, or
+after they came over a pipe from a worker process (row_stream.py), so the writer never touches
+the database itself. Things that need the whole file — xlink:href geometry references, appearance
 targets, duplicate gml:ids, the city model's computed bbox — are settled afterwards with SQL
 (database_finish.py), so nothing of the document is held in memory.
 """
@@ -20,18 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cityar_import import schema, segments
+from cityar_import import schema
 from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord
+from cityar_import.object_bboxes import PendingObjects
 from cityar_import.polygon_rows import PolygonBatch
 
 # Polygons a flush gathers: 4000 cost both processes 6-11 MB more peak RSS (×50 tiles) for no
 # measurable CPU time.
 FLUSH_POLYGONS = 2000
-# Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially. Surfaces,
-# openings and furniture are reached through their building / room ids instead (an R*Tree insert
-# costs ~20 µs, as much as the rest of an object's row).
-RTREE_CLASSES = frozenset({"CityModel", "Building", "BuildingPart", "Room", "ReliefFeature"})
-
 _BUILDING_TYPED = {
     "class": ("class_code", str),
     "function": ("function", str),
@@ -126,14 +124,6 @@ def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None,
     elif cls == "Room":
         room = obj.id
     return model, building, part, room
-
-
-def _union(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
-    """Union of two ``(min_x, min_y, min_z, max_x, max_y, max_z)`` boxes."""
-    return (
-        min(a[0], b[0]), min(a[1], b[1]), min(a[2], b[2]),
-        max(a[3], b[3]), max(a[4], b[4]), max(a[5], b[5]),
-    )  # fmt: skip
 
 
 def _rgb(text: str) -> tuple[float | None, float | None, float | None]:
@@ -291,87 +281,50 @@ class DatabaseWriter:
         meta: list[tuple] = []
         rings_per_polygon: list[int] = []
         point_arrays: list[np.ndarray] = []
+        ring_sizes: list[int] = []
+        ring_texts: list[str] = []
         for obj in objects:
             if not obj.polygons:
                 continue
             owner_columns = (obj.id, obj.gml_id, obj.cls, *obj.context)
             for poly in obj.polygons:
-                rings = poly.rings
-                rings_per_polygon.append(len(rings))
-                point_arrays.extend(rings)
+                texts = poly.ring_texts
+                if texts is None:
+                    rings = poly.rings
+                    rings_per_polygon.append(len(rings))
+                    point_arrays.extend(rings)
+                    ring_sizes.extend([len(ring) for ring in rings])
+                else:
+                    rings_per_polygon.append(len(texts))
+                    ring_texts.extend(texts)
+                    ring_sizes.extend([-1] * len(texts))
                 meta.append(
                     (*owner_columns, poly.gml_id, poly.lod, poly.property, poly.geometry_type,
                      poly.reversed, poly.parse_error, poly.aggregates)
                 )  # fmt: skip
-        ring_sizes = [len(ring) for ring in point_arrays]
-        points = np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3))
-
-        # Per-polygon bbox (finite points only) for the objects' computed bboxes.
-        ring_sizes_arr = np.array(ring_sizes, dtype=np.intp)
-        finite = points.copy()
-        finite[~np.isfinite(points).all(axis=1)] = np.nan
-        poly_sizes = (
-            np.add.reduceat(ring_sizes_arr, segments.starts(np.array(rings_per_polygon)))
-            if meta
-            else np.zeros(0, np.intp)
-        )
-        poly_first = segments.starts(poly_sizes)
-        poly_min = segments.segment_min(finite, poly_first, poly_first + poly_sizes)
-        poly_max = segments.segment_max(finite, poly_first, poly_first + poly_sizes)
-        # Each object's own polygons' bbox (owners are in object order).
-        counts = np.array([len(obj.polygons) for obj in objects], dtype=np.intp)
-        first = segments.starts(counts)
-        own_box = np.hstack(
-            [segments.segment_min(poly_min, first, first + counts),
-             segments.segment_max(poly_max, first, first + counts)]
-        )  # fmt: skip
-        own = {
-            objects[k].id: tuple(box)
-            for k, box in zip(np.flatnonzero(own_box[:, 0] != np.inf).tolist(),
-                              own_box[own_box[:, 0] != np.inf].tolist(), strict=True)
-        }  # fmt: skip
-        self._bboxes(objects, own)
-        self._insert_objects(objects)
+        pending = self._object_rows(objects)
         self._polygon_sink(
             PolygonBatch(
-                points,
-                ring_sizes_arr,
+                np.concatenate(point_arrays) if point_arrays else np.zeros((0, 3)),
+                np.array(ring_sizes, dtype=np.intp),
                 np.array(rings_per_polygon, dtype=np.intp),
                 meta,
+                pending,
+                ring_texts,
             )
         )
 
-    @staticmethod
-    def _bboxes(objects: list[CityObjectRecord], own: dict[int, tuple[float, ...]]) -> None:
-        """Each object's bbox: its envelope, else its own polygons' and its children's bboxes."""
-        below: dict[int, tuple[float, ...]] = {}
-        for obj in reversed(objects):
-            box = own.get(obj.id)
-            child = below.get(obj.id)
-            if child is not None:
-                box = child if box is None else _union(box, child)
-            if obj.envelope is not None:
-                obj.bbox = obj.envelope
-                obj.bbox_source = "envelope"
-            elif box is not None:
-                obj.bbox = box  # type: ignore[assignment]
-                obj.bbox_source = "computed"
-            parent = obj.parent
-            if parent is not None and obj.bbox is not None and parent.cls != "CityModel":
-                prev = below.get(parent.id)
-                below[parent.id] = obj.bbox if prev is None else _union(prev, obj.bbox)
-
-    def _insert_objects(self, objects: list[CityObjectRecord]) -> None:
-        rows_by_table: dict[str, list[tuple]] = {}
+    def _object_rows(self, objects: list[CityObjectRecord]) -> PendingObjects:
+        """The objects' rows: those of their tables (bboxes to come, object_bboxes.py), and
+        ``objects`` and ``geometry_refs`` to the sink."""
+        pending = PendingObjects()
+        index_of: dict[int, int] = {}
         object_rows = []
-        rtree_rows = []
         source_file_id = self.source_file_id
-        no_bbox = (None,) * 6
-        for obj in objects:
+        for k, obj in enumerate(objects):
             cls = obj.cls
             table = schema.TABLE_OF_CLASS[cls]
             parent = obj.parent
-            bbox = obj.bbox
             attributes = obj.attributes
             generic = obj.generic_attributes
             row = (
@@ -382,8 +335,6 @@ class DatabaseWriter:
                 None if parent is None else parent.gml_id,
                 *obj.context,
                 obj.lod,
-                *(bbox or no_bbox),
-                obj.bbox_source,
                 " | ".join(obj.names) if obj.names else None,
                 obj.description,
                 _to_json(attributes) if attributes else "{}",
@@ -394,19 +345,17 @@ class DatabaseWriter:
             if extra_columns:
                 typed = _typed(table, obj)
                 row += tuple(typed.get(name) for name, _ in extra_columns)
-            rows = rows_by_table.get(table)
-            if rows is None:
-                rows = rows_by_table[table] = []
-            rows.append(row)
+            index_of[obj.id] = k
+            pending.tables.append(table)
+            pending.rows.append(row)
+            pending.parents.append(
+                -1 if parent is None or parent.cls == "CityModel" else index_of.get(parent.id, -1)
+            )
+            pending.envelopes.append(obj.envelope)
+            pending.polygon_counts.append(len(obj.polygons))
             object_rows.append((obj.id, obj.gml_id, cls, table))
-            if bbox is not None and cls in RTREE_CLASSES:
-                rtree_rows.append((obj.id, bbox[0], bbox[3], bbox[1], bbox[4], bbox[2], bbox[5]))
             obj.attributes = {}
-        for table, rows in rows_by_table.items():
-            marks = ", ".join("?" * len(rows[0]))
-            self._sink(f"INSERT INTO {table} VALUES ({marks})", rows)
         self._sink("INSERT INTO objects VALUES (?, ?, ?, ?)", object_rows)
-        self._sink("INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows)
         ref_rows = [
             (obj.id, ref.lod, ref.property, ref.target_gml_id, int(ref.reversed))
             for obj in objects
@@ -418,3 +367,4 @@ class DatabaseWriter:
                 "VALUES (?, ?, ?, ?, ?)",
                 ref_rows,
             )
+        return pending

@@ -190,20 +190,12 @@ def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None
 _DIMENSIONS = {"2": 2, "3": 3}
 
 
-def _polygon(
-    el: etree._Element,
-    name: str,
-    lod: int | None,
-    prop: str,
-    reversed_: bool,
-    aggregates: tuple[str, ...],
-    dim: int,
-    out: GeometryCollector,
-) -> None:
-    rings: list[np.ndarray] = []
-    error: str | None = None
+def _pos_list_texts(el: etree._Element, dim: int, srs_names: set[str]) -> list[str] | None:
+    """The rings of polygon ``el`` as gml:posList texts, outer ring first, when every ring is a
+    gml:LinearRing of one 3D posList and the exterior comes first (the common case); else None.
+    """
+    texts: list[str] = []
     outer_found = False
-    srs_names = out.srs_names
     for child in el:
         tag = child.tag
         is_outer = _BOUNDARY_OF_TAG.get(tag, _UNSEEN)
@@ -217,23 +209,62 @@ def _polygon(
             ring_tag = ring_el.tag
             if type(ring_tag) is not str:
                 continue
+            if ring_tag != _GML_LINEAR_RING or len(ring_el) != 1:
+                return None
+            pos_list = ring_el[0]
+            if pos_list.tag != _GML_POS_LIST:
+                return None
+            srs = pos_list.get("srsName")
+            if srs:
+                srs_names.add(srs)
+            pos_dim = _DIMENSIONS.get(pos_list.get("srsDimension") or "")
+            if pos_dim is None:
+                pos_dim = _dimension(pos_list, _dimension(ring_el, _dimension(el, dim)))
+            # An exterior after another ring would go first: the general path keeps that order.
+            if pos_dim != 3 or (is_outer and texts):
+                return None
+            texts.append(pos_list.text or "")
+            outer_found = outer_found or is_outer
+    return texts if outer_found else None
+
+
+def _polygon(
+    el: etree._Element,
+    name: str,
+    lod: int | None,
+    prop: str,
+    reversed_: bool,
+    aggregates: tuple[str, ...],
+    dim: int,
+    out: GeometryCollector,
+) -> None:
+    geometry_type = "Polygon" if name == "PolygonPatch" else name
+    # The coordinates of the common case are parsed by the importer, in its own process: the
+    # reader's bounds the import (row_stream.py).
+    texts = _pos_list_texts(el, dim, out.srs_names)
+    if texts is not None:
+        out.polygons.append(
+            PolygonRecord(
+                [], el.get(GML_ID), geometry_type, lod, prop, reversed_, aggregates, None, texts
+            )
+        )
+        return
+    rings: list[np.ndarray] = []
+    error: str | None = None
+    outer_found = False
+    srs_names = out.srs_names
+    for child in el:
+        tag = child.tag
+        if type(tag) is not str:
+            continue
+        is_outer = _boundary(tag)
+        if is_outer is None:
+            continue
+        for ring_el in child:
+            if type(ring_el.tag) is not str:
+                continue
             try:
-                # The common case, a gml:LinearRing of one gml:posList, with less Python on the
-                # way; the dimensions of the polygon and the ring only matter where the posList
-                # does not give its own.
-                pos_list = (
-                    ring_el[0] if ring_tag == _GML_LINEAR_RING and len(ring_el) == 1 else None
-                )
-                if pos_list is not None and pos_list.tag == _GML_POS_LIST:
-                    srs = pos_list.get("srsName")
-                    if srs:
-                        srs_names.add(srs)
-                    pos_dim = _DIMENSIONS.get(pos_list.get("srsDimension") or "")
-                    if pos_dim is None:
-                        pos_dim = _dimension(pos_list, _dimension(ring_el, _dimension(el, dim)))
-                    ring = parse_coordinates(pos_list.text or "", pos_dim)
-                else:
-                    ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
+                ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
             except ValueError as err:
                 error = f"unreadable coordinates: {err}"
                 ring = np.zeros((0, 3))
@@ -248,17 +279,31 @@ def _polygon(
         error = error or "no exterior ring"
         rings.insert(0, np.zeros((0, 3)))
     out.polygons.append(
-        PolygonRecord(
-            rings,
-            el.get(GML_ID),
-            "Polygon" if name == "PolygonPatch" else name,
-            lod,
-            prop,
-            reversed_,
-            aggregates,
-            error,
-        )
+        PolygonRecord(rings, el.get(GML_ID), geometry_type, lod, prop, reversed_, aggregates, error)
     )
+
+
+def ring_points(text: str, reversed_: bool) -> tuple[np.ndarray, str | None]:
+    """A 3D gml:posList text -> (N, 3) float64 (reversed where asked) and a parse error, as the
+    reader's general path gives them (an unreadable ring is empty)."""
+    try:
+        ring = parse_coordinates(text, 3)
+    except ValueError as err:
+        return np.zeros((0, 3)), f"unreadable coordinates: {err}"
+    return (ring[::-1] if reversed_ else ring), None
+
+
+def polygon_rings(poly: PolygonRecord) -> tuple[list[np.ndarray], str | None]:
+    """A polygon's rings and parse error, its posList texts parsed where they were left."""
+    if poly.ring_texts is None:
+        return poly.rings, poly.parse_error
+    rings: list[np.ndarray] = []
+    error = poly.parse_error
+    for text in poly.ring_texts:
+        ring, ring_error = ring_points(text, poly.reversed)
+        rings.append(ring)
+        error = ring_error or error
+    return rings, error
 
 
 def parse_geometry(
@@ -334,13 +379,12 @@ def transform_polygons(
     out = []
     for p in polygons:
         rings = []
-        for ring in p.rings:
+        template_rings, error = polygon_rings(p)
+        for ring in template_rings:
             homogeneous = np.column_stack([ring, np.ones(len(ring))])
             moved = homogeneous @ matrix.T
             rings.append(moved[:, :3] + reference_point)
         out.append(
-            PolygonRecord(
-                rings, None, p.geometry_type, p.lod, p.property, p.reversed, (), p.parse_error
-            )
+            PolygonRecord(rings, None, p.geometry_type, p.lod, p.property, p.reversed, (), error)
         )
     return out

@@ -2,11 +2,12 @@
 geometry_members and terrain_triangles, and the entries of the geometries R*Tree.
 
 The database writer (database_writer.py) hands its polygons over as a :class:`PolygonBatch`:
-plain arrays and tuples, which pickle in one piece. The importer runs :class:`PolygonWriter` on
-them in its own process, so that with a worker process (row_stream.py) the polygon rows run beside
-the reading instead of after it, on the core that would otherwise wait for the worker; the
-triangulation runs on whichever side has time for it (the worker triangulates a batch while the
-importer is behind). Either way the rows are the same.
+plain arrays, tuples and the gml:posList texts it leaves unparsed, which pickle in one piece; with
+them its objects' rows, completed here with their bboxes (object_bboxes.py). The importer runs
+:class:`PolygonWriter` on them in its own process, so that with a worker process (row_stream.py)
+the polygon rows run beside the reading instead of after it, on the core that would otherwise
+wait for the worker; the triangulation runs on whichever side has time for it (the worker
+triangulates a batch while the importer is behind). Either way the rows are the same.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from itertools import repeat
 import numpy as np
 
 from cityar_import import segments
+from cityar_import.gml_geometry import ring_points
+from cityar_import.object_bboxes import PendingObjects, object_rows, polygon_boxes
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -129,24 +132,53 @@ def _single_ring_blob(n_points: int) -> np.dtype:
 
 @dataclass
 class PolygonBatch:
-    """P polygons as concatenated rings, with what their rows say about their owners.
+    """P polygons as concatenated rings, with what their rows say about their owners; and the
+    owners' rows, whose bboxes wait for the polygons' coordinates (object_bboxes.py).
 
     ``points`` (N, 3) float64 in the model CRS, ``ring_sizes`` (R,), ``rings_per_polygon`` (P,)
     outer ring first; ``polygons`` one tuple a polygon: (object id, object gml_id, object class, city model
     id, building id, building part id, room id, gml_id, lod, property, geometry type, reversed,
-    parse error, aggregate gml_ids).
+    parse error, aggregate gml_ids). Rings whose size is -1 are still the gml:posList texts
+    ``ring_texts`` (in ring order), parsed by :meth:`resolve`; ``points`` holds the others.
     """
 
     points: np.ndarray
     ring_sizes: np.ndarray
     rings_per_polygon: np.ndarray
     polygons: list[tuple]
+    objects: PendingObjects
+    ring_texts: list[str] = field(default_factory=list)
     # Set where the polygons were triangulated before they came (see row_stream.py).
     triangulation: TriangulatedBatch | None = None
 
+    def resolve(self) -> None:
+        """Parse the rings left as texts (reversed where their polygon is), as the reader would
+        have: an unreadable ring is empty and its polygon gets the parse error."""
+        if not self.ring_texts:
+            return
+        sizes = self.ring_sizes
+        deferred = sizes < 0
+        polygon_of_ring = np.repeat(np.arange(len(self.rings_per_polygon)), self.rings_per_polygon)
+        parsed: list[np.ndarray] = []
+        polygons = self.polygons
+        for text, p in zip(self.ring_texts, polygon_of_ring[deferred].tolist(), strict=True):
+            ring, error = ring_points(text, polygons[p][11])
+            if error is not None:
+                polygons[p] = (*polygons[p][:12], error, polygons[p][13])
+            parsed.append(ring)
+        if deferred.all():
+            pieces = parsed
+        else:
+            eager = iter(np.split(self.points, np.cumsum(sizes[~deferred])[:-1]))
+            texts = iter(parsed)
+            pieces = [next(texts) if d else next(eager) for d in deferred.tolist()]
+        self.points = np.concatenate(pieces) if pieces else np.zeros((0, 3))
+        self.ring_sizes = np.array([len(r) for r in pieces], dtype=np.intp)
+        self.ring_texts = []
+
     def outer_mbr(self) -> np.ndarray:
         """(P, 4) min_x, min_y, max_x, max_y of each outer ring's finite points: SpatiaLite's MBR
-        of a polygon, in its BLOB and its R*Tree."""
+        of a polygon, in its BLOB and its R*Tree (rings resolved)."""
         xy = self.points[:, :2].copy()
         xy[~np.isfinite(self.points).all(axis=1)] = np.nan
         outer = segments.starts(self.rings_per_polygon)
@@ -159,6 +191,7 @@ class PolygonBatch:
     def triangulate(self) -> TriangulatedBatch:
         """The polygons' triangulation (computed once)."""
         if self.triangulation is None:
+            self.resolve()
             self.triangulation = triangulate_polygons(
                 self.points, self.ring_sizes, self.rings_per_polygon
             )
@@ -200,7 +233,16 @@ class PolygonWriter:
         self.stats = PolygonStats()
 
     def write(self, polygons: PolygonBatch) -> None:
-        """Triangulate ``polygons`` and pass on their rows."""
+        """Triangulate ``polygons`` and pass on their rows, their owners' rows first."""
+        polygons.resolve()
+        by_table, rtree_rows = object_rows(
+            polygons.objects,
+            *polygon_boxes(polygons.points, polygons.ring_sizes, polygons.rings_per_polygon),
+        )
+        for table, rows in by_table.items():
+            self._sink(f"INSERT INTO {table} VALUES ({', '.join('?' * len(rows[0]))})", rows)
+        if rtree_rows:
+            self._sink("INSERT INTO object_bbox_rtree VALUES (?, ?, ?, ?, ?, ?, ?)", rtree_rows)
         if not polygons.polygons:
             return
         points = polygons.points

@@ -1,8 +1,10 @@
 """One CityGML file -> a stream of database rows, produced here or in a worker process.
 
 Reading (lxml, the Python walk over the elements) and the object rows are :func:`citygml_rows`, a
-generator of messages; the importer runs the statements it yields, triangulates the polygon
-batches among them into rows (polygon_rows.py) and runs the SQLite inserts. :func:`worker_rows`
+generator of messages; the importer runs the statements it yields, parses the coordinates of the
+polygon batches among them, completes their objects' bboxes, triangulates them into rows
+(polygon_rows.py) and runs the SQLite inserts. The reader bounds the import: what can wait for
+the importer does (the coordinates: ×150 tiles, reader CPU −1.7 s, the importer's +0.9 s). :func:`worker_rows`
 runs the same generator in a forked worker process and passes its messages over a pipe, from a
 sending thread with a short queue, so the two parts use two cores (the rows pickle at ~2 µs a row,
 the records with their numpy rings would cost 10×). While the importer is behind (messages wait in
@@ -39,6 +41,7 @@ import numpy as np
 from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
 from cityar_import.database_writer import DatabaseWriter, FirstIds, PolygonSink, RowSink
 from cityar_import.errors import CityImportError
+from cityar_import.gml_geometry import polygon_rings
 from cityar_import.polygon_rows import PolygonBatch
 
 # Batches held back until the origin can be fixed (an envelope or a first polygon is seen).
@@ -122,7 +125,7 @@ def _first_point(batches: list[FeatureBatch]) -> np.ndarray | None:
             if obj.envelope is not None:
                 return np.array(obj.envelope[:3])
             for poly in obj.polygons:
-                for ring in poly.rings:
+                for ring in polygon_rings(poly)[0]:
                     finite = ring[np.isfinite(ring).all(axis=1)]
                     if len(finite):
                         return finite[0]
@@ -148,7 +151,7 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
             statements.append((sql, rows))
 
     def polygon_sink(polygons: PolygonBatch) -> None:
-        if polygons.polygons:
+        if polygons.polygons or polygons.objects.rows:
             if triangulate_here is not None and triangulate_here():
                 polygons.triangulate()
             statements.append(polygons)

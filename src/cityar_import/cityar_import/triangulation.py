@@ -266,6 +266,14 @@ def triangulate_polygons(
     ring_ends_local = (
         np.cumsum(ring_sizes) - np.repeat(poly_point_start, rings_per_polygon)
     ).astype(np.uint32)
+    # An empty hole (its coordinates unreadable) is no ring to earcut or GEOS, which want each
+    # ring to end after the one before.
+    empty_hole = np.bincount(ring_poly[ring_sizes == 0], minlength=n_poly) > 0
+
+    def ring_ends(p: int, r0: int, nr: int) -> np.ndarray:
+        ends = ring_ends_local[r0 : r0 + nr]
+        return np.unique(ends) if empty_hole[p] else ends
+
     todo = np.flatnonzero(~skip)
     parts = _convex_parts(xy, poly_point_start[todo], n_points[todo], rings_per_polygon[todo], todo)
     todo = todo[~np.isin(todo, np.fromiter(parts, np.intp, len(parts)))] if parts else todo
@@ -277,7 +285,7 @@ def triangulate_polygons(
         rings_per_polygon[todo].tolist(),
         strict=True,
     ):
-        parts[p] = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends_local[r0 : r0 + nr])
+        parts[p] = mapbox_earcut.triangulate_float64(xy[a:b], ring_ends(p, r0, nr))
     index, counts, area_2d = _assemble(parts, poly_point_start, xy, n_poly)
     mismatch = np.abs(area_2d - area) > _AREA_RELATIVE_TOLERANCE * np.maximum(area, 1e-12)
     # earcut can lose a hole that touches the outer ring or another hole once projection has
@@ -286,8 +294,7 @@ def triangulate_polygons(
     repaired: dict[int, np.ndarray] = {}
     for p in np.flatnonzero(mismatch & ~skip & (rings_per_polygon > 1)).tolist():
         a, b = poly_point_start[p], poly_point_end[p]
-        r0, r1 = poly_first_ring[p], poly_first_ring[p] + rings_per_polygon[p]
-        tri2d = _repaired_triangles(xy[a:b], ring_ends_local[r0:r1])
+        tri2d = _repaired_triangles(xy[a:b], ring_ends(p, poly_first_ring[p], rings_per_polygon[p]))
         if tri2d is None:
             continue
         tri2d, tri2d_area = _ccw_area(tri2d)
