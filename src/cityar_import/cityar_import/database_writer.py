@@ -277,7 +277,7 @@ class DatabaseWriter:
             self._target_rows = []
 
     def _write_objects(self, objects: list[CityObjectRecord]) -> None:
-        # One tuple a polygon (see PolygonBatch): the owner's ids (set by add_objects) and its own.
+        # One tuple a polygon (see PolygonBatch); its owner's ids are in the owner's row.
         meta: list[tuple] = []
         rings_per_polygon: list[int] = []
         point_arrays: list[np.ndarray] = []
@@ -286,7 +286,6 @@ class DatabaseWriter:
         for obj in objects:
             if not obj.polygons:
                 continue
-            owner_columns = (obj.id, obj.gml_id, obj.cls, *obj.context)
             for poly in obj.polygons:
                 texts = poly.ring_texts
                 if texts is None:
@@ -299,8 +298,8 @@ class DatabaseWriter:
                     ring_texts.extend(texts)
                     ring_sizes.extend([-1] * len(texts))
                 meta.append(
-                    (*owner_columns, poly.gml_id, poly.lod, poly.property, poly.geometry_type,
-                     poly.reversed, poly.parse_error, poly.aggregates)
+                    (poly.gml_id, poly.lod, poly.property, poly.geometry_type, poly.reversed,
+                     poly.parse_error, poly.aggregates)
                 )  # fmt: skip
         pending = self._object_rows(objects)
         self._polygon_sink(

@@ -9,6 +9,7 @@ the importer, beside a worker process's reading (row_stream.py), which bounds th
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,8 +20,14 @@ from cityar_import import schema, segments
 # openings and furniture are reached through their building / room ids instead (an R*Tree insert
 # costs ~20 µs, as much as the rest of an object's row).
 RTREE_CLASSES = frozenset({"CityModel", "Building", "BuildingPart", "Room", "ReliefFeature"})
+_COLUMNS = [name for name, _ in schema.COMMON_COLUMNS]
 # Where min_x .. max_z, bbox_source go in an object table's row.
-_BBOX_AT = [name for name, _ in schema.COMMON_COLUMNS].index("min_x")
+_BBOX_AT = _COLUMNS.index("min_x")
+# An object's columns that its polygons' rows repeat (polygon_rows.py), from its pending row.
+owner_columns = operator.itemgetter(
+    *(_COLUMNS.index(c) for c in ("id", "gml_id", "class", "city_model_id", "building_id",
+                                  "building_part_id", "room_id"))
+)  # fmt: skip
 _NO_BBOX = (None,) * 7
 
 Box = tuple[float, float, float, float, float, float]

@@ -22,7 +22,7 @@ import numpy as np
 
 from cityar_import import segments
 from cityar_import.gml_geometry import ring_points
-from cityar_import.object_bboxes import PendingObjects, object_rows, polygon_boxes
+from cityar_import.object_bboxes import PendingObjects, object_rows, owner_columns, polygon_boxes
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -136,9 +136,9 @@ class PolygonBatch:
     owners' rows, whose bboxes wait for the polygons' coordinates (object_bboxes.py).
 
     ``points`` (N, 3) float64 in the model CRS, ``ring_sizes`` (R,), ``rings_per_polygon`` (P,)
-    outer ring first; ``polygons`` one tuple a polygon: (object id, object gml_id, object class, city model
-    id, building id, building part id, room id, gml_id, lod, property, geometry type, reversed,
-    parse error, aggregate gml_ids). Rings whose size is -1 are still the gml:posList texts
+    outer ring first; ``polygons`` one tuple a polygon: (gml_id, lod, property, geometry type,
+    reversed, parse error, aggregate gml_ids), in the order of their owners in ``objects``
+    (``polygon_counts`` each), whose rows give the owners' columns. Rings whose size is -1 are still the gml:posList texts
     ``ring_texts`` (in ring order), parsed by :meth:`resolve`; ``points`` holds the others.
     """
 
@@ -162,9 +162,9 @@ class PolygonBatch:
         parsed: list[np.ndarray] = []
         polygons = self.polygons
         for text, p in zip(self.ring_texts, polygon_of_ring[deferred].tolist(), strict=True):
-            ring, error = ring_points(text, polygons[p][11])
+            ring, error = ring_points(text, polygons[p][4])
             if error is not None:
-                polygons[p] = (*polygons[p][:12], error, polygons[p][13])
+                polygons[p] = (*polygons[p][:5], error, polygons[p][6])
             parsed.append(ring)
         if deferred.all():
             pieces = parsed
@@ -248,8 +248,17 @@ class PolygonWriter:
         points = polygons.points
         rings_per_polygon = polygons.rings_per_polygon
         batch = polygons.triangulate()
-        (obj_id, obj_gml_id, cls, model, building, part, room, gml_id, lod, prop, kind,
-         reversed_, parse_error, aggregates) = zip(*polygons.polygons, strict=True)  # fmt: skip
+        objects = polygons.objects
+        owners = [
+            owner
+            for row, count in zip(objects.rows, objects.polygon_counts, strict=True)
+            if count
+            for owner in repeat(owner_columns(row), count)
+        ]
+        obj_id, obj_gml_id, cls, model, building, part, room = zip(*owners, strict=True)
+        gml_id, lod, prop, kind, reversed_, parse_error, aggregates = zip(
+            *polygons.polygons, strict=True
+        )
         n = len(obj_id)
         stats = self.stats
         srid = self.srid
