@@ -12,6 +12,7 @@ points are not surfaces: they are counted, not stored.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -190,12 +191,8 @@ def parse_ring(ring: etree._Element, dim: int, srs_names: set[str] | None = None
 _DIMENSIONS = {"2": 2, "3": 3}
 
 
-def _pos_list_texts(el: etree._Element, dim: int, srs_names: set[str]) -> list[str] | None:
-    """The rings of polygon ``el`` as gml:posList texts, outer ring first, when every ring is a
-    gml:LinearRing of one 3D posList and the exterior comes first (the common case); else None.
-    """
-    texts: list[str] = []
-    outer_found = False
+def _boundary_rings(el: etree._Element) -> Iterator[tuple[bool, etree._Element]]:
+    """(outer?, ring element) of polygon ``el``'s boundaries, in document order."""
     for child in el:
         tag = child.tag
         is_outer = _BOUNDARY_OF_TAG.get(tag, _UNSEEN)
@@ -206,25 +203,33 @@ def _pos_list_texts(el: etree._Element, dim: int, srs_names: set[str]) -> list[s
         if is_outer is None:
             continue
         for ring_el in child:
-            ring_tag = ring_el.tag
-            if type(ring_tag) is not str:
-                continue
-            if ring_tag != _GML_LINEAR_RING or len(ring_el) != 1:
-                return None
-            pos_list = ring_el[0]
-            if pos_list.tag != _GML_POS_LIST:
-                return None
-            srs = pos_list.get("srsName")
-            if srs:
-                srs_names.add(srs)
-            pos_dim = _DIMENSIONS.get(pos_list.get("srsDimension") or "")
-            if pos_dim is None:
-                pos_dim = _dimension(pos_list, _dimension(ring_el, _dimension(el, dim)))
-            # An exterior after another ring would go first: the general path keeps that order.
-            if pos_dim != 3 or (is_outer and texts):
-                return None
-            texts.append(pos_list.text or "")
-            outer_found = outer_found or is_outer
+            if type(ring_el.tag) is str:
+                yield is_outer is True, ring_el
+
+
+def _pos_list_texts(el: etree._Element, dim: int, srs_names: set[str]) -> list[str] | None:
+    """The rings of polygon ``el`` as gml:posList texts, outer ring first, when every ring is a
+    gml:LinearRing of one 3D posList and the exterior comes first (the common case); else None.
+    """
+    texts: list[str] = []
+    outer_found = False
+    for is_outer, ring_el in _boundary_rings(el):
+        if ring_el.tag != _GML_LINEAR_RING or len(ring_el) != 1:
+            return None
+        pos_list = ring_el[0]
+        if pos_list.tag != _GML_POS_LIST:
+            return None
+        srs = pos_list.get("srsName")
+        if srs:
+            srs_names.add(srs)
+        pos_dim = _DIMENSIONS.get(pos_list.get("srsDimension") or "")
+        if pos_dim is None:
+            pos_dim = _dimension(pos_list, _dimension(ring_el, _dimension(el, dim)))
+        # An exterior after another ring would go first: the general path keeps that order.
+        if pos_dim != 3 or (is_outer and texts):
+            return None
+        texts.append(pos_list.text or "")
+        outer_found = outer_found or is_outer
     return texts if outer_found else None
 
 
@@ -253,28 +258,19 @@ def _polygon(
     error: str | None = None
     outer_found = False
     srs_names = out.srs_names
-    for child in el:
-        tag = child.tag
-        if type(tag) is not str:
-            continue
-        is_outer = _boundary(tag)
-        if is_outer is None:
-            continue
-        for ring_el in child:
-            if type(ring_el.tag) is not str:
-                continue
-            try:
-                ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
-            except ValueError as err:
-                error = f"unreadable coordinates: {err}"
-                ring = np.zeros((0, 3))
-            if reversed_:
-                ring = ring[::-1]
-            if is_outer:
-                rings.insert(0, ring)
-                outer_found = True
-            else:
-                rings.append(ring)
+    for is_outer, ring_el in _boundary_rings(el):
+        try:
+            ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
+        except ValueError as err:
+            error = f"unreadable coordinates: {err}"
+            ring = np.zeros((0, 3))
+        if reversed_:
+            ring = ring[::-1]
+        if is_outer:
+            rings.insert(0, ring)
+            outer_found = True
+        else:
+            rings.append(ring)
     if not outer_found:
         error = error or "no exterior ring"
         rings.insert(0, np.zeros((0, 3)))
