@@ -1,7 +1,8 @@
 """What the streaming reader hands the database writer: plain records, no XML left in them.
 
-Coordinates are float64 in the model CRS (metres). Records of one top-level feature live only
-until the writer has stored them, so memory stays bounded by the largest single feature.
+Coordinates are float64 in the model CRS (metres), or still gml:posList texts (PolygonRecord).
+Records of one top-level feature live only until the writer has stored them, so memory stays
+bounded by the largest single feature.
 """
 
 from __future__ import annotations
@@ -60,8 +61,6 @@ class CityObjectRecord:
     # Filled by the writer.
     id: int = 0
     context: tuple[int | None, int | None, int | None, int | None] = (None, None, None, None)
-    bbox: tuple[float, float, float, float, float, float] | None = None
-    bbox_source: str | None = None
 
 
 @dataclass(slots=True)
