@@ -130,6 +130,10 @@ def _single_ring_blob(n_points: int) -> np.dtype:
     )  # fmt: skip
 
 
+# Where a polygon's tuple in a PolygonBatch holds its reversed flag and its parse error.
+_REVERSED, _PARSE_ERROR = 4, 5
+
+
 @dataclass
 class PolygonBatch:
     """P polygons as concatenated rings, with what their rows say about their owners; and the
@@ -138,8 +142,9 @@ class PolygonBatch:
     ``points`` (N, 3) float64 in the model CRS, ``ring_sizes`` (R,), ``rings_per_polygon`` (P,)
     outer ring first; ``polygons`` one tuple a polygon: (gml_id, lod, property, geometry type,
     reversed, parse error, aggregate gml_ids), in the order of their owners in ``objects``
-    (``polygon_counts`` each), whose rows give the owners' columns. Rings whose size is -1 are still the gml:posList texts
-    ``ring_texts`` (in ring order), parsed by :meth:`resolve`; ``points`` holds the others.
+    (``polygon_counts`` each), whose rows give the owners' columns. Rings whose size is -1 are
+    still the gml:posList texts ``ring_texts`` (in ring order), parsed by :meth:`resolve`;
+    ``points`` holds the others.
     """
 
     points: np.ndarray
@@ -162,9 +167,10 @@ class PolygonBatch:
         parsed: list[np.ndarray] = []
         polygons = self.polygons
         for text, p in zip(self.ring_texts, polygon_of_ring[deferred].tolist(), strict=True):
-            ring, error = ring_points(text, polygons[p][4])
+            ring, error = ring_points(text, polygons[p][_REVERSED])
             if error is not None:
-                polygons[p] = (*polygons[p][:5], error, polygons[p][6])
+                meta = polygons[p]
+                polygons[p] = (*meta[:_PARSE_ERROR], error, *meta[_PARSE_ERROR + 1 :])
             parsed.append(ring)
         if deferred.all():
             pieces = parsed
