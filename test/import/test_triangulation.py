@@ -85,6 +85,19 @@ def test_hole_touching_the_outer_ring_and_holes_touching_each_other() -> None:
     assert abs(result.triangulated_area_m2[0] - expected) <= 1e-6 * expected
 
 
+def test_an_empty_hole_is_flagged_and_the_rest_triangulated() -> None:
+    # An unreadable interior ring comes as an empty one (gml_geometry.py); holes on either side.
+    outer = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
+    hole = np.array([[2, 2], [2, 4], [4, 4], [4, 2]], float)
+    outer_m, hole_m = (_place(r, Rotation.identity()) for r in (outer, hole))
+    # Polygon 0: outer, empty hole, hole; polygon 1: outer, empty hole.
+    result = triangulate_polygons(
+        np.concatenate([outer_m, hole_m, outer_m]), [4, 0, 4, 4, 0], [3, 2]
+    )
+    assert result.reasons == ["hole with fewer than 3 points"] * 2
+    assert abs(result.triangulated_area_m2[0] - 96) < 1e-6 and result.triangle_counts[1] == 2
+
+
 def test_invalid_polygons_are_flagged_not_dropped() -> None:
     square = np.array([[0, 0, 0], [4, 0, 0], [4, 4, 0], [0, 4, 0]], float) + UTM
     bowtie = np.array([[0, 0, 0], [4, 4, 0], [4, 0, 0], [0, 4, 0.0]]) + UTM

@@ -3,13 +3,13 @@
 Reading (lxml, the Python walk over the elements) and the object rows are :func:`citygml_rows`, a
 generator of messages; the importer runs the statements it yields, parses the coordinates of the
 polygon batches among them, completes their objects' bboxes, triangulates them into rows
-(polygon_rows.py) and runs the SQLite inserts. The reader bounds the import: what can wait for
-the importer does (the coordinates: ×150 tiles, reader CPU −1.7 s, the importer's +0.9 s). :func:`worker_rows`
-runs the same generator in a forked worker process and passes its messages over a pipe, from a
-sending thread with a short queue, so the two parts use two cores (the rows pickle at ~2 µs a row,
-the records with their numpy rings would cost 10×). While the importer is behind (messages wait in
-the queue) the worker triangulates the batches itself: the work splits evenly whichever side the
-file or the machine makes slower.
+(polygon_rows.py) and runs the SQLite inserts. The reader bounds the import: what can wait for the
+importer does (the coordinates: ×150 tiles, reader CPU −1.7 s, the importer's +0.9 s).
+:func:`worker_rows` runs the same generator in a forked worker process and passes its messages over
+a pipe, from a sending thread with a short queue, so the two parts use two cores (the rows pickle
+at ~2 µs a row, the records with their numpy rings would cost 10×). While the importer is behind
+(messages wait in the queue) the worker triangulates the batches itself: the work splits evenly
+whichever side the file or the machine makes slower.
 
 The protocol, identical in both: first a :class:`Header` (the file's srsNames and first point),
 answered with a :class:`WriterStart` (SRID, origin, ids — what only the database knows); then
