@@ -4,10 +4,11 @@ For each size, in fresh subprocesses, ``BENCH_ROUNDS`` (default 3) rounds of a b
 pass over the file (every element's end event, cleared) followed by the full ``cityar`` import;
 prints MB/s, objects/s, peak RSS of the importer and of its worker process (which reads the file),
 their peak PSS together (the memory they use; sampled) and the time ratio import / bare pass, of
-the best round of each and of their medians. This machine is a guest whose hypervisor at times
-gives its CPU time to others ("steal", /proc/stat; printed): the import, on both cores, loses up to
-1.6× then, the bare pass, on one, less, so one pair of runs says little: the best of each is the
-figure least disturbed, the medians show the spread. CPU seconds include the worker's. Targets (issue 3): peak memory ≤ 150 MB at every size,
+the best round of each, of their medians and of each round (its two runs back to back). This
+machine is a guest whose hypervisor at times gives its CPU time to others ("steal", /proc/stat;
+printed): the import, on both cores, loses up to 1.6× then, the bare pass, on one, less, so one
+pair of runs says little: the best of each is the figure least disturbed, the medians show the
+spread. CPU seconds include the worker's. Targets (issue 3): peak memory ≤ 150 MB at every size,
 ratio ≤ 3.
 Run: ``.venv/bin/pytest test/bench/bench_import.py -s -o addopts=""`` (sizes via BENCH_TILES,
 e.g. ``BENCH_TILES=5,20``; rounds via BENCH_ROUNDS).
@@ -177,17 +178,20 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
     print()
     print(
         f"{'tiles':>5} {'file MB':>8} {'bare s':>7} {'import s':>8} {'MB/s':>6} {'objects':>8} "
-        f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'median':>6} {'cpu ratio':>9} {'RSS MB':>7} "
+        f"{'obj/s':>7} {'polygons':>8} {'ratio':>6} {'median':>6} {'rounds':>9} {'cpu ratio':>9} "
+        f"{'RSS MB':>7} "
         f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7} {'steal %':>7}"
     )
     for n, mb, bares, fulls, db_mb in rows:
         bare = min(bares, key=lambda r: r["s"])
         full = min(fulls, key=lambda r: r["s"])
         median = statistics.median(f["s"] for f in fulls) / statistics.median(b["s"] for b in bares)
+        in_round = [f["s"] / b["s"] for b, f in zip(bares, fulls, strict=True)]
         print(
             f"{n:>5} {mb:>8.1f} {bare['s']:>7.2f} {full['s']:>8.2f} {mb / full['s']:>6.1f} "
             f"{full['objects']:>8.0f} {full['objects'] / full['s']:>7.0f} "
             f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} {median:>6.2f} "
+            f"{f'{min(in_round):.2f}-{max(in_round):.2f}':>9} "
             f"{full['cpu_s'] / bare['cpu_s']:>9.2f} "
             f"{max(f['rss_mb'] for f in fulls):>7.1f} "
             f"{max(f['worker_rss_mb'] for f in fulls):>10.1f} "
@@ -195,7 +199,8 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
             f"{max(bare['steal_pct'], full['steal_pct']):>7.1f}"
         )
     print(
-        f"(best of {ROUNDS} rounds of each; 'median': the ratio of the medians; memory: the peak "
+        f"(best of {ROUNDS} rounds of each; 'median': the ratio of the medians; 'rounds': each "
+        "round's import over its own bare pass, run just before it (lowest-highest); memory: the peak "
         "over the rounds; steal: CPU time the hypervisor gave other guests during the best rounds, "
         "share of this machine's)"
     )
