@@ -3,7 +3,9 @@
 For each size, in fresh subprocesses, ``BENCH_ROUNDS`` (default 3) rounds of a bare lxml iterparse
 pass over the file (every element's end event, cleared) followed by the full ``cityar`` import;
 prints MB/s, objects/s, peak RSS of the importer and of its worker process (which reads the file),
-their peak PSS together (the memory they use; sampled) and the time ratio import / bare pass, of
+their peak PSS together (the memory they use, sampled in one more, untimed import: reading
+/proc/PID/smaps_rollup of both every 20 ms took ~6 ms a time, a sixth of a core, which the timed
+rounds would lose to it, ×150 ratio ~0.3 higher) and the time ratio import / bare pass, of
 the best round of each, of their medians and of each round (its two runs back to back). This
 machine is a guest whose hypervisor at times gives its CPU time to others ("steal", /proc/stat;
 printed): the import, on both cores, loses up to 1.6× then, the bare pass, on one, less, so one
@@ -140,16 +142,17 @@ def _steal_ticks() -> int:
     return 0
 
 
-def _run(script: str, *args: str) -> dict[str, float]:
-    """Run ``script`` in a fresh interpreter; its JSON line plus the peak PSS sampled every 20 ms
-    and the share of the machine's CPU time stolen by the hypervisor meanwhile (%)."""
+def _run(script: str, *args: str, sample_pss: bool = False) -> dict[str, float]:
+    """Run ``script`` in a fresh interpreter; its JSON line plus the share of the machine's CPU
+    time stolen by the hypervisor meanwhile (%) and, with ``sample_pss``, the peak PSS sampled
+    every 20 ms (else 0: the sampling costs the run CPU time)."""
     steal_before, start = _steal_ticks(), time.perf_counter()
     proc = subprocess.Popen(
         [sys.executable, "-c", script, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
     peak_pss = 0.0
-    while proc.poll() is None:
+    while sample_pss and proc.poll() is None:
         peak_pss = max(peak_pss, _pss_mb(proc.pid))
         time.sleep(0.02)
     out, err = proc.communicate()
@@ -172,7 +175,8 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
         for _ in range(ROUNDS):
             bares.append(_run(_BARE, str(gml)))
             fulls.append(_run(_IMPORT, str(gml), str(db)))
-        rows.append((n, mb, bares, fulls, db.stat().st_size / 1e6))
+        memory = _run(_IMPORT, str(gml), str(db), sample_pss=True)
+        rows.append((n, mb, bares, fulls, memory, db.stat().st_size / 1e6))
         gml.unlink()
         db.unlink()
     print()
@@ -182,7 +186,7 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
         f"{'RSS MB':>7} "
         f"{'worker RSS':>10} {'PSS MB':>7} {'bare RSS':>8} {'DB MB':>7} {'steal %':>7}"
     )
-    for n, mb, bares, fulls, db_mb in rows:
+    for n, mb, bares, fulls, memory, db_mb in rows:
         bare = min(bares, key=lambda r: r["s"])
         full = min(fulls, key=lambda r: r["s"])
         median = statistics.median(f["s"] for f in fulls) / statistics.median(b["s"] for b in bares)
@@ -193,16 +197,16 @@ def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
             f"{full['polygons']:>8.0f} {full['s'] / bare['s']:>6.2f} {median:>6.2f} "
             f"{f'{min(in_round):.2f}-{max(in_round):.2f}':>9} "
             f"{full['cpu_s'] / bare['cpu_s']:>9.2f} "
-            f"{max(f['rss_mb'] for f in fulls):>7.1f} "
-            f"{max(f['worker_rss_mb'] for f in fulls):>10.1f} "
-            f"{max(f['pss_mb'] for f in fulls):>7.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f} "
+            f"{max(f['rss_mb'] for f in [*fulls, memory]):>7.1f} "
+            f"{max(f['worker_rss_mb'] for f in [*fulls, memory]):>10.1f} "
+            f"{memory['pss_mb']:>7.1f} {bare['rss_mb']:>8.1f} {db_mb:>7.1f} "
             f"{max(bare['steal_pct'], full['steal_pct']):>7.1f}"
         )
     print(
         f"(best of {ROUNDS} rounds of each; 'median': the ratio of the medians; 'rounds': each "
-        "round's import over its own bare pass, run just before it (lowest-highest); memory: the peak "
-        "over the rounds; steal: CPU time the hypervisor gave other guests during the best rounds, "
-        "share of this machine's)"
+        "round's import over its own bare pass, run just before it (lowest-highest); memory: the "
+        "peak over the rounds and one more import, the only one whose PSS is sampled; steal: CPU "
+        "time the hypervisor gave other guests during the best rounds, share of this machine's)"
     )
-    per_tile = {(f["objects"] - 1) / n for n, _, _, fulls, _ in rows for f in fulls}
+    per_tile = {(f["objects"] - 1) / n for n, _, _, fulls, _, _ in rows for f in fulls}
     assert len(per_tile) == 1, f"object counts not proportional to the tiles: {per_tile}"
