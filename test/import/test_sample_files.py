@@ -19,7 +19,7 @@ from lxml import etree
 from cityar_import.database_info import database_info
 from cityar_import.errors import CityImportError
 from cityar_import.importer import import_files
-from cityar_import.schema import TABLE_OF_CLASS
+from cityar_import.schema import OBJECT_TABLES, TABLE_OF_CLASS
 from cityar_import.spatialite import connect_spatialite
 
 SAMPLES = [
@@ -223,6 +223,114 @@ def test_city_model_bbox_holds_its_buildings(imported: dict[str, Path]) -> None:
         "OR b.min_z < m.min_z OR b.max_z > m.max_z"
     ).fetchone()[0]
     assert outside == 0
+
+
+def model_envelope(path: Path) -> tuple[float, ...] | None:
+    """The CityModel's own gml:Envelope (min x, y, z, max x, y, z), read here with lxml."""
+    for _, el in etree.iterparse(str(path), events=("end",)):
+        name = etree.QName(el).localname
+        if name in MEMBERS:
+            return None
+        if name == "Envelope" and etree.QName(el.getparent().getparent()).localname == "CityModel":
+            lower, upper = (np.array((c.text or "").split(), float) for c in el)
+            return (*np.minimum(lower, upper).tolist(), *np.maximum(lower, upper).tolist())
+    return None
+
+
+def objects_union(conn: sqlite3.Connection) -> dict[int, tuple[float, ...]]:
+    """By city model id, the union of the bboxes of every object of the model, in SQL."""
+    parts = " UNION ALL ".join(
+        f"SELECT city_model_id, min_x, min_y, min_z, max_x, max_y, max_z FROM {t}"
+        for t in OBJECT_TABLES
+        if t != "city_models"
+    )
+    rows = conn.execute(
+        f"SELECT city_model_id, min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), "
+        f"max(max_z) FROM ({parts}) WHERE min_x IS NOT NULL GROUP BY city_model_id"
+    )
+    return {model: tuple(box) for model, *box in rows}
+
+
+def assert_model_bbox(conn: sqlite3.Connection, model_id: int, envelope: tuple | None) -> None:
+    """The model's bbox is its envelope widened to all its objects (or theirs alone)."""
+    content = objects_union(conn)[model_id]
+    *bbox, source = conn.execute(
+        "SELECT min_x, min_y, min_z, max_x, max_y, max_z, bbox_source FROM city_models "
+        "WHERE id = ?",
+        (model_id,),
+    ).fetchone()
+    if envelope is None:
+        assert (tuple(bbox), source) == (content, "computed")
+    else:
+        union = (*np.minimum(envelope[:3], content[:3]), *np.maximum(envelope[3:], content[3:]))
+        assert tuple(bbox) == union
+        assert source == ("envelope" if union == envelope else "envelope+computed")
+    # The R*Tree holds float32 bounds: at UTM coordinates within a metre.
+    assert conn.execute(
+        "SELECT min_x, min_y, min_z, max_x, max_y, max_z FROM object_bbox_rtree WHERE id = ?",
+        (model_id,),
+    ).fetchone() == pytest.approx(bbox, abs=1.0)
+
+
+@pytest.mark.parametrize("name", SAMPLES)
+def test_city_model_bbox_is_its_envelope_and_objects(
+    name: str, imported: dict[str, Path], shared_citygml: Path
+) -> None:
+    conn = sqlite3.connect(imported[name])
+    (model_id,) = conn.execute("SELECT id FROM city_models").fetchone()
+    assert_model_bbox(conn, model_id, model_envelope(shared_citygml / name))
+
+
+_X, _Y = 458800.0, 5438300.0
+_ENVELOPED_ELSEWHERE = f"""<?xml version="1.0" encoding="UTF-8"?>
+<core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0"
+ xmlns:bldg="http://www.opengis.net/citygml/building/2.0" xmlns:gml="http://www.opengis.net/gml"
+ xmlns:xlink="http://www.w3.org/1999/xlink">
+ <core:cityObjectMember><bldg:Building gml:id="B">
+  <bldg:boundedBy><bldg:WallSurface gml:id="W1">
+   <gml:boundedBy><gml:Envelope srsName="EPSG:25832">
+    <gml:lowerCorner>{_X} {_Y} 50</gml:lowerCorner><gml:upperCorner>{_X + 1} {_Y + 1} 51</gml:upperCorner>
+   </gml:Envelope></gml:boundedBy>
+   <bldg:lod2MultiSurface><gml:MultiSurface><gml:surfaceMember>
+    <gml:Polygon gml:id="far"><gml:exterior><gml:LinearRing><gml:posList srsDimension="3">
+     {_X + 10} {_Y + 10} 50 {_X + 11} {_Y + 10} 50 {_X + 11} {_Y + 10} 60 {_X + 10} {_Y + 10} 50
+    </gml:posList></gml:LinearRing></gml:exterior></gml:Polygon>
+   </gml:surfaceMember></gml:MultiSurface></bldg:lod2MultiSurface>
+  </bldg:WallSurface></bldg:boundedBy>
+  <bldg:boundedBy><bldg:WallSurface gml:id="W2">
+   <bldg:lod2MultiSurface xlink:href="#far"/>
+  </bldg:WallSurface></bldg:boundedBy>
+ </bldg:Building></core:cityObjectMember>
+</core:CityModel>
+"""
+
+
+def test_city_model_bbox_holds_xlinked_copies_and_appends(
+    tmp_path: Path, shared_citygml: Path
+) -> None:
+    """A polygon outside its owner's envelope, xlink:href'd by another surface: the copy's bbox
+    widens the city model's (no envelope: its objects' alone). An appended file's model gets its
+    own bbox; the first model's stays."""
+    gml = tmp_path / "enveloped_elsewhere.gml"
+    gml.write_text(_ENVELOPED_ELSEWHERE, encoding="utf-8")
+    db = tmp_path / "city.sqlite"
+    import_files([gml], db, progress=False)
+    conn = sqlite3.connect(db)
+    assert conn.execute("SELECT min_x, max_x FROM boundary_surfaces ORDER BY id").fetchall() == [
+        (_X, _X + 1),  # W1: its envelope
+        (_X + 10, _X + 11),  # W2: the copy of "far"
+    ]
+    assert_model_bbox(conn, 1, None)
+    assert conn.execute("SELECT max_x FROM city_models").fetchone() == (_X + 11,)
+    first = conn.execute("SELECT * FROM city_models").fetchall()
+    conn.close()
+    second = shared_citygml / "Building_LOD2-EPSG25832.gml"
+    import_files([second], db, progress=False)
+    conn = sqlite3.connect(db)
+    models = [m for (m,) in conn.execute("SELECT id FROM city_models ORDER BY id")]
+    assert len(models) == 2
+    assert conn.execute("SELECT * FROM city_models WHERE id = ?", (models[0],)).fetchall() == first
+    assert_model_bbox(conn, models[1], model_envelope(second))
 
 
 def test_info_json_has_the_contract_keys(

@@ -15,6 +15,7 @@ from collections import Counter
 import numpy as np
 
 from cityar_import import schema
+from cityar_import.object_bboxes import union
 
 # Objects whose xlink:href'd geometry is copied to them: semantic leaves (the interior side of a
 # door referencing the exterior door's polygon, reversed). Containers (Building, BuildingPart,
@@ -192,20 +193,29 @@ def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
         )
 
 
-def _city_model_bboxes(conn: sqlite3.Connection) -> None:
-    parts = " UNION ALL ".join(
-        f"SELECT city_model_id, min_x, min_y, min_z, max_x, max_y, max_z FROM {t} "
-        "WHERE min_x IS NOT NULL"
-        for t in schema.OBJECT_TABLES
-        if t != "city_models"
-    )
-    rows = conn.execute(
-        f"SELECT city_model_id, min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), "
-        f"max(max_z) FROM ({parts}) GROUP BY city_model_id"
-    ).fetchall()
-    for model_id, *content in rows:
-        if model_id is None:
-            continue
+def _city_model_bboxes(
+    conn: sqlite3.Connection, loaded: dict[int, tuple[float, ...]], *, copies: bool
+) -> None:
+    """Widen the city models' bboxes to their objects': ``loaded`` by model id (the union of the
+    bboxes of the objects this import loaded, as the importer made them), and, with ``copies``,
+    those of the objects that got xlink:href'd polygons (_bboxes_from_copies). A model of an
+    earlier import holds them already: scanning every object table for them was most of an
+    append's finish (×150 tiles: 0.15 s)."""
+    content = dict(loaded)
+    if copies:
+        parts = " UNION ALL ".join(
+            f"SELECT city_model_id, min_x, min_y, min_z, max_x, max_y, max_z FROM {t} "
+            "WHERE min_x IS NOT NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of > 0)"
+            for t in schema.OBJECT_TABLES
+            if t != "city_models"
+        )
+        for model_id, *box in conn.execute(
+            f"SELECT city_model_id, min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), "
+            f"max(max_z) FROM ({parts}) WHERE city_model_id IS NOT NULL GROUP BY city_model_id"
+        ):
+            known = content.get(model_id)
+            content[model_id] = tuple(box) if known is None else union(known, tuple(box))
+    for model_id, content_box in sorted(content.items()):
         row = conn.execute(
             "SELECT min_x, min_y, min_z, max_x, max_y, max_z, bbox_source FROM city_models "
             "WHERE id = ?",
@@ -215,13 +225,11 @@ def _city_model_bboxes(conn: sqlite3.Connection) -> None:
             continue
         *own, source = row
         if source is None:
-            bbox, source = content, "computed"
+            bbox, source = list(content_box), "computed"
         else:
             # An envelope that does not hold all features (a tile's buildings reaching over its
             # edge, a wrong envelope) is widened so "which model holds P" still finds them.
-            bbox = [min(a, b) for a, b in zip(own[:3], content[:3], strict=True)] + [
-                max(a, b) for a, b in zip(own[3:], content[3:], strict=True)
-            ]
+            bbox = list(union(tuple(own), content_box))
             if bbox != own:
                 source = "envelope+computed"
         conn.execute(
@@ -236,8 +244,11 @@ def _city_model_bboxes(conn: sqlite3.Connection) -> None:
         )
 
 
-def finish_database(conn: sqlite3.Connection) -> Counter[str]:
-    """Settle the whole-database steps; returns warnings by kind (with counts)."""
+def finish_database(
+    conn: sqlite3.Connection, model_content: dict[int, tuple[float, ...]]
+) -> Counter[str]:
+    """Settle the whole-database steps; returns warnings by kind (with counts).
+    ``model_content``: by city model id, the union of the bboxes of the objects loaded."""
     warnings: Counter[str] = Counter()
     schema.create_indices(conn)
     duplicates = _rename_duplicates(conn)
@@ -255,9 +266,10 @@ def finish_database(conn: sqlite3.Connection) -> Counter[str]:
     if theme is not None:
         schema.set_metadata(conn, "appearance_theme", theme)
     # After the appearances, so the copies inherit their source polygon's material.
-    if _materialise_refs(conn):
+    copies = _materialise_refs(conn) > 0
+    if copies:
         _bboxes_from_copies(conn)
-    _city_model_bboxes(conn)
+    _city_model_bboxes(conn, model_content, copies=copies)
     bbox = conn.execute(
         "SELECT min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), max(max_z) "
         "FROM city_models"

@@ -117,6 +117,8 @@ class _Session:
         self._hashing = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self._stop_hashing = threading.Event()
         self._checksums: list[tuple[int, concurrent.futures.Future[str]]] = []
+        # By city model id, the union of the bboxes of the objects loaded (database_finish.py).
+        self._model_content: dict[int, tuple[float, ...]] = {}
         if self.srid is not None:
             self._tables_ready()
 
@@ -220,6 +222,8 @@ class _Session:
             bar.close()
         self._checksum(source_file_id, path)
         stats = polygon_writer.stats if polygon_writer is not None else PolygonStats()
+        if polygon_writer is not None:
+            self._model_content.update(polygon_writer.model_content)
         fs.version = message.version
         fs.classes = message.classes
         fs.polygons = stats.polygons
@@ -262,7 +266,7 @@ class _Session:
         self.spatial_index.start(conn)
         rtree_trigger = self.suspended_triggers.pop(schema.GEOMETRIES_RTREE_TRIGGER, None)
         schema.restore_triggers(conn, self.suspended_triggers.values())
-        warnings = finish_database(conn)
+        warnings = finish_database(conn, self._model_content)
         self.spatial_index.install(conn)
         # The polygons the finish copied (xlink:href), indexed as SpatiaLite's trigger does.
         conn.execute(

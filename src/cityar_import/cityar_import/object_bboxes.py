@@ -28,6 +28,7 @@ owner_columns = operator.itemgetter(
     *(_COLUMNS.index(c) for c in ("id", "gml_id", "class", "city_model_id", "building_id",
                                   "building_part_id", "room_id"))
 )  # fmt: skip
+_MODEL_AT = _COLUMNS.index("city_model_id")
 _NO_BBOX = (None,) * 7
 
 Box = tuple[float, float, float, float, float, float]
@@ -51,7 +52,7 @@ class PendingObjects:
     polygon_counts: list[int] = field(default_factory=list)
 
 
-def _union(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+def union(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
     """Union of two ``(min_x, min_y, min_z, max_x, max_y, max_z)`` boxes."""
     return (
         min(a[0], b[0]), min(a[1], b[1]), min(a[2], b[2]),
@@ -77,9 +78,11 @@ def polygon_boxes(
 
 def object_rows(
     objects: PendingObjects, polygon_min: np.ndarray, polygon_max: np.ndarray
-) -> tuple[dict[str, list[tuple]], list[tuple]]:
-    """The objects' rows by table (in the order tables first occur) with their bbox columns, and
-    their object_bbox_rtree rows; ``polygon_min`` / ``polygon_max`` from :func:`polygon_boxes`."""
+) -> tuple[dict[str, list[tuple]], list[tuple], dict[int, tuple[float, ...]]]:
+    """The objects' rows by table (in the order tables first occur) with their bbox columns,
+    their object_bbox_rtree rows, and by city model id the union of the bboxes of its objects
+    among them (the content a model's own bbox is widened to, database_finish.py);
+    ``polygon_min`` / ``polygon_max`` from :func:`polygon_boxes`."""
     counts = np.array(objects.polygon_counts, dtype=np.intp)
     first = segments.starts(counts)
     own_box = np.hstack(
@@ -99,7 +102,7 @@ def object_rows(
         box = own.get(k)
         child = below.get(k)
         if child is not None:
-            box = child if box is None else _union(box, child)
+            box = child if box is None else union(box, child)
         envelope = envelopes[k]
         if envelope is not None:
             box, sources[k] = envelope, "envelope"
@@ -109,9 +112,11 @@ def object_rows(
         parent = parents[k]
         if parent >= 0 and box is not None:
             prev = below.get(parent)
-            below[parent] = box if prev is None else _union(prev, box)
+            below[parent] = box if prev is None else union(prev, box)
     by_table: dict[str, list[tuple]] = {}
     rtree_rows = []
+    boxed: list[tuple[float, ...]] = []
+    boxed_models: list[int | None] = []
     for table, row, box, source in zip(objects.tables, objects.rows, bboxes, sources, strict=True):
         rows = by_table.get(table)
         if rows is None:
@@ -122,4 +127,23 @@ def object_rows(
         rows.append(row[:_BBOX_AT] + box + (source,) + row[_BBOX_AT:])
         if row[2] in RTREE_CLASSES:
             rtree_rows.append((row[0], box[0], box[3], box[1], box[4], box[2], box[5]))
-    return by_table, rtree_rows
+        if table != "city_models":
+            boxed.append(box)
+            boxed_models.append(row[_MODEL_AT])
+    return by_table, rtree_rows, _content_boxes(boxed, boxed_models)
+
+
+def _content_boxes(
+    boxes: list[tuple[float, ...]], models: list[int | None]
+) -> dict[int, tuple[float, ...]]:
+    """Union of ``boxes`` by city model id (objects outside any model left out)."""
+    content: dict[int, tuple[float, ...]] = {}
+    if not boxes:
+        return content
+    array = np.array(boxes, dtype=np.float64)
+    distinct = set(models)
+    for model in distinct - {None}:
+        of_model = array if len(distinct) == 1 else array[[m == model for m in models]]
+        content[model] = (*of_model[:, :3].min(axis=0).tolist(),
+                          *of_model[:, 3:].max(axis=0).tolist())  # fmt: skip
+    return content

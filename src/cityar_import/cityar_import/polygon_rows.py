@@ -22,7 +22,13 @@ import numpy as np
 
 from cityar_import import segments
 from cityar_import.gml_geometry import ring_points
-from cityar_import.object_bboxes import PendingObjects, object_rows, owner_columns, polygon_boxes
+from cityar_import.object_bboxes import (
+    PendingObjects,
+    object_rows,
+    owner_columns,
+    polygon_boxes,
+    union,
+)
 from cityar_import.triangulation import TriangulatedBatch, triangulate_polygons
 
 _WKB_POLYGON_HEADER = struct.Struct("<BII")
@@ -218,7 +224,11 @@ class PolygonStats:
 
 class PolygonWriter:
     """Triangulates PolygonBatches of one source file and hands their rows to ``sink``, each
-    polygon's id and MBR (min x, min y, max x, max y) to ``spatial_index`` (rtree_pack.py)."""
+    polygon's id and MBR (min x, min y, max x, max y) to ``spatial_index`` (rtree_pack.py).
+
+    ``model_content``: by city model id, the union of its objects' bboxes so far (min x, y, z,
+    max x, y, z; model CRS).
+    """
 
     def __init__(
         self,
@@ -237,14 +247,18 @@ class PolygonWriter:
         self.source_file_id = source_file_id
         self._next_geometry_id = first_geometry_id
         self.stats = PolygonStats()
+        self.model_content: dict[int, tuple[float, ...]] = {}
 
     def write(self, polygons: PolygonBatch) -> None:
         """Triangulate ``polygons`` and pass on their rows, their owners' rows first."""
         polygons.resolve()
-        by_table, rtree_rows = object_rows(
+        by_table, rtree_rows, content = object_rows(
             polygons.objects,
             *polygon_boxes(polygons.points, polygons.ring_sizes, polygons.rings_per_polygon),
         )
+        for model, box in content.items():
+            known = self.model_content.get(model)
+            self.model_content[model] = box if known is None else union(known, box)
         for table, rows in by_table.items():
             self._sink(f"INSERT INTO {table} VALUES ({', '.join('?' * len(rows[0]))})", rows)
         if rtree_rows:
