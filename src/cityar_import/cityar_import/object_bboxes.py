@@ -138,12 +138,12 @@ def _content_boxes(
 ) -> dict[int, tuple[float, ...]]:
     """Union of ``boxes`` by city model id (objects outside any model left out)."""
     content: dict[int, tuple[float, ...]] = {}
-    if not boxes:
-        return content
-    array = np.array(boxes, dtype=np.float64)
     distinct = set(models)
     for model in distinct - {None}:
-        of_model = array if len(distinct) == 1 else array[[m == model for m in models]]
-        content[model] = (*of_model[:, :3].min(axis=0).tolist(),
-                          *of_model[:, 3:].max(axis=0).tolist())  # fmt: skip
+        if len(distinct) == 1:
+            of_model = boxes
+        else:
+            of_model = [b for b, m in zip(boxes, models, strict=True) if m == model]
+        columns = list(zip(*of_model, strict=True))
+        content[model] = (*map(min, columns[:3]), *map(max, columns[3:]))
     return content
