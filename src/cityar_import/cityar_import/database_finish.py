@@ -2,9 +2,9 @@
 
 Duplicate gml:ids are renamed, xlink:href geometry references counted against the polygons they
 name (0 = dangling), polygons get their X3DMaterial / texture from appearance targets (directly or
-through an aggregate's gml:id), city models without an envelope get their bbox from their
-features, the plain indices are built (schema.create_indices: not kept up during the load), and the
-database bbox goes into metadata.
+through an aggregate's gml:id), city models' bboxes are widened to their features' (gathered
+during the load), the dense plain indices are built (schema.create_indices: not kept up during
+the load), and the database bbox goes into metadata.
 """
 
 from __future__ import annotations

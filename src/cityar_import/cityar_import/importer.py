@@ -124,7 +124,7 @@ class _Session:
 
     def _tables_ready(self) -> None:
         # Indices first: creating the spatial index (re)creates the triggers suspended here.
-        schema.create_indices(self.conn, plain=False)
+        schema.create_indices(self.conn, dense=False)
         self.suspended_triggers = schema.suspend_geometry_triggers(self.conn)
 
     def _source_file(self, path: Path, kind: str) -> int:

@@ -341,24 +341,32 @@ def _plain_indices() -> list[tuple[str, str, tuple[str, ...]]]:
     return out
 
 
+def _partial(columns: tuple[str, ...]) -> bool:
+    return len(columns) == 1 and columns[0] in _SPARSE_COLUMNS
+
+
 def _index_ddl(name: str, table: str, columns: tuple[str, ...]) -> str:
     """CREATE INDEX for a plain index; one on a single column of _SPARSE_COLUMNS is partial."""
     ddl = f"CREATE INDEX IF NOT EXISTS {name} ON {table}({', '.join(columns)})"
-    if len(columns) == 1 and columns[0] in _SPARSE_COLUMNS:
+    if _partial(columns):
         ddl += f" WHERE {columns[0]} IS NOT NULL"
     return ddl
 
 
-def create_indices(conn: sqlite3.Connection, *, plain: bool = True) -> None:
-    """Create the id / parent-id / selection indices (``plain``) and the SpatiaLite R*Tree indices.
+def create_indices(conn: sqlite3.Connection, *, dense: bool = True) -> None:
+    """Create the SpatiaLite R*Tree indices, the partial plain indices (of _SPARSE_COLUMNS) and,
+    with ``dense``, the other plain indices (ids, parent ids, selection).
 
-    The importer creates the R*Trees before the bulk load (it builds the one of ``geometries``
-    after it: rtree_pack.py) and the plain indices after it: built from the finished tables they cost a third of
-    what keeping them up row by row does (measured at ×50 tiles: 0.8 s of inserts less, 0.25 s
-    more at the end), and the load is what the two cores share while the end runs on one.
+    The importer creates all but the dense ones before the bulk load (it builds the R*Tree of
+    ``geometries`` after it: rtree_pack.py): a row NULL in a partial index's column is not in it,
+    so keeping it up costs the load next to nothing, while building it at the end scans its whole
+    table (×150 tiles: 0.12 s for the 14). The dense ones after the load: built from the finished
+    tables they cost a third of what keeping them up row by row does (measured at ×50 tiles:
+    0.8 s of inserts less, 0.25 s more at the end), and the load is what the two cores share
+    while the end runs on one.
     """
-    if plain:
-        for name, table, columns in _plain_indices():
+    for name, table, columns in _plain_indices():
+        if dense or _partial(columns):
             conn.execute(_index_ddl(name, table, columns))
     for table, column, _ in GEOMETRY_COLUMNS:
         has_index = conn.execute(
