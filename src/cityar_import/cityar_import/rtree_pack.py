@@ -5,9 +5,9 @@ Why by hand: SQLite's R*Tree has no bulk load, and an insert costs ~9 µs (it ru
 statements to rewrite nodes up the tree) — a fifth of the importer's CPU time, on a machine whose
 two cores the import shares. Here an entry costs a plain insert during the load; the packing runs
 in a thread beside the finish (database_finish.py, SQLite lets go of the GIL), on the core the
-finish leaves idle, reading and writing only the scratch file, with SQLite's sorter for the order
-so memory stays flat however large the file; the main connection then copies the three shadow
-tables over (~0.3 µs an entry). The tree holds exactly the entries SQLite's inserts would make
+finish leaves idle, reading and writing only the scratch file, with SQLite's sorter for the x
+order and one vertical slice (~√n entries) in memory at a time for the y order, so memory stays
+flat; the main connection then copies the three shadow tables over (~0.3 µs an entry). The tree holds exactly the entries SQLite's inserts would make
 (the float32 bounds rounded outwards as rtree.c rounds them; ``rtreecheck`` passes); only the
 node layout differs, and SQLite reads and updates any valid layout.
 
@@ -19,6 +19,7 @@ number above) and the bounds as 4-byte floats (min x, max x, min y, max y), all 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import sqlite3
 import threading
@@ -32,14 +33,10 @@ _MAX_CELLS = 51
 _TOWARDS = 1.0 - 1.0 / 8388608.0
 _AWAY = 1.0 + 1.0 / 8388608.0
 _CELL = np.dtype([("id", ">i8"), ("bounds", ">f4", (4,))])
-# Leaves packed per scratch read (memory: ~250 bytes an entry while packing).
-_LEAVES_PER_READ = 100
 # The scratch database's page cache, which also bounds its sorter's memory (KiB).
 _SCRATCH_CACHE_KIB = 2000
 _SCHEMA = (
     "CREATE TABLE entries(id INTEGER PRIMARY KEY, xmin REAL, xmax REAL, ymin REAL, ymax REAL)",
-    "CREATE TABLE leaf_order(rank INTEGER PRIMARY KEY, id INTEGER, xmin REAL, xmax REAL, "
-    "ymin REAL, ymax REAL)",
     # As the R*Tree's shadow tables, so the copy into them is SQLite's plain transfer.
     "CREATE TABLE tree_node(nodeno INTEGER PRIMARY KEY, data)",
     "CREATE TABLE tree_rowid(rowid INTEGER PRIMARY KEY, nodeno)",
@@ -176,26 +173,26 @@ class PackedRTree:
             sizes.append(math.ceil(sizes[-1] / _MAX_CELLS))
         first = [1 + sum(sizes[level + 1 :]) for level in range(len(sizes))]
         depth = len(sizes) - 1
-        # The leaves, streamed in sort-tile-recursive order from SQLite's sorter.
+        # The leaves: the entries from SQLite's sorter by centre x, one vertical slice (a whole
+        # number of leaves; ~sqrt(n) entries in memory) at a time, each sorted here by centre y.
         slice_entries = math.ceil(math.sqrt(sizes[0])) * _MAX_CELLS
-        conn.execute(
-            "INSERT INTO leaf_order(id, xmin, xmax, ymin, ymax) SELECT id, xmin, xmax, ymin, ymax "
-            "FROM (SELECT *, (row_number() OVER (ORDER BY xmin + xmax, id) - 1) / ? AS slice "
-            "FROM entries) ORDER BY slice, ymin + ymax, id",
-            (slice_entries,),
-        )
-        conn.execute(
-            f"INSERT INTO tree_rowid SELECT id, {first[0]} + (rank - 1) / {_MAX_CELLS} "
-            "FROM leaf_order"
-        )
         leaf_bounds = []
-        rows = conn.execute("SELECT id, xmin, xmax, ymin, ymax FROM leaf_order ORDER BY rank")
+        rows = conn.execute(
+            "SELECT id, xmin, xmax, ymin, ymax FROM entries ORDER BY xmin + xmax, id"
+        )
         node = first[0]
-        while not self._stop.is_set() and (chunk := rows.fetchmany(_MAX_CELLS * _LEAVES_PER_READ)):
+        while not self._stop.is_set() and (chunk := rows.fetchmany(slice_entries)):
             ids = np.array([r[0] for r in chunk], np.int64)
-            bounds = np.array([r[1:] for r in chunk], np.float32)
+            bounds = np.array([r[1:] for r in chunk], np.float64)
+            order = np.lexsort((ids, bounds[:, 2] + bounds[:, 3]))
+            ids, bounds = ids[order], bounds[order].astype(np.float32)
             conn.executemany(
                 "INSERT INTO tree_node VALUES (?, ?)", _nodes(node, ids, bounds, 0, node_size)
+            )
+            # One statement a slice: json_each's loop in C, not a bound insert an entry (3x).
+            conn.execute(
+                f"INSERT INTO tree_rowid SELECT value, ? + key / {_MAX_CELLS} FROM json_each(?)",
+                (node, json.dumps(ids.tolist())),
             )
             leaf_bounds.append(_run_bounds(bounds))
             node += math.ceil(len(chunk) / _MAX_CELLS)
