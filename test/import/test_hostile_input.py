@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from cityar_import.database_info import database_info, database_messages
+from cityar_import.importer import import_files
 from cityar_tracker.cli import main
 
 HEAD = """<?xml version="1.0" encoding="UTF-8"?>
@@ -169,6 +170,20 @@ def test_dangling_xlink_is_reported(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert any("dangling" in k for k in kinds)
     refs = dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
     assert refs == {"b1-p": 1, "nowhere": 0}
+
+
+def test_empty_xlink_is_counted_dangling(tmp_path: Path) -> None:
+    solid = (
+        "<bldg:lod2Solid><gml:Solid><gml:exterior><gml:CompositeSurface>"
+        '<gml:surfaceMember xlink:href="#"/><gml:surfaceMember xlink:href="#b1-p"/>'
+        "</gml:CompositeSurface></gml:exterior></gml:Solid></bldg:lod2Solid>"
+    )
+    src = tmp_path / "empty_href.gml"
+    src.write_text(HEAD + building("b1", SQUARE, solid) + TAIL)
+    db = tmp_path / "empty_href.sqlite"
+    import_files([src], db, progress=False)
+    refs = dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
+    assert refs == {"": 0, "b1-p": 1}
 
 
 def test_unknown_elements_are_skipped_and_counted(

@@ -65,13 +65,16 @@ def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
         "WHERE copy_of IS NOT NULL AND gml_id IS NOT NULL LIMIT 1"
     ).fetchone()
     originals = " AND g.copy_of IS NULL" if copies_named else ""
+    # The references in the order of their targets (their index), so that the lookups walk the
+    # two gml:id indices in order, not at random: the page cache holds what they need next
+    # (x150 tiles: 0.39 -> 0.29 s).
     conn.execute(
-        "UPDATE geometry_refs SET n_polygons = "
+        "UPDATE geometry_refs INDEXED BY idx_geometry_refs_target_gml_id SET n_polygons = "
         "(SELECT count(*) FROM geometries g WHERE g.gml_id = geometry_refs.target_gml_id"
         f"{originals}) + "
         "(SELECT count(*) FROM geometry_members m "
         " WHERE m.aggregate_gml_id = geometry_refs.target_gml_id) "
-        "WHERE n_polygons IS NULL"
+        "WHERE n_polygons IS NULL AND target_gml_id >= ''"
     )
     # A scan of the table, not of the target index (the planner's choice for DISTINCT), which
     # looked up every reference's row at random for its count: x300 tiles 0.5 -> 0.03 s.
