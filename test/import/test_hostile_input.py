@@ -154,36 +154,37 @@ def test_duplicate_gml_ids_are_renamed_and_reported(
     assert database_info(db)["counts"]["Building"] == 2
 
 
-def test_dangling_xlink_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    solid = (
+def _xlinked_solid(*hrefs: str) -> str:
+    """An lod2Solid whose surface members are these xlink:hrefs."""
+    members = "".join(f'<gml:surfaceMember xlink:href="{h}"/>' for h in hrefs)
+    return (
         "<bldg:lod2Solid><gml:Solid><gml:exterior><gml:CompositeSurface>"
-        '<gml:surfaceMember xlink:href="#b1-p"/><gml:surfaceMember xlink:href="#nowhere"/>'
-        "</gml:CompositeSurface></gml:exterior></gml:Solid></bldg:lod2Solid>"
+        f"{members}</gml:CompositeSurface></gml:exterior></gml:Solid></bldg:lod2Solid>"
     )
+
+
+def _ref_counts(db: Path) -> dict[str, int]:
+    return dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
+
+
+def test_dangling_xlink_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     src = tmp_path / "dangling.gml"
-    src.write_text(HEAD + building("b1", SQUARE, solid) + TAIL)
+    src.write_text(HEAD + building("b1", SQUARE, _xlinked_solid("#b1-p", "#nowhere")) + TAIL)
     db = tmp_path / "dangling.sqlite"
     code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
     assert code == 0
     assert "dangling xlink:href" in err and "nowhere" in err
     kinds = [k for k, _, _ in database_messages(db)]
     assert any("dangling" in k for k in kinds)
-    refs = dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
-    assert refs == {"b1-p": 1, "nowhere": 0}
+    assert _ref_counts(db) == {"b1-p": 1, "nowhere": 0}
 
 
 def test_empty_xlink_is_counted_dangling(tmp_path: Path) -> None:
-    solid = (
-        "<bldg:lod2Solid><gml:Solid><gml:exterior><gml:CompositeSurface>"
-        '<gml:surfaceMember xlink:href="#"/><gml:surfaceMember xlink:href="#b1-p"/>'
-        "</gml:CompositeSurface></gml:exterior></gml:Solid></bldg:lod2Solid>"
-    )
     src = tmp_path / "empty_href.gml"
-    src.write_text(HEAD + building("b1", SQUARE, solid) + TAIL)
+    src.write_text(HEAD + building("b1", SQUARE, _xlinked_solid("#", "#b1-p")) + TAIL)
     db = tmp_path / "empty_href.sqlite"
     import_files([src], db, progress=False)
-    refs = dict(sqlite3.connect(db).execute("SELECT target_gml_id, n_polygons FROM geometry_refs"))
-    assert refs == {"": 0, "b1-p": 1}
+    assert _ref_counts(db) == {"": 0, "b1-p": 1}
 
 
 def test_unknown_elements_are_skipped_and_counted(
