@@ -7,9 +7,10 @@ two cores the import shares. Here an entry costs a plain insert during the load;
 in a thread beside the finish (database_finish.py, SQLite lets go of the GIL), on the core the
 finish leaves idle, reading and writing only the scratch file, with SQLite's sorter for the x
 order and one vertical slice (~√n entries) in memory at a time for the y order, so memory stays
-flat; the main connection then copies the three shadow tables over (~0.3 µs an entry). The tree holds exactly the entries SQLite's inserts would make
-(the float32 bounds rounded outwards as rtree.c rounds them; ``rtreecheck`` passes); only the
-node layout differs, and SQLite reads and updates any valid layout.
+flat; the main connection then copies the three shadow tables over (~0.3 µs an entry). The tree
+holds exactly the entries SQLite's inserts would make (the float32 bounds rounded outwards as
+rtree.c rounds them; ``rtreecheck`` passes); only the node layout differs, and SQLite reads and
+updates any valid layout.
 
 Node format (SQLite's rtree.c): a BLOB of the tree's node size; 2 bytes tree depth (node 1, the
 root, only), 2 bytes cell count, then cells of an 8-byte id (a row's id in a leaf, a child node's
