@@ -1,6 +1,6 @@
 # The ROS wheels' exported *__rosidl_generator_py targets carry include paths of the machine that
 # built the wheels (/opt/python/cpXY-...). Point them at this interpreter's headers instead, or
-# CMake rejects the non-existent paths at generate time (PLATFORM.md).
+# CMake rejects the non-existent paths at generate time (docs/PLATFORM.md).
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
 get_property(_cityar_targets DIRECTORY PROPERTY IMPORTED_TARGETS)
 foreach(_t IN LISTS _cityar_targets)

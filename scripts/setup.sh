@@ -49,11 +49,12 @@ if [ "$(cat "$stamp_msgs" 2>/dev/null)" != "$want_msgs" ]; then
 fi
 
 stamp_pkgs="$VENV/.cityar-pkgs"
-want_pkgs=$(cat src/cityar_*/pyproject.toml | sha256sum | cut -c1-16)
+want_pkgs=$(cat src/cityar_*/pyproject.toml test/pyproject.toml | sha256sum | cut -c1-16)
 if [ "$(cat "$stamp_pkgs" 2>/dev/null)" != "$want_pkgs" ]; then
   echo "setup: installing the project's packages (editable)"
   "$VENV/bin/pip" install -q --disable-pip-version-check --no-deps --no-build-isolation \
-    -e src/cityar_import -e src/cityar_store -e src/cityar_tracker -e src/cityar_render \
+    -e src/cityar_ros -e src/cityar_import -e src/cityar_store -e src/cityar_render \
+    -e src/cityar_sim -e src/cityar_tracker -e test \
     > build/pip-editable.log 2>&1 || { cat build/pip-editable.log >&2; exit 1; }
   echo "$want_pkgs" > "$stamp_pkgs"
 fi

@@ -11,11 +11,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# The sample CityGML files live in the workspace's shared/ folder beside the clone (CI lays it
-# there); CITYAR_SHARED_DATA points elsewhere.
-SHARED_DATA = Path(
-    os.environ.get("CITYAR_SHARED_DATA", REPO.parent / "shared" / "data" / "citygml")
-)
+# The sample CityGML files the repository ships (data/SOURCES.md says where each comes from).
+SAMPLE_CITYGML = REPO / "data" / "citygml"
 
 # Each test run gets its own block of ROS domain ids (derived from the pid) so concurrent runs on
 # one machine never see each other's graphs; tests in one run take the next id of the block.
@@ -25,32 +22,27 @@ _domain_ids = itertools.count()
 
 
 @pytest.fixture(scope="session")
-def shared_citygml() -> Path:
-    """The folder of sample CityGML files beside the repository (../shared/data/citygml)."""
-    if not SHARED_DATA.is_dir():
-        pytest.fail(
-            f"sample data missing: {SHARED_DATA} (expected ../shared beside the clone, "
-            "or set CITYAR_SHARED_DATA)"
-        )
-    return SHARED_DATA
+def sample_citygml() -> Path:
+    """The folder of sample CityGML files the repository ships (data/citygml)."""
+    return SAMPLE_CITYGML
 
 
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     """Environment for the ROS 2 processes a test starts: its own domain id, localhost only."""
-    from cityar_tracker.ros_env import node_env
+    from cityar_ros.ros_env import node_env
 
     return node_env(domain_id=_DOMAIN_BASE + next(_domain_ids) % 10, localhost_only=True)
 
 
 @pytest.fixture(scope="session")
-def lod4_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
+def lod4_db(tmp_path_factory: pytest.TempPathFactory, sample_citygml: Path) -> Path:
     """The shared LOD4 building (1 Room, 2 Door, 4 Window) imported once per test session with
     `cityar import`; tests only read it."""
     db = tmp_path_factory.mktemp("lod4") / "lod4.sqlite"
     cityar = Path(sys.executable).parent / "cityar"
     done = subprocess.run(
-        [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+        [str(cityar), "import", str(sample_citygml / "lod4_building_v2.gml"), "--db", str(db)],
         capture_output=True,
         text=True,
         timeout=300,

@@ -23,10 +23,11 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cityar_tracker.absolute_pose import AbsolutePoseEstimator, CameraModel
-from cityar_tracker.absolute_pose_node import DoorCandidates
-from cityar_tracker.door_association import CoarsePose
-from cityar_tracker.graph_scoring import open_bag, read_camera_info
+from cityar_ros.camera_model import CameraModel
+from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseEstimator
+from cityar_tracker.absolute_pose.absolute_pose_node import DoorCandidates
+from cityar_tracker.absolute_pose.door_association import CoarsePose
+from cityar_tracker.graph.graph_scoring import open_bag, read_camera_info
 
 REPO = Path(__file__).resolve().parents[2]
 BAG = Path(os.environ.get("CITYAR_BAG", REPO / "bags" / "door_approach_lod4"))
@@ -61,7 +62,7 @@ def test_absolute_pose_offline(shipped_model_db: Path) -> None:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(3)
     k, dist, (width, height) = read_camera_info(BAG)
-    camera = CameraModel(k, np.asarray(dist, np.float64)[:5], width, height)
+    camera = CameraModel(k=k, width=width, height=height, dist=np.asarray(dist, np.float64)[:5])
     candidates = DoorCandidates(str(shipped_model_db), 30.0, EDGE_RADIUS_M)
     estimator = AbsolutePoseEstimator()
     frames = _frames(BAG)

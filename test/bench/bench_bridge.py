@@ -14,17 +14,14 @@ nothing about time. Three measures:
 from __future__ import annotations
 
 import asyncio
-import sys
 import time
-from pathlib import Path
 
 import aiohttp
 import numpy as np
 import psutil
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bridge"))
-from bridge_harness import (
+from cityar_testing.bridge_harness import (
     PROBE_ENV_KEYS,
     BridgeProcess,
     Chromium,

@@ -10,10 +10,10 @@ import time
 
 import numpy as np
 from rclpy.clock import Clock
-from ros_listener import Listener
 from sensor_msgs.msg import Image
 
-from cityar_tracker.ros_env import node_env
+from cityar_ros.ros_env import node_env
+from cityar_testing.ros_listener import Listener
 
 
 def _measure(width: int, height: int, profile: bool, domain_id: int) -> tuple[np.ndarray, int]:
@@ -37,7 +37,7 @@ def _measure(width: int, height: int, profile: bool, domain_id: int) -> tuple[np
                 [
                     sys.executable,
                     "-m",
-                    "cityar_tracker.image_latency_probe",
+                    "cityar_tracker.graph.image_latency_probe",
                     "--ros-args",
                     "-p",
                     f"width:={width}",

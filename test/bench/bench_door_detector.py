@@ -37,10 +37,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cityar_tracker.door_detector import DoorDetector, DoorDetectorConfig
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pose"))
-from door_scenes import DOOR_KINDS, render_scene
+from cityar_testing.door_scenes import DOOR_KINDS, render_scene
+from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
 
 RESOLUTIONS = [(240, 180), (320, 240), (480, 360), (640, 480), (800, 600), (1024, 768), (1280, 960)]
 THESIS_480 = "thesis (480×360, Pixel 2 XL): TP 84 %, TN 80 %, corner error 1.3 px, 215 ms"
@@ -53,7 +51,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.fixture(scope="module")
-def simulated_set(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> list[dict]:
+def simulated_set(tmp_path_factory: pytest.TempPathFactory, sample_citygml: Path) -> list[dict]:
     folder = os.environ.get("CITYAR_DOOR_IMAGES")
     if folder:
         root = Path(folder)
@@ -62,7 +60,7 @@ def simulated_set(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path
         cityar = Path(sys.executable).parent / "cityar"
         db = work / "lod4.sqlite"
         subprocess.run(
-            [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+            [str(cityar), "import", str(sample_citygml / "lod4_building_v2.gml"), "--db", str(db)],
             check=True,
             capture_output=True,
         )

@@ -163,8 +163,8 @@ def _run(script: str, *args: str, sample_pss: bool = False) -> dict[str, float]:
 
 
 @pytest.mark.timeout(3600)
-def test_import_benchmark(shared_citygml: Path, tmp_path: Path) -> None:
-    src = shared_citygml / TILE
+def test_import_benchmark(sample_citygml: Path, tmp_path: Path) -> None:
+    src = sample_citygml / TILE
     rows = []
     for n in SIZES:
         gml = tmp_path / f"tiled_{n}.gml"

@@ -12,18 +12,14 @@ import sys
 import threading
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 import psutil
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "orientation"))
-
-from motions import horizontal_turns
-from sensor_data import aachen_config, record
-
-from cityar_tracker.orientation_filter import OrientationFilter, estimate_orientation
-from cityar_tracker.ros_env import node_env
+from cityar_ros.ros_env import node_env
+from cityar_testing.motions import horizontal_turns
+from cityar_testing.sensor_data import aachen_config, record
+from cityar_tracker.orientation.orientation_filter import OrientationFilter, estimate_orientation
 
 LATENCY_SAMPLES = 2000  # 10 s at 200 Hz
 
@@ -72,10 +68,15 @@ def _offline_rows(rec) -> list[tuple[str, str, str]]:
     return rows
 
 
-ORIENTATION_NODE = ["cityar_tracker.orientation_node", "--ros-args", "-p", "use_mag:=false"]
+ORIENTATION_NODE = [
+    "cityar_tracker.orientation.orientation_node",
+    "--ros-args",
+    "-p",
+    "use_mag:=false",
+]
 # The same two hops with no work between: a raw-bytes relay, the floor under the node's figure.
 RELAY_NODE = [
-    "cityar_tracker.topic_relay", "--ros-args", "-p", "input:=/phone/imu/data_raw",
+    "cityar_tracker.graph.topic_relay", "--ros-args", "-p", "input:=/phone/imu/data_raw",
     "-p", "output:=/cityar/imu/data", "-p", "type:=sensor_msgs/msg/Imu",
 ]  # fmt: skip
 

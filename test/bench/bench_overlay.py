@@ -22,7 +22,8 @@ import psutil
 import pytest
 
 from cityar_render.overlay import CityScene, OverlayRenderer, OverlayStyle, SceneMesh
-from cityar_render.renderer import CameraModel, Lighting
+from cityar_render.renderer import Lighting
+from cityar_ros.camera_model import CameraModel
 
 N_TRIANGLES = 50_000
 N_MATERIALS = 12
@@ -205,9 +206,9 @@ def test_bench_frame_latency(tmp_path) -> None:
     (decode, render with the phone's distortion, composite, log both frames), p50/p95."""
     import cv2
 
-    from cityar_render.phone_camera import nexus5_camera
     from cityar_render.render_node import OverlaySession, image_from_compressed
     from cityar_render.rerun_logger import RerunLogger
+    from cityar_sim.phone_camera import nexus5_camera
 
     scene = _canyon_scene()
     scene.selected_at_map_m = np.array([0.0, -20.0, 1.6])

@@ -19,8 +19,9 @@ import cv2
 import numpy as np
 import pytest
 
+from cityar_ros.rigid_transform import invert_rigid
+from cityar_tracker.absolute_pose.pnp import solve_pnp
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.pnp import invert_transform, solve_pnp
 
 WIDTH, HEIGHT = 3264, 2448
 FX = 30.45 / 36.0 * WIDTH
@@ -60,9 +61,7 @@ def _project(t: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _errors(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """Translation error (m, eq 3.1: camera positions) and rotation error (deg, eq 3.2)."""
-    translation = float(
-        np.linalg.norm(invert_transform(estimate)[:3, 3] - invert_transform(truth)[:3, 3])
-    )
+    translation = float(np.linalg.norm(invert_rigid(estimate)[:3, 3] - invert_rigid(truth)[:3, 3]))
     cos = np.clip(np.sum(estimate[:3, :3] * truth[:3, :3], axis=0), -1, 1)
     return translation, float(np.degrees(np.arccos(cos)).max())
 

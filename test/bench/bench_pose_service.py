@@ -11,16 +11,13 @@ nothing about time.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "graph"))
-from node_process import start_node, stop_node
-
-from cityar_tracker.graph_scoring import open_bag
+from cityar_testing.node_process import start_node, stop_node
+from cityar_tracker.graph.graph_scoring import open_bag
 
 REPO = Path(__file__).resolve().parents[2]
 BAG = Path(os.environ.get("CITYAR_BAG", REPO / "bags" / "door_approach_lod4"))
@@ -76,7 +73,7 @@ def test_pose_service_round_trip(shipped_model_db: Path, ros_env: dict[str, str]
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from cityar_msgs.srv import EstimateAbsolutePose
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import apply_to_current_process
 
     # This process is the client: the same domain, range and DDS profile as the node.
     os.environ.update(
@@ -84,7 +81,7 @@ def test_pose_service_round_trip(shipped_model_db: Path, ros_env: dict[str, str]
     )
     imus, frames, info = _bag_messages()
     node_proc = start_node(
-        "cityar_tracker.absolute_pose_node", ros_env, "--ros-args", "-p", f"db:={shipped_model_db}",
+        "cityar_tracker.absolute_pose.absolute_pose_node", ros_env, "--ros-args", "-p", f"db:={shipped_model_db}",
         "-p", "use_heading:=true", "-p", "heading_sigma:=0.6",
     )  # fmt: skip
     apply_to_current_process()

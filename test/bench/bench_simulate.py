@@ -20,13 +20,13 @@ import numpy as np
 import psutil
 import pytest
 
-from cityar_render import sim_trajectories as traj
-from cityar_render.camera_effects import GOOD_LIGHT
-from cityar_render.phone_camera import nexus5_camera
 from cityar_render.renderer import Lighting, Renderer
-from cityar_render.scene_dressing import dress_world
-from cityar_render.sim_world import load_sim_world
-from cityar_render.simulate import PhoneCamera, SimulationRequest, simulate_bag, visible_doors
+from cityar_sim import sim_trajectories as traj
+from cityar_sim.camera_effects import GOOD_LIGHT
+from cityar_sim.phone_camera import nexus5_camera
+from cityar_sim.scene_dressing import dress_world
+from cityar_sim.sim_world import load_sim_world
+from cityar_sim.simulate import PhoneCamera, SimulationRequest, simulate_bag, visible_doors
 
 FRAMES = 20
 
@@ -36,11 +36,11 @@ def _rss_mb() -> float:
 
 
 @pytest.mark.timeout(1800)
-def test_bench_simulate(shared_citygml: Path, tmp_path: Path) -> None:
+def test_bench_simulate(sample_citygml: Path, tmp_path: Path) -> None:
     from cityar_import.importer import import_files
 
     db = tmp_path / "lod4.sqlite"
-    import_files([shared_citygml / "lod4_building_v2.gml"], db, progress=False)
+    import_files([sample_citygml / "lod4_building_v2.gml"], db, progress=False)
     world = load_sim_world(db)
     view = traj.door_views(world)[0]
     rng = np.random.default_rng(0)

@@ -228,9 +228,9 @@ def _median_ms(fn: Callable[[], Any], runs: int) -> tuple[float, float, float, A
 
 
 @pytest.mark.timeout(3600)
-def test_bench_store(shared_citygml: Path) -> None:
+def test_bench_store(sample_citygml: Path) -> None:
     t0 = time.perf_counter()
-    db, facts = build_tiled(shared_citygml)
+    db, facts = build_tiled(sample_citygml)
     print(
         f"\ntiled DB {db} ({db.stat().st_size / 2**20:.0f} MiB), facts {facts}, "
         f"ready in {time.perf_counter() - t0:.1f} s"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cityar_tracker.bridge_command import bind_hosts, main
+from cityar_tracker.bridge.bridge_command import bind_hosts, main
 from cityar_tracker.errors import TrackerError
 
 
@@ -37,7 +37,7 @@ def test_user_errors_exit_1_with_a_message(argv, message, tmp_path, monkeypatch,
 
 
 def test_pairing_prints_the_url_and_a_terminal_qr_code(capsys):
-    from cityar_tracker.bridge_command import _print_pairing
+    from cityar_tracker.bridge.bridge_command import _print_pairing
 
     url = "https://192.168.1.20:8443/?token=abc"
     _print_pairing(url, qr=True)

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cityar_tracker.bridge_protocol import (
+from cityar_tracker.bridge.bridge_protocol import (
     JPEG_MAGIC,
     BrowserSession,
     ClockOffsetFilter,

@@ -7,7 +7,7 @@ import stat
 
 from cryptography import x509
 
-from cityar_tracker.certificates import config_dir, ensure_certificate
+from cityar_tracker.bridge.certificates import config_dir, ensure_certificate
 
 
 def _addresses(pem: bytes) -> set[str]:

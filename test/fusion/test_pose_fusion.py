@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cityar_render.phone_camera import t_cam_from_imu
-from cityar_tracker.pose_fusion import FusionConfig, PoseFusion
+from cityar_ros.phone_frames import t_cam_from_imu
+from cityar_tracker.fusion.pose_fusion import FusionConfig, PoseFusion
 
 R_CAM_FROM_IMU = t_cam_from_imu("portrait")[:3, :3]
 # The 6D filter's world frame is the map turned by an unknown yaw.

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cityar_tracker.pose_scoring import PoseTrack, pose_errors, reprojection_px, stats
+from cityar_tracker.graph.pose_scoring import PoseTrack, pose_errors, reprojection_px, stats
 
 K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 LOOK_NORTH = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # camera z = map +y, camera y = map -z

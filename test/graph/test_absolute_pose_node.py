@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from node_process import start_node, stop_node
+
+from cityar_testing.node_process import start_node, stop_node
 
 pytestmark = pytest.mark.graph
 
@@ -26,7 +27,9 @@ FRAME = 65
 
 
 def _start(db: str, env: dict[str, str]) -> subprocess.Popen:
-    return start_node("cityar_tracker.absolute_pose_node", env, "--ros-args", "-p", f"db:={db}")
+    return start_node(
+        "cityar_tracker.absolute_pose.absolute_pose_node", env, "--ros-args", "-p", f"db:={db}"
+    )
 
 
 def test_pose_from_the_graph(lod4_db: Path, ros_env: dict[str, str]) -> None:
@@ -58,7 +61,7 @@ def test_pose_from_the_graph(lod4_db: Path, ros_env: dict[str, str]) -> None:
 
 def test_missing_database_parameter_is_an_error(ros_env: dict[str, str]) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cityar_tracker.absolute_pose_node"],
+        [sys.executable, "-m", "cityar_tracker.absolute_pose.absolute_pose_node"],
         env=ros_env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -78,7 +81,7 @@ def _bag_frame(index: int) -> tuple[Any, Any, np.ndarray, np.ndarray]:
     orientation (x, y, z, w) at its stamp."""
     from scipy.spatial.transform import Rotation
 
-    from cityar_tracker.graph_scoring import open_bag
+    from cityar_tracker.graph.graph_scoring import open_bag
 
     topics = ("/phone/camera/image_raw/compressed", "/phone/camera/camera_info")
     truth_topics = ("/ground_truth/camera_pose", "/ground_truth/imu_pose")
@@ -113,7 +116,7 @@ def _client_main(db: str) -> dict[str, Any]:
 
     from cityar_msgs.msg import DoorDetections
     from cityar_msgs.srv import EstimateAbsolutePose
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import apply_to_current_process
 
     bag_image, bag_info, t_map_from_cam, q_xyzw = _bag_frame(FRAME)
     apply_to_current_process()

@@ -10,9 +10,10 @@ import time
 from pathlib import Path
 
 import pytest
-from bag_fixtures import write_test_bag
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
+
+from cityar_testing.bag_fixtures import write_test_bag
 
 pytestmark = pytest.mark.graph
 

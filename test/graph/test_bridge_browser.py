@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -19,8 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bridge"))
-from bridge_harness import (
+from cityar_testing.bridge_harness import (
     CHROMIUM,
     PROBE_ENV_KEYS,
     BridgeProcess,

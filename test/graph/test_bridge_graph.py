@@ -15,15 +15,13 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import aiohttp
 import cv2
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bridge"))
-from bridge_harness import (
+from cityar_testing.bridge_harness import (
     PROBE_ENV_KEYS,
     BridgeProcess,
     RosProbe,

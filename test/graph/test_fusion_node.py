@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 import pytest
-from node_process import start_node, stop_node
+
+from cityar_testing.node_process import start_node, stop_node
 
 pytestmark = pytest.mark.graph
 
@@ -36,10 +37,11 @@ def _stamp_ns(msg) -> int:
 def test_paced_samples_each_give_a_pose_and_a_burst_ends_current(ros_env: dict[str, str]) -> None:
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from ros_listener import Listener
     from sensor_msgs.msg import Imu
 
-    node = start_node("cityar_tracker.fusion_node", ros_env)
+    from cityar_testing.ros_listener import Listener
+
+    node = start_node("cityar_tracker.fusion.fusion_node", ros_env)
     try:
         with Listener(ros_env, {"/cityar/camera_pose": PoseStamped}) as listener:
             qos = QoSProfile(depth=4000, reliability=ReliabilityPolicy.RELIABLE)

@@ -12,8 +12,9 @@ import time
 from pathlib import Path
 
 import pytest
-from bag_fixtures import write_test_bag
-from ros_listener import Listener
+
+from cityar_testing.bag_fixtures import write_test_bag
+from cityar_testing.ros_listener import Listener
 
 pytestmark = pytest.mark.graph
 
@@ -31,12 +32,12 @@ def test_relay_restart_and_stop(tmp_path: Path, ros_env: dict[str, str]) -> None
         f"""
 player:
   launch:
-    node: cityar_tracker.bag_player
+    node: cityar_tracker.graph.bag_player
     args: [{bag}, --loop, --quiet, --delay, "0", --topics, /cityar/doors]
   ros__parameters: {{}}
 relay:
   launch:
-    node: cityar_tracker.topic_relay
+    node: cityar_tracker.graph.topic_relay
     remap: {{/relay/in: /cityar/doors}}
   ros__parameters:
     output: /relayed

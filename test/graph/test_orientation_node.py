@@ -10,12 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_process import start_node, stop_node
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "orientation"))
-
-from motions import horizontal_turns
-from sensor_data import (
+from cityar_testing.motions import horizontal_turns
+from cityar_testing.node_process import start_node, stop_node
+from cityar_testing.sensor_data import (
     AACHEN_LAT_DEG,
     AACHEN_LON_DEG,
     CRS,
@@ -49,13 +47,14 @@ def write_csv(path: Path, rec) -> None:
 
 @pytest.mark.graph
 def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: dict[str, str]):
-    from ros_listener import Listener
     from sensor_msgs.msg import Imu
+
+    from cityar_testing.ros_listener import Listener
 
     traj, _ = horizontal_turns(n_turns=1, turn_s=4.0, pause_s=1.0, lead_s=1.5)
     rec, _ = write_sensor_bag(tmp_path / "bag", traj, seed=8, origin_crs_m=ORIGIN_CRS_M)
     node = start_node(
-        "cityar_tracker.orientation_node",
+        "cityar_tracker.orientation.orientation_node",
         ros_env,
         *orientation_params(True),
         "-p",
@@ -71,7 +70,7 @@ def test_bag_in_orientation_out_equals_cityar_orient(tmp_path: Path, ros_env: di
             assert matched, stop_node(node)
             time.sleep(0.5)
             player = start_node(
-                "cityar_tracker.bag_player", ros_env, str(tmp_path / "bag"),
+                "cityar_tracker.graph.bag_player", ros_env, str(tmp_path / "bag"),
                 "--wait-subscribers", "20", "--quiet", "--topics",
                 "/phone/imu/data_raw", "/phone/imu/mag",
             )  # fmt: skip

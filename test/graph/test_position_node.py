@@ -3,7 +3,6 @@ walk from the street through the door into the room, played in from a bag."""
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -11,11 +10,9 @@ import numpy as np
 import pytest
 import shapely
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "orientation"))
-
-from motions import walk
-from node_process import start_node, stop_node
-from sensor_data import DAY, write_sensor_bag
+from cityar_testing.motions import walk
+from cityar_testing.node_process import start_node, stop_node
+from cityar_testing.sensor_data import DAY, write_sensor_bag
 
 # Map frame of the LOD4 DB: the building spans x 7..17, y 7..12; its door is at x 16.9,
 # y 9..10 (east wall); the room fills the inside.
@@ -27,11 +24,11 @@ SKIP_FIRST_FIXES = 3
 def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[str, str]):
     import pyproj
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from ros_listener import Listener
     from sensor_msgs.msg import Imu
     from std_msgs.msg import String
 
     from cityar_store.city_store import CityStore
+    from cityar_testing.ros_listener import Listener
 
     with CityStore(lod4_db) as store:
         origin = store.origin_model_m.copy()
@@ -48,11 +45,11 @@ def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[st
     )
     common = ["--ros-args", "-p", f"db:={lod4_db}"]
     orientation = start_node(
-        "cityar_tracker.orientation_node", ros_env, *common, "-p", "use_mag:=true",
+        "cityar_tracker.orientation.orientation_node", ros_env, *common, "-p", "use_mag:=true",
         "-p", f"date:={DAY.isoformat()}",
     )  # fmt: skip
     position = start_node(
-        "cityar_tracker.position_node", ros_env, *common,
+        "cityar_tracker.position.position_node", ros_env, *common,
         "-p", f"skip_first_fixes:={SKIP_FIRST_FIXES}", "-p", "seed:=3",
     )  # fmt: skip
     player = None
@@ -69,7 +66,7 @@ def test_walk_into_the_lod4_room(tmp_path: Path, lod4_db: Path, ros_env: dict[st
             assert ready, stop_node(orientation) + stop_node(position)
             time.sleep(0.5)
             player = start_node(
-                "cityar_tracker.bag_player", ros_env, str(tmp_path / "bag"),
+                "cityar_tracker.graph.bag_player", ros_env, str(tmp_path / "bag"),
                 "--wait-subscribers", "20", "--quiet", "--topics", "/phone/imu/data_raw",
                 "/phone/imu/mag", "/phone/fix", "/phone/fix/satellites",
             )  # fmt: skip

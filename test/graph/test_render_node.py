@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from node_process import start_node, stop_node
+
+from cityar_testing.node_process import start_node, stop_node
 
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
 # The east door's centre (model CRS, m) and its outward normal (thesis model, see test_store_node).
@@ -113,7 +114,7 @@ def _driver(spec: dict[str, Any]) -> dict[str, Any]:
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
     from cityar_msgs.srv import Pick
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import apply_to_current_process
 
     apply_to_current_process()
     rclpy.init()

@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from node_process import start_node, stop_node
+
+from cityar_testing.node_process import start_node, stop_node
 
 REPO = Path(__file__).resolve().parents[2]
 EXTERIOR_DOOR = "GML_93096bbb-5155-47fb-ae2c-e2f9327f3007"
@@ -138,7 +139,7 @@ def _client_main(spec: dict[str, Any]) -> dict[str, Any]:
     from geometry_msgs.msg import Point
 
     from cityar_msgs.srv import ObjectInfo, OpeningCorners, SelectScene, TerrainHeight
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import apply_to_current_process
 
     apply_to_current_process()
     rclpy.init()

@@ -67,19 +67,19 @@ def expected_counts(path: Path) -> Counter[str]:
 
 
 @pytest.fixture(scope="module")
-def imported(shared_citygml: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def imported(sample_citygml: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("samples")
     dbs = {}
     for name in SAMPLES:
         db = out / f"{Path(name).stem}.sqlite"
-        import_files([shared_citygml / name], db, progress=False)
+        import_files([sample_citygml / name], db, progress=False)
         dbs[name] = db
     return dbs
 
 
 @pytest.mark.parametrize("name", SAMPLES)
-def test_counts_match_the_xml(name: str, imported: dict[str, Path], shared_citygml: Path) -> None:
-    expected = expected_counts(shared_citygml / name)
+def test_counts_match_the_xml(name: str, imported: dict[str, Path], sample_citygml: Path) -> None:
+    expected = expected_counts(sample_citygml / name)
     info = database_info(imported[name])
     got = {k: v for k, v in info["counts"].items() if v}  # type: ignore[union-attr]
     want = {k: v for k, v in expected.items() if v}
@@ -164,12 +164,12 @@ def test_xlinks_resolve_and_semantics(imported: dict[str, Path]) -> None:
     ["lod4_building_v2.gml", "b1_lod2_cs_w_sem.gml", "Building_and_garage_LOD2-EPSG25832.gml"],
 )
 def test_reversed_xlink_references(
-    imported: dict[str, Path], shared_citygml: Path, name: str
+    imported: dict[str, Path], sample_citygml: Path, name: str
 ) -> None:
     """An OrientableSurface "-" over an xlink:href'd base surface is a reversed reference, and
     the copy made for an opening or a surface (the LOD4 room's door and windows) is the source
     polygon with its ring reversed."""
-    gml = etree.parse(str(shared_citygml / name))
+    gml = etree.parse(str(sample_citygml / name))
     gml_ns, xlink = "{http://www.opengis.net/gml}", "{http://www.w3.org/1999/xlink}href"
     expected = sum(
         1
@@ -274,11 +274,11 @@ def assert_model_bbox(conn: sqlite3.Connection, model_id: int, envelope: tuple |
 
 @pytest.mark.parametrize("name", SAMPLES)
 def test_city_model_bbox_is_its_envelope_and_objects(
-    name: str, imported: dict[str, Path], shared_citygml: Path
+    name: str, imported: dict[str, Path], sample_citygml: Path
 ) -> None:
     conn = sqlite3.connect(imported[name])
     (model_id,) = conn.execute("SELECT id FROM city_models").fetchone()
-    assert_model_bbox(conn, model_id, model_envelope(shared_citygml / name))
+    assert_model_bbox(conn, model_id, model_envelope(sample_citygml / name))
 
 
 _X, _Y = 458800.0, 5438300.0
@@ -306,7 +306,7 @@ _ENVELOPED_ELSEWHERE = f"""<?xml version="1.0" encoding="UTF-8"?>
 
 
 def test_city_model_bbox_holds_xlinked_copies_and_appends(
-    tmp_path: Path, shared_citygml: Path
+    tmp_path: Path, sample_citygml: Path
 ) -> None:
     """A polygon outside its owner's envelope, xlink:href'd by another surface: the copy's bbox
     widens the city model's (no envelope: its objects' alone). An appended file's model gets its
@@ -324,7 +324,7 @@ def test_city_model_bbox_holds_xlinked_copies_and_appends(
     assert conn.execute("SELECT max_x FROM city_models").fetchone() == (_X + 11,)
     first = conn.execute("SELECT * FROM city_models").fetchall()
     conn.close()
-    second = shared_citygml / "Building_LOD2-EPSG25832.gml"
+    second = sample_citygml / "Building_LOD2-EPSG25832.gml"
     import_files([second], db, progress=False)
     conn = sqlite3.connect(db)
     models = [m for (m,) in conn.execute("SELECT id FROM city_models ORDER BY id")]
@@ -350,11 +350,11 @@ def test_info_json_has_the_contract_keys(
     assert "Window" in capsys.readouterr().out
 
 
-def test_append_keeps_origin_and_adds_up(shared_citygml: Path, tmp_path: Path) -> None:
+def test_append_keeps_origin_and_adds_up(sample_citygml: Path, tmp_path: Path) -> None:
     db = tmp_path / "two.sqlite"
-    import_files([shared_citygml / "lod4_building_v2.gml"], db, progress=False)
+    import_files([sample_citygml / "lod4_building_v2.gml"], db, progress=False)
     first = database_info(db)
-    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    import_files([sample_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
     second = database_info(db)
     assert second["origin"] == first["origin"]
     assert second["counts"]["Building"] == 2
@@ -365,7 +365,7 @@ def test_append_keeps_origin_and_adds_up(shared_citygml: Path, tmp_path: Path) -
     )
     ids = [r[0] for r in conn.execute("SELECT id FROM objects ORDER BY id")]
     assert ids == list(range(1, len(ids) + 1))
-    other_crs = shared_citygml / "berlin_open_data_sample_data.citygml"
+    other_crs = sample_citygml / "berlin_open_data_sample_data.citygml"
     with pytest.raises(CityImportError, match="differs from the database"):
         import_files([other_crs], db, progress=False)
     assert database_info(db) == second

@@ -67,7 +67,7 @@ def _ring(points: np.ndarray) -> str:
     return " ".join(f"{v:.3f}" for v in closed.ravel())
 
 
-def test_rtree_is_what_create_spatial_index_builds(tmp_path: Path, shared_citygml: Path) -> None:
+def test_rtree_is_what_create_spatial_index_builds(tmp_path: Path, sample_citygml: Path) -> None:
     src = tmp_path / "hole_outside.gml"
     src.write_text(f"""<?xml version="1.0" encoding="UTF-8"?>
 <core:CityModel xmlns:core="http://www.opengis.net/citygml/2.0"
@@ -80,7 +80,7 @@ def test_rtree_is_what_create_spatial_index_builds(tmp_path: Path, shared_citygm
 </bldg:lod2MultiSurface></bldg:Building></core:cityObjectMember>
 </core:CityModel>
 """)
-    for path in (src, shared_citygml / "lod4_building_v2.gml"):
+    for path in (src, sample_citygml / "lod4_building_v2.gml"):
         db = tmp_path / f"{path.stem}.sqlite"
         import_files([path], db, progress=False)
         conn = connect_spatialite(db)

@@ -52,20 +52,20 @@ def table_contents(db: Path) -> dict[str, list[tuple]]:
 
 
 @pytest.mark.parametrize("name", SAMPLES)
-def test_worker_writes_the_same_database(name: str, shared_citygml: Path, tmp_path: Path) -> None:
+def test_worker_writes_the_same_database(name: str, sample_citygml: Path, tmp_path: Path) -> None:
     here, there = tmp_path / "here.sqlite", tmp_path / "worker.sqlite"
-    a = import_files([shared_citygml / name], here, progress=False, worker=False)
-    b = import_files([shared_citygml / name], there, progress=False, worker=True)
+    a = import_files([sample_citygml / name], here, progress=False, worker=False)
+    b = import_files([sample_citygml / name], there, progress=False, worker=True)
     assert a.files[0].classes == b.files[0].classes and a.warnings == b.warnings
     assert a.files[0].skipped == b.files[0].skipped
     assert table_contents(here) == table_contents(there)
     assert table_contents(here)["geometries"], "nothing imported"
 
 
-def test_worker_appends_like_in_process(shared_citygml: Path, tmp_path: Path) -> None:
+def test_worker_appends_like_in_process(sample_citygml: Path, tmp_path: Path) -> None:
     first, second = (
-        shared_citygml / "Building_LOD2-EPSG25832.gml",
-        shared_citygml / ("Building_and_garage_LOD2-EPSG25832.gml"),
+        sample_citygml / "Building_LOD2-EPSG25832.gml",
+        sample_citygml / ("Building_and_garage_LOD2-EPSG25832.gml"),
     )
     dbs = {}
     for worker in (False, True):
@@ -117,18 +117,18 @@ def _rows(
 
 @pytest.mark.parametrize("name", SAMPLES)
 def test_rows_are_the_same_wherever_the_polygons_are_triangulated(
-    name: str, shared_citygml: Path
+    name: str, sample_citygml: Path
 ) -> None:
-    there, here = _rows(shared_citygml / name, True), _rows(shared_citygml / name, False)
+    there, here = _rows(sample_citygml / name, True), _rows(sample_citygml / name, False)
     assert there == here and any("geometries" in sql for sql, _ in here)
 
 
 @pytest.mark.parametrize("late", [0, 5, 10**6])
 def test_rows_are_the_same_however_late_the_writer_start_comes(
-    late: int, shared_citygml: Path
+    late: int, sample_citygml: Path
 ) -> None:
     # 10**6: the file ends first, and the stream then asks with block=True.
-    path = shared_citygml / "LoD2_32_280_5657_1_NW.gml"
+    path = sample_citygml / "LoD2_32_280_5657_1_NW.gml"
     assert _rows(path, False, late) == _rows(path, False)
 
 
@@ -144,10 +144,10 @@ def _sha(path: Path) -> str:
     ],
 )
 def test_worker_failure_is_the_same_error_and_leaves_the_db(
-    text: str, error: type[Exception], shared_citygml: Path, tmp_path: Path
+    text: str, error: type[Exception], sample_citygml: Path, tmp_path: Path
 ) -> None:
     db = tmp_path / "city.sqlite"
-    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    import_files([sample_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
     before = _sha(db)
     bad = tmp_path / "bad.gml"
     bad.write_text(text)
@@ -162,11 +162,11 @@ def test_worker_failure_is_the_same_error_and_leaves_the_db(
     assert not list(tmp_path.glob(".*importing")) and not list(tmp_path.glob(".*.rtree"))
 
 
-def test_worker_crs_mismatch_stops_the_worker(shared_citygml: Path, tmp_path: Path) -> None:
+def test_worker_crs_mismatch_stops_the_worker(sample_citygml: Path, tmp_path: Path) -> None:
     db = tmp_path / "city.sqlite"
-    import_files([shared_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
+    import_files([sample_citygml / "Building_LOD2-EPSG25832.gml"], db, progress=False)
     before = _sha(db)
-    other = shared_citygml / "berlin_open_data_sample_data.citygml"
+    other = sample_citygml / "berlin_open_data_sample_data.citygml"
     with pytest.raises(CityImportError, match="differs from the database"):
         import_files([other], db, progress=False, worker=True)
     assert _sha(db) == before
@@ -184,9 +184,9 @@ os._exit(0)  # the importer dies without any cleanup
 """
 
 
-def test_worker_exits_when_the_importer_dies(shared_citygml: Path) -> None:
+def test_worker_exits_when_the_importer_dies(sample_citygml: Path) -> None:
     importer = subprocess.Popen(
-        [sys.executable, "-c", _ABANDON, str(shared_citygml / "lod4_building_v2.gml")],
+        [sys.executable, "-c", _ABANDON, str(sample_citygml / "lod4_building_v2.gml")],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert importer.stdout is not None

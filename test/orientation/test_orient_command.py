@@ -7,10 +7,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from motions import horizontal_turns
-from sensor_data import AACHEN_LAT_DEG, AACHEN_LON_DEG, CRS, DAY, aachen_config, record
 
-from cityar_tracker.orientation_filter import estimate_orientation
+from cityar_testing.motions import horizontal_turns
+from cityar_testing.sensor_data import (
+    AACHEN_LAT_DEG,
+    AACHEN_LON_DEG,
+    CRS,
+    DAY,
+    aachen_config,
+    record,
+)
+from cityar_tracker.orientation.orientation_filter import estimate_orientation
 
 CITYAR = [sys.executable, "-m", "cityar_tracker.cli"]
 

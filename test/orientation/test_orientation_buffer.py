@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cityar_tracker.orientation_buffer import OrientationBuffer
+from cityar_tracker.orientation.orientation_buffer import OrientationBuffer
 
 
 def _wxyz(yaw_rad: float) -> np.ndarray:

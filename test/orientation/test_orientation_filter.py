@@ -6,9 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from motions import horizontal_turns, resting, walk
 from scipy.spatial.transform import Rotation
-from sensor_data import (
+
+from cityar_sim.phone_sensors import Trajectory, geomagnetic_field_map_t
+from cityar_testing.motions import horizontal_turns, resting, walk
+from cityar_testing.sensor_data import (
     AACHEN_LAT_DEG,
     AACHEN_LON_DEG,
     CRS,
@@ -19,10 +21,8 @@ from sensor_data import (
     record,
     relative_error_deg,
 )
-
-from cityar_render.phone_sensors import Trajectory, geomagnetic_field_map_t
-from cityar_tracker.magnetic_model import HeadingCorrection, declination_rad
-from cityar_tracker.orientation_filter import (
+from cityar_tracker.orientation.magnetic_model import HeadingCorrection, declination_rad
+from cityar_tracker.orientation.orientation_filter import (
     OrientationFilter,
     OrientationFilterConfig,
     accel_mag_quat,

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import shapely
-from motions import walk
-from walk_scenario import room_score, run_walk
 
-from cityar_render.phone_sensors import simulate_imu
-from cityar_tracker.pedestrian_dead_reckoning import (
+from cityar_sim.phone_sensors import simulate_imu
+from cityar_testing.motions import walk
+from cityar_testing.walk_scenario import room_score, run_walk
+from cityar_tracker.position.pedestrian_dead_reckoning import (
     StepDetector,
     WallParticleFilter,
     cut_openings,
@@ -71,8 +71,9 @@ def test_steps_are_detected_and_measured_on_a_simulated_walk():
 
 
 def test_walking_heading_from_upright_and_flat_phones():
-    from motions import UPRIGHT
     from scipy.spatial.transform import Rotation
+
+    from cityar_testing.motions import UPRIGHT
 
     for yaw in (0.0, 1.0, -2.5):
         facing = Rotation.from_euler("z", yaw - math.pi / 2)
@@ -116,7 +117,7 @@ def test_pdr_room_is_right_on_a_walk_through_the_floor_plan():
     assert min(scores) >= 0.9
 
 
-def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, shared_citygml):
+def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, sample_citygml):
     """The same walk logic on the real LOD4 sample through the store: walls from its wall
     surfaces with its doors cut out, footprint, room lookup by the store's selection."""
     import subprocess
@@ -126,13 +127,13 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, shared_citygml):
     import pyproj
 
     from cityar_store.city_store import CityStore
-    from cityar_tracker.position_estimator import PositionConfig
-    from cityar_tracker.position_node import estimator_from_store
+    from cityar_tracker.position.position_estimator import PositionConfig
+    from cityar_tracker.position.position_node import estimator_from_store
 
     db = tmp_path / "lod4.sqlite"
     cityar = Path(sys.executable).parent / "cityar"
     done = subprocess.run(
-        [str(cityar), "import", str(shared_citygml / "lod4_building_v2.gml"), "--db", str(db)],
+        [str(cityar), "import", str(sample_citygml / "lod4_building_v2.gml"), "--db", str(db)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -142,8 +143,8 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, shared_citygml):
         _, n_fp, n_walls, n_doors = estimator_from_store(store, PositionConfig(), None)
         assert (n_fp, n_doors) == (1, 2) and n_walls > 20
         footprints = [(f.building_id, f.polygon_map) for f in store.footprints()]
-        from cityar_tracker.pedestrian_dead_reckoning import cut_openings
-        from cityar_tracker.position_node import door_sills_xy
+        from cityar_tracker.position.pedestrian_dead_reckoning import cut_openings
+        from cityar_tracker.position.position_node import door_sills_xy
 
         walls = cut_openings(
             store.wall_segments(footprints[0][0]),

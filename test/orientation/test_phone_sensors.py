@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cityar_render.phone_sensors import (
+from cityar_sim.phone_sensors import (
     GRAVITY_MPS2,
     NEXUS_5,
     Trajectory,

@@ -8,7 +8,7 @@ import numpy as np
 import pyproj
 import shapely
 
-from cityar_tracker.position_estimator import (
+from cityar_tracker.position.position_estimator import (
     GnssFix,
     PositionConfig,
     PositionEstimator,

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from overlay_scenes import DIST, K
 
-from cityar_render.renderer import CameraModel
+from cityar_ros.camera_model import CameraModel
+from cityar_testing.overlay_scenes import DIST, K
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from overlay_scenes import scene_of_boxes, t_cam_from_map_looking_north
 
 from cityar_render.errors import RenderError
 from cityar_render.overlay import (
@@ -19,7 +18,9 @@ from cityar_render.overlay import (
     edge_mask,
     parse_style,
 )
-from cityar_render.renderer import CameraModel, Lighting
+from cityar_render.renderer import Lighting
+from cityar_ros.camera_model import CameraModel
+from cityar_testing.overlay_scenes import scene_of_boxes, t_cam_from_map_looking_north
 
 COLOURS = {
     "m_wall": (0.9, 0.1, 0.1, 1.0),

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
-import cv2
 import numpy as np
 import pytest
-from overlay_scenes import DIST, K, scene_of_boxes, t_cam_from_map_looking_north
 
 from cityar_render.errors import RenderError
 from cityar_render.overlay import OverlayStyle
@@ -17,13 +14,10 @@ from cityar_render.render_node import (
     FrameWait,
     OverlaySession,
     PoseBuffer,
-    camera_from_info,
-    image_from_compressed,
-    image_from_raw,
-    sigma_from_covariance,
 )
-from cityar_render.renderer import CameraModel
 from cityar_render.rerun_logger import ENTITY_AUGMENTED, ENTITY_IMAGE, RerunLogger, rrd_row_counts
+from cityar_ros.camera_model import CameraModel
+from cityar_testing.overlay_scenes import DIST, K, scene_of_boxes, t_cam_from_map_looking_north
 
 COLOURS = {"m": (0.8, 0.2, 0.2, 1.0)}
 
@@ -39,47 +33,6 @@ def test_pose_buffer_nearest_in_time() -> None:
     assert poses.nearest(300, 100) is None and poses.latest()[0] == 2_000
     poses.add(50, np.eye(4))  # a replay restarted
     assert poses.nearest(2_000, 10) is None and poses.nearest(50, 0)[0] == 50
-
-
-def _info(width=640, height=480, model="plumb_bob", d=DIST) -> SimpleNamespace:
-    return SimpleNamespace(
-        k=K.ravel().tolist(), d=list(d), distortion_model=model, width=width, height=height
-    )
-
-
-def test_camera_from_info() -> None:
-    camera = camera_from_info(_info())
-    np.testing.assert_array_equal(camera.k, K)
-    np.testing.assert_array_equal(camera.dist, DIST)
-    assert camera_from_info(_info(d=[])).dist is None
-    with pytest.raises(RenderError, match="equidistant"):
-        camera_from_info(_info(model="equidistant", d=[0.1, 0, 0, 0]))
-    with pytest.raises(RenderError, match="not calibrated"):
-        camera_from_info(SimpleNamespace(k=[0.0] * 9, d=[], distortion_model="", width=1, height=1))
-
-
-def test_images_from_messages() -> None:
-    rgb = np.random.default_rng(2).integers(0, 255, (6, 5, 3), np.uint8)
-    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    padded = np.zeros((6, 16, 3), np.uint8)  # a row step larger than width * 3
-    padded[:, :5] = bgr
-    raw = SimpleNamespace(encoding="bgr8", height=6, width=5, step=48, data=padded.tobytes())
-    np.testing.assert_array_equal(image_from_raw(raw), rgb)
-    with pytest.raises(RenderError, match="yuv422"):
-        image_from_raw(SimpleNamespace(encoding="yuv422", height=1, width=1, step=2, data=b"00"))
-    ok, png = cv2.imencode(".png", bgr)
-    assert ok
-    np.testing.assert_array_equal(
-        image_from_compressed(SimpleNamespace(format="png", data=png.tobytes())), rgb
-    )
-    with pytest.raises(RenderError, match="decode"):
-        image_from_compressed(SimpleNamespace(format="jpeg", data=b"nope"))
-
-
-def test_sigma_is_the_rms_of_the_position_sigmas() -> None:
-    cov = np.zeros((6, 6))
-    cov[0, 0], cov[1, 1], cov[2, 2], cov[3, 3] = 0.04, 0.09, 0.16, 1.0
-    assert sigma_from_covariance(cov.ravel()) == pytest.approx(np.sqrt(0.29 / 3))
 
 
 def test_session_logs_frames_and_augments_once_pose_and_scene_are_there(tmp_path: Path) -> None:

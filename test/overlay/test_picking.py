@@ -5,12 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from overlay_scenes import scene_of_boxes, t_cam_from_map_looking_north
 
 from cityar_render.errors import RenderError
 from cityar_render.overlay import OverlayRenderer
 from cityar_render.picking import pick
-from cityar_render.renderer import CameraModel
+from cityar_ros.camera_model import CameraModel
+from cityar_testing.overlay_scenes import scene_of_boxes, t_cam_from_map_looking_north
 
 COLOURS = {"m_red": (0.8, 0.1, 0.1, 1.0), "m_grey": (0.6, 0.6, 0.6, 1.0)}
 CAMERA_AT = (0.0, -12.0, 1.6)

@@ -8,7 +8,10 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-from door_scenes import (
+
+from cityar_ros.camera_model import CameraModel
+from cityar_ros.rigid_transform import invert_rigid
+from cityar_testing.door_scenes import (
     camera_matrix,
     door_corners_map_m,
     down_in_camera,
@@ -16,19 +19,18 @@ from door_scenes import (
     pose_errors,
     render_scene,
 )
-
-from cityar_tracker.absolute_pose import AbsolutePoseEstimator, CameraModel
-from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
-from cityar_tracker.door_detector import Door
-from cityar_tracker.edge_refinement import (
+from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseEstimator
+from cityar_tracker.absolute_pose.door_association import CandidateDoor, CoarsePose, associate
+from cityar_tracker.absolute_pose.door_detector import Door
+from cityar_tracker.absolute_pose.edge_refinement import (
     edge_support,
     refine_with_edges,
     sample_segments,
     visible_samples,
 )
+from cityar_tracker.absolute_pose.pnp import solve_pnp
+from cityar_tracker.absolute_pose.recessed_opening import OpeningObservation
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.pnp import invert_transform, solve_pnp
-from cityar_tracker.recessed_opening import OpeningObservation
 
 NORMAL = np.array([0.0, 1.0, 0.0])  # the scene's wall faces +y, where the camera is
 
@@ -57,7 +59,7 @@ def view():
 
 def test_coarse_position_picks_the_right_one_of_two_like_doors(view):
     k, truth, detections = view
-    position = invert_transform(truth)[:3, 3] + np.array([0.7, -0.5, 0.2])
+    position = invert_rigid(truth)[:3, 3] + np.array([0.7, -0.5, 0.2])
     coarse = CoarsePose(
         gravity_down_cam=down_in_camera(truth), position_map_m=position, position_sigma_m=1.5
     )
@@ -167,8 +169,8 @@ def test_visible_samples_without_distortion_match_opencv(scene):
 
 def test_whole_estimate_from_an_image(scene):
     truth = scene.t_cam_from_map
-    camera = CameraModel(scene.k, np.zeros(5), 640, 480)
-    position = invert_transform(truth)[:3, 3] + np.array([0.5, 0.8, -0.2])
+    camera = CameraModel(k=scene.k, width=640, height=480)
+    position = invert_rigid(truth)[:3, 3] + np.array([0.5, 0.8, -0.2])
     coarse = CoarsePose(
         gravity_down_cam=down_in_camera(truth), position_map_m=position, position_sigma_m=2.0
     )
@@ -178,7 +180,7 @@ def test_whole_estimate_from_an_image(scene):
     )
     assert result.success, result.message
     assert result.door_id == "a" and result.n_points > 4
-    position_err, rotation_err = pose_errors(invert_transform(result.t_map_from_cam), truth)
+    position_err, rotation_err = pose_errors(invert_rigid(result.t_map_from_cam), truth)
     # The detector's bottom corners are ~3 px off here (the door meets a textured floor); the
     # issue's 5 cm goal is not reached in this scene yet.
     assert position_err < 0.35 and rotation_err < 4.0
@@ -189,6 +191,6 @@ def test_whole_estimate_from_an_image(scene):
 def test_no_door_in_the_image_is_a_clear_failure():
     rng = np.random.default_rng(9)
     empty = render_scene(rng, kind=None, distance_m=5.0, angle_deg=10.0)
-    camera = CameraModel(empty.k, np.zeros(5), 640, 480)
+    camera = CameraModel(k=empty.k, width=640, height=480)
     result = AbsolutePoseEstimator().estimate(empty.image, camera, [DOOR_A])
     assert not result.success and "no door detected" in result.message

@@ -11,11 +11,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from door_scenes import DOOR_KINDS, render_scene
 
-from cityar_tracker.door_detector import DoorDetector, DoorDetectorConfig
-from cityar_tracker.door_shape import default_camera_matrix
-from cityar_tracker.quad_refinement import refine_quads
+from cityar_testing.door_scenes import DOOR_KINDS, render_scene
+from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
+from cityar_tracker.absolute_pose.door_shape import default_camera_matrix
+from cityar_tracker.absolute_pose.quad_refinement import refine_quads
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:

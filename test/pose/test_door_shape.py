@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from door_scenes import image_of_wall_rectangle
 
-from cityar_tracker.door_shape import default_camera_matrix, eye_level_fraction, metric_aspect
+from cityar_testing.door_scenes import image_of_wall_rectangle
+from cityar_tracker.absolute_pose.door_shape import (
+    default_camera_matrix,
+    eye_level_fraction,
+    metric_aspect,
+)
 
 K = default_camera_matrix(640, 480, 0.87)
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from cityar_tracker.model_edge_tracking import (
+from cityar_tracker.absolute_pose.model_edge_tracking import (
     pose_prior_residuals,
     prior_from_fused,
     track_model_edges,

@@ -5,14 +5,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from door_scenes import camera_matrix, door_corners_map_m, look_at
 
-from cityar_tracker.errors import TrackerError
-from cityar_tracker.pnp import (
+from cityar_ros.rigid_transform import invert_rigid
+from cityar_testing.door_scenes import camera_matrix, door_corners_map_m, look_at
+from cityar_tracker.absolute_pose.pnp import (
     gravity_error_rad,
-    invert_transform,
     solve_pnp,
 )
+from cityar_tracker.errors import TrackerError
 
 
 def _project(t_cam_from_map, points, k):
@@ -26,8 +26,8 @@ def _down_cam(t_cam_from_map):
 
 
 def _pose_errors(t_est, t_true):
-    p_est = invert_transform(t_est)[:3, 3]
-    p_true = invert_transform(t_true)[:3, 3]
+    p_est = invert_rigid(t_est)[:3, 3]
+    p_true = invert_rigid(t_true)[:3, 3]
     r = t_est[:3, :3] @ t_true[:3, :3].T
     angle = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
     return float(np.linalg.norm(p_est - p_true)), float(angle)

@@ -8,12 +8,18 @@ import cv2
 import numpy as np
 import pytest
 import shapely
-from door_scenes import camera_matrix, door_corners_map_m, down_in_camera, look_at, pose_errors
 
-from cityar_tracker.door_association import CandidateDoor, CoarsePose, associate
-from cityar_tracker.door_detector import Door
-from cityar_tracker.pnp import solve_pnp
-from cityar_tracker.recessed_opening import OpeningObservation
+from cityar_testing.door_scenes import (
+    camera_matrix,
+    door_corners_map_m,
+    down_in_camera,
+    look_at,
+    pose_errors,
+)
+from cityar_tracker.absolute_pose.door_association import CandidateDoor, CoarsePose, associate
+from cityar_tracker.absolute_pose.door_detector import Door
+from cityar_tracker.absolute_pose.pnp import solve_pnp
+from cityar_tracker.absolute_pose.recessed_opening import OpeningObservation
 
 NORMAL = np.array([0.0, 1.0, 0.0])  # the wall face is at y = REVEAL_M, the door at y = 0
 REVEAL_M = 0.1

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from render_truth_check import misclassified_far_from_edge
 
-from cityar_render import camera_effects as fx
 from cityar_render.errors import RenderError
-from cityar_render.phone_camera import NEXUS5_C1_K, nexus5_camera, t_cam_from_imu
 from cityar_render.renderer import Renderer
-from cityar_render.scene_dressing import dress_world
-from cityar_render.sim_trajectories import look_rotation
-from cityar_render.sim_world import box_room_world
+from cityar_sim import camera_effects as fx
+from cityar_sim.phone_camera import NEXUS5_C1_K, nexus5_camera
+from cityar_sim.scene_dressing import dress_world
+from cityar_sim.sim_trajectories import look_rotation
+from cityar_sim.sim_world import box_room_world
+from cityar_testing.render_truth_check import misclassified_far_from_edge
 
 
 def test_calibration_scales_with_the_image():
@@ -26,19 +26,6 @@ def test_calibration_scales_with_the_image():
     assert np.allclose(small.dist, full.dist)
     with pytest.raises(RenderError, match="4:3"):
         nexus5_camera(640, 360)
-
-
-@pytest.mark.parametrize("screen", ["portrait", "landscape"])
-def test_rear_camera_looks_out_of_the_back(screen):
-    t = t_cam_from_imu(screen)
-    r = t[:3, :3]
-    assert np.allclose(r @ r.T, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
-    assert np.allclose(r @ [0, 0, -1.0], [0, 0, 1.0])  # -z_imu is forward
-    top_of_phone_in_image = r @ [0, 1.0, 0]
-    expected = [0, -1.0, 0] if screen == "portrait" else [-1.0, 0, 0]
-    assert np.allclose(top_of_phone_in_image, expected)
-    with pytest.raises(RenderError):
-        t_cam_from_imu("upside-down")
 
 
 def test_blur_kernel_and_exposure():

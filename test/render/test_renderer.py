@@ -5,11 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from render_truth_check import misclassified_far_from_edge
 from test_closed_surfaces import box
 
 from cityar_render.errors import RenderError
-from cityar_render.renderer import Batch, CameraModel, Lighting, Renderer, welded
+from cityar_render.renderer import Batch, Lighting, Renderer, welded
+from cityar_ros.camera_model import CameraModel
+from cityar_testing.render_truth_check import misclassified_far_from_edge
 
 # Thesis Table 5.1 (Nexus 5, C1) scaled from 3264x2448 to 640x480.
 _SCALE = 640 / 3264

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cityar_render.renderer import CameraModel, Renderer
+from cityar_render.renderer import Renderer
+from cityar_ros.camera_model import CameraModel
 
 
 def test_gl_renderer_is_named_even_with_another_context_current() -> None:

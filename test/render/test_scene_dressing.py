@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cityar_render.procedural_textures import door_leaf
-from cityar_render.scene_dressing import MAX_VIEW_ANGLE_DEG, dress_world
-from cityar_render.sim_world import box_room_world
+from cityar_sim.procedural_textures import door_leaf
+from cityar_sim.scene_dressing import MAX_VIEW_ANGLE_DEG, dress_world
+from cityar_sim.sim_world import box_room_world
 
 
 def test_leaf_texture_reaches_the_polygon_edge():

@@ -13,21 +13,21 @@ import cv2
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from render_truth_check import misclassified_far_from_edge
 from rosbags.highlevel import AnyReader
 from scipy.spatial.transform import Rotation
 
 from cityar_render.errors import RenderError
-from cityar_render.phone_camera import nexus5_camera
 from cityar_render.renderer import Batch, Renderer
-from cityar_render.sim_trajectories import look_around_turns
-from cityar_render.sim_world import load_sim_world
-from cityar_render.simulate import (
+from cityar_sim.phone_camera import nexus5_camera
+from cityar_sim.sim_trajectories import look_around_turns
+from cityar_sim.sim_world import load_sim_world
+from cityar_sim.simulate import (
     DOOR_FREE_SCENES,
     SimulationRequest,
     simulate_bag,
     simulate_door_images,
 )
+from cityar_testing.render_truth_check import misclassified_far_from_edge
 
 REPO = Path(__file__).resolve().parents[2]
 

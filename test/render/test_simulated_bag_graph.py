@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
-from cityar_render.sim_world import box_room_world
-from cityar_render.simulate import SimulationRequest, simulate_bag
+from cityar_sim.sim_world import box_room_world
+from cityar_sim.simulate import SimulationRequest, simulate_bag
 
 pytestmark = pytest.mark.graph
 

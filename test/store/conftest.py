@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from citygml_reference import XmlBuilding, xml_buildings
 from lxml import etree
+
+from cityar_testing.citygml_reference import XmlBuilding, xml_buildings
 
 LOD4 = "lod4_building_v2.gml"
 NRW = "LoD2_32_280_5657_1_NW.gml"
@@ -28,15 +29,15 @@ def _import(files: list[Path], db: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def nrw_db(tmp_path_factory: pytest.TempPathFactory, shared_citygml: Path) -> Path:
-    return _import([shared_citygml / NRW], tmp_path_factory.mktemp("store") / "nrw.sqlite")
+def nrw_db(tmp_path_factory: pytest.TempPathFactory, sample_citygml: Path) -> Path:
+    return _import([sample_citygml / NRW], tmp_path_factory.mktemp("store") / "nrw.sqlite")
 
 
 @pytest.fixture(scope="session")
-def nrw_xml(shared_citygml: Path) -> list[XmlBuilding]:
-    return xml_buildings(shared_citygml / NRW)
+def nrw_xml(sample_citygml: Path) -> list[XmlBuilding]:
+    return xml_buildings(sample_citygml / NRW)
 
 
 @pytest.fixture(scope="session")
-def lod4_tree(shared_citygml: Path) -> etree._ElementTree:
-    return etree.parse(str(shared_citygml / LOD4))
+def lod4_tree(sample_citygml: Path) -> etree._ElementTree:
+    return etree.parse(str(sample_citygml / LOD4))

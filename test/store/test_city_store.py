@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
-from citygml_reference import XmlBuilding, coordinates
 from lxml import etree
 
 from cityar_store.city_store import CityStore
 from cityar_store.errors import StoreError
+from cityar_testing.citygml_reference import XmlBuilding, coordinates
 
 GML = "{http://www.opengis.net/gml}"
 BUILDING = "GML_7b1a5a6f-ddad-4c3d-a507-3eb9ee0a8e68"
@@ -446,7 +446,7 @@ def test_material_batches(tmp_path: Path) -> None:
     assert walls.triangle_count == 4 and red.triangle_count == 2
 
 
-def test_terrain_points_from_an_xyz_file(tmp_path: Path, shared_citygml: Path) -> None:
+def test_terrain_points_from_an_xyz_file(tmp_path: Path, sample_citygml: Path) -> None:
     # A 1 m DTM grid on the plane z = 110 + 0.01 (x - x0) + 0.02 (y - y0) around the building.
     x0, y0 = 458860.0, 5438340.0
     grid = np.array(
@@ -459,7 +459,7 @@ def test_terrain_points_from_an_xyz_file(tmp_path: Path, shared_citygml: Path) -
         [
             str(Path(sys.executable).parent / "cityar"),
             "import",
-            str(shared_citygml / "lod4_building_v2.gml"),
+            str(sample_citygml / "lod4_building_v2.gml"),
             "--terrain",
             str(xyz),
             "--db",

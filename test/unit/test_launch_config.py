@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.launch_config import load_config
-from cityar_tracker.launcher import DEFAULT_CONFIG, Launcher, apply_overrides
+from cityar_tracker.graph.launch_config import load_config
+from cityar_tracker.graph.launcher import DEFAULT_CONFIG, Launcher, apply_overrides
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -26,7 +26,7 @@ store:
   launch: {node: cityar_store.store_node, remap: {/a: /b}, max_restarts: 3}
   ros__parameters: {db: x.sqlite, radius_m: 100.0}
 player:
-  launch: {node: cityar_tracker.bag_player, args: [bags/demo], required: true, respawn: false}
+  launch: {node: cityar_tracker.graph.bag_player, args: [bags/demo], required: true, respawn: false}
 """,
         )
     )
@@ -81,7 +81,7 @@ def test_missing_config_file_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_eval_graph_limits_the_automatic_fixes(tmp_path: Path) -> None:
-    from cityar_tracker.graph_run import graph_specs
+    from cityar_tracker.graph.graph_run import graph_specs
 
     db = tmp_path / "city.sqlite"
     bag = Path(__file__).resolve().parents[2] / "bags" / "door_approach_lod4"

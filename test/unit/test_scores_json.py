@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from cityar_tracker.graph_scoring import _summary, json_ready
+from cityar_tracker.graph.graph_scoring import _summary, json_ready
 
 
 def test_empty_statistics_become_null_and_the_rest_stays():

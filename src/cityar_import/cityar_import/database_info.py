@@ -16,7 +16,7 @@ def _scalar(conn: sqlite3.Connection, sql: str) -> float | int:
 
 
 def database_info(db: Path) -> dict[str, object]:
-    """The contract dict of ``cityar info --json`` (see docs/DATABASE.md and ARCHITECTURE.md).
+    """The contract dict of ``cityar info --json`` (see docs/DATABASE.md and docs/ARCHITECTURE.md).
 
     ``counts`` has each CityGML class as the source files hold it (objects by class, appearance
     classes, and ``Polygon`` / ``Triangle`` / ``Rectangle`` geometry elements; TIN triangles

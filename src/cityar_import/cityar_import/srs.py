@@ -63,3 +63,12 @@ def horizontal_epsg(srs_name: str) -> int | None:
         except CRSError:
             return None
     return None
+
+
+@functools.cache
+def transformer(from_crs: int | str, to_crs: int | str) -> pyproj.Transformer:
+    """The one place a CRS transformer is made: x/y in each CRS's easting/northing or lon/lat
+    order (``always_xy``), built once per pair and shared (pyproj's Transformer is thread-safe
+    since 3.1: it keeps one PROJ object per thread). ``pyproj.exceptions.CRSError`` for a CRS
+    PROJ does not know."""
+    return pyproj.Transformer.from_crs(from_crs, to_crs, always_xy=True)

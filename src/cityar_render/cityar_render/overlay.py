@@ -29,7 +29,8 @@ import cv2
 import numpy as np
 
 from cityar_render.errors import RenderError
-from cityar_render.renderer import Batch, CameraModel, Frame, Lighting, Renderer, Scene
+from cityar_render.renderer import Batch, Frame, Lighting, Renderer, Scene
+from cityar_ros.camera_model import CameraModel
 
 # CityGML classes that form a hull: what x-ray looks through (a building's outer shell seen from
 # outside, a room's walls, floor and ceiling from inside it).

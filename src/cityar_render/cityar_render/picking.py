@@ -15,7 +15,9 @@ import cv2
 import numpy as np
 
 from cityar_render.errors import RenderError
-from cityar_render.renderer import CameraModel, Frame
+from cityar_render.renderer import Frame
+from cityar_ros.camera_model import CameraModel
+from cityar_ros.rigid_transform import invert_rigid
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -66,7 +68,7 @@ def pick(
             f"id buffer names object {index} but the scene has {len(object_ids)} objects"
         )
     point_cam = pixel_ray_cam(camera, float(u), float(v)) * float(frame.depth_m[row, col])
-    t_map_from_cam = np.linalg.inv(np.asarray(t_cam_from_map, np.float64))
+    t_map_from_cam = invert_rigid(np.asarray(t_cam_from_map, np.float64))
     point_map = t_map_from_cam[:3, :3] @ point_cam + t_map_from_cam[:3, 3]
     return PickResult(
         object_index=index,

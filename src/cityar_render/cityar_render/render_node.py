@@ -38,7 +38,6 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import cv2
 import numpy as np
 
 from cityar_render.errors import RenderError
@@ -51,9 +50,15 @@ from cityar_render.overlay import (
     parse_style,
 )
 from cityar_render.picking import PickResult, pick
-from cityar_render.renderer import CameraModel, Frame, Lighting
+from cityar_render.renderer import Frame, Lighting
 from cityar_render.rerun_logger import RerunLogger
 from cityar_render.sun_light import sun_light_at_map_position
+from cityar_ros import topics
+from cityar_ros.camera_model import CameraModel, camera_from_info
+from cityar_ros.errors import RosError
+from cityar_ros.image_messages import image_from_compressed, image_from_raw
+from cityar_ros.pose_covariance import position_sigma_m
+from cityar_ros.rigid_transform import invert_rigid
 
 # Poses kept for matching camera frames (ns): the fusion runs at IMU rate, frames lag a little.
 POSE_HORIZON_NS = 3_000_000_000
@@ -313,7 +318,7 @@ class OverlaySession:
             self.stats.without_scene += 1
             return None
         _, t_map_from_cam = match
-        t_cam_from_map = np.linalg.inv(t_map_from_cam)
+        t_cam_from_map = invert_rigid(t_map_from_cam)
         lighting = self._light(stamp_ns, t_map_from_cam[:3, 3])
         overlay = self._overlay.overlay(image_rgb, t_cam_from_map, self.style, lighting)
         cam = self.camera
@@ -362,58 +367,12 @@ def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> CitySce
     )
 
 
-def camera_from_info(msg: Any) -> CameraModel:
-    """A CameraInfo (plumb_bob or no distortion) as a :class:`CameraModel`."""
-    k = np.asarray(msg.k, np.float64).reshape(3, 3)
-    if not np.any(k):
-        raise RenderError("camera_info has an all-zero K: the camera is not calibrated")
-    model = msg.distortion_model
-    d = np.asarray(msg.d, np.float64)
-    if d.size and np.any(d) and model not in ("plumb_bob", "rational_polynomial"):
-        raise RenderError(f"camera_info distortion model {model!r} is not supported (plumb_bob)")
-    if model == "rational_polynomial" and np.any(d[5:]):
-        raise RenderError("rational_polynomial distortion with k4..k6 is not supported")
-    return CameraModel(
-        k=k, width=int(msg.width), height=int(msg.height), dist=d[:5] if d.size else None
-    )
+def _rgb_from_compressed(msg: Any) -> np.ndarray:
+    return image_from_compressed(msg, "rgb")
 
 
-_RAW_ENCODINGS = {
-    "rgb8": (3, None),
-    "bgr8": (3, cv2.COLOR_BGR2RGB),
-    "rgba8": (4, cv2.COLOR_RGBA2RGB),
-    "bgra8": (4, cv2.COLOR_BGRA2RGB),
-    "mono8": (1, cv2.COLOR_GRAY2RGB),
-}
-
-
-def image_from_raw(msg: Any) -> np.ndarray:
-    """A sensor_msgs/Image as RGB uint8 (H, W, 3)."""
-    if msg.encoding not in _RAW_ENCODINGS:
-        raise RenderError(
-            f"image encoding {msg.encoding!r} is not supported; use one of {sorted(_RAW_ENCODINGS)}"
-        )
-    channels, conversion = _RAW_ENCODINGS[msg.encoding]
-    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)
-    image = rows[:, : msg.width * channels].reshape(msg.height, msg.width, channels)
-    if conversion is None:
-        return np.ascontiguousarray(image)
-    return cv2.cvtColor(image, conversion)
-
-
-def image_from_compressed(msg: Any) -> np.ndarray:
-    """A sensor_msgs/CompressedImage (jpeg/png) as RGB uint8 (H, W, 3)."""
-    # Decoded straight to RGB: no BGR frame and conversion pass on the way.
-    rgb = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR_RGB)
-    if rgb is None:
-        raise RenderError(f"could not decode a compressed camera frame ({msg.format!r})")
-    return rgb
-
-
-def sigma_from_covariance(covariance: Any) -> float:
-    """RMS of the three position standard deviations (m) of a 6×6 pose covariance."""
-    cov = np.asarray(covariance, np.float64).reshape(6, 6)
-    return float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0) / 3.0))
+def _rgb_from_raw(msg: Any) -> np.ndarray:
+    return image_from_raw(msg, "rgb")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -427,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from cityar_msgs.msg import DoorDetections
     from cityar_msgs.srv import ObjectInfo, Pick, SelectScene
-    from cityar_tracker.ros_conversions import pose_msg_to_rt, stamp_to_ns
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_conversions import pose_msg_to_rt, stamp_to_ns
+    from cityar_ros.ros_env import apply_to_current_process
 
     apply_to_current_process()
     rclpy.init(
@@ -452,7 +411,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("style", "shaded"),
                 ("alpha", 0.5),
                 ("publish_overlay", False),
-                ("pose_topic", "/cityar/camera_pose"),
+                ("pose_topic", topics.CAMERA_POSE),
                 ("reselect_distance_m", 5.0),
                 ("reselect_distance_indoor_m", 1.0),
                 ("scene_radius_m", 0.0),
@@ -482,24 +441,20 @@ def main(argv: list[str] | None = None) -> int:
             max_pose_dt_s=float(p["max_pose_dt_s"]),
             use_sun=bool(p["use_sun"]),
         )
-    except RenderError as err:
+    except (RenderError, RosError) as err:
         log.error(str(err))
         node.destroy_node()
         rclpy.try_shutdown()
         return 2
 
     qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
-    select_client = node.create_client(SelectScene, "/cityar/store/select_scene")
+    select_client = node.create_client(SelectScene, topics.SELECT_SCENE)
     # The pick handler awaits the object_info reply: in the node's default (mutually exclusive)
     # group that reply could never be taken while the handler waits. One thread runs both anyway.
     pick_group = ReentrantCallbackGroup()
-    info_client = node.create_client(
-        ObjectInfo, "/cityar/store/object_info", callback_group=pick_group
-    )
+    info_client = node.create_client(ObjectInfo, topics.OBJECT_INFO, callback_group=pick_group)
     overlay_pub = (
-        node.create_publisher(Image, "/cityar/overlay/image_raw", qos)
-        if p["publish_overlay"]
-        else None
+        node.create_publisher(Image, topics.OVERLAY_IMAGE, qos) if p["publish_overlay"] else None
     )
     pending: dict[str, Any] = {"select": None, "source": None, "warned": set(), "failed": None}
     waiting = FrameWait(int(float(p["max_frame_wait_s"]) * 1e9), int(p["queue_depth"]))
@@ -541,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
                 scene = scene_from_response(response, position_map_m)
                 if not session.set_scene(scene):
                     return
-            except RenderError as err:
+            except (RenderError, RosError) as err:
                 log.error(f"scene from the store is unusable: {err}")
                 return
             log.info(
@@ -565,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             if session.set_camera(camera_from_info(msg)):
                 log.info(f"camera {msg.width}x{msg.height}, renderer {session.gl_renderer}")
-        except RenderError as err:
+        except (RenderError, RosError) as err:
             warn_once("camera_info", f"camera_info unusable: {err}")
 
     def on_frame(msg: Any, source: str, decode: Any) -> None:
@@ -594,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
             is_jpeg = source.endswith("compressed") and "png" not in msg.format.lower()
             jpeg = bytes(msg.data) if is_jpeg else None
             augmented = session.augment(stamp_to_ns(msg.header.stamp), image, jpeg, received_ns)
-        except RenderError as err:
+        except (RenderError, RosError) as err:
             warn_once(f"frame:{err}", f"camera frame skipped: {err}")
             return
         if augmented is not None and overlay_pub is not None:
@@ -613,7 +568,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_uncertainty(name: str) -> Any:
         def callback(msg: PoseWithCovarianceStamped) -> None:
-            sigma = sigma_from_covariance(msg.pose.covariance)
+            sigma = position_sigma_m(msg.pose.covariance)
             session.logger.log_sigma(stamp_to_ns(msg.header.stamp), name, sigma)
 
         return callback
@@ -621,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
     async def on_pick(request: Any, response: Any) -> Any:
         try:
             hit, last = session.pick(request.u, request.v)
-        except RenderError as err:
+        except (RenderError, RosError) as err:
             response.success, response.message = False, str(err)
             return response
         if hit is None:
@@ -646,27 +601,27 @@ def main(argv: list[str] | None = None) -> int:
         return response
 
     node.create_subscription(PoseStamped, str(p["pose_topic"]), on_pose, qos)
-    node.create_subscription(CameraInfo, "/phone/camera/camera_info", on_camera_info, qos)
+    node.create_subscription(CameraInfo, topics.CAMERA_INFO, on_camera_info, qos)
     node.create_subscription(
         CompressedImage,
-        "/phone/camera/image_raw/compressed",
-        lambda m: on_frame(m, "/phone/camera/image_raw/compressed", image_from_compressed),
+        topics.CAMERA_IMAGE_COMPRESSED,
+        lambda m: on_frame(m, topics.CAMERA_IMAGE_COMPRESSED, _rgb_from_compressed),
         qos,
     )
     node.create_subscription(
         Image,
-        "/phone/camera/image_raw",
-        lambda m: on_frame(m, "/phone/camera/image_raw", image_from_raw),
+        topics.CAMERA_IMAGE,
+        lambda m: on_frame(m, topics.CAMERA_IMAGE, _rgb_from_raw),
         qos,
     )
-    node.create_subscription(DoorDetections, "/cityar/doors", on_doors, qos)
+    node.create_subscription(DoorDetections, topics.DOORS, on_doors, qos)
     for name, topic in (
-        ("fused", "/cityar/camera_pose_with_covariance"),
-        ("absolute", "/cityar/absolute_pose"),
-        ("position", "/cityar/position"),
+        ("fused", topics.CAMERA_POSE_WITH_COVARIANCE),
+        ("absolute", topics.ABSOLUTE_POSE),
+        ("position", topics.POSITION),
     ):
         node.create_subscription(PoseWithCovarianceStamped, topic, on_uncertainty(name), qos)
-    node.create_service(Pick, "/cityar/pick", on_pick, callback_group=pick_group)
+    node.create_service(Pick, topics.PICK, on_pick, callback_group=pick_group)
     # Frames whose poses stopped coming (the fusion lost its anchor, a replay ended) go out
     # when their wait is over.
     node.create_timer(0.05, release_frames)

@@ -11,7 +11,7 @@ Frames and units
 Camera
     :class:`CameraModel` holds the OpenCV intrinsics ``k`` (3×3), the image size and optional
     plumb_bob distortion ``(k1, k2, p1, p2, k3)``. The projection matrix is the exact one of
-    PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding: front faces are clockwise
+    docs/PLATFORM.md (pixel-centre +0.5, no y flip; it reverses the winding: front faces are clockwise
     on screen). With distortion, the scene is rendered undistorted at a larger size that covers
     every output ray and warped with a map precomputed once from ``cv2.undistortPoints`` (tight
     criteria), so a rendered point lands where ``cv2.projectPoints`` with the same distortion
@@ -77,6 +77,7 @@ import numpy as np
 
 from cityar_render.closed_surfaces import ClosedSurfaces, closed_surfaces, near_eye
 from cityar_render.errors import RenderError
+from cityar_ros.camera_model import CameraModel
 
 # Lighting is computed once per vertex and passed flat: a triangle is planar, so its normal and
 # the side facing the eye (the sign of dot(n, eye - p), equal at every point of the plane) are the
@@ -164,53 +165,8 @@ def keep_freed_frames() -> None:
 # The depth buffer read as GL_UNSIGNED_INT: window depth 1 (the far plane, the clear value).
 _DEPTH_ONE = 2**32 - 1
 
-# Undistortion iterations: OpenCV's default 5 leave ~0.2 px at the image corners (PLATFORM.md).
+# Undistortion iterations: OpenCV's default 5 leave ~0.2 px at the image corners (docs/PLATFORM.md).
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """A pinhole camera with optional plumb_bob distortion.
-
-    ``k``: 3×3 OpenCV intrinsics (px); ``width``/``height``: image size (px); ``dist``:
-    ``(k1, k2, p1, p2, k3)`` or None; ``near_m``/``far_m``: clip distances along z (m).
-    """
-
-    k: np.ndarray
-    width: int
-    height: int
-    dist: np.ndarray | None = None
-    near_m: float = 0.05
-    far_m: float = 2000.0
-
-    def __post_init__(self) -> None:
-        k = np.asarray(self.k, dtype=np.float64)
-        if k.shape != (3, 3):
-            raise RenderError(f"camera matrix must be 3x3, got shape {k.shape}")
-        if self.width <= 0 or self.height <= 0:
-            raise RenderError(f"image size must be positive, got {self.width}x{self.height}")
-        if not 0 < self.near_m < self.far_m:
-            raise RenderError(f"need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
-        object.__setattr__(self, "k", k)
-        if self.dist is not None:
-            dist = np.zeros(5)
-            given = np.asarray(self.dist, dtype=np.float64).ravel()
-            if given.size > 5:
-                raise RenderError(f"plumb_bob distortion has at most 5 coefficients, got {given}")
-            dist[: given.size] = given
-            object.__setattr__(self, "dist", None if not np.any(dist) else dist)
-
-    @property
-    def distorted(self) -> bool:
-        """True when the camera has non-zero distortion coefficients."""
-        return self.dist is not None
-
-    def project(self, points_cam_m: np.ndarray) -> np.ndarray:
-        """Project N×3 ``camera_optical`` points (m, z > 0) to N×2 pixels, with distortion."""
-        pts = np.asarray(points_cam_m, dtype=np.float64).reshape(-1, 1, 3)
-        dist = np.zeros(5) if self.dist is None else self.dist
-        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.k, dist)
-        return uv.reshape(-1, 2)
 
 
 def projection_matrix(

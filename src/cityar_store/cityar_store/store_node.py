@@ -22,12 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from cityar_ros import topics
 from cityar_store.city_store import DEFAULT_RADIUS_M, CityStore
 from cityar_store.errors import StoreError
 from cityar_store.scene import Scene
 from cityar_store.terrain_height import BODY_HEIGHT_M
 
-SERVICE_PREFIX = "/cityar/store"
+SERVICE_PREFIX = topics.STORE_PREFIX
 
 
 def fill_select_response(scene: Scene, response: Any) -> Any:
@@ -177,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     from cityar_msgs.srv import ObjectInfo, OpeningCorners, SelectScene, TerrainHeight
-    from cityar_tracker.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import apply_to_current_process
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)

@@ -19,15 +19,21 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "select": ("cityar_store.select_command", "the thesis's selection around a position"),
     "query": ("cityar_store.query_command", "the thesis's typical queries Q1-Q5"),
     "object": ("cityar_store.object_command", "everything the database knows of one object"),
-    "simulate": ("cityar_render.simulate_command", "simulate a phone recording with ground truth"),
-    "orient": ("cityar_tracker.orient_command", "the orientation filter, offline on a CSV"),
-    "detect-doors": ("cityar_tracker.detect_doors_command", "find doors in images"),
-    "eval": ("cityar_tracker.eval_command", "run the graph on a bag and score it"),
-    "demo": ("cityar_tracker.demo_command", "the main job on the shipped model and bag"),
-    "launch": ("cityar_tracker.launcher", "start the node graph from one YAML file"),
-    "bridge": ("cityar_tracker.bridge_command", "serve the phone page and stream into the graph"),
-    "play": ("cityar_tracker.bag_player", "publish a rosbag2 recording into the live graph"),
-    "record": ("cityar_tracker.bag_recorder", "record live topics into a rosbag2 MCAP bag"),
+    "simulate": ("cityar_sim.simulate_command", "simulate a phone recording with ground truth"),
+    "orient": (
+        "cityar_tracker.orientation.orient_command",
+        "the orientation filter, offline on a CSV",
+    ),
+    "detect-doors": ("cityar_tracker.absolute_pose.detect_doors_command", "find doors in images"),
+    "eval": ("cityar_tracker.graph.eval_command", "run the graph on a bag and score it"),
+    "demo": ("cityar_tracker.graph.demo_command", "the main job on the shipped model and bag"),
+    "launch": ("cityar_tracker.graph.launcher", "start the node graph from one YAML file"),
+    "bridge": (
+        "cityar_tracker.bridge.bridge_command",
+        "serve the phone page and stream into the graph",
+    ),
+    "play": ("cityar_tracker.graph.bag_player", "publish a rosbag2 recording into the live graph"),
+    "record": ("cityar_tracker.graph.bag_recorder", "record live topics into a rosbag2 MCAP bag"),
 }
 
 

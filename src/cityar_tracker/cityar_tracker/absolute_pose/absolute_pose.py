@@ -1,0 +1,206 @@
+"""The absolute camera pose from one image (thesis 4.3.2, extended): detect doors, associate a
+detection with a model door using gravity and the coarse pose, PnP, optionally refine against the
+model edges around the door, and report the pose of camera_optical in map with a covariance.
+
+Pure core: numpy/OpenCV; the node shell (absolute_pose_node) feeds it messages and the store.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from cityar_ros.camera_model import CameraModel
+from cityar_ros.rigid_transform import invert_rigid
+from cityar_tracker.absolute_pose.door_association import (
+    Association,
+    CandidateDoor,
+    CoarsePose,
+    associate,
+)
+from cityar_tracker.absolute_pose.door_detector import Door, DoorDetector
+from cityar_tracker.absolute_pose.edge_refinement import edge_support, refine_with_edges
+from cityar_tracker.errors import TrackerError
+
+
+@dataclass(frozen=True)
+class AbsolutePoseConfig:
+    """``corner_sigma_px``: the detector's corner accuracy assumed in the PnP weights;
+    ``refine_edges``: refine with the model edges when given; ``use_support``: score the model
+    neighbourhood of each hypothesis in the association."""
+
+    corner_sigma_px: float = 0.7
+    refine_edges: bool = True
+    use_support: bool = True
+
+
+@dataclass
+class AbsolutePose:
+    """Result of one estimate. On success ``t_map_from_cam`` (4×4, camera_optical → map) and
+    ``covariance`` (6×6: x y z m, rx ry rz rad about map axes); ``door_id`` and the detection
+    index it came from with the quadrilateral used (``door_corners_px``, 4×2 px: the
+    detection's or one of its alternatives); ``n_points`` the correspondences that carried the pose (4 corners plus
+    edge samples). ``message`` says what happened either way."""
+
+    success: bool
+    message: str
+    detections: list[Door] = field(default_factory=list)
+    detect_ms: float = 0.0
+    t_map_from_cam: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    door_id: str = ""
+    detection_index: int = -1
+    door_corners_px: np.ndarray | None = None
+    reprojection_error_px: float = float("nan")
+    n_points: int = 0
+    latency_ms: float = 0.0
+
+
+def _distort(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Undistorted pixels (same K) → pixels of the distorted input image."""
+    if not camera.distorted:
+        return points_px
+    k = camera.k
+    normalised = (np.asarray(points_px, np.float64) - k[:2, 2]) / np.diag(k)[:2]
+    rays = np.hstack([normalised, np.ones((len(normalised), 1))])
+    uv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k, camera.dist_coeffs)
+    return uv.reshape(-1, 2)
+
+
+class AbsolutePoseEstimator:
+    """Holds the detector and the configuration; ``estimate`` is the whole pipeline."""
+
+    def __init__(
+        self, detector: DoorDetector | None = None, config: AbsolutePoseConfig | None = None
+    ) -> None:
+        self.detector = detector or DoorDetector()
+        self.config = config or AbsolutePoseConfig()
+        self._maps: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def undistort(self, image: np.ndarray, camera: CameraModel) -> tuple[np.ndarray, CameraModel]:
+        """The image without lens distortion (same K) and its camera; maps cached per camera."""
+        if not camera.distorted:
+            return image, camera
+        h, w = image.shape[:2]
+        key = camera.k.tobytes() + camera.dist_coeffs.tobytes() + bytes([h % 256, w % 256])
+        if key not in self._maps:
+            self._maps[key] = cv2.initUndistortRectifyMap(
+                camera.k, camera.dist_coeffs, None, camera.k, (w, h), cv2.CV_16SC2
+            )
+        map1, map2 = self._maps[key]
+        undistorted = cv2.remap(image, map1, map2, cv2.INTER_LINEAR)
+        return undistorted, camera.undistorted()
+
+    def estimate(
+        self,
+        image: np.ndarray,
+        camera: CameraModel,
+        doors: list[CandidateDoor],
+        coarse: CoarsePose | None = None,
+        door_id: str | None = None,
+    ) -> AbsolutePose:
+        """Pose from ``image`` (BGR or grey uint8, distorted as ``camera`` says).
+
+        ``doors`` are the candidate model doors (the store's selection), ``coarse`` the sensor
+        prior, ``door_id`` an explicit door (a tap); each door's ``edges_map_m`` (its visible
+        model neighbourhood) serves the association's support and the edge refinement.
+        """
+        start = time.perf_counter()
+        coarse = coarse or CoarsePose()
+        # Lens distortion bends a door's straight edges: detect, fit and refine on the
+        # undistorted image (same K, no distortion); report detections in input pixels.
+        distorted_camera = camera
+        image, camera = self.undistort(image, camera)
+        detection = self.detector.detect(image, camera_matrix=camera.k)
+        reported = [
+            Door(
+                _distort(d.corners_px, distorted_camera),
+                d.score,
+                tuple(_distort(a, distorted_camera) for a in d.alternatives),
+            )
+            for d in detection.doors
+        ]
+        result = AbsolutePose(False, "", reported, detection.ms)
+        cfg = self.config
+
+        # The edge searches read one float image (grey: a third of the colour's sampling).
+        image_f = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(
+            np.float32
+        )
+
+        def support(door: CandidateDoor, t_cam_from_map: np.ndarray) -> float:
+            segments = door.edges_map_m
+            if segments is None or len(segments) == 0:
+                return 0.0
+            return edge_support(image_f, segments, t_cam_from_map, camera.k, camera.dist_coeffs)
+
+        try:
+            chosen: Association = associate(
+                detection.doors,
+                doors,
+                camera.k,
+                camera.dist_coeffs,
+                coarse,
+                door_id=door_id,
+                support=support if cfg.use_support else None,
+                pixel_sigma_px=cfg.corner_sigma_px,
+            )
+        except TrackerError as err:
+            result.message = str(err)
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
+        corners_px = chosen.corners_px
+        opening = chosen.door.observed_as(corners_px)
+        # The association's pose is its best IPPE branch (already past a reveal).
+        t_cam_from_map = chosen.solution.t_cam_from_map
+        n_points = 4
+        segments = chosen.door.edges_map_m
+        message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
+        if cfg.refine_edges and segments is not None and len(segments):
+            camera_map_m = invert_rigid(t_cam_from_map)[:3, 3]
+            refined = refine_with_edges(
+                image_f,
+                camera.k,
+                camera.dist_coeffs,
+                t_cam_from_map,
+                opening,
+                opening.edges_seen_with(segments, camera_map_m),
+                coarse.gravity_down_cam,
+                coarse.gravity_sigma_rad,
+                corner_sigma_px=cfg.corner_sigma_px,
+            )
+            if refined.n_edge_points:
+                t_cam_from_map = refined.t_cam_from_map
+                n_points += refined.n_edge_points
+                message += f", refined with {refined.n_edge_points} edge samples"
+        corner_terms = (
+            camera.k,
+            camera.dist_coeffs,
+            cfg.corner_sigma_px,
+            coarse.gravity_down_cam,
+            coarse.gravity_sigma_rad,
+        )
+        if n_points == 4:
+            t_cam_from_map, problem = opening.solve(t_cam_from_map, *corner_terms)
+        else:
+            problem = opening.problem(t_cam_from_map, *corner_terms)
+        covariance = problem.covariance(t_cam_from_map)
+        if n_points > 4:
+            # The edge samples tighten the pose; their share of information is not in the
+            # corner-only covariance, so scale it by the point count (conservatively, √).
+            covariance = covariance * np.sqrt(4.0 / n_points)
+        rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist_coeffs)
+        result.success = True
+        result.message = message
+        result.t_map_from_cam = invert_rigid(t_cam_from_map)
+        result.covariance = covariance
+        result.door_id = chosen.door.door_id
+        result.detection_index = chosen.detection_index
+        result.door_corners_px = _distort(corners_px, distorted_camera)
+        result.reprojection_error_px = rms
+        result.n_points = n_points
+        result.latency_ms = (time.perf_counter() - start) * 1000.0
+        return result

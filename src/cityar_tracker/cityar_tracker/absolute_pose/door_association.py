@@ -1,0 +1,262 @@
+"""Which model door is the door in the image — without the user touching it (thesis 4.3.2 let
+the user tap the door; here the system decides).
+
+Every detection × candidate model door gives a PnP pose (IPPE, branch by gravity). A hypothesis
+is kept when the camera it implies stands on the door's viewing side, in front of it, and near
+the coarse position; among those, the lowest cost wins: the reprojection error of the four
+corners, the distance to the coarse position, the disagreement with gravity and with the coarse
+heading (each over its σ), less the support of the door's model neighbourhood in the image
+(projected model edges landing on image edges). An explicit door id restricts the candidates to
+that door.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from cityar_tracker.absolute_pose.door_detector import Door
+from cityar_tracker.absolute_pose.pnp import PnPSolution, gravity_error_rad, solve_pnp
+from cityar_tracker.absolute_pose.recessed_opening import OpeningObservation
+from cityar_tracker.errors import TrackerError
+
+
+@dataclass(frozen=True)
+class CandidateDoor:
+    """A model door: gml:id and its corners (4×3, map, m; TL, TR, BR, BL seen from the side
+    ``normal_map`` points to).
+
+    ``space_box_map_m`` (2×3: min, max corner, map, m), when given, is the box of the room (or
+    building) the door belongs to, and ``camera_in_space`` says on which side of it a camera
+    seeing this face stands: inside for the face turned to the room, outside for the other. A
+    door is seen mirrored from its far side, so this free-space test is what tells the two faces
+    apart when no coarse position or absolute heading is known. ``reveal_m`` is how far the door
+    sits back in its wall on this side; ``edges_map_m`` (S×2×3, map, m) the model segments a
+    camera on this side sees around the door (for support and edge refinement)."""
+
+    door_id: str
+    corners_map_m: np.ndarray
+    normal_map: np.ndarray
+    space_box_map_m: np.ndarray | None = None
+    camera_in_space: bool = True
+    reveal_m: float = 0.0
+    edges_map_m: np.ndarray | None = None
+
+    def observed_as(self, corners_px: np.ndarray) -> OpeningObservation:
+        """This face of the door matched to an image quadrilateral (4×2 px)."""
+        return OpeningObservation(self.corners_map_m, self.normal_map, self.reveal_m, corners_px)
+
+
+@dataclass(frozen=True)
+class CoarsePose:
+    """What the sensors say before the image: gravity's down in camera_optical (unit), the
+    coarse camera position in map (m) with its σ, and the coarse camera-to-map rotation (its
+    heading from the magnetometer) with its heading σ (rad). Any part may be None."""
+
+    gravity_down_cam: np.ndarray | None = None
+    gravity_sigma_rad: float = math.radians(2.0)
+    position_map_m: np.ndarray | None = None
+    position_sigma_m: float = 3.0
+    r_map_from_cam: np.ndarray | None = None
+    heading_sigma_rad: float = math.radians(20.0)
+
+
+@dataclass(frozen=True)
+class Association:
+    """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
+    its PnP pose and the cost terms (σ-normalised)."""
+
+    detection_index: int
+    corners_px: np.ndarray
+    door: CandidateDoor
+    solution: PnPSolution
+    cost: float
+    terms: dict[str, float]
+
+
+# Cost weight of full neighbourhood support (support is in [0, 1]).
+SUPPORT_WEIGHT = 4.0
+# Cost of using a detection's lower-scored quadrilateral instead of its best one.
+ALTERNATIVE_PENALTY = 3.0
+# A hypothesis whose camera is this many σ from the coarse position is not considered.
+POSITION_GATE_SIGMA = 4.0
+# Nor one whose reprojection RMS exceeds this (px): the quad cannot be that door.
+MAX_RMS_PX = 8.0
+# Nor one tilted against gravity by more than this many σ: a false quad (a poster, a window
+# frame) seen as the door implies a camera on its side; a hand-held phone's pose agrees with the
+# accelerometer's down within a few degrees.
+GRAVITY_GATE_SIGMA = 5.0
+# Nor one whose camera is not at a hand-held height above the door's sill (m): the door stands on
+# the floor the user walks on.
+HAND_HEIGHT_ABOVE_SILL_M = (0.5, 2.5)
+# Nor one whose heading is this many σ off the orientation filter's: with the magnetometer's
+# heading (σ ≈ 25–35° indoors) this still rejects a door seen mirrored, from its other face.
+HEADING_GATE_SIGMA = 3.0
+# Levenberg–Marquardt steps per visibility round when a hypothesis is re-solved past a reveal:
+# enough to rank it (the chosen one is refined further).
+REVEAL_LM_STEPS = 8
+# Slack of the free-space box test (m): a camera in a doorway is in both spaces.
+SPACE_MARGIN_M = 0.3
+
+
+def heading_of(r_map_from_cam: np.ndarray) -> float:
+    """Azimuth of the camera's optical axis in map (rad, from +x East counter-clockwise)."""
+    forward = r_map_from_cam[:, 2]
+    return math.atan2(float(forward[1]), float(forward[0]))
+
+
+def associate(
+    detections: Sequence[Door],
+    doors: Sequence[CandidateDoor],
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    coarse: CoarsePose,
+    door_id: str | None = None,
+    support: Callable[[CandidateDoor, np.ndarray], float] | None = None,
+    pixel_sigma_px: float = 1.0,
+) -> Association:
+    """The best (detection, door) pair under ``coarse``; ``support(door, t_cam_from_map)`` in
+    [0, 1] scores the door's neighbourhood in the image. Raises TrackerError when nothing fits
+    (the message says why)."""
+    if not detections:
+        raise TrackerError("no door detected in the image")
+    pool = [d for d in doors if door_id is None or d.door_id == door_id]
+    if not pool:
+        raise TrackerError(
+            f"door {door_id!r} is not among the candidate doors"
+            if door_id
+            else "no candidate model doors (is the selection empty?)"
+        )
+    plausible: list[Association] = []
+    rejected: dict[str, int] = {}
+    hypotheses = [
+        (index, quad, rank)
+        for index, detection in enumerate(detections)
+        for rank, quad in enumerate((detection.corners_px, *detection.alternatives))
+    ]
+    for index, quad, rank in hypotheses:
+        for door in pool:
+            try:
+                solution = solve_pnp(
+                    door.corners_map_m,
+                    quad,
+                    k,
+                    dist,
+                    method="ippe",
+                    gravity_down_cam=coarse.gravity_down_cam,
+                    gravity_sigma_rad=coarse.gravity_sigma_rad,
+                    refine=False,
+                    pixel_sigma_px=pixel_sigma_px,
+                    with_covariance=False,
+                )
+            except TrackerError:
+                rejected["no pose"] = rejected.get("no pose", 0) + 1
+                continue
+            # Gate on the corner pose first (a reveal moves it by centimetres, not metres): only
+            # a plausible hypothesis pays for the re-solve past the reveal.
+            _, reason = _terms(solution, door, coarse, pixel_sigma_px, fit_gate=False)
+            if not reason:
+                solution = _seen_past_the_reveal(
+                    solution, door.observed_as(quad), k, dist, coarse, pixel_sigma_px
+                )
+                terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
+            if reason:
+                rejected[reason] = rejected.get(reason, 0) + 1
+                continue
+            if rank:
+                terms["alternative"] = ALTERNATIVE_PENALTY
+            plausible.append(Association(index, quad, door, solution, 0.0, terms))
+    if not plausible:
+        why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
+        raise TrackerError(f"no detection fits a candidate door ({why})")
+    # The neighbourhood's support only ranks hypotheses: one alone needs none (it is the
+    # association's dearest term, an edge search per hypothesis).
+    if support is not None and len(plausible) > 1:
+        for a in plausible:
+            a.terms["support"] = -SUPPORT_WEIGHT * support(a.door, a.solution.t_cam_from_map)
+    return min(
+        (replace(a, cost=float(sum(a.terms.values()))) for a in plausible), key=lambda a: a.cost
+    )
+
+
+def _seen_past_the_reveal(
+    solution: PnPSolution,
+    opening: OpeningObservation,
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    coarse: CoarsePose,
+    pixel_sigma_px: float,
+) -> PnPSolution:
+    """The corner pose re-solved with the sides a recessed door shows from where it puts the
+    camera (unchanged when the door is flush or nothing of it is hidden)."""
+    camera = solution.t_map_from_cam[:3, 3]
+    if not opening.occluded_sides(camera).any():
+        return solution
+    t_cam_from_map, _ = opening.solve(
+        solution.t_cam_from_map,
+        k,
+        dist,
+        pixel_sigma_px,
+        coarse.gravity_down_cam,
+        coarse.gravity_sigma_rad,
+        iterations=REVEAL_LM_STEPS,
+    )
+    g_err = (
+        float("nan")
+        if coarse.gravity_down_cam is None
+        else gravity_error_rad(t_cam_from_map, coarse.gravity_down_cam)
+    )
+    return replace(
+        solution,
+        t_cam_from_map=t_cam_from_map,
+        rms_px=opening.rms_px(t_cam_from_map, k, dist),
+        gravity_error_rad=g_err,
+    )
+
+
+def _terms(
+    solution: PnPSolution,
+    door: CandidateDoor,
+    coarse: CoarsePose,
+    pixel_sigma_px: float,
+    fit_gate: bool = True,
+) -> tuple[dict[str, float], str | None]:
+    t_map_from_cam = solution.t_map_from_cam
+    position = t_map_from_cam[:3, 3]
+    centre = door.corners_map_m.mean(axis=0)
+    if float((position - centre) @ door.normal_map) <= 0.0:
+        return {}, "camera behind the door"
+    if fit_gate and solution.rms_px > MAX_RMS_PX:
+        return {}, "corners do not fit the door's shape"
+    if door.space_box_map_m is not None:
+        lo, hi = (
+            door.space_box_map_m[0, :2] - SPACE_MARGIN_M,
+            door.space_box_map_m[1, :2] + SPACE_MARGIN_M,
+        )
+        inside = bool(np.all(position[:2] >= lo) and np.all(position[:2] <= hi))
+        if inside != door.camera_in_space:
+            return {}, "camera not in the free space this face of the door is seen from"
+    height = float(position[2] - door.corners_map_m[:, 2].min())
+    if not HAND_HEIGHT_ABOVE_SILL_M[0] <= height <= HAND_HEIGHT_ABOVE_SILL_M[1]:
+        return {}, "camera not at a hand-held height above the door's sill"
+    terms = {"reprojection": (solution.rms_px / pixel_sigma_px) ** 2}
+    if coarse.gravity_down_cam is not None:
+        g = gravity_error_rad(solution.t_cam_from_map, coarse.gravity_down_cam)
+        if g > GRAVITY_GATE_SIGMA * coarse.gravity_sigma_rad:
+            return {}, "pose disagrees with gravity"
+        terms["gravity"] = (g / coarse.gravity_sigma_rad) ** 2
+    if coarse.position_map_m is not None:
+        offset = float(np.linalg.norm(position - np.asarray(coarse.position_map_m)))
+        if offset > POSITION_GATE_SIGMA * coarse.position_sigma_m:
+            return {}, "far from the coarse position"
+        terms["position"] = (offset / coarse.position_sigma_m) ** 2
+    if coarse.r_map_from_cam is not None:
+        delta = heading_of(t_map_from_cam[:3, :3]) - heading_of(coarse.r_map_from_cam)
+        delta = math.atan2(math.sin(delta), math.cos(delta))
+        if abs(delta) > HEADING_GATE_SIGMA * coarse.heading_sigma_rad:
+            return {}, "pose disagrees with the heading"
+        terms["heading"] = (delta / coarse.heading_sigma_rad) ** 2
+    return terms, None

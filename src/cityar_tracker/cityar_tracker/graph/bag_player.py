@@ -1,0 +1,158 @@
+"""`cityar play`: publish a rosbag2 recording into the live graph with its original timing.
+
+Messages go out as the raw CDR bytes stored in the bag (no deserialisation), so what a subscriber
+receives is byte-identical to what was recorded. Runs as a node too (the launcher starts it as
+``python -m cityar_tracker.graph.bag_player BAG [options]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from cityar_ros.errors import RosError
+from cityar_tracker.errors import TrackerError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap/.db3)")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    parser.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds until every topic has a subscriber before starting",
+    )
+    parser.add_argument(
+        "--delay", type=float, default=0.5, metavar="S", help="pause before the first message (s)"
+    )
+    parser.add_argument(
+        "--linger", type=float, default=0.3, metavar="S", help="stay up S seconds after the end"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
+    if args.rate <= 0:
+        print("cityar play: --rate must be > 0", file=sys.stderr)
+        return 2
+    try:
+        return _play(args, ros_args)
+    except (TrackerError, RosError) as err:
+        print(f"cityar play: {err}", file=sys.stderr)
+        return 1
+
+
+def _open_reader(path: Path):
+    from rosbags.highlevel import AnyReader
+
+    if not path.exists():
+        raise TrackerError(f"no bag at {path}")
+    try:
+        reader = AnyReader([path])
+        reader.open()
+    except Exception as err:  # rosbags raises several types for unreadable bags
+        raise TrackerError(f"could not read bag {path}: {err}") from None
+    return reader
+
+
+def _play(args: argparse.Namespace, ros_args: list[str] | None) -> int:
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    from cityar_ros.ros_env import apply_to_current_process
+    from cityar_ros.ros_types import message_class
+
+    reader = _open_reader(args.bag)
+    connections = [c for c in reader.connections if not args.topics or c.topic in args.topics]
+    if args.topics:
+        missing = sorted(set(args.topics) - {c.topic for c in connections})
+        if missing:
+            raise TrackerError(f"topics not in {args.bag}: {', '.join(missing)}")
+    if not connections:
+        raise TrackerError(f"{args.bag} has no messages to play")
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    apply_to_current_process()
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("cityar_player")
+    try:
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        publishers = {}
+        for conn in connections:
+            if conn.topic not in publishers:
+                publishers[conn.topic] = node.create_publisher(
+                    message_class(conn.msgtype), conn.topic, qos
+                )
+        _wait_for_subscribers(publishers, args.wait_subscribers, stop)
+        if stop.wait(args.delay):
+            return 0
+        n_total = 0
+        while not stop.is_set():
+            n_total += _play_once(reader, connections, publishers, args.rate, stop, args.quiet)
+            if not args.loop:
+                break
+        if not args.quiet:
+            print(f"\ncityar play: published {n_total} messages", file=sys.stderr)
+        # Give reliable readers the time to take the last samples before the writers go.
+        stop.wait(args.linger)
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        reader.close()
+
+
+def _wait_for_subscribers(publishers: dict, timeout_s: float, stop: threading.Event) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        if all(p.get_subscription_count() > 0 for p in publishers.values()):
+            return
+        stop.wait(0.05)
+
+
+def _play_once(reader, connections, publishers, rate: float, stop, quiet: bool) -> int:
+    start_wall = time.monotonic()
+    start_bag_ns = None
+    duration_s = max((reader.end_time - reader.start_time) / 1e9, 1e-9)
+    n = 0
+    last_report = 0.0
+    for conn, stamp_ns, raw in reader.messages(connections=connections):
+        if start_bag_ns is None:
+            start_bag_ns = stamp_ns
+        due = start_wall + (stamp_ns - start_bag_ns) / 1e9 / rate
+        delay = due - time.monotonic()
+        if delay > 0 and stop.wait(delay):
+            break
+        publishers[conn.topic].publish(bytes(raw))
+        n += 1
+        now = time.monotonic()
+        if not quiet and now - last_report > 0.5:
+            last_report = now
+            done = (stamp_ns - reader.start_time) / 1e9
+            print(
+                f"\rcityar play: {done:7.2f} / {duration_s:.2f} s, {n} messages",
+                end="",
+                file=sys.stderr,
+            )
+    return n
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cityar_ros.ros_env import command_as_node
+
+    return command_as_node("cityar_player", __doc__, add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
