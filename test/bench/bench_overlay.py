@@ -14,6 +14,7 @@ Run: ``.venv/bin/pytest test/bench/bench_overlay.py -s -o addopts=""``
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 
@@ -21,9 +22,11 @@ import numpy as np
 import psutil
 import pytest
 
-from cityar_render.overlay import CityScene, OverlayRenderer, OverlayStyle, SceneMesh
+from cityar_render.overlay import OverlayRenderer, OverlayStyle
 from cityar_render.renderer import Lighting
 from cityar_ros.camera_model import CameraModel
+from cityar_store.scene import MeshBatch, Scene
+from cityar_testing.overlay_scenes import scene_of_batches
 
 N_TRIANGLES = 50_000
 N_MATERIALS = 12
@@ -31,7 +34,7 @@ FRAMES = 15
 WARMUP = 3
 
 
-def _canyon_scene(seed: int = 7) -> CityScene:
+def _canyon_scene(seed: int = 7) -> Scene:
     """Two rows of buildings along a 16 m wide street running north; each building's six faces
     are objects (walls, roof, ground) tessellated into n×n quads to reach ~50k triangles."""
     rng = np.random.default_rng(seed)
@@ -79,7 +82,7 @@ def _canyon_scene(seed: int = 7) -> CityScene:
     tris = np.concatenate(positions).astype(np.float32)
     index, material = np.concatenate(index), np.concatenate(material)
     meshes = [
-        SceneMesh(
+        MeshBatch(
             material_id=f"mat_{m}",
             diffuse_rgba=(*rng.uniform(0.2, 1.0, 3), 1.0),
             vertices_map_m=tris[material == m].reshape(-1, 3),
@@ -87,10 +90,11 @@ def _canyon_scene(seed: int = 7) -> CityScene:
         )
         for m in range(N_MATERIALS)
     ]
-    return CityScene(ids, classes, meshes)
+    # Each face one polygon.
+    return scene_of_batches(ids, classes, meshes, polygon_count=len(ids))
 
 
-def _scattered_scene(seed: int = 7) -> CityScene:
+def _scattered_scene(seed: int = 7) -> Scene:
     """Boxes (12 triangles each, one object per box) scattered along a street running north."""
     rng = np.random.default_rng(seed)
     n_boxes = N_TRIANGLES // 12
@@ -111,7 +115,7 @@ def _scattered_scene(seed: int = 7) -> CityScene:
     for m in range(N_MATERIALS):
         chosen = np.flatnonzero(material == m)
         meshes.append(
-            SceneMesh(
+            MeshBatch(
                 material_id=f"mat_{m}",
                 diffuse_rgba=(*rng.uniform(0.2, 1.0, 3), 1.0),
                 vertices_map_m=tris[chosen].reshape(-1, 3),
@@ -119,7 +123,8 @@ def _scattered_scene(seed: int = 7) -> CityScene:
             )
         )
     classes = ["WallSurface" if i % 3 else "BuildingInstallation" for i in range(n_boxes)]
-    return CityScene([f"box_{i}" for i in range(n_boxes)], classes, meshes)
+    ids = [f"box_{i}" for i in range(n_boxes)]
+    return scene_of_batches(ids, classes, meshes, polygon_count=6 * n_boxes)
 
 
 def _camera(width: int, height: int) -> CameraModel:
@@ -206,12 +211,12 @@ def test_bench_frame_latency(tmp_path) -> None:
     (decode, render with the phone's distortion, composite, log both frames), p50/p95."""
     import cv2
 
-    from cityar_render.render_node import OverlaySession, image_from_compressed
+    from cityar_render.render_node import OverlaySession
     from cityar_render.rerun_logger import RerunLogger
+    from cityar_ros.image_messages import image_from_compressed
     from cityar_sim.phone_camera import nexus5_camera
 
-    scene = _canyon_scene()
-    scene.selected_at_map_m = np.array([0.0, -20.0, 1.6])
+    scene = dataclasses.replace(_canyon_scene(), selected_at_map_m=np.array([0.0, -20.0, 1.6]))
     rows = []
     for (width, height), style in itertools.product(((640, 480), (1280, 960)), OverlayStyle):
         camera = nexus5_camera(width, height)
@@ -228,7 +233,8 @@ def test_bench_frame_latency(tmp_path) -> None:
                 stamp = i * 33_333_333
                 session.add_pose(stamp, np.linalg.inv(_pose(i)))
                 received = time.monotonic_ns()
-                out = session.augment(stamp, image_from_compressed(msg), msg.data, received)
+                image = image_from_compressed(msg, "rgb")
+                out = session.augment(stamp, image, msg.data, received)
                 assert out is not None
                 if i >= WARMUP:
                     latencies.append((time.monotonic_ns() - received) / 1e6)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -41,7 +43,7 @@ def _ten_objects_three_materials():
 
 def test_batching_yields_one_draw_per_material(pinhole_camera: CameraModel) -> None:
     scene = scene_of_boxes(_ten_objects_three_materials(), COLOURS, meshes_per_box=3)
-    assert len(scene.meshes) == 30
+    assert len(scene.batches) == 30
     batches = batches_per_material(scene)
     assert sorted(b.name for b in batches) == ["m_door", "m_roof", "m_wall"]
     assert sum(b.triangle_count for b in batches) == scene.triangle_count == 120
@@ -55,7 +57,7 @@ def test_batching_yields_one_draw_per_material(pinhole_camera: CameraModel) -> N
 
 def test_batching_rejects_an_index_outside_the_objects() -> None:
     scene = scene_of_boxes(_ten_objects_three_materials(), COLOURS)
-    scene.object_ids = scene.object_ids[:5]
+    scene = dataclasses.replace(scene, object_ids=scene.object_ids[:5])
     with pytest.raises(RenderError, match="outside the scene's 5 objects"):
         batches_per_material(scene)
 

@@ -1,7 +1,8 @@
-"""The render node's ROS-free parts: pose matching, message conversions, the session flow."""
+"""The render node's ROS-free parts: the scene from a response, frame waiting, the session flow."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -10,29 +11,44 @@ import pytest
 
 from cityar_render.errors import RenderError
 from cityar_render.overlay import OverlayStyle
-from cityar_render.render_node import (
-    FrameWait,
-    OverlaySession,
-    PoseBuffer,
-)
+from cityar_render.render_node import FrameWait, OverlaySession, scene_from_response
 from cityar_render.rerun_logger import ENTITY_AUGMENTED, ENTITY_IMAGE, RerunLogger, rrd_row_counts
 from cityar_ros.camera_model import CameraModel
+from cityar_store.store_node import fill_select_response
 from cityar_testing.overlay_scenes import DIST, K, scene_of_boxes, t_cam_from_map_looking_north
 
 COLOURS = {"m": (0.8, 0.2, 0.2, 1.0)}
 
 
-def test_pose_buffer_nearest_in_time() -> None:
-    poses = PoseBuffer(horizon_ns=1_000)
-    for stamp in (100, 200, 300):
-        poses.add(stamp, np.full((4, 4), stamp))
-    assert poses.nearest(240, 50)[0] == 200
-    assert poses.nearest(260, 50)[0] == 300
-    assert poses.nearest(10, 50) is None and poses.nearest(400, 50) is None
-    poses.add(2_000, np.eye(4))  # older than the horizon falls out
-    assert poses.nearest(300, 100) is None and poses.latest()[0] == 2_000
-    poses.add(50, np.eye(4))  # a replay restarted
-    assert poses.nearest(2_000, 10) is None and poses.nearest(50, 0)[0] == 50
+def test_a_scene_comes_back_whole_through_a_select_scene_response() -> None:
+    from cityar_msgs.srv import SelectScene
+
+    boxes = [
+        ("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3)),
+        ("D", "Door", "n", (2.0, 0.0, 1.0), (1, 1, 2)),
+    ]
+    sent = dataclasses.replace(
+        scene_of_boxes(boxes, {**COLOURS, "n": (0.1, 0.2, 0.3, 0.5)}, meshes_per_box=2),
+        case="in_building",
+        building_id="BLDG",
+        origin_model_m=np.array([458_000.0, 5_438_000.0, 100.0]),
+        srid=25832,
+        query_ms=12.5,
+    )
+    response = fill_select_response(sent, SelectScene.Response())
+    got = scene_from_response(response, np.array([1.0, -2.0, 1.6]))
+    assert (got.case, got.building_id, got.room_id, got.srid) == ("in_building", "BLDG", "", 25832)
+    assert (got.object_ids, got.object_classes) == (sent.object_ids, sent.object_classes)
+    assert (got.polygon_count, got.query_ms) == (12, 12.5)
+    np.testing.assert_array_equal(got.origin_model_m, sent.origin_model_m)
+    np.testing.assert_array_equal(got.selected_at_map_m, [1.0, -2.0, 1.6])
+    assert got.terrain_points_map_m.shape == (0, 3)
+    assert len(got.batches) == len(sent.batches) == 4
+    for a, b in zip(got.batches, sent.batches, strict=True):
+        assert a.material_id == b.material_id
+        np.testing.assert_allclose(a.diffuse_rgba, b.diffuse_rgba, rtol=1e-6)
+        np.testing.assert_array_equal(a.vertices_map_m, b.vertices_map_m)
+        np.testing.assert_array_equal(a.triangle_object_index, b.triangle_object_index)
 
 
 def test_session_logs_frames_and_augments_once_pose_and_scene_are_there(tmp_path: Path) -> None:
@@ -51,22 +67,22 @@ def test_session_logs_frames_and_augments_once_pose_and_scene_are_there(tmp_path
         assert (
             session.augment(stamp + step, camera_rgb, None, time.monotonic_ns()) is None
         )  # no scene
-        scene = scene_of_boxes([("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3))], COLOURS)
-        scene.selected_at_map_m = t_map_from_cam[:3, 3]
-        assert session.set_scene(scene)
+        at = t_map_from_cam[:3, 3]
+        box = [("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3))]
+        assert session.set_scene(scene_of_boxes(box, COLOURS, selected_at_map_m=at))
         assert not session.wants_scene(t_map_from_cam[:3, 3] + [3.0, 0.0, 0.0])
         assert session.wants_scene(t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0])
         # The same objects again: nothing re-uploaded, only the selection point moves.
-        again = scene_of_boxes([("B", "Building", "m", (0.0, 0.0, 1.5), (3, 1, 3))], COLOURS)
-        again.selected_at_map_m = t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0]
+        again = scene_of_boxes(
+            box, COLOURS, selected_at_map_m=t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0]
+        )
         assert not session.set_scene(again)
         assert not session.wants_scene(t_map_from_cam[:3, 3] + [6.0, 0.0, 0.0])
-        again.selected_at_map_m = t_map_from_cam[:3, 3]
-        session.set_scene(again)
+        session.set_scene(dataclasses.replace(again, selected_at_map_m=at))
         # Inside a building the scene is asked for again after a metre.
-        session.scene.selection_case = "in_room"
+        session.scene = dataclasses.replace(session.scene, case="in_room")
         assert session.wants_scene(t_map_from_cam[:3, 3] + [1.5, 0.0, 0.0])
-        session.scene.selection_case = "outside"
+        session.scene = dataclasses.replace(session.scene, case="outside")
         with pytest.raises(RenderError, match="nothing rendered yet"):
             session.pick(320, 240)
         augmented = []

@@ -66,9 +66,13 @@ def horizontal_epsg(srs_name: str) -> int | None:
 
 
 @functools.cache
-def transformer(from_crs: int | str, to_crs: int | str) -> pyproj.Transformer:
+def transformer(
+    from_crs: int | str | pyproj.CRS, to_crs: int | str | pyproj.CRS
+) -> pyproj.Transformer:
     """The one place a CRS transformer is made: x/y in each CRS's easting/northing or lon/lat
     order (``always_xy``), built once per pair and shared (pyproj's Transformer is thread-safe
-    since 3.1: it keeps one PROJ object per thread). ``pyproj.exceptions.CRSError`` for a CRS
-    PROJ does not know."""
+    since 3.1: it keeps one PROJ object per thread). A CRS is given as anything pyproj takes
+    that is hashable (EPSG code, user string, ``pyproj.CRS``: hashed by its WKT); the same CRS
+    spelled two ways gets two equal transformers. ``pyproj.exceptions.CRSError`` for a CRS
+    PROJ does not know (not cached: the next call tries again)."""
     return pyproj.Transformer.from_crs(from_crs, to_crs, always_xy=True)

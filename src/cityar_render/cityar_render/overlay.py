@@ -2,9 +2,10 @@
 
 Scene (thesis 4.2.2, draw-call batching)
     The store answers a selection with meshes per material, each triangle carrying the index of
-    its CityGML object (:class:`CityScene`). :func:`batches_per_material` merges every mesh of one
-    material into one :class:`~cityar_render.renderer.Batch` (one draw call) and keeps the
-    triangle → object index as the batch's object ids, so the id buffer still names the object.
+    its CityGML object (:class:`~cityar_store.scene.Scene`). :func:`batches_per_material` merges
+    every mesh of one material into one :class:`~cityar_render.renderer.Batch` (one draw call)
+    and keeps the triangle → object index as the batch's object ids, so the id buffer still
+    names the object.
 
 Styles (:class:`OverlayStyle`), all on RGB uint8 camera frames of the rendered size
     ``shaded``  the lit model blended over the frame (opacity ``alpha`` × the material's alpha);
@@ -22,15 +23,17 @@ Frames and units as in :mod:`cityar_render.renderer`: vertices in ``map`` (m, fl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 
 import cv2
 import numpy as np
 
 from cityar_render.errors import RenderError
-from cityar_render.renderer import Batch, Frame, Lighting, Renderer, Scene
+from cityar_render.renderer import Batch, Frame, Lighting, Renderer
+from cityar_render.renderer import Scene as UploadedScene
 from cityar_ros.camera_model import CameraModel
+from cityar_store.scene import MeshBatch, Scene
 
 # CityGML classes that form a hull: what x-ray looks through (a building's outer shell seen from
 # outside, a room's walls, floor and ceiling from inside it).
@@ -83,46 +86,14 @@ class OverlayParams:
     occlusion_tol_m: float = 0.05
 
 
-@dataclass
-class SceneMesh:
-    """One mesh of the store's answer: ``vertices_map_m`` (3·T, 3) float32 triangle soup in map
-    (m), one index into :attr:`CityScene.object_ids` per triangle, the material's RGBA in [0, 1]."""
-
-    material_id: str
-    diffuse_rgba: tuple[float, float, float, float]
-    vertices_map_m: np.ndarray
-    triangle_object_index: np.ndarray
-
-
-@dataclass
-class CityScene:
-    """A selection from the store, render-ready (cityar_msgs/srv/SelectScene's response).
-
-    ``origin_model_crs_m``: model-CRS coordinates (m) of the map origin; ``srid``: the model CRS;
-    ``selected_at_map_m``: the position (map, m) the selection was made for.
-    """
-
-    object_ids: list[str]
-    object_classes: list[str]
-    meshes: list[SceneMesh]
-    origin_model_crs_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    srid: int = 0
-    selected_at_map_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    selection_case: str = ""
-
-    @property
-    def triangle_count(self) -> int:
-        return sum(len(m.triangle_object_index) for m in self.meshes)
-
-
-def batches_per_material(scene: CityScene, keep_object: np.ndarray | None = None) -> list[Batch]:
+def batches_per_material(scene: Scene, keep_object: np.ndarray | None = None) -> list[Batch]:
     """One :class:`Batch` per material (one draw call each), object ids = indices into
     ``scene.object_ids``. ``keep_object`` (bool per object) drops the other objects' triangles.
     Triangles and batches are ordered near to far from ``scene.selected_at_map_m``."""
     n_objects = len(scene.object_ids)
-    grouped: dict[str, list[SceneMesh]] = {}
+    grouped: dict[str, list[MeshBatch]] = {}
     nearest: list[float] = []
-    for mesh in scene.meshes:
+    for mesh in scene.batches:
         grouped.setdefault(mesh.material_id, []).append(mesh)
     batches = []
     for material_id, meshes in grouped.items():
@@ -414,9 +385,9 @@ class OverlayRenderer:
         self.camera = camera
         self.params = params
         self._renderer = Renderer(camera, supersample=supersample)
-        self.scene: CityScene | None = None
-        self._full: Scene | None = None
-        self._inner: Scene | None = None
+        self.scene: Scene | None = None
+        self._full: UploadedScene | None = None
+        self._inner: UploadedScene | None = None
         self._hull_object = np.zeros(0, bool)
 
     @property
@@ -433,7 +404,7 @@ class OverlayRenderer:
         """Draw calls of the full scene per frame (one per material)."""
         return 0 if self._full is None else self._full.draw_calls
 
-    def set_scene(self, scene: CityScene) -> None:
+    def set_scene(self, scene: Scene) -> None:
         """Replace the scene (uploads it once; the x-ray part is uploaded on first use)."""
         self._release_scene()
         self.scene = scene
@@ -442,7 +413,7 @@ class OverlayRenderer:
         )
         self._full = self._renderer.upload(batches_per_material(scene))
 
-    def _inner_scene(self) -> Scene | None:
+    def _inner_scene(self) -> UploadedScene | None:
         """The non-hull objects on the GPU (uploaded on first use), None when there are none."""
         if self._inner is None and self.scene is not None and not self._hull_object.all():
             self._inner = self._renderer.upload(

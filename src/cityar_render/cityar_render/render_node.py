@@ -30,25 +30,18 @@ SIGINT and SIGTERM end the node: the camera frames already queued are still rend
 
 from __future__ import annotations
 
-import bisect
 import signal
 import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from cityar_render.errors import RenderError
-from cityar_render.overlay import (
-    CityScene,
-    OverlayParams,
-    OverlayRenderer,
-    OverlayStyle,
-    SceneMesh,
-    parse_style,
-)
+from cityar_render.overlay import OverlayParams, OverlayRenderer, OverlayStyle, parse_style
 from cityar_render.picking import PickResult, pick
 from cityar_render.renderer import Frame, Lighting
 from cityar_render.rerun_logger import RerunLogger
@@ -58,7 +51,9 @@ from cityar_ros.camera_model import CameraModel, camera_from_info
 from cityar_ros.errors import RosError
 from cityar_ros.image_messages import image_from_compressed, image_from_raw
 from cityar_ros.pose_covariance import position_sigma_m
-from cityar_ros.rigid_transform import invert_rigid
+from cityar_ros.rigid_transform import invert_rigid, rigid_from_rt
+from cityar_ros.time_buffer import StampedBuffer
+from cityar_store.scene import MeshBatch, Scene
 
 # Poses kept for matching camera frames (ns): the fusion runs at IMU rate, frames lag a little.
 POSE_HORIZON_NS = 3_000_000_000
@@ -72,42 +67,6 @@ SELECT_RETRY_S = 5.0
 # arrived for DRAIN_QUIET_S (s): within the launcher's 3 s before it sends SIGTERM.
 DRAIN_S = 2.0
 DRAIN_QUIET_S = 0.3
-
-
-class PoseBuffer:
-    """Recent camera poses (``t_map_from_cam`` 4×4) by stamp (ns), for nearest-in-time lookup."""
-
-    def __init__(self, horizon_ns: int = POSE_HORIZON_NS) -> None:
-        self.horizon_ns = horizon_ns
-        self._stamps: deque[int] = deque()
-        self._poses: deque[np.ndarray] = deque()
-
-    def add(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
-        if self._stamps and stamp_ns < self._stamps[-1]:
-            # Out of order (a replay restarted): start over rather than keep a non-monotonic list.
-            self._stamps.clear()
-            self._poses.clear()
-        self._stamps.append(stamp_ns)
-        self._poses.append(t_map_from_cam)
-        while self._stamps and self._stamps[0] < stamp_ns - self.horizon_ns:
-            self._stamps.popleft()
-            self._poses.popleft()
-
-    def nearest(self, stamp_ns: int, max_dt_ns: int) -> tuple[int, np.ndarray] | None:
-        """The pose nearest ``stamp_ns``, or None when none is within ``max_dt_ns``."""
-        if not self._stamps:
-            return None
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        best = min(
-            (j for j in (i - 1, i) if 0 <= j < len(self._stamps)),
-            key=lambda j: abs(self._stamps[j] - stamp_ns),
-        )
-        if abs(self._stamps[best] - stamp_ns) > max_dt_ns:
-            return None
-        return self._stamps[best], self._poses[best]
-
-    def latest(self) -> tuple[int, np.ndarray] | None:
-        return (self._stamps[-1], self._poses[-1]) if self._stamps else None
 
 
 class FrameWait:
@@ -172,7 +131,7 @@ class LastRender:
     frame: Frame
     camera: CameraModel
     t_cam_from_map: np.ndarray
-    scene: CityScene
+    scene: Scene
 
 
 class OverlaySession:
@@ -196,10 +155,11 @@ class OverlaySession:
         self.reselect_distance_indoor_m = reselect_distance_indoor_m
         self.max_pose_dt_ns = int(max_pose_dt_s * 1e9)
         self.use_sun = use_sun
-        self.poses = PoseBuffer()
+        # Camera poses, t_map_from_cam (4×4), by stamp (ns).
+        self.poses: StampedBuffer[np.ndarray] = StampedBuffer(horizon_ns=POSE_HORIZON_NS)
         self.stats = SessionStats()
         self.camera: CameraModel | None = None
-        self.scene: CityScene | None = None
+        self.scene: Scene | None = None
         self.last: LastRender | None = None
         self._overlay: OverlayRenderer | None = None
         self._lighting: Lighting | None = None
@@ -243,12 +203,12 @@ class OverlaySession:
         if self.scene is None:
             return True
         moved = np.linalg.norm(np.asarray(position_map_m) - self.scene.selected_at_map_m)
-        indoor = self.scene.selection_case in ("in_room", "in_building")
+        indoor = self.scene.case in ("in_room", "in_building")
         return bool(
             moved > (self.reselect_distance_indoor_m if indoor else self.reselect_distance_m)
         )
 
-    def set_scene(self, scene: CityScene) -> bool:
+    def set_scene(self, scene: Scene) -> bool:
         """Use ``scene``; False when it holds the same objects as the current one (then only
         where it was selected is updated, nothing is uploaded or logged again)."""
         current = self.scene
@@ -257,13 +217,17 @@ class OverlaySession:
             and current.object_ids == scene.object_ids
             and current.triangle_count == scene.triangle_count
         ):
-            current.selected_at_map_m = scene.selected_at_map_m
+            self.scene = replace(current, selected_at_map_m=scene.selected_at_map_m)
+            if self._overlay is not None:
+                # Same objects on the GPU; the x-ray part, uploaded on first use, is ordered
+                # from the new selection point.
+                self._overlay.scene = self.scene
             return False
         self.scene = scene
         self._lighting = None
         if self._overlay is not None:
             self._overlay.set_scene(scene)
-        self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.meshes)
+        self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.batches)
         return True
 
     def add_pose(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
@@ -278,7 +242,7 @@ class OverlaySession:
             return None
         if self._lighting is None or abs(stamp_ns - self._lighting_ns) > SUN_REFRESH_NS:
             sun = sun_light_at_map_position(
-                position_map_m, self.scene.origin_model_crs_m, self.scene.srid, stamp_ns
+                position_map_m, self.scene.origin_model_m, self.scene.srid, stamp_ns
             )
             self._lighting = Lighting(
                 to_light_map=tuple(float(c) for c in sun.direction_map),
@@ -345,10 +309,12 @@ class OverlaySession:
         self.logger.close()
 
 
-def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> CityScene:
-    """A SelectScene response as a :class:`CityScene` (arrays viewed, not copied)."""
-    meshes = [
-        SceneMesh(
+def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> Scene:
+    """A SelectScene response as the store's :class:`~cityar_store.scene.Scene`, selected at
+    ``selected_at_map_m`` (map, m); arrays viewed, not copied; no terrain points (the response
+    carries none)."""
+    batches = [
+        MeshBatch(
             material_id=b.material_id,
             diffuse_rgba=tuple(float(c) for c in b.diffuse_rgba),
             vertices_map_m=np.frombuffer(b.vertices_map_m, np.float32).reshape(-1, 3),
@@ -356,14 +322,20 @@ def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> CitySce
         )
         for b in response.batches
     ]
-    return CityScene(
+    return Scene(
+        case=response.selection_case,
+        city_model_id=response.city_model_id,
+        building_id=response.building_id,
+        room_id=response.room_id,
+        origin_model_m=np.asarray(response.origin_model_crs_m, np.float64),
+        srid=int(response.srid),
         object_ids=list(response.object_ids),
         object_classes=list(response.object_classes),
-        meshes=meshes,
-        origin_model_crs_m=np.asarray(response.origin_model_crs_m, np.float64),
-        srid=int(response.srid),
+        batches=batches,
+        polygon_count=int(response.polygon_count),
+        terrain_points_map_m=np.zeros((0, 3)),
+        query_ms=float(response.query_ms),
         selected_at_map_m=np.asarray(selected_at_map_m, np.float64),
-        selection_case=response.selection_case,
     )
 
 
@@ -375,207 +347,259 @@ def _rgb_from_raw(msg: Any) -> np.ndarray:
     return image_from_raw(msg, "rgb")
 
 
-def main(argv: list[str] | None = None) -> int:
-    import rclpy
-    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-    from rclpy.callback_groups import ReentrantCallbackGroup
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from rclpy.signals import SignalHandlerOptions
-    from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+def _stamp_ns(msg: Any) -> int:
+    """The header stamp of ``msg`` (ns)."""
+    from cityar_ros.ros_conversions import stamp_to_ns
 
-    from cityar_msgs.msg import DoorDetections
-    from cityar_msgs.srv import ObjectInfo, Pick, SelectScene
-    from cityar_ros.ros_conversions import pose_msg_to_rt, stamp_to_ns
-    from cityar_ros.ros_env import apply_to_current_process
+    return stamp_to_ns(msg.header.stamp)
 
-    apply_to_current_process()
-    rclpy.init(
-        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
+
+# The node's parameters and their defaults (the module docstring says what each does).
+PARAMETERS: tuple[tuple[str, Any], ...] = (
+    ("rrd_path", ""),
+    ("spawn_viewer", False),
+    ("serve_web", False),
+    ("web_port", 9090),
+    ("grpc_port", 9876),
+    ("style", "shaded"),
+    ("alpha", 0.5),
+    ("publish_overlay", False),
+    ("pose_topic", topics.CAMERA_POSE),
+    ("reselect_distance_m", 5.0),
+    ("reselect_distance_indoor_m", 1.0),
+    ("scene_radius_m", 0.0),
+    ("max_pose_dt_s", 0.25),
+    ("use_sun", True),
+    ("jpeg_quality", 80),
+    ("queue_depth", 30),
+    ("max_frame_wait_s", 1.0),
+)
+
+
+def session_from_parameters(p: dict[str, Any]) -> OverlaySession:
+    """The session (and its rerun log) the node's parameters ask for; a :class:`RenderError`
+    names an unknown style."""
+    style = parse_style(str(p["style"]))
+    logger = RerunLogger(
+        application_id="cityar",
+        rrd_path=p["rrd_path"] or None,
+        spawn_viewer=bool(p["spawn_viewer"]),
+        serve_web=bool(p["serve_web"]),
+        jpeg_quality=int(p["jpeg_quality"]),
+        grpc_port=int(p["grpc_port"]),
+        web_port=int(p["web_port"]),
     )
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
-    node = rclpy.create_node("render")
-    log = node.get_logger()
-    session: OverlaySession | None = None
-    try:
-        p = {
-            name: node.declare_parameter(name, default).value
-            for name, default in (
-                ("rrd_path", ""),
-                ("spawn_viewer", False),
-                ("serve_web", False),
-                ("web_port", 9090),
-                ("grpc_port", 9876),
-                ("style", "shaded"),
-                ("alpha", 0.5),
-                ("publish_overlay", False),
-                ("pose_topic", topics.CAMERA_POSE),
-                ("reselect_distance_m", 5.0),
-                ("reselect_distance_indoor_m", 1.0),
-                ("scene_radius_m", 0.0),
-                ("max_pose_dt_s", 0.25),
-                ("use_sun", True),
-                ("jpeg_quality", 80),
-                ("queue_depth", 30),
-                ("max_frame_wait_s", 1.0),
+    return OverlaySession(
+        logger,
+        style,
+        replace(OverlayParams(), alpha=float(p["alpha"])),
+        reselect_distance_m=float(p["reselect_distance_m"]),
+        reselect_distance_indoor_m=float(p["reselect_distance_indoor_m"]),
+        max_pose_dt_s=float(p["max_pose_dt_s"]),
+        use_sun=bool(p["use_sun"]),
+    )
+
+
+class RenderNode:
+    """The node's ROS side: each callback converts its message and hands it to the
+    :class:`OverlaySession`; scenes are asked of the store as the camera moves, picks answered
+    from the latest augmented frame. Every callback runs on the executor's one thread (the
+    session owns an EGL context). ``stop`` gets one entry per stop signal (SIGINT, SIGTERM)."""
+
+    def __init__(
+        self, node: Any, session: OverlaySession, p: dict[str, Any], stop: list[bool]
+    ) -> None:
+        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+        from rclpy.callback_groups import ReentrantCallbackGroup
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+        from cityar_msgs.msg import DoorDetections
+        from cityar_msgs.srv import ObjectInfo, Pick, SelectScene
+
+        self.node = node
+        self.log = node.get_logger()
+        self.session = session
+        self.stop = stop
+        self.scene_radius_m = float(p["scene_radius_m"])
+        self.waiting = FrameWait(int(float(p["max_frame_wait_s"]) * 1e9), int(p["queue_depth"]))
+        # The select_scene call in flight, and (monotonic s, map position) of the last refusal.
+        self._selecting: Any = None
+        self._refused: tuple[float, np.ndarray] | None = None
+        # The camera topic frames are taken from: the first one to deliver.
+        self._source: str | None = None
+        self._warned: set[str] = set()
+
+        qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
+        self._select_client = node.create_client(SelectScene, topics.SELECT_SCENE)
+        # The pick handler awaits the object_info reply: in the node's default (mutually
+        # exclusive) group that reply could never be taken while the handler waits. One thread
+        # runs both anyway.
+        pick_group = ReentrantCallbackGroup()
+        self._info_client = node.create_client(
+            ObjectInfo, topics.OBJECT_INFO, callback_group=pick_group
+        )
+        self._overlay_pub = (
+            node.create_publisher(Image, topics.OVERLAY_IMAGE, qos)
+            if p["publish_overlay"]
+            else None
+        )
+        node.create_subscription(PoseStamped, str(p["pose_topic"]), self.on_pose, qos)
+        node.create_subscription(CameraInfo, topics.CAMERA_INFO, self.on_camera_info, qos)
+        node.create_subscription(
+            CompressedImage,
+            topics.CAMERA_IMAGE_COMPRESSED,
+            partial(self.on_frame, topics.CAMERA_IMAGE_COMPRESSED, _rgb_from_compressed),
+            qos,
+        )
+        node.create_subscription(
+            Image,
+            topics.CAMERA_IMAGE,
+            partial(self.on_frame, topics.CAMERA_IMAGE, _rgb_from_raw),
+            qos,
+        )
+        node.create_subscription(DoorDetections, topics.DOORS, self.on_doors, qos)
+        for name, topic in (
+            ("fused", topics.CAMERA_POSE_WITH_COVARIANCE),
+            ("absolute", topics.ABSOLUTE_POSE),
+            ("position", topics.POSITION),
+        ):
+            node.create_subscription(
+                PoseWithCovarianceStamped, topic, partial(self.on_uncertainty, name), qos
             )
-        }
-        style = parse_style(str(p["style"]))
-        logger = RerunLogger(
-            application_id="cityar",
-            rrd_path=p["rrd_path"] or None,
-            spawn_viewer=bool(p["spawn_viewer"]),
-            serve_web=bool(p["serve_web"]),
-            jpeg_quality=int(p["jpeg_quality"]),
-            grpc_port=int(p["grpc_port"]),
-            web_port=int(p["web_port"]),
-        )
-        session = OverlaySession(
-            logger,
-            style,
-            replace(OverlayParams(), alpha=float(p["alpha"])),
-            reselect_distance_m=float(p["reselect_distance_m"]),
-            reselect_distance_indoor_m=float(p["reselect_distance_indoor_m"]),
-            max_pose_dt_s=float(p["max_pose_dt_s"]),
-            use_sun=bool(p["use_sun"]),
-        )
-    except (RenderError, RosError) as err:
-        log.error(str(err))
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
+        node.create_service(Pick, topics.PICK, self.on_pick, callback_group=pick_group)
+        # Frames whose poses stopped coming (the fusion lost its anchor, a replay ended) go out
+        # when their wait is over.
+        node.create_timer(0.05, self.release_frames)
 
-    qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
-    select_client = node.create_client(SelectScene, topics.SELECT_SCENE)
-    # The pick handler awaits the object_info reply: in the node's default (mutually exclusive)
-    # group that reply could never be taken while the handler waits. One thread runs both anyway.
-    pick_group = ReentrantCallbackGroup()
-    info_client = node.create_client(ObjectInfo, topics.OBJECT_INFO, callback_group=pick_group)
-    overlay_pub = (
-        node.create_publisher(Image, topics.OVERLAY_IMAGE, qos) if p["publish_overlay"] else None
-    )
-    pending: dict[str, Any] = {"select": None, "source": None, "warned": set(), "failed": None}
-    waiting = FrameWait(int(float(p["max_frame_wait_s"]) * 1e9), int(p["queue_depth"]))
+    def warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.log.warning(text)
 
-    def warn_once(key: str, text: str) -> None:
-        if key not in pending["warned"]:
-            pending["warned"].add(key)
-            log.warning(text)
+    def request_scene(self, position_map_m: np.ndarray) -> None:
+        """Ask the store for the scene around ``position_map_m`` (map, m), unless a request is
+        in flight or the store refused one recently nearby."""
+        from cityar_msgs.srv import SelectScene
 
-    def request_scene(position_map_m: np.ndarray) -> None:
-        if pending["select"] is not None:
+        if self._selecting is not None:
             return
-        if pending["failed"] is not None:
+        if self._refused is not None:
             # Poses come at IMU rate: after a refusal, ask again only later or farther away.
-            failed_s, failed_at = pending["failed"]
-            moved = np.linalg.norm(position_map_m - failed_at)
-            if time.monotonic() - failed_s < SELECT_RETRY_S and moved < session.reselect_distance_m:
+            refused_s, refused_at = self._refused
+            moved = np.linalg.norm(position_map_m - refused_at)
+            if (
+                time.monotonic() - refused_s < SELECT_RETRY_S
+                and moved < self.session.reselect_distance_m
+            ):
                 return
-        if not select_client.service_is_ready():
-            warn_once("store", "waiting for /cityar/store/select_scene: no overlay until then")
+        if not self._select_client.service_is_ready():
+            self.warn_once("store", f"waiting for {topics.SELECT_SCENE}: no overlay until then")
             return
         req = SelectScene.Request()
         req.position.x, req.position.y, req.position.z = (float(c) for c in position_map_m)
         req.in_map_frame = True
-        req.radius_m = float(p["scene_radius_m"])
-        future = select_client.call_async(req)
-        pending["select"] = future
+        req.radius_m = self.scene_radius_m
+        self._selecting = self._select_client.call_async(req)
+        self._selecting.add_done_callback(partial(self._scene_selected, position_map_m))
 
-        def done(f: Any) -> None:
-            pending["select"] = None
-            response = f.result()
-            if response is None or not response.success:
-                pending["failed"] = (time.monotonic(), position_map_m)
-                message = "no response" if response is None else response.message
-                log.error(f"select_scene at {np.round(position_map_m, 2).tolist()}: {message}")
-                return
-            pending["failed"] = None
-            try:
-                scene = scene_from_response(response, position_map_m)
-                if not session.set_scene(scene):
-                    return
-            except (RenderError, RosError) as err:
-                log.error(f"scene from the store is unusable: {err}")
-                return
-            log.info(
-                f"scene: {response.selection_case}, {len(scene.object_ids)} objects, "
-                f"{scene.triangle_count} triangles, {len({m.material_id for m in scene.meshes})} "
-                f"materials ({response.query_ms:.0f} ms in the store)"
-            )
-
-        future.add_done_callback(done)
-
-    def on_pose(msg: PoseStamped) -> None:
-        r, t = pose_msg_to_rt(msg.pose)
-        t_map_from_cam = np.eye(4)
-        t_map_from_cam[:3, :3], t_map_from_cam[:3, 3] = r, t
-        session.add_pose(stamp_to_ns(msg.header.stamp), t_map_from_cam)
-        if session.wants_scene(t):
-            request_scene(t)
-        release_frames()
-
-    def on_camera_info(msg: CameraInfo) -> None:
-        try:
-            if session.set_camera(camera_from_info(msg)):
-                log.info(f"camera {msg.width}x{msg.height}, renderer {session.gl_renderer}")
-        except (RenderError, RosError) as err:
-            warn_once("camera_info", f"camera_info unusable: {err}")
-
-    def on_frame(msg: Any, source: str, decode: Any) -> None:
-        received_ns = time.monotonic_ns()
-        if pending["source"] is None:
-            pending["source"] = source
-            log.info(f"camera frames from {source}")
-        if pending["source"] != source:
+    def _scene_selected(self, position_map_m: np.ndarray, future: Any) -> None:
+        self._selecting = None
+        response = future.result()
+        if response is None or not response.success:
+            self._refused = (time.monotonic(), position_map_m)
+            message = "no response" if response is None else response.message
+            self.log.error(f"select_scene at {np.round(position_map_m, 2).tolist()}: {message}")
             return
-        waiting.add(stamp_to_ns(msg.header.stamp), received_ns, (msg, source, decode, received_ns))
-        release_frames()
-
-    def release_frames(flush: bool = False) -> None:
-        latest = session.poses.latest()
-        for frame in waiting.ready(
-            None if latest is None else latest[0], time.monotonic_ns(), flush
-        ):
-            if len(stop) >= 2:  # a second signal: end now
+        self._refused = None
+        try:
+            scene = scene_from_response(response, position_map_m)
+            if not self.session.set_scene(scene):
                 return
-            render_frame(*frame)
+        except (RenderError, RosError) as err:
+            self.log.error(f"scene from the store is unusable: {err}")
+            return
+        self.log.info(
+            f"scene: {scene.case}, {len(scene.object_ids)} objects, "
+            f"{scene.triangle_count} triangles, {len({b.material_id for b in scene.batches})} "
+            f"materials ({scene.query_ms:.0f} ms in the store)"
+        )
 
-    def render_frame(msg: Any, source: str, decode: Any, received_ns: int) -> None:
+    def on_pose(self, msg: Any) -> None:
+        from cityar_ros.ros_conversions import pose_msg_to_rt
+
+        r, t = pose_msg_to_rt(msg.pose)
+        self.session.add_pose(_stamp_ns(msg), rigid_from_rt(r, t))
+        if self.session.wants_scene(t):
+            self.request_scene(t)
+        self.release_frames()
+
+    def on_camera_info(self, msg: Any) -> None:
+        try:
+            if self.session.set_camera(camera_from_info(msg)):
+                self.log.info(
+                    f"camera {msg.width}x{msg.height}, renderer {self.session.gl_renderer}"
+                )
+        except (RenderError, RosError) as err:
+            self.warn_once("camera_info", f"camera_info unusable: {err}")
+
+    def on_frame(self, source: str, decode: Any, msg: Any) -> None:
+        """Queue a camera frame from ``source`` (decoded by ``decode`` when it is rendered) until
+        the poses reach its stamp."""
+        received_ns = time.monotonic_ns()
+        if self._source is None:
+            self._source = source
+            self.log.info(f"camera frames from {source}")
+        if self._source != source:
+            return
+        self.waiting.add(_stamp_ns(msg), received_ns, (msg, source, decode, received_ns))
+        self.release_frames()
+
+    def release_frames(self, flush: bool = False) -> None:
+        """Render the queued frames that are ready (all with ``flush``), oldest first."""
+        ready = self.waiting.ready(self.session.poses.newest_stamp_ns(), time.monotonic_ns(), flush)
+        for frame in ready:
+            if len(self.stop) >= 2:  # a second signal: end now
+                return
+            self.render_frame(*frame)
+
+    def render_frame(self, msg: Any, source: str, decode: Any, received_ns: int) -> None:
+        from sensor_msgs.msg import Image
+
         try:
             image = decode(msg)
             # A JPEG frame is logged as it came: no second encode.
             is_jpeg = source.endswith("compressed") and "png" not in msg.format.lower()
             jpeg = bytes(msg.data) if is_jpeg else None
-            augmented = session.augment(stamp_to_ns(msg.header.stamp), image, jpeg, received_ns)
+            augmented = self.session.augment(_stamp_ns(msg), image, jpeg, received_ns)
         except (RenderError, RosError) as err:
-            warn_once(f"frame:{err}", f"camera frame skipped: {err}")
+            self.warn_once(f"frame:{err}", f"camera frame skipped: {err}")
             return
-        if augmented is not None and overlay_pub is not None:
+        if augmented is not None and self._overlay_pub is not None:
             out = Image()
             out.header = msg.header
             out.height, out.width = augmented.shape[:2]
             out.encoding = "rgb8"
             out.step = out.width * 3
             out.data = augmented.tobytes()
-            overlay_pub.publish(out)
+            self._overlay_pub.publish(out)
 
-    def on_doors(msg: DoorDetections) -> None:
+    def on_doors(self, msg: Any) -> None:
         corners = [np.array([[c.x, c.y] for c in d.corners_px]) for d in msg.doors]
         labels = [d.door_id or f"door {d.score:.2f}" for d in msg.doors]
-        session.logger.log_doors(stamp_to_ns(msg.header.stamp), None, corners, labels)
+        self.session.logger.log_doors(_stamp_ns(msg), None, corners, labels)
 
-    def on_uncertainty(name: str) -> Any:
-        def callback(msg: PoseWithCovarianceStamped) -> None:
-            sigma = position_sigma_m(msg.pose.covariance)
-            session.logger.log_sigma(stamp_to_ns(msg.header.stamp), name, sigma)
+    def on_uncertainty(self, name: str, msg: Any) -> None:
+        """A PoseWithCovarianceStamped's position sigma (m) on the ``name`` timeline."""
+        sigma = position_sigma_m(msg.pose.covariance)
+        self.session.logger.log_sigma(_stamp_ns(msg), name, sigma)
 
-        return callback
+    async def on_pick(self, request: Any, response: Any) -> Any:
+        """The object at pixel (u, v) of the latest augmented frame, with the store's info."""
+        from cityar_msgs.srv import ObjectInfo
 
-    async def on_pick(request: Any, response: Any) -> Any:
         try:
-            hit, last = session.pick(request.u, request.v)
+            hit, last = self.session.pick(request.u, request.v)
         except (RenderError, RosError) as err:
             response.success, response.message = False, str(err)
             return response
@@ -588,10 +612,10 @@ def main(argv: list[str] | None = None) -> int:
         response.object_class = last.scene.object_classes[hit.object_index]
         x, y, z = (float(c) for c in hit.point_map_m)
         response.point_map_m.x, response.point_map_m.y, response.point_map_m.z = x, y, z
-        if not info_client.service_is_ready():
-            response.message = "picked; no object info: /cityar/store/object_info is not available"
+        if not self._info_client.service_is_ready():
+            response.message = f"picked; no object info: {topics.OBJECT_INFO} is not available"
             return response
-        info = await info_client.call_async(ObjectInfo.Request(object_id=hit.object_id))
+        info = await self._info_client.call_async(ObjectInfo.Request(object_id=hit.object_id))
         if info is None or not info.success:
             response.message = f"picked; no object info: {'' if info is None else info.message}"
             return response
@@ -600,53 +624,60 @@ def main(argv: list[str] | None = None) -> int:
         response.message = f"{info.object_class} {hit.object_id}"
         return response
 
-    node.create_subscription(PoseStamped, str(p["pose_topic"]), on_pose, qos)
-    node.create_subscription(CameraInfo, topics.CAMERA_INFO, on_camera_info, qos)
-    node.create_subscription(
-        CompressedImage,
-        topics.CAMERA_IMAGE_COMPRESSED,
-        lambda m: on_frame(m, topics.CAMERA_IMAGE_COMPRESSED, _rgb_from_compressed),
-        qos,
+    def spin(self, executor: Any) -> None:
+        """Spin until the first stop signal, then finish the camera frames already queued (a
+        replay's last frames), for at most DRAIN_S and while they keep coming; a second signal
+        ends at once."""
+        import rclpy
+
+        while not self.stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+        deadline = time.monotonic() + DRAIN_S
+        quiet_until = time.monotonic() + DRAIN_QUIET_S
+        seen = self.session.stats.frames
+        while len(self.stop) < 2 and rclpy.ok() and time.monotonic() < min(deadline, quiet_until):
+            executor.spin_once(timeout_sec=0.05)
+            if self.session.stats.frames != seen or len(self.waiting):
+                seen = self.session.stats.frames
+                quiet_until = time.monotonic() + DRAIN_QUIET_S
+        if len(self.stop) < 2:
+            self.release_frames(flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from cityar_ros.ros_env import apply_to_current_process
+
+    apply_to_current_process()
+    rclpy.init(
+        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
     )
-    node.create_subscription(
-        Image,
-        topics.CAMERA_IMAGE,
-        lambda m: on_frame(m, topics.CAMERA_IMAGE, _rgb_from_raw),
-        qos,
-    )
-    node.create_subscription(DoorDetections, topics.DOORS, on_doors, qos)
-    for name, topic in (
-        ("fused", topics.CAMERA_POSE_WITH_COVARIANCE),
-        ("absolute", topics.ABSOLUTE_POSE),
-        ("position", topics.POSITION),
-    ):
-        node.create_subscription(PoseWithCovarianceStamped, topic, on_uncertainty(name), qos)
-    node.create_service(Pick, topics.PICK, on_pick, callback_group=pick_group)
-    # Frames whose poses stopped coming (the fusion lost its anchor, a replay ended) go out
-    # when their wait is over.
-    node.create_timer(0.05, release_frames)
+    stop: list[bool] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    node = rclpy.create_node("render")
+    log = node.get_logger()
+    try:
+        p = {name: node.declare_parameter(name, default).value for name, default in PARAMETERS}
+        session = session_from_parameters(p)
+    except (RenderError, RosError) as err:
+        log.error(str(err))
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    render = RenderNode(node, session, p, stop)
     log.info(
-        f"rendering in style {style.value}"
+        f"rendering in style {session.style.value}"
         + (f", logging to {p['rrd_path']}" if p["rrd_path"] else "")
         + (", web viewer on 127.0.0.1:" + str(p["web_port"]) if p["serve_web"] else "")
     )
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        # The first signal: finish the camera frames already queued (a replay's last frames),
-        # for at most DRAIN_S and while they keep coming; a second signal ends at once.
-        deadline = time.monotonic() + DRAIN_S
-        quiet_until = time.monotonic() + DRAIN_QUIET_S
-        seen = session.stats.frames
-        while len(stop) < 2 and rclpy.ok() and time.monotonic() < min(deadline, quiet_until):
-            executor.spin_once(timeout_sec=0.05)
-            if session.stats.frames != seen or len(waiting):
-                seen = session.stats.frames
-                quiet_until = time.monotonic() + DRAIN_QUIET_S
-        if len(stop) < 2:
-            release_frames(flush=True)
+        render.spin(executor)
     finally:
         log.info(session.stats.summary() + (f"; {session.sun_note}" if session.sun_note else ""))
         session.close()

@@ -11,13 +11,13 @@ from __future__ import annotations
 import datetime as dt
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 import pyproj
 from astral import Observer
 from astral.sun import azimuth, elevation
 
+from cityar_import.srs import transformer
 from cityar_render.errors import RenderError
 
 _GEOD = pyproj.Geod(ellps="WGS84")
@@ -47,18 +47,16 @@ class SunLight:
     ambient: float
 
 
-@lru_cache(maxsize=16)
 def _to_crs(srid: int) -> pyproj.Transformer:
     try:
-        return pyproj.Transformer.from_crs(4326, srid, always_xy=True)
+        return transformer(4326, srid)
     except pyproj.exceptions.CRSError as err:
         raise RenderError(f"Unknown CRS EPSG:{srid} for the sun direction: {err}") from None
 
 
-@lru_cache(maxsize=16)
 def _to_geographic(srid: int) -> pyproj.Transformer:
     try:
-        return pyproj.Transformer.from_crs(srid, 4326, always_xy=True)
+        return transformer(srid, 4326)
     except pyproj.exceptions.CRSError as err:
         raise RenderError(f"Unknown CRS EPSG:{srid} for the sun direction: {err}") from None
 

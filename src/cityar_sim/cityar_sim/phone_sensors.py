@@ -50,6 +50,8 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation, RotationSpline
 
+from cityar_import.srs import transformer
+
 GRAVITY_MPS2 = 9.80665
 _NS_PER_S = 1_000_000_000
 
@@ -238,7 +240,7 @@ def simulate_imu(
 def _grid_from_true_yaw_rad(lat_deg: float, lon_deg: float, crs: pyproj.CRS) -> float:
     """Rotation about Up taking true-north ENU axes to the CRS's grid axes (rad, counter-clockwise),
     from the direction a short step north along the meridian takes in the grid."""
-    to_grid = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    to_grid = transformer("EPSG:4326", crs)
     x0, y0 = to_grid.transform(lon_deg, lat_deg)
     x1, y1 = to_grid.transform(lon_deg, lat_deg + 1e-4)
     # True north appears in the grid at counter-clockwise angle atan2(-dx, dy) from grid north.
@@ -336,7 +338,7 @@ def simulate_gnss(
         sats = rng.integers(6, 13, n).astype(np.int32)
         sats[fix_index < 3] = rng.integers(2, 5, int(np.sum(fix_index < 3)))
     noisy_crs = position + error_m + np.asarray(origin_crs_m, np.float64)
-    to_wgs84 = pyproj.Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+    to_wgs84 = transformer(crs, "EPSG:4326")
     lon, lat = to_wgs84.transform(noisy_crs[:, 0], noisy_crs[:, 1])
     keep = outside
     return GnssSamples(

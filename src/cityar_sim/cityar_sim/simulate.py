@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import pyproj
 
+from cityar_import.srs import transformer
 from cityar_render.renderer import Frame, Lighting, Renderer
 from cityar_ros import topics
 from cityar_ros.camera_model import CameraModel
@@ -140,7 +141,7 @@ class SimulationSummary:
 
 
 def _geographic(world: SimWorld) -> tuple[float, float, float]:
-    to_wgs = pyproj.Transformer.from_crs(world.srid, 4326, always_xy=True)
+    to_wgs = transformer(world.srid, 4326)
     if world.buildings_min_map_m.shape[0]:
         centre = 0.5 * (world.buildings_min_map_m.min(0) + world.buildings_max_map_m.max(0))
     else:

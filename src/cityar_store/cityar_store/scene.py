@@ -56,6 +56,10 @@ class Scene:
     belong to their TINRelief). ``terrain_points_map_m`` (N×3 float64) are the DTM points within
     the radius. ``polygon_count`` counts city-object polygons (terrain triangles are extra, in
     their own batch). ``origin_model_m`` is the map frame's origin in the model CRS (m).
+    ``selected_at_map_m`` (3, float64) is the position (map, m) the selection was made for
+    (default: the map origin); the overlay orders its triangles near to far from there and asks
+    again once the camera moved away. A scene rebuilt from a SelectScene response has no terrain
+    points (N = 0): the response does not carry them.
     """
 
     case: str
@@ -71,6 +75,7 @@ class Scene:
     terrain_points_map_m: np.ndarray
     query_ms: float = 0.0
     buildings_in_radius: list[str] = field(default_factory=list)
+    selected_at_map_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def triangle_count(self) -> int:

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import shutil
@@ -112,7 +113,7 @@ def write_augmented_png(bag: Path, db: Path, recorded: Path, png: Path) -> str:
     pose (the overlay style the render node uses) and save it; returns a one-line description."""
     import cv2
 
-    from cityar_render.overlay import CityScene, OverlayRenderer, SceneMesh
+    from cityar_render.overlay import OverlayRenderer
     from cityar_ros.camera_model import CameraModel
     from cityar_store.city_store import CityStore
     from cityar_tracker.graph.graph_scoring import open_bag, read_camera_info, read_tracks
@@ -144,18 +145,7 @@ def write_augmented_png(bag: Path, db: Path, recorded: Path, png: Path) -> str:
     t_cam_from_map = invert_rigid(rigid_from_rt(r, p))
     with CityStore(db) as store:
         sel = store.select(p, in_map_frame=True)
-    scene = CityScene(
-        object_ids=sel.object_ids,
-        object_classes=sel.object_classes,
-        meshes=[
-            SceneMesh(b.material_id, b.diffuse_rgba, b.vertices_map_m, b.triangle_object_index)
-            for b in sel.batches
-        ],
-        origin_model_crs_m=sel.origin_model_m,
-        srid=sel.srid,
-        selected_at_map_m=p,
-        selection_case=sel.case,
-    )
+    scene = dataclasses.replace(sel, selected_at_map_m=p)
     camera = CameraModel(k=k, width=width, height=height, dist=dist)
     with OverlayRenderer(camera) as renderer:
         renderer.set_scene(scene)

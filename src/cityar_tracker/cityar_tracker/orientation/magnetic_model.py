@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import pyproj
 
+from cityar_import.srs import transformer
 from cityar_tracker.errors import TrackerError
 
 
@@ -118,6 +119,6 @@ class HeadingCorrection:
         when: dt.date | None = None,
     ) -> HeadingCorrection:
         """Both corrections at a point given in the model CRS (e.g. the DB origin), metres."""
-        to_wgs84 = pyproj.Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+        to_wgs84 = transformer(crs, "EPSG:4326")
         lon, lat = to_wgs84.transform(position_crs_m[0], position_crs_m[1])
         return cls.at(float(lat), float(lon), crs, when, alt_m=float(position_crs_m[2]))

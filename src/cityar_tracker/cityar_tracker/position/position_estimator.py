@@ -29,6 +29,7 @@ import pyproj
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from cityar_import.srs import transformer
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.position.pedestrian_dead_reckoning import (
     ParticleFilterConfig,
@@ -132,7 +133,7 @@ class PositionEstimator:
     ) -> None:
         self.c = config or PositionConfig()
         try:
-            self._to_crs = pyproj.Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+            self._to_crs = transformer("EPSG:4326", crs)
         except pyproj.exceptions.CRSError as err:
             raise TrackerError(f"position: unknown model CRS {crs!r}: {err}") from None
         self._origin = np.asarray(origin_crs_m, np.float64)

@@ -1,0 +1,283 @@
+"""The render_triangles table read for drawing: a selection's rows (folded into one row by
+SQLite where it can), batched per material, and every triangle of the model at once."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cityar_store.scene import DEFAULT_RGBA, FALLBACK_RGBA, MeshBatch
+from cityar_store.store_connection import StoreConnection
+
+# Classes only seen from inside a room: left out of building hulls (thesis 4.2.1).
+INTERIOR_CLASSES = (
+    "Room",
+    "InteriorWallSurface",
+    "CeilingSurface",
+    "FloorSurface",
+    "BuildingFurniture",
+    "IntBuildingInstallation",
+)
+
+# Render rows: (object id, gml_id, class, material id, n_triangles, float32 BLOB, lod). The
+# gml_id comes by join: cheaper than a second lookup of tens of thousands of ids.
+_ROW_COLUMNS = "t.object_id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod"
+_ROW_FROM = "render_triangles t JOIN objects o ON o.id = t.object_id"
+# The same rows folded by SQLite into one row of concatenated columns: a wide selection
+# then builds a handful of Python objects instead of seven per polygon (the row path's
+# cost is mostly that). group_concat keeps the scan order in every column and, in a UTF-8
+# database, appends a BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the
+# separator (XML forbids U+001F). Used when no row has a material and all share one LOD.
+_FOLDED_COLUMNS = (
+    "count(*), group_concat(t.object_id), group_concat(o.gml_id, char(31)), "
+    "group_concat(o.class, char(31)), group_concat(t.n_triangles), "
+    "CAST(group_concat(t.vertices_map, '') AS BLOB), count(t.material_id), "
+    "min(coalesce(t.lod, -1)), max(coalesce(t.lod, -1))"
+)
+
+
+@dataclass(frozen=True)
+class RenderSet:
+    """Render rows column-wise: per row (polygon) its object id, gml_id, class, material key
+    (None for all rows: none has a material), triangle count; all triangles' float32 map
+    vertices concatenated in row order."""
+
+    object_keys: np.ndarray
+    gml_ids: Sequence[str]
+    classes: Sequence[str]
+    material_keys: Sequence[int | None] | None
+    n_triangles: np.ndarray
+    vertices: bytes
+
+    @staticmethod
+    def empty() -> RenderSet:
+        return RenderSet(np.zeros(0, np.int64), [], [], None, np.zeros(0, np.int64), b"")
+
+    @staticmethod
+    def from_rows(rows: list[tuple]) -> RenderSet:
+        """From rows (object id, gml_id, class, material id, n_triangles, BLOB, lod, …)."""
+        if not rows:
+            return RenderSet.empty()
+        keys, gml_ids, classes, materials, counts, blobs = list(zip(*rows, strict=True))[:6]
+        return RenderSet(
+            object_keys=np.asarray(keys, dtype=np.int64),
+            gml_ids=gml_ids,
+            classes=classes,
+            material_keys=None if materials.count(None) == len(materials) else materials,
+            n_triangles=np.asarray(counts, dtype=np.int64),
+            vertices=b"".join(blobs),
+        )
+
+
+@dataclass(frozen=True)
+class TriangleSet:
+    """Every render triangle of the model, map frame.
+
+    ``vertices_map_m`` is T×3×3 float32; ``triangle_object_index`` (T,) indexes ``object_ids`` /
+    ``object_classes``; ``triangle_material_index`` (T,) indexes ``materials``, a list of
+    ``(material_id, diffuse_rgba)``.
+    """
+
+    vertices_map_m: np.ndarray
+    triangle_object_index: np.ndarray
+    object_ids: list[str]
+    object_classes: list[str]
+    triangle_material_index: np.ndarray
+    materials: list[tuple[str, tuple[float, float, float, float]]]
+
+
+def hull_render_set(db: StoreConnection, building_keys: Sequence[int], utf8: bool) -> RenderSet:
+    """The exterior of these buildings (by row id): every render row outside their rooms
+    except the interior classes, at each building (part)'s highest LOD. ``utf8``: the
+    database's text is UTF-8."""
+    if not building_keys:
+        return RenderSet.empty()
+    marks = ",".join("?" * len(INTERIOR_CLASSES))
+    where = (
+        "WHERE t.building_id IN (SELECT value FROM json_each(?)) AND t.room_id IS NULL "
+        f"AND t.object_class NOT IN ({marks})"
+    )
+    params = (json.dumps(list(building_keys)), *INTERIOR_CLASSES)
+    folded = _folded(db, where, params, one_lod=True, utf8=utf8)
+    if folded is not None:
+        return folded
+    rows = db.query(
+        f"SELECT {_ROW_COLUMNS}, t.building_id, t.building_part_id FROM {_ROW_FROM} {where}",
+        params,
+    )
+    # Several LODs: keep, per building (part), only its highest, so it is drawn once.
+    return RenderSet.from_rows(highest_lod(rows))
+
+
+def room_render_set(db: StoreConnection, room_key: int, utf8: bool) -> RenderSet:
+    """The room's surfaces, furniture, installations and openings. Those whose geometry is
+    an xlink (the room's side of a door) have their own copy of it (the importer's xlink
+    copies); the Room's own solid only references its surfaces and is left out."""
+    where = "WHERE t.room_id = ? AND t.object_class != 'Room'"
+    folded = _folded(db, where, (room_key,), one_lod=False, utf8=utf8)
+    if folded is not None:
+        return folded
+    return RenderSet.from_rows(
+        db.query(f"SELECT {_ROW_COLUMNS} FROM {_ROW_FROM} {where}", (room_key,))
+    )
+
+
+def _folded(
+    db: StoreConnection, where: str, params: Sequence[Any], one_lod: bool, utf8: bool
+) -> RenderSet | None:
+    """The render rows as one folded row; None when the row path is needed (materials,
+    or several LODs where ``one_lod`` asks for one)."""
+    n, keys, gml_ids, classes, counts, blob, n_materials, low, high = db.query(
+        f"SELECT {_FOLDED_COLUMNS} FROM {_ROW_FROM} {where}", params
+    )[0]
+    if n == 0:
+        return RenderSet.empty()
+    if n_materials or (one_lod and low != high) or not utf8:
+        return None
+    return RenderSet(
+        object_keys=np.fromstring(keys, dtype=np.int64, sep=","),
+        gml_ids=gml_ids.split("\x1f"),
+        classes=classes.split("\x1f"),
+        material_keys=None,
+        n_triangles=np.fromstring(counts, dtype=np.int64, sep=","),
+        vertices=blob,
+    )
+
+
+def highest_lod(rows: list[tuple]) -> list[tuple]:
+    """Render rows tagged with (building, part) → the plain rows of each group's highest LOD."""
+    best: dict[tuple, int] = {}
+    for r in rows:
+        lod = -1 if r[6] is None else r[6]
+        if lod > best.get(r[7:], -2):
+            best[r[7:]] = lod
+    return [r[:7] for r in rows if (-1 if r[6] is None else r[6]) == best[r[7:]]]
+
+
+def mesh_batches(
+    db: StoreConnection, rows: RenderSet
+) -> tuple[list[str], list[str], list[MeshBatch]]:
+    """Render rows → (object gml_ids, their classes, one batch per material); objects
+    without a material are batched per class. Column-wise numpy, so that a 45k-polygon
+    selection spends its time in SQLite, not in Python loops."""
+    if len(rows.object_keys) == 0:
+        return [], [], []
+    # Objects in ascending id order; row_object maps each row to its object's index.
+    _, first, row_object = np.unique(rows.object_keys, return_index=True, return_inverse=True)
+    row_object = row_object.reshape(-1)
+    first_rows = first.tolist()
+    object_ids = [rows.gml_ids[i] for i in first_rows]
+    object_classes = [rows.classes[i] for i in first_rows]
+
+    row_keys: Sequence[Any] = rows.classes
+    if rows.material_keys is not None:
+        row_keys = [
+            m if m is not None else c for m, c in zip(rows.material_keys, rows.classes, strict=True)
+        ]
+    code_of = {k: i for i, k in enumerate(dict.fromkeys(row_keys))}
+    codes = np.fromiter(map(code_of.__getitem__, row_keys), np.int64, len(row_keys))
+    batch_keys = list(code_of)
+    n_tri = rows.n_triangles
+    triangles = np.frombuffer(rows.vertices, np.float32).reshape(-1, 9)
+    tri_code = np.repeat(codes, n_tri)
+    by_code = np.argsort(tri_code, kind="stable")
+    triangles = triangles[by_code].reshape(-1, 3)
+    tri_object = np.repeat(row_object.astype(np.uint32), n_tri)[by_code]
+    tri_per_code = np.bincount(tri_code, minlength=len(batch_keys)).tolist()
+    looked_up = materials(db, [k for k in batch_keys if isinstance(k, int)])
+    out = []
+    start = 0
+    for key, n in zip(batch_keys, tri_per_code, strict=True):
+        if n == 0:
+            continue
+        end = start + n
+        if isinstance(key, int):
+            material_id, rgba = looked_up.get(key, (f"material:{key}", FALLBACK_RGBA))
+        else:
+            material_id, rgba = f"default:{key}", DEFAULT_RGBA.get(key, FALLBACK_RGBA)
+        out.append(
+            MeshBatch(material_id, rgba, triangles[3 * start : 3 * end], tri_object[start:end])
+        )
+        start = end
+    return object_ids, object_classes, out
+
+
+def materials(db: StoreConnection, keys: Sequence[int]) -> dict[int, tuple[str, tuple[float, ...]]]:
+    """appearances row id → (material gml:id, diffuse RGBA 0..1); unset colour channels are
+    the fallback's, the alpha is 1 − transparency."""
+    if not keys:
+        return {}
+    rows = db.query(
+        "SELECT id, gml_id, diffuse_r, diffuse_g, diffuse_b, transparency FROM appearances "
+        "WHERE id IN (SELECT value FROM json_each(?))",
+        (json.dumps(list(keys)),),
+    )
+    out = {}
+    for key, gml_id, r, g, b, transparency in rows:
+        base = FALLBACK_RGBA
+        rgba = (
+            base[0] if r is None else float(r),
+            base[1] if g is None else float(g),
+            base[2] if b is None else float(b),
+            1.0 - float(transparency or 0.0),
+        )
+        out[key] = (gml_id, rgba)
+    return out
+
+
+def all_triangles(db: StoreConnection, include_terrain: bool = True) -> TriangleSet:
+    """Every render triangle (and, by default, every terrain triangle as TINRelief)."""
+    rows = db.query(
+        "SELECT object_id, object_class, material_id, n_triangles, vertices_map "
+        "FROM render_triangles ORDER BY geometry_id"
+    )
+    terrain = (
+        db.query(
+            "SELECT relief_id, x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
+            "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles ORDER BY id"
+        )
+        if include_terrain
+        else []
+    )
+    keys = list(dict.fromkeys([r[0] for r in rows] + [r[0] for r in terrain]))
+    index_of = {k: i for i, k in enumerate(keys)}
+    names = db.gml_ids(keys)
+    material_keys = list(dict.fromkeys(r[2] if r[2] is not None else r[1] for r in rows))
+    if terrain:
+        material_keys.append("TINRelief")
+    looked_up = materials(db, [k for k in material_keys if isinstance(k, int)])
+    material_list = [
+        looked_up.get(k, (f"material:{k}", FALLBACK_RGBA))
+        if isinstance(k, int)
+        else (f"default:{k}", DEFAULT_RGBA.get(k, FALLBACK_RGBA))
+        for k in material_keys
+    ]
+    material_index = {k: i for i, k in enumerate(material_keys)}
+    counts = np.fromiter((r[3] for r in rows), np.int64, len(rows))
+    vertices = np.frombuffer(b"".join(r[4] for r in rows), np.float32).reshape(-1, 3, 3)
+    obj = np.repeat(np.fromiter((index_of[r[0]] for r in rows), np.uint32, len(rows)), counts)
+    mat = np.repeat(
+        np.fromiter(
+            (material_index[r[2] if r[2] is not None else r[1]] for r in rows),
+            np.uint32,
+            len(rows),
+        ),
+        counts,
+    )
+    if terrain:
+        tv = np.asarray([t[1:] for t in terrain], dtype=np.float32).reshape(-1, 3, 3)
+        vertices = np.concatenate([vertices, tv])
+        obj = np.concatenate([obj, [index_of[t[0]] for t in terrain]]).astype(np.uint32)
+        mat = np.concatenate([mat, np.full(len(terrain), material_index["TINRelief"], np.uint32)])
+    return TriangleSet(
+        vertices_map_m=vertices,
+        triangle_object_index=obj,
+        object_ids=[names.get(k, (str(k), ""))[0] for k in keys],
+        object_classes=[names.get(k, ("", "TINRelief"))[1] for k in keys],
+        triangle_material_index=mat,
+        materials=material_list,
+    )

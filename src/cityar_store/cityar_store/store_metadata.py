@@ -1,0 +1,55 @@
+"""What a city database says about itself: schema version, map origin, CRS, bbox, encoding."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cityar_store.errors import StoreError
+from cityar_store.store_connection import StoreConnection
+
+SUPPORTED_SCHEMA_VERSIONS = (1,)
+
+
+@dataclass(frozen=True)
+class StoreMetadata:
+    """``origin_model_m`` (3, float64): the map origin in the model CRS; ``srid``: EPSG code of
+    the model CRS (0 unknown); ``bbox_model_m``: 6 floats, model CRS (m); ``utf8``: whether the
+    database's text is UTF-8 (the folded render rows rely on it)."""
+
+    origin_model_m: np.ndarray
+    srid: int
+    bbox_model_m: list[float]
+    utf8: bool
+
+
+def read_metadata(db: StoreConnection) -> StoreMetadata:
+    """The metadata table, checked; StoreError for a foreign file or an unsupported schema."""
+    meta = _metadata_table(db)
+    version = meta.get("schema_version")
+    if version not in SUPPORTED_SCHEMA_VERSIONS:
+        raise StoreError(
+            f"{db.path} has schema version {version}; this store reads "
+            f"{SUPPORTED_SCHEMA_VERSIONS} (re-import it with this version of `cityar import`)"
+        )
+    return StoreMetadata(
+        origin_model_m=np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64),
+        srid=int(meta.get("srid") or 0),
+        bbox_model_m=list(meta.get("bbox") or [0.0] * 6),
+        utf8=db.query("PRAGMA encoding")[0][0] == "UTF-8",
+    )
+
+
+def _metadata_table(db: StoreConnection) -> dict[str, Any]:
+    try:
+        with db.connection() as conn:
+            rows = conn.execute("SELECT key, value FROM metadata").fetchall()
+    except sqlite3.DatabaseError as err:
+        raise StoreError(
+            f"{db.path} is not a city database ({err}); create one with `cityar import`"
+        ) from None
+    return {k: json.loads(v) for k, v in rows}

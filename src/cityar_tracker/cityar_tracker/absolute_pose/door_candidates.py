@@ -1,0 +1,153 @@
+"""The model doors an absolute pose run may see: read once from the city store, deduplicated,
+each face (the side a camera stands on) built on first use with its corners, reveal, room box
+and the model edges around it. ROS-free: the node shell builds one at start-up.
+
+Everything is in ``map`` (m): the store's model CRS minus the database's origin.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from cityar_store.city_store import CityStore, Door
+from cityar_store.errors import StoreError
+from cityar_tracker.absolute_pose.door_association import CandidateDoor
+from cityar_tracker.errors import TrackerError
+
+
+class DoorCandidates:
+    """Model doors from the city store near a position, with the corners facing the camera and,
+    with ``edge_radius_m``, the model edges around each face (None: no edges).
+
+    ``radius_m`` (m): a door whose centre is farther from the coarse position is no candidate.
+    ``edge_radius_m`` (m): the other openings within it, in walls parallel to the door, join the
+    door's outline as its edges."""
+
+    def __init__(self, db: str, radius_m: float, edge_radius_m: float | None = None) -> None:
+        try:
+            self.store = CityStore(db)
+            # One physical door may be two model doors (a room's door referencing the
+            # building's exterior door): keep one per place, the room's.
+            self.doors: list[Door] = []
+            for door in sorted(self.store.doors(), key=lambda d: d.room_id is None):
+                centre = door.corners.corners_map_m.mean(axis=0)
+                if all(
+                    np.linalg.norm(centre - kept.corners.corners_map_m.mean(axis=0)) > 0.05
+                    for kept in self.doors
+                ):
+                    self.doors.append(door)
+            openings = self.store.doors(("Door", "Window"))
+        except StoreError as err:
+            raise TrackerError(f"city database {db}: {err}") from None
+        self.radius_m = radius_m
+        self.edge_radius_m = edge_radius_m
+        self.openings = openings
+        self._cache: dict[tuple[str, int], CandidateDoor] = {}
+        self._space_boxes = {d.gml_id: self._space_box(d) for d in self.doors}
+        self._rooms = {d.gml_id: d.room_id for d in self.doors if d.room_id}
+        self._room_edge_cache: dict[str, np.ndarray] = {}
+
+    def _space_box(self, door: Door) -> np.ndarray | None:
+        """The box (2×3, map) of the room the door belongs to, else of its building."""
+        owner = door.room_id or door.building_id
+        if not owner:
+            return None
+        try:
+            info = self.store.object_info(owner).info
+            box = np.array(
+                [[info[f"min_{a}"] for a in "xyz"], [info[f"max_{a}"] for a in "xyz"]],
+                dtype=np.float64,
+            )
+        except (StoreError, KeyError, TypeError):
+            return None
+        return box - self.store.origin_model_m
+
+    def near(self, position_map_m: np.ndarray | None) -> list[CandidateDoor]:
+        """Candidate doors with their corners as seen from the camera's side. Without a coarse
+        position the side is unknown: both faces of every door are candidates (a door is seen
+        from either side, mirrored) and the association decides."""
+        out = []
+        for door in self.doors:
+            centre = door.corners.corners_map_m.mean(axis=0)
+            normal = door.corners.normal_map
+            if position_map_m is None:
+                out += [self._face(door.gml_id, centre, normal, side) for side in (1, -1)]
+                continue
+            if float(np.linalg.norm(centre - position_map_m)) > self.radius_m:
+                continue
+            side = 1 if float((position_map_m - centre) @ normal) >= 0 else -1
+            out.append(self._face(door.gml_id, centre, normal, side))
+        return out
+
+    def _face(
+        self, gml_id: str, centre: np.ndarray, normal: np.ndarray, side: int
+    ) -> CandidateDoor:
+        key = (gml_id, side)
+        if key not in self._cache:
+            corners = self.store.opening_corners(gml_id, centre + side * normal)
+            box = self._space_boxes.get(gml_id)
+            into_space = True
+            if box is not None:
+                into_space = float((box.mean(axis=0) - centre) @ corners.normal_map) > 0.0
+            door = CandidateDoor(
+                gml_id,
+                corners.corners_map_m,
+                corners.normal_map,
+                box,
+                into_space,
+                self.store.opening_reveal_m(gml_id, corners.normal_map),
+            )
+            if self.edge_radius_m is not None:
+                door = replace(door, edges_map_m=self.edges_around(door, self.edge_radius_m))
+            self._cache[key] = door
+        return self._cache[key]
+
+    def edges_around(self, door: CandidateDoor, radius_m: float) -> np.ndarray:
+        """Model segments (S×2×3, map) near a door: its own outline and the outlines of the
+        other openings (doors, windows) within ``radius_m`` in walls parallel to it, facing the
+        same side."""
+        centre = door.corners_map_m.mean(axis=0)
+        outlines = [door.corners_map_m]
+        for opening in self.openings:
+            c = opening.corners.corners_map_m
+            if opening.gml_id == door.door_id or np.allclose(c.mean(axis=0), centre, atol=0.05):
+                continue
+            if float(np.linalg.norm(c.mean(axis=0) - centre)) > radius_m:
+                continue
+            if float(opening.corners.normal_map @ door.normal_map) < 0.5:
+                continue
+            outlines.append(c)
+        segments = np.concatenate([np.stack([o, np.roll(o, -1, axis=0)], axis=1) for o in outlines])
+        room = self._rooms.get(door.door_id)
+        if room is not None and door.camera_in_space:
+            # Seen from inside its room, the room's wall/floor/ceiling lines pin the yaw that a
+            # small, far door quadrilateral leaves loose.
+            segments = np.concatenate([segments, self._room_edges(room)])
+        return segments
+
+    def room_at(self, position_map_m: np.ndarray) -> str | None:
+        """The room (of a door's) whose bounding box holds the position, the smallest if several
+        do; None outside every room."""
+        best, best_volume = None, math.inf
+        for door_id, room in self._rooms.items():
+            box = self._space_boxes.get(door_id)
+            if box is None or not np.all((box[0] <= position_map_m) & (position_map_m <= box[1])):
+                continue
+            volume = float(np.prod(box[1] - box[0]))
+            if volume < best_volume:
+                best, best_volume = room, volume
+        return best
+
+    def tracking_edges(self, position_map_m: np.ndarray) -> np.ndarray | None:
+        """The model edges a camera at the position sees all around (S×2×3, map): the lines of
+        the room it stands in; None outside the rooms (a facade's edges are not all in view)."""
+        room = self.room_at(position_map_m)
+        return None if room is None else self._room_edges(room)
+
+    def _room_edges(self, room_id: str) -> np.ndarray:
+        if room_id not in self._room_edge_cache:
+            self._room_edge_cache[room_id] = self.store.room_edges(room_id)
+        return self._room_edge_cache[room_id]
