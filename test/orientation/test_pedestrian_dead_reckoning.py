@@ -128,7 +128,7 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, sample_citygml):
 
     from cityar_store.city_store import CityStore
     from cityar_tracker.position.position_estimator import PositionConfig
-    from cityar_tracker.position.position_node import estimator_from_store
+    from cityar_tracker.position.store_estimator import estimator_from_store
 
     db = tmp_path / "lod4.sqlite"
     cityar = Path(sys.executable).parent / "cityar"
@@ -144,7 +144,7 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, sample_citygml):
         assert (n_fp, n_doors) == (1, 2) and n_walls > 20
         footprints = [(f.building_id, f.polygon_map) for f in store.footprints()]
         from cityar_tracker.position.pedestrian_dead_reckoning import cut_openings
-        from cityar_tracker.position.position_node import door_sills_xy
+        from cityar_tracker.position.store_estimator import door_sills_xy
 
         walls = cut_openings(
             store.wall_segments(footprints[0][0]),

@@ -27,6 +27,7 @@ TRACKED_POSE = "/cityar/tracked_pose"
 CAMERA_POSE = "/cityar/camera_pose"
 CAMERA_POSE_WITH_COVARIANCE = "/cityar/camera_pose_with_covariance"
 OVERLAY_IMAGE = "/cityar/overlay/image_raw"
+TF = "/tf"
 
 # Services.
 STORE_PREFIX = "/cityar/store"

@@ -2,8 +2,9 @@
 
 The output Imu carries the orientation of ``phone_imu`` in ``fixed_frame`` (``map``), its
 covariance (rad², about the map axes), and the input's rates and accelerations unchanged, like
-imu_tools' filters. The algorithm is ``orientation_filter.OrientationFilter``; this shell only
-converts messages and parameters.
+imu_tools' filters. The algorithm is ``orientation_filter.OrientationFilter``, fed by
+``imu_mag_pairing.ImuMagPairing`` (which magnetometer reading goes with which IMU sample); the
+place comes from ``place``. This shell only converts messages and parameters.
 
 Parameters (imu_tools names where the job is the same): ``use_mag`` (true: 9D absolute; false:
 6D relative, the magnetometer then only sets the initial heading), ``world_frame`` (``enu``
@@ -13,10 +14,6 @@ place), the place as ``db`` (the city DB: its origin and CRS) or ``latitude``/``
 ``tau_acc``/``tau_mag`` (s, VQF's time constants), ``smoothing_tau`` (s, EWMA of eq 2.27, 0 off),
 ``publish_tf`` and ``fixed_frame``, ``sync_mag`` (false; true: each IMU sample waits for the
 magnetometer stream to pass its stamp, so a replay reproduces `cityar orient` exactly).
-
-A magnetometer reading goes with the first IMU sample stamped after it (strictly: a reading and
-a sample with one stamp may arrive in either order), which is the row it takes in a `cityar
-orient` CSV; so the node and the command give the same quaternions.
 """
 
 from __future__ import annotations
@@ -25,93 +22,107 @@ import datetime as dt
 import math
 import sys
 import time
-from collections import deque
 
 import numpy as np
+from geometry_msgs.msg import TransformStamped, Vector3
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu, MagneticField
+from tf2_msgs.msg import TFMessage
 
 from cityar_ros import topics
+from cityar_ros.ros_conversions import stamp_to_ns
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.orientation.magnetic_model import (
-    HeadingCorrection,
-    MagneticReference,
-    declination_rad,
-    magnetic_reference,
-    meridian_convergence_rad,
+from cityar_tracker.orientation.imu_mag_pairing import (
+    FilteredSample,
+    ImuMagPairing,
+    ImuMagPairingConfig,
 )
+from cityar_tracker.orientation.orientation_filter import (
+    OrientationFilter,
+    OrientationFilterConfig,
+)
+from cityar_tracker.orientation.place import heading_from_parameters, place_from_parameters
 
 IMU_IN = topics.IMU_RAW
-# How long (data time) the node waits for the first magnetometer reading before starting without,
-# and, with `sync_mag`, for the magnetometer stream to pass an IMU sample's stamp.
-FIRST_MAG_WAIT_NS = 1_000_000_000
-SYNC_MAG_WAIT_NS = 100_000_000
 MAG_IN = topics.MAG
 IMU_OUT = topics.ORIENTATION
+# How often (s, wall clock) the node looks for streams that paused with samples still waiting:
+# half the pairing's stall time, so a replay's last samples come out within ~0.15 s.
+STALL_CHECK_PERIOD_S = 0.05
 
 
-def place_from_parameters(
-    db: str, latitude: float, longitude: float, crs: str
-) -> tuple[float, float, float, str] | None:
-    """(lat deg, lon deg, height m, CRS) of the model: from the DB origin, else the parameters;
-    None when neither says."""
-    if db:
-        import pyproj
-
-        from cityar_store.city_store import CityStore
-        from cityar_store.errors import StoreError
-
-        try:
-            with CityStore(db) as store:
-                origin, srid = store.origin_model_m, store.srid
-        except StoreError as err:
-            raise TrackerError(str(err)) from None
-        if srid <= 0:
-            raise TrackerError(f"{db} has no CRS (srid): set latitude/longitude/crs instead")
-        to_wgs84 = pyproj.Transformer.from_crs(srid, "EPSG:4326", always_xy=True)
-        lon, lat = to_wgs84.transform(origin[0], origin[1])
-        return float(lat), float(lon), float(origin[2]), f"EPSG:{srid}"
-    if math.isfinite(latitude) and math.isfinite(longitude):
-        return latitude, longitude, 0.0, crs
-    return None
+def _vector(v: Vector3) -> np.ndarray:
+    return np.array([v.x, v.y, v.z])
 
 
-def heading_from_parameters(
-    place: tuple[float, float, float, str] | None,
-    when: dt.date,
-    declination: float,
-    meridian_convergence: float,
-) -> tuple[HeadingCorrection, MagneticReference | None]:
-    """The magnetic → grid correction: explicit values win, else the models at ``place``."""
-    reference = None
-    if math.isfinite(declination):
-        dec = declination
-    elif place is not None:
-        dec = declination_rad(place[0], place[1], place[2], when)
-    else:
-        dec = 0.0
-    if math.isfinite(meridian_convergence):
-        conv = meridian_convergence
-    elif place is not None and place[3]:
-        conv = meridian_convergence_rad(place[0], place[1], place[3])
-    else:
-        conv = 0.0
-    if place is not None:
-        reference = magnetic_reference(place[0], place[1], place[2], when)
-    return HeadingCorrection(dec, conv), reference
+class OrientationNode:
+    """Turns Imu / MagneticField messages into pairing calls and publishes what comes out."""
+
+    def __init__(
+        self, node: Node, pairing: ImuMagPairing[Imu], fixed_frame: str, publish_tf: bool
+    ) -> None:
+        self._log = node.get_logger()
+        self._pairing = pairing
+        self._fixed_frame = fixed_frame
+        reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        self._imu_pub = node.create_publisher(Imu, IMU_OUT, reliable)
+        self._tf_pub = node.create_publisher(TFMessage, topics.TF, 100) if publish_tf else None
+        node.create_timer(STALL_CHECK_PERIOD_S, self.flush_stalled)
+        node.create_subscription(Imu, IMU_IN, self.on_imu, reliable)
+        node.create_subscription(MagneticField, MAG_IN, self.on_mag, reliable)
+
+    def on_imu(self, msg: Imu) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        gyro, accel = _vector(msg.angular_velocity), _vector(msg.linear_acceleration)
+        self._publish(self._pairing.add_imu(stamp_ns, gyro, accel, msg, time.monotonic_ns()))
+
+    def on_mag(self, msg: MagneticField) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        field_t = _vector(msg.magnetic_field)
+        self._publish(self._pairing.add_mag(stamp_ns, field_t, time.monotonic_ns()))
+
+    def flush_stalled(self) -> None:
+        self._publish(self._pairing.flush_if_stalled(time.monotonic_ns()))
+
+    def _publish(self, samples: list[FilteredSample[Imu]]) -> None:
+        for sample in samples:
+            drops = sample.drops_changed
+            if drops is not None:
+                self._log.warning(
+                    f"IMU input: {drops.dropped} dropped (non-finite {drops.non_finite}, "
+                    f"zero-norm {drops.zero_norm}, duplicate {drops.duplicate}, out-of-order "
+                    f"{drops.out_of_order}), {drops.gap} gaps",
+                    throttle_duration_sec=5.0,
+                )
+            est = sample.estimate
+            if est is None:
+                continue
+            msg = sample.payload
+            qw, qx, qy, qz = (float(v) for v in est.quat_map_from_imu)
+            out = Imu()
+            out.header = msg.header
+            o = out.orientation
+            o.x, o.y, o.z, o.w = qx, qy, qz, qw
+            out.orientation_covariance = est.covariance_rad2.ravel().tolist()
+            out.angular_velocity = msg.angular_velocity
+            out.angular_velocity_covariance = msg.angular_velocity_covariance
+            out.linear_acceleration = msg.linear_acceleration
+            out.linear_acceleration_covariance = msg.linear_acceleration_covariance
+            self._imu_pub.publish(out)
+            if self._tf_pub is not None:
+                tf = TransformStamped()
+                tf.header.stamp = msg.header.stamp
+                tf.header.frame_id = self._fixed_frame
+                tf.child_frame_id = msg.header.frame_id or "phone_imu"
+                tf.transform.rotation = out.orientation
+                self._tf_pub.publish(TFMessage(transforms=[tf]))
 
 
 def main(argv: list[str] | None = None) -> int:
     import rclpy
-    from geometry_msgs.msg import TransformStamped
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Imu, MagneticField
-    from tf2_msgs.msg import TFMessage
 
-    from cityar_ros.ros_conversions import stamp_to_ns
     from cityar_ros.ros_env import apply_to_current_process, spin_until_shutdown
-    from cityar_tracker.orientation.orientation_filter import (
-        OrientationFilter,
-        OrientationFilterConfig,
-    )
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -152,98 +163,10 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         return 2
-    filt = OrientationFilter(config)
-    pending_mag: deque[tuple[int, np.ndarray]] = deque(maxlen=64)
-
-    reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-    imu_pub = node.create_publisher(Imu, IMU_OUT, reliable)
-    tf_pub = node.create_publisher(TFMessage, "/tf", 100) if publish_tf else None
-    reported = {"dropped": 0, "gap": 0}
-
-    # IMU samples wait in `held` for the magnetometer: a reading pairs with the first IMU sample
-    # stamped after it (as `cityar orient` pairs them in a CSV), and one may arrive a moment after
-    # that sample. Until the first reading is in, samples are held (at most FIRST_MAG_WAIT_NS of
-    # data time), since the first heading comes from it. With `sync_mag` every sample waits until
-    # the magnetometer stream has passed its stamp (at most SYNC_MAG_WAIT_NS): replays then give
-    # exactly the offline quaternions, at the cost of up to one magnetometer period of latency.
-    held: deque[Imu] = deque()
-    started = [False]
-    last_mag_ns = [-1]
-
-    def drain() -> None:
-        while held:
-            if started[0] and not sync_mag:
-                process(held.popleft())
-                continue
-            first_ns = stamp_to_ns(held[0].header.stamp)
-            waited_ns = stamp_to_ns(held[-1].header.stamp) - first_ns
-            limit_ns = SYNC_MAG_WAIT_NS if started[0] else FIRST_MAG_WAIT_NS
-            if last_mag_ns[0] < first_ns and waited_ns <= limit_ns:
-                return
-            started[0] = True
-            process(held.popleft())
-
-    last_input = [time.monotonic()]
-
-    def flush_stalled() -> None:
-        # The streams paused (end of a replay, a stalled magnetometer): process what waits.
-        if held and time.monotonic() - last_input[0] > SYNC_MAG_WAIT_NS / 1e9:
-            started[0] = True
-            while held:
-                process(held.popleft())
-
-    def on_mag(msg: MagneticField) -> None:
-        last_input[0] = time.monotonic()
-        f = msg.magnetic_field
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        pending_mag.append((stamp_ns, np.array([f.x, f.y, f.z])))
-        last_mag_ns[0] = max(last_mag_ns[0], stamp_ns)
-        drain()
-
-    def on_imu(msg: Imu) -> None:
-        last_input[0] = time.monotonic()
-        held.append(msg)
-        drain()
-
-    def process(msg: Imu) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        mag = None
-        while pending_mag and pending_mag[0][0] < stamp_ns:
-            mag = pending_mag.popleft()[1]
-        w, a = msg.angular_velocity, msg.linear_acceleration
-        est = filt.update(stamp_ns, np.array([w.x, w.y, w.z]), np.array([a.x, a.y, a.z]), mag)
-        drops = filt.drops
-        if drops.dropped != reported["dropped"] or drops.gap != reported["gap"]:
-            reported.update(dropped=drops.dropped, gap=drops.gap)
-            log.warning(
-                f"IMU input: {drops.dropped} dropped (non-finite {drops.non_finite}, zero-norm "
-                f"{drops.zero_norm}, duplicate {drops.duplicate}, out-of-order "
-                f"{drops.out_of_order}), {drops.gap} gaps",
-                throttle_duration_sec=5.0,
-            )
-        if est is None:
-            return
-        qw, qx, qy, qz = (float(v) for v in est.quat_map_from_imu)
-        out = Imu()
-        out.header = msg.header
-        out.orientation.x, out.orientation.y, out.orientation.z, out.orientation.w = qx, qy, qz, qw
-        out.orientation_covariance = est.covariance_rad2.ravel().tolist()
-        out.angular_velocity = msg.angular_velocity
-        out.angular_velocity_covariance = msg.angular_velocity_covariance
-        out.linear_acceleration = msg.linear_acceleration
-        out.linear_acceleration_covariance = msg.linear_acceleration_covariance
-        imu_pub.publish(out)
-        if tf_pub is not None:
-            tf = TransformStamped()
-            tf.header.stamp = msg.header.stamp
-            tf.header.frame_id = fixed_frame
-            tf.child_frame_id = msg.header.frame_id or "phone_imu"
-            tf.transform.rotation = out.orientation
-            tf_pub.publish(TFMessage(transforms=[tf]))
-
-    node.create_timer(0.05, flush_stalled)
-    node.create_subscription(Imu, IMU_IN, on_imu, reliable)
-    node.create_subscription(MagneticField, MAG_IN, on_mag, reliable)
+    pairing: ImuMagPairing[Imu] = ImuMagPairing(
+        OrientationFilter(config), ImuMagPairingConfig(sync_mag=sync_mag)
+    )
+    OrientationNode(node, pairing, fixed_frame, publish_tf)
     log.info(
         f"orientation {config.mode} at {config.rate_hz:.0f} Hz into {fixed_frame}: declination "
         f"{math.degrees(heading.declination_rad):.2f} deg, meridian convergence "
