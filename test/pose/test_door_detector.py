@@ -16,6 +16,7 @@ from cityar_testing.door_scenes import DOOR_KINDS, render_scene
 from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
 from cityar_tracker.absolute_pose.door_shape import default_camera_matrix
 from cityar_tracker.absolute_pose.quad_refinement import refine_quads
+from cityar_tracker.errors import TrackerError
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -123,18 +124,71 @@ def test_cli_json_contract(tmp_path: Path, door_scenes, detections):
     assert np.all(corners[:, 0] > 0) and np.all(corners[:, 0] < 1280) and corners[:, 1].max() < 960
 
 
-def test_cli_unreadable_image_is_a_user_error(tmp_path: Path):
+def test_cli_reports_an_unreadable_image_in_its_line_and_goes_on(tmp_path: Path):
     bad = tmp_path / "not_an_image.jpg"
     bad.write_text("hello")
+    flat = tmp_path / "flat.png"
+    cv2.imwrite(str(flat), np.full((240, 320, 3), 90, np.uint8))
+    grey_alpha = tmp_path / "grey_alpha.png"
+    cv2.imwrite(str(grey_alpha), np.full((50, 40, 4), 90, np.uint8))
+    missing = tmp_path / "missing.png"
     cityar = Path(sys.executable).parent / "cityar"
+    images = [bad, flat, missing, grey_alpha]
     out = subprocess.run(
-        [str(cityar), "detect-doors", str(bad), "--json"],
+        [str(cityar), "detect-doors", *map(str, images), "--json"],
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert out.returncode == 1
-    assert "cannot read as an image" in out.stderr and "Traceback" not in out.stderr
+    lines = [json.loads(line) for line in out.stdout.strip().splitlines()]
+    assert [line["image"] for line in lines] == [str(p) for p in images]
+    assert "cannot read as an image" in lines[0]["error"]
+    assert lines[1]["doors"] == [] and "error" not in lines[1]
+    assert lines[2]["error"] == "no such file"
+    assert lines[3]["doors"] == []
+    assert "2 of 4 images failed" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        (0, 0, 3),
+        (1, 1, 3),
+        (2, 3),
+        (17, 17, 3),
+        (1, 2000, 3),
+        (2000, 1, 3),
+        (480, 640, 1),
+        (480, 640, 4),
+    ],
+)
+def test_any_image_size_and_channel_count_is_detected_in_without_error(shape):
+    rng = np.random.default_rng(sum(shape))
+    image = rng.integers(0, 255, shape, np.uint8)
+    assert isinstance(DoorDetector().detect(image).doors, list)
+
+
+def test_an_image_that_is_not_8_bit_is_refused_with_the_reason():
+    with pytest.raises(TrackerError, match="8-bit"):
+        DoorDetector().detect(np.zeros((480, 640, 3), np.uint16))
+    with pytest.raises(TrackerError, match="grey, BGR or BGRA"):
+        DoorDetector().detect(np.zeros((480, 640, 2), np.uint8))
+
+
+def test_many_candidates_on_a_large_image_are_refined_in_one_pass():
+    """Hundreds of door-like rectangles on a 12 MP image: more samples than cv2.remap takes in
+    one column (its 32767-row limit crashed the refinement before)."""
+    image = np.full((3000, 4000, 3), 200, np.uint8)
+    for u in range(0, 3900, 60):
+        for v in range(0, 2900, 140):
+            cv2.rectangle(image, (u, v), (u + 30, v + 110), (40, 40, 40), 2)
+    rng = np.random.default_rng(3)
+    corners = np.array([[0, 0], [30, 0], [30, 110], [0, 110]], float)
+    quads = corners[None] + rng.uniform(0, 3800, (400, 1, 2)) + rng.normal(0, 1, (400, 4, 2))
+    refined = refine_quads(image, quads, search_px=3.0)
+    assert refined.shape == (400, 4, 2) and np.all(np.isfinite(refined))
+    assert isinstance(DoorDetector().detect(image).doors, list)
 
 
 def test_line_fit_refinement_recovers_sub_pixel_corners():

@@ -45,6 +45,7 @@ from cityar_tracker.absolute_pose.door_shape import (
     metric_aspect,
 )
 from cityar_tracker.absolute_pose.quad_refinement import refine_quads
+from cityar_tracker.errors import TrackerError
 
 # Order of the corners everywhere: top-left, top-right, bottom-right, bottom-left (image view).
 CORNER_ORDER = ("top_left", "top_right", "bottom_right", "bottom_left")
@@ -164,26 +165,48 @@ class DetectionResult:
     ms: float = 0.0
 
 
+# Below this many working pixels on either side no door can be found (the shortest post is
+# ``min_post_rel`` of the diagonal and ``min_segment_px`` long at least): such an image gets no
+# doors rather than OpenCV's assertions on degenerate sizes.
+MIN_WORKING_SIDE_PX = 16
+
+
+def as_detector_image(image: np.ndarray) -> np.ndarray:
+    """``image`` as the detector takes it: H×W grey or H×W×3 BGR uint8. H×W×1 becomes H×W, an
+    alpha channel (H×W×4, BGRA) is dropped; anything else raises TrackerError."""
+    if image.dtype != np.uint8:
+        raise TrackerError(f"door detection needs an 8-bit image, got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        return image[..., 0]
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3):
+        return image
+    raise TrackerError(f"door detection needs a grey, BGR or BGRA image, got shape {image.shape}")
+
+
 class DoorDetector:
-    """Finds doors in greyscale or BGR images (uint8). Stateless apart from its config."""
+    """Finds doors in greyscale, BGR or BGRA images (uint8) of any size. Stateless apart from
+    its config."""
 
     def __init__(self, config: DoorDetectorConfig | None = None) -> None:
         self.config = config or DoorDetectorConfig()
 
     def detect(self, image: np.ndarray, camera_matrix: np.ndarray | None = None) -> DetectionResult:
-        """Doors in ``image`` (H×W or H×W×3 uint8, BGR), best first. ``camera_matrix`` (3×3,
-        px of ``image``): the calibration where known, for the world-shape test; otherwise a
-        phone's (``focal_rel``)."""
+        """Doors in ``image`` (H×W, H×W×1, H×W×3 BGR or H×W×4 BGRA uint8), best first.
+        ``camera_matrix`` (3×3, px of ``image``): the calibration where known, for the
+        world-shape test; otherwise a phone's (``focal_rel``). TrackerError for an image of
+        another type."""
         start = time.perf_counter()
         cfg = self.config
+        image = as_detector_image(image)
         height, width = image.shape[:2]
-        scale = min(1.0, cfg.working_max_side_px / max(height, width))
+        scale = min(1.0, cfg.working_max_side_px / max(height, width, 1))
+        working_size = (max(1, round(width * scale)), max(1, round(height * scale)))
+        if min(working_size) < MIN_WORKING_SIDE_PX:
+            return DetectionResult(doors=[], ms=(time.perf_counter() - start) * 1000.0)
         small = (
-            cv2.resize(
-                image, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA
-            )
-            if scale < 1.0
-            else image
+            cv2.resize(image, working_size, interpolation=cv2.INTER_AREA) if scale < 1.0 else image
         )
         # The scale actually used per axis after rounding, so corners map back exactly.
         sx = small.shape[1] / width

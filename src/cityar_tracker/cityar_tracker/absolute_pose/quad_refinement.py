@@ -28,6 +28,10 @@ HUBER_K = 1.345
 REWEIGHT_ITERATIONS = 4
 # A side needs this many edge points for a line fit.
 MIN_POINTS = 5
+# cv2.remap's output must stay below 32767 (SHRT_MAX) rows and columns: the samples of every
+# quadrilateral are laid out in rows of this many (one image read for all, as many rows as
+# needed; 128 samples a quadrilateral at the defaults).
+REMAP_ROW_SAMPLES = 4096
 # Edge points weaker than this (grey levels per pixel, or this share of the side's median
 # strength) are not edge points.
 MIN_STRENGTH = 4.0
@@ -53,9 +57,7 @@ def refine_quads(
     base = a[:, None] + t[None, :, None] * (b - a)[:, None]  # S×n×2
     grid = base[:, :, None] + offsets[None, None, :, None] * normal[:, None, None]  # S×n×K×2
     s, n, k = grid.shape[:3]
-    maps = grid.reshape(-1, 1, 2).astype(np.float32)
-    profile = cv2.remap(image, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    profile = profile.reshape(s, n, k, -1).astype(np.float64)
+    profile = _sample(image, grid.reshape(-1, 2)).reshape(s, n, k, -1)
     derivative = 0.5 * (profile[:, :, 2:] - profile[:, :, :-2])  # S×n×(K−2)×C
     step = derivative.sum(axis=(1, 2))
     step /= np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-9)
@@ -97,6 +99,20 @@ def refine_quads(
         & (np.linalg.norm(corners - quads, axis=2) <= 3 * radius)
     )
     return np.where(keep[..., None], corners, quads)
+
+
+def _sample(image: np.ndarray, points_px: np.ndarray) -> np.ndarray:
+    """Bilinear samples (N×C float64, border replicated) of ``image`` at ``points_px`` (N×2,
+    u v), in one cv2.remap over a map of rows of ``REMAP_ROW_SAMPLES``."""
+    n = len(points_px)
+    cols = min(n, REMAP_ROW_SAMPLES)
+    rows = -(-n // cols)
+    maps = np.zeros((rows * cols, 2), np.float32)
+    maps[:n] = points_px
+    sampled = cv2.remap(
+        image, maps.reshape(rows, cols, 2), None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    return sampled.reshape(rows * cols, -1)[:n].astype(np.float64)
 
 
 def _fit_lines(points: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
