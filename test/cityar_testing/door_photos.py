@@ -114,15 +114,13 @@ def score_photo(
     returned."""
     doors = np.asarray(doors, np.float64).reshape(-1, 4)
     boxes = [quad_box(q, width, height) for q in quads_px]
-    ious = np.array([[box_iou(q, d) for d in doors] for q in boxes]).reshape(len(boxes), -1)
-    best_per_quad = ious.max(axis=1) if doors.size else np.zeros(len(boxes))
+    # Each quadrilateral's best IoU with any door (0 on a door-free photo).
+    best_per_quad = np.array([max((box_iou(q, d) for d in doors), default=0.0) for q in boxes])
     unmatched = int(np.sum(best_per_quad < match_iou))
     best = float(best_per_quad.max(initial=0.0))
     if len(doors):
-        outcome = "TP" if best >= match_iou else "FN"
-    else:
-        outcome = "TN" if not boxes else "FP"
-    return PhotoScore(outcome, best, unmatched)
+        return PhotoScore("TP" if best >= match_iou else "FN", best, unmatched)
+    return PhotoScore("FP" if boxes else "TN", best, unmatched)
 
 
 def photo_folder_candidates(repo: Path) -> list[Path]:
