@@ -55,16 +55,20 @@ def test_demo_graph_on_the_shipped_bag(tmp_path: Path, ros_env: dict[str, str]) 
     scores = json.loads(run.stdout.strip().splitlines()[-1])
     frames = scores["frames"]
     assert frames >= 100
-    # Every camera frame with a fused pose is augmented and logged (a few may fall between the
-    # first fix and the renderer's scene arriving).
+    # The door is first 8.8 m away: a fix comes once the pose is certain enough to be published
+    # (AbsolutePoseConfig's σ limits), from then on every frame has a fused pose, and every
+    # camera frame with a fused pose is augmented and logged (a few may fall between the first
+    # fix and the renderer's scene arriving).
+    assert scores["first_fix_s"] is not None and scores["first_fix_s"] < 5.0, scores
     augmented = rrd_row_counts(rrd).get("/" + ENTITY_AUGMENTED, 0)
     fused_frames = scores["overlay"]["n"]
-    assert fused_frames >= 0.8 * frames, scores
+    assert fused_frames >= 0.8 * scores["frames_from_first_fix"], scores
     assert augmented >= 0.8 * fused_frames, (augmented, scores)
     # Bounds a little above what the graph measures on this bag (see the README's numbers):
     # regressions fail, load on a 2-core CI machine does not.
     absolute, fused = scores["absolute_pose"], scores["fused"]
     assert absolute["n"] >= 10, scores
+    assert absolute["wrong"] == 0, scores
     assert absolute["position_err_m_median"] < 0.05, scores
     assert absolute["rotation_err_deg_median"] < 0.5, scores
     assert fused["position_err_m_median"] < 0.25, scores

@@ -19,7 +19,7 @@ from cityar_testing.door_scenes import (
     pose_errors,
     render_scene,
 )
-from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseEstimator
+from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseConfig, AbsolutePoseEstimator
 from cityar_tracker.absolute_pose.door_association import CandidateDoor, CoarsePose, associate
 from cityar_tracker.absolute_pose.door_detector import Door
 from cityar_tracker.absolute_pose.edge_refinement import (
@@ -186,6 +186,23 @@ def test_whole_estimate_from_an_image(scene):
     assert position_err < 0.35 and rotation_err < 4.0
     sigma = np.sqrt(np.diag(result.covariance))
     assert np.all(sigma > 0) and sigma[:3].max() < 0.5
+
+
+@pytest.mark.parametrize(
+    ("limits", "is_fix"),
+    [((0.0, 0.0), True), ((10.0, 1e-3), False), ((1e-4, 90.0), False), ((10.0, 90.0), True)],
+)
+def test_a_pose_more_uncertain_than_the_accuracy_contract_is_not_a_fix(scene, limits, is_fix):
+    truth = scene.t_cam_from_map
+    camera = CameraModel(k=scene.k, width=640, height=480)
+    coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))
+    config = AbsolutePoseConfig(max_position_sigma_m=limits[0], max_rotation_sigma_deg=limits[1])
+    result = AbsolutePoseEstimator(config=config).estimate(
+        scene.image, camera, [replace(DOOR_A, edges_map_m=_scene_edges())], coarse
+    )
+    assert result.success is is_fix, result.message
+    if not is_fix:
+        assert "too uncertain" in result.message and result.t_map_from_cam is None
 
 
 def test_no_door_in_the_image_is_a_clear_failure():

@@ -30,11 +30,22 @@ from cityar_tracker.errors import TrackerError
 class AbsolutePoseConfig:
     """``corner_sigma_px``: the detector's corner accuracy assumed in the PnP weights;
     ``refine_edges``: refine with the model edges when given; ``use_support``: score the model
-    neighbourhood of each hypothesis in the association."""
+    neighbourhood of each hypothesis in the association.
+
+    ``max_position_sigma_m`` (m) and ``max_rotation_sigma_deg`` (°): a pose whose own
+    covariance is wider than this (the root of its position / rotation trace) is not a fix.
+    Half the accuracy a published fix must have (0.3 m, 2°, issue #21), so that a fix meets it
+    at two of its σ: far from a small door the planar PnP's yaw is ambiguous by several
+    degrees, and such a fix, taken, was off by 0.6–2.9 m / 5–19° (16 of 80 wrong fixes kept at
+    twice these limits, 3 at them, over two models × three simulator seeds; `make bench`'s
+    bench_absolute_pose_models). 0 turns a limit off.
+    """
 
     corner_sigma_px: float = 0.7
     refine_edges: bool = True
     use_support: bool = True
+    max_position_sigma_m: float = 0.15
+    max_rotation_sigma_deg: float = 1.0
 
 
 @dataclass
@@ -43,7 +54,9 @@ class AbsolutePose:
     ``covariance`` (6×6: x y z m, rx ry rz rad about map axes); ``door_id`` and the detection
     index it came from with the quadrilateral used (``door_corners_px``, 4×2 px: the
     detection's or one of its alternatives); ``n_points`` the correspondences that carried the pose (4 corners plus
-    edge samples). ``message`` says what happened either way."""
+    edge samples); ``support`` the share of the door's visible model neighbourhood (its
+    ``edges_map_m``) that lands on image edges at the final pose, in [0, 1] (NaN when the door
+    has no neighbourhood). ``message`` says what happened either way."""
 
     success: bool
     message: str
@@ -56,6 +69,7 @@ class AbsolutePose:
     door_corners_px: np.ndarray | None = None
     reprojection_error_px: float = float("nan")
     n_points: int = 0
+    support: float = float("nan")
     latency_ms: float = 0.0
 
 
@@ -193,6 +207,19 @@ class AbsolutePoseEstimator:
             # corner-only covariance, so scale it by the point count (conservatively, √).
             covariance = covariance * np.sqrt(4.0 / n_points)
         rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist_coeffs)
+        sigma_position_m = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
+        sigma_rotation_deg = float(np.degrees(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0))))
+        if (cfg.max_position_sigma_m > 0 and sigma_position_m > cfg.max_position_sigma_m) or (
+            cfg.max_rotation_sigma_deg > 0 and sigma_rotation_deg > cfg.max_rotation_sigma_deg
+        ):
+            result.message = (
+                f"{message}: not a fix, too uncertain (σ {sigma_position_m:.2f} m, "
+                f"{sigma_rotation_deg:.1f}°; limits {cfg.max_position_sigma_m} m, "
+                f"{cfg.max_rotation_sigma_deg}°)"
+            )
+            result.reprojection_error_px = rms
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
         result.success = True
         result.message = message
         result.t_map_from_cam = invert_rigid(t_cam_from_map)
@@ -202,5 +229,7 @@ class AbsolutePoseEstimator:
         result.door_corners_px = _distort(corners_px, distorted_camera)
         result.reprojection_error_px = rms
         result.n_points = n_points
+        if segments is not None and len(segments):
+            result.support = support(chosen.door, t_cam_from_map)
         result.latency_ms = (time.perf_counter() - start) * 1000.0
         return result

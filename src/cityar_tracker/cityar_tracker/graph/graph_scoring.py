@@ -100,10 +100,17 @@ def latencies(recorded_bag: Path) -> dict[str, dict[str, float]]:
     return out
 
 
+# A pose further than this from the truth is a wrong one (issue #21: no published absolute pose
+# may be).
+WRONG_POSITION_M = 0.3
+WRONG_ROTATION_DEG = 2.0
+
+
 def _summary(pos: np.ndarray, rot: np.ndarray) -> dict:
     p, r = stats(pos), stats(rot)
     return {
         "n": len(pos),
+        "wrong": int(np.sum((pos > WRONG_POSITION_M) | (rot > WRONG_ROTATION_DEG))),
         "position_err_m": p["mean"],
         "position_err_m_median": p["median"],
         "position_err_m_p95": p["p95"],
@@ -160,5 +167,8 @@ def score_run(source_bag: Path, recorded_bag: Path, door_corners_map_m: np.ndarr
     first_fix = absolute.stamps_ns[0] if len(absolute) else None
     result["first_fix_s"] = (
         None if first_fix is None else float((first_fix - truth.stamps_ns[0]) / 1e9)
+    )
+    result["frames_from_first_fix"] = (
+        0 if first_fix is None else int(np.sum(truth.stamps_ns >= first_fix))
     )
     return result
