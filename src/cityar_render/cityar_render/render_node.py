@@ -47,6 +47,7 @@ from cityar_render.renderer import Frame, Lighting
 from cityar_render.rerun_logger import RerunLogger
 from cityar_render.sun_light import sun_light_at_map_position
 from cityar_ros import topics
+from cityar_ros.adaptive_subscription import AdaptiveSubscription
 from cityar_ros.camera_model import CameraModel, camera_from_info
 from cityar_ros.errors import RosError
 from cityar_ros.image_messages import image_from_compressed, image_from_raw
@@ -445,18 +446,26 @@ class RenderNode:
             else None
         )
         node.create_subscription(PoseStamped, str(p["pose_topic"]), self.on_pose, qos)
-        node.create_subscription(CameraInfo, topics.CAMERA_INFO, self.on_camera_info, qos)
-        node.create_subscription(
-            CompressedImage,
-            topics.CAMERA_IMAGE_COMPRESSED,
-            partial(self.on_frame, topics.CAMERA_IMAGE_COMPRESSED, _rgb_from_compressed),
-            qos,
-        )
-        node.create_subscription(
-            Image,
-            topics.CAMERA_IMAGE,
-            partial(self.on_frame, topics.CAMERA_IMAGE, _rgb_from_raw),
-            qos,
+        # Camera drivers and phone apps publish best-effort or reliable: take either.
+        depth = int(p["queue_depth"])
+        self._camera_inputs = (
+            AdaptiveSubscription(
+                node, CameraInfo, topics.CAMERA_INFO, self.on_camera_info, depth=depth
+            ),
+            AdaptiveSubscription(
+                node,
+                CompressedImage,
+                topics.CAMERA_IMAGE_COMPRESSED,
+                partial(self.on_frame, topics.CAMERA_IMAGE_COMPRESSED, _rgb_from_compressed),
+                depth=depth,
+            ),
+            AdaptiveSubscription(
+                node,
+                Image,
+                topics.CAMERA_IMAGE,
+                partial(self.on_frame, topics.CAMERA_IMAGE, _rgb_from_raw),
+                depth=depth,
+            ),
         )
         node.create_subscription(DoorDetections, topics.DOORS, self.on_doors, qos)
         for name, topic in (

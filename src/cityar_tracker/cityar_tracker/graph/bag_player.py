@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--linger", type=float, default=0.3, metavar="S", help="stay up S seconds after the end"
     )
+    parser.add_argument(
+        "--best-effort",
+        action="store_true",
+        help="publish best-effort (as most sensor drivers and phone apps do) instead of reliable",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -87,7 +92,10 @@ def _play(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("cityar_player")
     try:
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        reliability = (
+            ReliabilityPolicy.BEST_EFFORT if args.best_effort else ReliabilityPolicy.RELIABLE
+        )
+        qos = QoSProfile(depth=1000, reliability=reliability)
         publishers = {}
         for conn in connections:
             if conn.topic not in publishers:

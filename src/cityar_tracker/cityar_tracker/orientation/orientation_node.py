@@ -31,6 +31,7 @@ from sensor_msgs.msg import Imu, MagneticField
 from tf2_msgs.msg import TFMessage
 
 from cityar_ros import topics
+from cityar_ros.adaptive_subscription import AdaptiveSubscription
 from cityar_ros.ros_conversions import stamp_to_ns
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.orientation.imu_mag_pairing import (
@@ -69,8 +70,11 @@ class OrientationNode:
         self._imu_pub = node.create_publisher(Imu, IMU_OUT, reliable)
         self._tf_pub = node.create_publisher(TFMessage, topics.TF, 100) if publish_tf else None
         node.create_timer(STALL_CHECK_PERIOD_S, self.flush_stalled)
-        node.create_subscription(Imu, IMU_IN, self.on_imu, reliable)
-        node.create_subscription(MagneticField, MAG_IN, self.on_mag, reliable)
+        # Phone apps and drivers publish best-effort or reliable: take either.
+        self._inputs = (
+            AdaptiveSubscription(node, Imu, IMU_IN, self.on_imu, depth=200),
+            AdaptiveSubscription(node, MagneticField, MAG_IN, self.on_mag, depth=200),
+        )
 
     def on_imu(self, msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)

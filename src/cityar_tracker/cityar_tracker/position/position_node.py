@@ -27,6 +27,7 @@ from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import String, UInt8
 
 from cityar_ros import topics
+from cityar_ros.adaptive_subscription import AdaptiveSubscription
 from cityar_ros.ros_conversions import ns_to_stamp, quat_msg_to_wxyz, stamp_to_ns
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.position.position_estimator import GnssFix, PositionConfig, PositionEstimator
@@ -54,8 +55,11 @@ class PositionNode:
         reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         self._pub = node.create_publisher(PoseWithCovarianceStamped, POSITION_OUT, reliable)
         self._room_pub = node.create_publisher(String, ROOM_OUT, reliable)
-        node.create_subscription(NavSatFix, FIX_IN, self.on_fix, reliable)
-        node.create_subscription(UInt8, SATELLITES_IN, self.on_satellites, reliable)
+        # GNSS drivers and phone apps publish best-effort or reliable: take either.
+        self._inputs = (
+            AdaptiveSubscription(node, NavSatFix, FIX_IN, self.on_fix, depth=200),
+            AdaptiveSubscription(node, UInt8, SATELLITES_IN, self.on_satellites, depth=200),
+        )
         node.create_subscription(Imu, IMU_IN, self.on_imu, reliable)
 
     def on_fix(self, msg: NavSatFix) -> None:
