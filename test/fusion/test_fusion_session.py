@@ -5,6 +5,7 @@ as not measured, anchors dropped when older than the orientation, the TF only wh
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from cityar_ros.phone_frames import t_cam_from_imu
@@ -178,3 +179,30 @@ def test_the_tf_goes_out_only_when_asked() -> None:
     session, _, clock = _anchored(publish_tf=False)
     out = _sample(session, clock, T0_NS + 20 * SAMPLE_NS)
     assert out is not None and out.tf_child_frame_id is None and out.frame_id == "map"
+
+
+@pytest.mark.parametrize(
+    ("rotation", "position", "covariance", "why"),
+    [
+        (np.full((3, 3), np.nan), np.zeros(3), np.eye(6), "not finite"),
+        (np.eye(3), np.array([np.inf, 0.0, 0.0]), np.eye(6), "not finite"),
+        (2.0 * np.eye(3), np.zeros(3), np.eye(6), "no rotation"),
+        (np.diag([1.0, 1.0, -1.0]), np.zeros(3), np.eye(6), "no rotation"),
+        (np.eye(3), np.zeros(3), np.full((6, 6), np.nan), "no covariance"),
+        (np.eye(3), np.zeros(3), -np.eye(6), "no covariance"),
+    ],
+)
+def test_an_anchor_that_is_no_pose_is_dropped_and_the_fusion_goes_on(
+    rotation, position, covariance, why
+) -> None:
+    session, fusion, clock = _session()
+    for k in range(20):
+        _sample(session, clock, T0_NS + k * SAMPLE_NS)
+    assert not session.on_anchor(T0_NS + 10 * SAMPLE_NS, rotation, position, covariance)
+    assert why in session.last_drop and not fusion.anchors
+    assert session.on_anchor(
+        T0_NS + 12 * SAMPLE_NS, np.eye(3), np.array([1.0, 2.0, 1.5]), np.eye(6) * 1e-4
+    )
+    assert session.last_drop == ""
+    out = _sample(session, clock, T0_NS + 20 * SAMPLE_NS)
+    assert out is not None and np.all(np.isfinite(out.pose.p_map_cam_m))

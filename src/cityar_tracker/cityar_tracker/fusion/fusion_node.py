@@ -96,12 +96,14 @@ class FusionNode:
         self._session.on_position(stamp_to_ns(msg.header.stamp), np.array([p.x, p.y, p.z]))
 
     def _anchor(self, msg: PoseWithCovarianceStamped, tracked: bool) -> None:
-        r, p = pose_msg_to_rt(msg.pose.pose)
+        try:
+            r, p = pose_msg_to_rt(msg.pose.pose)
+        except ValueError as err:  # scipy: a zero-norm quaternion
+            self._log.warning(f"absolute pose dropped: {err}", throttle_duration_sec=5.0)
+            return
         cov = np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
         if not self._session.on_anchor(stamp_to_ns(msg.header.stamp), r, p, cov, tracked):
-            self._log.warning(
-                "absolute pose older than the orientation buffer (or before any IMU): dropped"
-            )
+            self._log.warning(self._session.last_drop, throttle_duration_sec=5.0)
 
     def _publish(self, out: Publication) -> None:
         fused = out.pose

@@ -28,6 +28,27 @@ MIN_PUBLISH_INTERVAL_NS = 50_000_000
 UNIT_QUATERNION_TOLERANCE = 1e-3
 
 
+# A rotation matrix whose RᵀR is this far from the identity is no rotation (rounding in a
+# message's float64 quaternion → matrix is ~1e-15).
+ROTATION_TOLERANCE = 1e-6
+
+
+def anchor_problem(
+    r_map_from_cam: np.ndarray, p_map_cam_m: np.ndarray, covariance: np.ndarray
+) -> str | None:
+    """Why a pose (rotation 3×3, position m, covariance 6×6) cannot be an anchor, None when it
+    can: one NaN in it would poison every fused pose after it."""
+    r = np.asarray(r_map_from_cam, np.float64)
+    cov = np.asarray(covariance, np.float64)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(p_map_cam_m))):
+        return "its pose is not finite"
+    if np.abs(r.T @ r - np.eye(3)).max() > ROTATION_TOLERANCE or np.linalg.det(r) <= 0:
+        return "its orientation is no rotation"
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
+        return "its covariance is no covariance (non-finite or negative variances)"
+    return None
+
+
 @dataclass(frozen=True)
 class Publication:
     """A fused pose to send now: ``pose`` (camera in ``frame_id``) on the pose topics and, when
@@ -59,6 +80,8 @@ class FusionSession:
         self._max_backlog_ns = max_backlog_ns
         # A sample taken in while behind waits for the timer (the newest at most an interval late).
         self._unpublished = False
+        # Why the last anchor was dropped ("" when it was taken).
+        self.last_drop = ""
 
     def on_orientation(
         self,
@@ -97,9 +120,20 @@ class FusionSession:
         tracked: bool = False,
     ) -> bool:
         """A door fix (or, ``tracked``, a pose tracked from the fusion's prediction) of the image
-        at ``stamp_ns``; covariance 6×6 (x y z rx ry rz). False when it is dropped: older than
-        the orientation buffer, or before any orientation."""
-        return self.fusion.add_anchor(stamp_ns, r_map_from_cam, p_map_cam_m, covariance, tracked)
+        at ``stamp_ns``; covariance 6×6 (x y z rx ry rz). False when it is dropped —
+        ``last_drop`` says why: no pose (non-finite, no rotation, a covariance that is no
+        variance), older than the orientation buffer, or before any orientation."""
+        problem = anchor_problem(r_map_from_cam, p_map_cam_m, covariance)
+        if problem is not None:
+            self.last_drop = f"absolute pose dropped: {problem}"
+            return False
+        if not self.fusion.add_anchor(stamp_ns, r_map_from_cam, p_map_cam_m, covariance, tracked):
+            self.last_drop = (
+                "absolute pose older than the orientation buffer (or before any IMU): dropped"
+            )
+            return False
+        self.last_drop = ""
+        return True
 
     def on_position(self, stamp_ns: int, position_map_m: np.ndarray) -> None:
         """The coarse position (map, m)."""
