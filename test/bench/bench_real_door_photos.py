@@ -5,9 +5,9 @@ Run: ``.venv/bin/python -m pytest test/bench/bench_real_door_photos.py -s -p no:
 
 Photos: ``$CITYAR_DOOR_PHOTOS`` (a folder with ``images/*.jpg`` and YOLO ``labels/<stem>.txt``:
 ``class cx cy w h`` relative to the image; class 0 door, 1 handle, 2 cabinet door,
-3 refrigerator door) when set, else ``<repo>/../shared/data/doors-dev`` (the DoorDetect dataset's
-300-photo development set). Their licence forbids copying them into the repository, so where
-neither folder exists the bench says where it looked and skips.
+3 refrigerator door), e.g. the DoorDetect dataset's 300-photo development set. Their licence
+forbids copying them into the repository, so without ``CITYAR_DOOR_PHOTOS`` naming such a folder
+the bench says so and skips.
 
 Scoring (issue #21, cityar_testing.door_photos): a photo with a labelled class-0 door is a TP when
 at least one returned quadrilateral's axis-aligned bounding box has IoU ≥ 0.5 with a door box; a
@@ -40,12 +40,10 @@ from cityar_testing.door_photos import (
     door_boxes,
     find_photo_folder,
     parse_yolo_labels,
-    photo_folder_candidates,
     score_photo,
 )
 from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
 
-REPO = Path(__file__).resolve().parents[2]
 # Longer side of each row, px; None: the original photo.
 SIDES: tuple[int | None, ...] = (480, 640, 1024, None)
 # The diagnostics (which test loses the doors, what the misses are) run at one row: the issue's
@@ -312,10 +310,12 @@ def _print_categories(photos: list[Photo], runs: list[Run], sizes: dict) -> None
 
 
 def test_real_door_photos_bench() -> None:
-    folder = find_photo_folder(REPO)
+    folder = find_photo_folder()
     if folder is None:
-        places = ", ".join(str(p) for p in photo_folder_candidates(REPO))
-        message = f"real door photos absent (looked for images/ and labels/ in: {places})"
+        message = (
+            "real door photos absent: set CITYAR_DOOR_PHOTOS to a folder with images/*.jpg and "
+            "YOLO labels/*.txt"
+        )
         print(f"\n{message}")
         pytest.skip(message)
     photos, missing = _load(folder)

@@ -123,19 +123,11 @@ def score_photo(
     return PhotoScore("FP" if boxes else "TN", best, unmatched)
 
 
-def photo_folder_candidates(repo: Path) -> list[Path]:
-    """Where the photos are looked for, in order: ``$CITYAR_DOOR_PHOTOS`` when set, then
-    ``<repo>/../shared/data/doors-dev``."""
-    places = []
-    if os.environ.get(PHOTOS_ENV):
-        places.append(Path(os.environ[PHOTOS_ENV]))
-    places.append(repo.parent / "shared" / "data" / "doors-dev")
-    return places
-
-
-def find_photo_folder(repo: Path) -> Path | None:
-    """The first of :func:`photo_folder_candidates` that has ``images/`` and ``labels/``."""
-    for place in photo_folder_candidates(repo):
-        if (place / "images").is_dir() and (place / "labels").is_dir():
-            return place
-    return None
+def find_photo_folder() -> Path | None:
+    """``$CITYAR_DOOR_PHOTOS`` when it names a folder with ``images/`` and ``labels/``, else
+    None (the photos' licence keeps them out of the repository: a user points at them)."""
+    place = os.environ.get(PHOTOS_ENV)
+    if not place:
+        return None
+    folder = Path(place)
+    return folder if (folder / "images").is_dir() and (folder / "labels").is_dir() else None

@@ -106,11 +106,13 @@ def test_a_door_free_photo_is_a_true_negative_only_without_any_quad():
     assert (score.outcome, score.unmatched_quads) == ("FP", 1)
 
 
-def test_the_photos_are_looked_for_in_the_environment_folder_first(tmp_path, monkeypatch):
+def test_the_photos_are_the_folder_the_environment_names(tmp_path, monkeypatch):
     (tmp_path / "images").mkdir()
     (tmp_path / "labels").mkdir()
     monkeypatch.setenv("CITYAR_DOOR_PHOTOS", str(tmp_path))
-    assert find_photo_folder(tmp_path / "repo") == tmp_path
-    # A folder without labels/ is not a photo set; nor is a repository with no shared/ beside it.
+    assert find_photo_folder() == tmp_path
+    # A folder without labels/ is not a photo set; nor is no folder named at all.
     monkeypatch.setenv("CITYAR_DOOR_PHOTOS", str(tmp_path / "images"))
-    assert find_photo_folder(tmp_path / "repo") is None
+    assert find_photo_folder() is None
+    monkeypatch.delenv("CITYAR_DOOR_PHOTOS")
+    assert find_photo_folder() is None
