@@ -658,25 +658,18 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from cityar_ros.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import exit_at_start, start_node
 
-    apply_to_current_process()
-    rclpy.init(
-        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
-    )
+    node = start_node("render", argv, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[bool] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
-    node = rclpy.create_node("render")
     log = node.get_logger()
     try:
         p = {name: node.declare_parameter(name, default).value for name, default in PARAMETERS}
         session = session_from_parameters(p)
     except (RenderError, RosError) as err:
-        log.error(str(err))
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
+        return exit_at_start(node, str(err))
     render = RenderNode(node, session, p, stop)
     log.info(
         f"rendering in style {session.style.value}"

@@ -48,6 +48,27 @@ def apply_to_current_process() -> None:
     os.environ.setdefault("FASTDDS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
 
 
+def start_node(name: str, argv: list[str] | None = None, **init_kwargs):
+    """The beginning of every node process: the FastDDS profile, ``rclpy.init`` with ``argv``
+    (default ``sys.argv``, so ``--ros-args`` reach rclpy) and the node ``name``."""
+    import rclpy
+
+    apply_to_current_process()
+    rclpy.init(args=sys.argv if argv is None else argv, **init_kwargs)
+    return rclpy.create_node(name)
+
+
+def exit_at_start(node, message: str) -> int:
+    """A node that cannot start (bad parameters, no database): log ``message`` as fatal, end
+    the node and rclpy, and return the exit status 2 the launcher reports."""
+    import rclpy
+
+    node.get_logger().fatal(message)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 2
+
+
 def spin_until_shutdown(node) -> None:
     """Spin ``node`` until Ctrl-C, SIGTERM or the context's shutdown, then destroy it and shut
     rclpy down: the common end of every node process."""

@@ -364,26 +364,21 @@ class AbsolutePoseNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
+    from cityar_ros.ros_env import exit_at_start, spin_until_shutdown, start_node
 
-    from cityar_ros.ros_env import apply_to_current_process, spin_until_shutdown
-
-    apply_to_current_process()
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = rclpy.create_node("absolute_pose")
-    log = node.get_logger()
+    node = start_node("absolute_pose", argv)
     params = read_parameters(node)
     if not params.db:
-        log.error("parameter db (the city database) is required: --ros-args -p db:=PATH")
-        rclpy.try_shutdown()
-        return 2
+        return exit_at_start(
+            node, "parameter db (the city database) is required: --ros-args -p db:=PATH"
+        )
     try:
         shell = AbsolutePoseNode(node, params)
     except (TrackerError, RosError) as err:
-        log.error(str(err))
-        rclpy.try_shutdown()
-        return 2
-    log.info(f"absolute pose from {len(shell.session.candidates.doors)} model doors in {params.db}")
+        return exit_at_start(node, str(err))
+    node.get_logger().info(
+        f"absolute pose from {len(shell.session.candidates.doors)} model doors in {params.db}"
+    )
     spin_until_shutdown(node)
     return 0
 

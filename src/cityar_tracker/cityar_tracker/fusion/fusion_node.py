@@ -130,15 +130,11 @@ class FusionNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
-
     from cityar_ros.phone_frames import t_cam_from_imu
-    from cityar_ros.ros_env import apply_to_current_process, spin_until_shutdown
+    from cityar_ros.ros_env import spin_until_shutdown, start_node
     from cityar_tracker.fusion.pose_fusion import PoseFusion
 
-    apply_to_current_process()
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = rclpy.create_node("fusion")
+    node = start_node("fusion", argv)
     screen = node.declare_parameter("screen_orientation", "portrait").value
     fixed_frame = node.declare_parameter("fixed_frame", "map").value
     camera_frame = node.declare_parameter("camera_frame", "camera_optical").value

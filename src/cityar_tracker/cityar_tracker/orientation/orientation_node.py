@@ -124,13 +124,9 @@ class OrientationNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
+    from cityar_ros.ros_env import exit_at_start, spin_until_shutdown, start_node
 
-    from cityar_ros.ros_env import apply_to_current_process, spin_until_shutdown
-
-    apply_to_current_process()
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = rclpy.create_node("orientation")
+    node = start_node("orientation", argv)
     log = node.get_logger()
     p = node.declare_parameter
     use_mag = p("use_mag", True).value
@@ -163,10 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             smoothing_tau_s=p("smoothing_tau", 0.0).value,
         )
     except (TrackerError, ValueError) as err:
-        log.fatal(f"orientation: {err}")
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
+        return exit_at_start(node, f"orientation: {err}")
     pairing: ImuMagPairing[Imu] = ImuMagPairing(
         OrientationFilter(config), ImuMagPairingConfig(sync_mag=sync_mag)
     )

@@ -107,13 +107,9 @@ class PositionNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
+    from cityar_ros.ros_env import exit_at_start, spin_until_shutdown, start_node
 
-    from cityar_ros.ros_env import apply_to_current_process, spin_until_shutdown
-
-    apply_to_current_process()
-    rclpy.init(args=sys.argv if argv is None else argv)
-    node = rclpy.create_node("position")
+    node = start_node("position", argv)
     log = node.get_logger()
     p = node.declare_parameter
     fixed_frame = p("fixed_frame", "map").value
@@ -147,10 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                 crs, origin, lambda x, y: 0.0, [], np.zeros((0, 2, 2)), None, config, rng
             )
     except TrackerError as err:
-        log.fatal(f"position: {err}")
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 2
+        return exit_at_start(node, f"position: {err}")
     PositionNode(node, PositionTracker(estimator), fixed_frame)
     try:
         spin_until_shutdown(node)
