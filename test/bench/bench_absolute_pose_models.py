@@ -10,8 +10,9 @@ from the orientation filter (the truth's, tilted by 0.5°), a heading off by a c
 magnetometer bias of 15° (σ 0.6 rad, the graph's) and a coarse position off by a constant 2 m
 per horizontal axis (σ 3 m, GNSS-like). One thread (``cv2.setNumThreads(1)``), as the node runs.
 Each recording runs twice: without and with the fix's uncertainty limits
-(``AbsolutePoseConfig.max_position_sigma_m`` / ``max_rotation_sigma_deg``), and the support and
-corner RMS of the fixes without the limits are printed for right and wrong fixes apart.
+(``AbsolutePoseConfig.max_position_sigma_m`` / ``max_rotation_sigma_deg``), and the fixes' own
+σ (the root of their covariance's position and rotation trace) and corner RMS without the limits
+are printed for right and wrong fixes apart.
 
 Run: ``make bench`` or ``.venv/bin/pytest test/bench/bench_absolute_pose_models.py -s -o
 addopts="" -o python_files="bench_*.py"``; ``CITYAR_SEEDS=11,12`` picks seeds. Prints tables;
@@ -48,11 +49,6 @@ HEADING_BIAS_RAD = np.radians(15.0)
 POSITION_BIAS_M = np.array([2.0, -2.0, 0.0])
 DOOR_RADIUS_M = 30.0
 EDGE_RADIUS_M = 6.0
-# The fixes' neighbourhood support and corner RMS (px), right and wrong, over every run.
-SUPPORT_RIGHT: list[float] = []
-SUPPORT_WRONG: list[float] = []
-RMS_RIGHT: list[float] = []
-RMS_WRONG: list[float] = []
 
 
 @dataclass(frozen=True)
@@ -127,7 +123,7 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig) -> dict:
     candidates = DoorCandidates(str(db), DOOR_RADIUS_M, EDGE_RADIUS_M)
     estimator = AbsolutePoseEstimator(config=config)
     frames = _frames(bag)
-    pos_err, rot_err, support, rms, ms = [], [], [], [], []
+    pos_err, rot_err, sigma_m, sigma_deg, rms, ms = [], [], [], [], [], []
     for frame in frames:
         image = cv2.imdecode(frame.jpeg, cv2.IMREAD_COLOR)
         coarse = _coarse(frame, rng)
@@ -137,20 +133,13 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig) -> dict:
             pos_err.append(float(np.linalg.norm(result.t_map_from_cam[:3, 3] - frame.p_map_cam_m)))
             turn = Rotation.from_matrix(frame.r_map_from_cam.T @ result.t_map_from_cam[:3, :3])
             rot_err.append(float(np.degrees(turn.magnitude())))
-            support.append(result.support)
+            cov = result.covariance
+            sigma_m.append(float(np.sqrt(np.trace(cov[:3, :3]))))
+            sigma_deg.append(float(np.degrees(np.sqrt(np.trace(cov[3:, 3:])))))
             rms.append(result.reprojection_error_px)
     pos, rot = np.array(pos_err), np.array(rot_err)
     wrong = (pos > WRONG_POSITION_M) | (rot > WRONG_ROTATION_DEG)
-    if config.max_position_sigma_m or config.max_rotation_sigma_deg:
-        return _summary(frames, width, height, pos, rot, wrong, ms)
-    SUPPORT_RIGHT.extend(np.array(support)[~wrong])
-    SUPPORT_WRONG.extend(np.array(support)[wrong])
-    RMS_RIGHT.extend(np.array(rms)[~wrong])
-    RMS_WRONG.extend(np.array(rms)[wrong])
-    return _summary(frames, width, height, pos, rot, wrong, ms)
-
-
-def _summary(frames, width, height, pos, rot, wrong, ms) -> dict:
+    fixes = np.array([sigma_m, sigma_deg, rms]).reshape(3, -1)
     return {
         "size": f"{width}×{height}",
         "frames": len(frames),
@@ -161,6 +150,9 @@ def _summary(frames, width, height, pos, rot, wrong, ms) -> dict:
         "rot_deg": rot[~wrong],
         "worst_wrong": (float(pos[wrong].max()), float(rot[wrong].max())) if wrong.any() else None,
         "ms": np.array(ms),
+        # σ position (m), σ rotation (°), corner RMS (px) of the right and of the wrong fixes.
+        "right_fixes": fixes[:, ~wrong],
+        "wrong_fixes": fixes[:, wrong],
     }
 
 
@@ -177,7 +169,7 @@ def _stats(a: np.ndarray, unit: str) -> str:
     return f"{a.mean():.1f} / {np.median(a):.1f} / {np.percentile(a, 95):.1f} {unit}"
 
 
-def _percentiles(values: list[float]) -> str:
+def _percentiles(values: np.ndarray) -> str:
     a = np.asarray(values, np.float64)
     if not len(a):
         return "–"
@@ -197,11 +189,15 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     totals = {name: {"fixes": 0, "wrong": 0, "in_view": 0} for name, _ in CONFIGS}
+    unlimited: dict[str, list[np.ndarray]] = {"right_fixes": [], "wrong_fixes": []}
     for model, seed, (name, config) in itertools.product(MODELS, SEEDS, CONFIGS):
         db, bag = _recording(model, seed)
         r = _run(db, bag, config)
         for key in totals[name]:
             totals[name][key] += r[key]
+        if not (config.max_position_sigma_m or config.max_rotation_sigma_deg):
+            for kind in unlimited:
+                unlimited[kind].append(r[kind])
         worst = "–"
         if r["worst_wrong"] is not None:
             worst = f"{r['worst_wrong'][0]:.2f}, {r['worst_wrong'][1]:.1f}"
@@ -216,8 +212,14 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
             f"view, {total['wrong']} wrong"
         )
     print("\nwithout the σ limits:")
-    print("| fixes | n | support p5 / median / p95 | corner RMS px p5 / median / p95 |")
-    print("|---|---|---|---|")
-    rows = (("right", SUPPORT_RIGHT, RMS_RIGHT), ("wrong", SUPPORT_WRONG, RMS_WRONG))
-    for name, sup, rms in rows:
-        print(f"| {name} | {len(sup)} | {_percentiles(sup)} | {_percentiles(rms)} |")
+    print(
+        "| fixes | n | σ position m p5 / median / p95 | σ rotation ° p5 / median / p95 "
+        "| corner RMS px p5 / median / p95 |"
+    )
+    print("|---|---|---|---|---|")
+    for kind, parts in unlimited.items():
+        sigma_m, sigma_deg, rms = np.concatenate(parts, axis=1)
+        print(
+            f"| {kind.removesuffix('_fixes')} | {len(rms)} | {_percentiles(sigma_m)} | {_percentiles(sigma_deg)} "
+            f"| {_percentiles(rms)} |"
+        )

@@ -54,9 +54,7 @@ class AbsolutePose:
     ``covariance`` (6×6: x y z m, rx ry rz rad about map axes); ``door_id`` and the detection
     index it came from with the quadrilateral used (``door_corners_px``, 4×2 px: the
     detection's or one of its alternatives); ``n_points`` the correspondences that carried the pose (4 corners plus
-    edge samples); ``support`` the share of the door's visible model neighbourhood (its
-    ``edges_map_m``) that lands on image edges at the final pose, in [0, 1] (NaN when the door
-    has no neighbourhood). ``message`` says what happened either way."""
+    edge samples). ``message`` says what happened either way."""
 
     success: bool
     message: str
@@ -69,7 +67,6 @@ class AbsolutePose:
     door_corners_px: np.ndarray | None = None
     reprojection_error_px: float = float("nan")
     n_points: int = 0
-    support: float = float("nan")
     latency_ms: float = 0.0
 
 
@@ -229,7 +226,5 @@ class AbsolutePoseEstimator:
         result.door_corners_px = _distort(corners_px, distorted_camera)
         result.reprojection_error_px = rms
         result.n_points = n_points
-        if segments is not None and len(segments):
-            result.support = support(chosen.door, t_cam_from_map)
         result.latency_ms = (time.perf_counter() - start) * 1000.0
         return result
