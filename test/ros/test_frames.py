@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from cityar_ros.errors import RosError
 from cityar_ros.phone_frames import t_cam_from_imu
-from cityar_ros.quaternion import multiply_wxyz, wxyz_from_xyzw, xyzw_from_wxyz
+from cityar_ros.quaternion import multiply_wxyz
 from cityar_ros.rigid_transform import invert_rigid, rigid_from_rt
 
 
@@ -43,11 +43,3 @@ def test_the_quaternion_product_composes_like_the_matrices():
     qb = b.as_quat(scalar_first=True)
     product = Rotation.from_quat(multiply_wxyz(qa, qb), scalar_first=True)
     np.testing.assert_allclose(product.as_matrix(), a.as_matrix() @ b.as_matrix(), atol=1e-12)
-
-
-def test_scalar_first_and_scalar_last_round_trip():
-    q = np.array([0.5, 0.5, -0.5, 0.5])
-    np.testing.assert_array_equal(xyzw_from_wxyz(q), [0.5, -0.5, 0.5, 0.5])
-    np.testing.assert_array_equal(wxyz_from_xyzw(xyzw_from_wxyz(q)), q)
-    batch = np.tile(q, (3, 1))
-    assert xyzw_from_wxyz(batch).shape == (3, 4)

@@ -1,6 +1,7 @@
 """Unit quaternions in the cores' order ``(w, x, y, z)`` (Hamilton, rotating ``<from>`` into
-``<to>`` like the matching matrix; docs/CONVENTIONS.md). ROS messages and scipy's default carry
-``(x, y, z, w)``: the conversions are here, at one place."""
+``<to>`` like the matching matrix; docs/CONVENTIONS.md). ROS messages carry ``(x, y, z, w)``:
+``cityar_ros.ros_conversions`` converts them at the node shell; scipy is called with
+``scalar_first=True``."""
 
 from __future__ import annotations
 
@@ -19,15 +20,3 @@ def multiply_wxyz(p: np.ndarray, q: np.ndarray) -> np.ndarray:
             pw * qz + px * qy - py * qx + pz * qw,
         ]
     )
-
-
-def xyzw_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
-    """The same quaternion scalar-last (ROS messages, scipy's default)."""
-    q = np.asarray(q_wxyz, dtype=np.float64)
-    return q[..., [1, 2, 3, 0]]
-
-
-def wxyz_from_xyzw(q_xyzw: np.ndarray) -> np.ndarray:
-    """The same quaternion scalar-first (the cores' order)."""
-    q = np.asarray(q_xyzw, dtype=np.float64)
-    return q[..., [3, 0, 1, 2]]

@@ -28,8 +28,6 @@ from cityar_store.errors import StoreError
 from cityar_store.scene import Scene
 from cityar_store.terrain_height import BODY_HEIGHT_M
 
-SERVICE_PREFIX = topics.STORE_PREFIX
-
 
 def fill_select_response(scene: Scene, response: Any) -> Any:
     """Copy a Scene into a SelectScene.Response (float32/uint32 arrays as array.array: fast)."""
@@ -191,20 +189,20 @@ def main(argv: list[str] | None = None) -> int:
         service = StoreService(db, float(body), float(radius), node.get_logger())
         try:
             store = service.store()
-            node.get_logger().info(f"serving {db} (srid {store.srid}) under {SERVICE_PREFIX}/")
+            node.get_logger().info(f"serving {db} (srid {store.srid}) under {topics.STORE_PREFIX}/")
         except StoreError as err:
             node.get_logger().error(f"{err}; every call fails until the database is there")
         group = ReentrantCallbackGroup()
-        for srv_type, name, handler in (
-            (SelectScene, "select_scene", service.select_scene),
-            (ObjectInfo, "object_info", service.object_info),
-            (OpeningCorners, "opening_corners", service.opening_corners),
-            (TerrainHeight, "terrain_height", service.terrain_height),
+        for srv_type, service_name, handler in (
+            (SelectScene, topics.SELECT_SCENE, service.select_scene),
+            (ObjectInfo, topics.OBJECT_INFO, service.object_info),
+            (OpeningCorners, topics.OPENING_CORNERS, service.opening_corners),
+            (TerrainHeight, topics.TERRAIN_HEIGHT, service.terrain_height),
         ):
             node.create_service(
                 srv_type,
-                f"{SERVICE_PREFIX}/{name}",
-                guarded(name, handler, node.get_logger()),
+                service_name,
+                guarded(service_name.rsplit("/", 1)[1], handler, node.get_logger()),
                 callback_group=group,
             )
         executor = MultiThreadedExecutor(num_threads=4)
