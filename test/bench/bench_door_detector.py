@@ -283,6 +283,11 @@ def test_detector_bench(simulated_set: list[dict], synthetic_set: list[dict]) ->
     config = DoorDetectorConfig()
     _print_table("simulator door-images", simulated_set, config)
     _print_table("synthetic door photographs", synthetic_set, config)
+    # The learned stage was trained on other seeds of the same simulator and generator: the
+    # edge stage alone is the figure it is compared with.
+    edges = DoorDetectorConfig(door_net=False)
+    _print_table("simulator door-images, edge stage alone", simulated_set, edges)
+    _print_table("synthetic door photographs, edge stage alone", synthetic_set, edges)
 
     print("\n== working resolution (the detector's downsampling), 640×480 input")
     print("working px | set        | TP      TN      | corner px med | ms wall med | ms CPU med")

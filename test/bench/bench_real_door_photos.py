@@ -15,6 +15,12 @@ photo without a class-0 label is a TN when the detector returns no door. Only ea
 quadrilateral (``Door.corners_px``) counts, not its ``alternatives``. A photo whose detection
 raised is neither TP nor TN (it counts against both rates) and is listed.
 
+The learned stage (door_net) is trained on these very photos (``make train-door-net``), so the
+default detector's rows are in-sample: not a result. The held-out figure comes from the fold
+models the training leaves in ``build/door_net`` (or ``$CITYAR_DOOR_NET_FOLDS``): each photo is
+scored by the model trained without it (``folds.json``), at the diagnostic resolution, with
+the categories of what it misses. Without them the bench says so and prints the rest.
+
 Rows: each photo area-downscaled (INTER_AREA) so that its longer side is 480, 640, 1024 px (a
 photo already smaller is not upscaled), and at its original size; the detector's default config
 (it downsamples to ``working_max_side_px`` itself and refines corners on the input image). Time:
@@ -25,6 +31,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
+import os
 import textwrap
 import time
 from collections import Counter
@@ -53,6 +61,30 @@ THESIS = "thesis (Pixel 2 XL, 480×360): TP 84 %, TN 80 %, 215 ms per image"
 TARGETS = "issue #21 targets: TP ≥ 90 %, TN ≥ 90 %, ≤ 20 ms per 1024-px photo on one core"
 # Border contact of a label box (relative): the door is cut by the image there.
 CUT = 0.02
+FOLDS_ENV = "CITYAR_DOOR_NET_FOLDS"
+DEFAULT_FOLDS = Path(__file__).resolve().parents[2] / "build" / "door_net"
+
+
+def _held_out_detectors(config: DoorDetectorConfig) -> tuple[dict[str, DoorDetector], Path]:
+    """Photo stem → the detector whose network never saw that photo, from the training's fold
+    models (empty where there are none), and the folder they came from."""
+    folder = Path(os.environ.get(FOLDS_ENV, DEFAULT_FOLDS))
+    index = folder / "folds.json"
+    if not index.is_file():
+        return {}, folder
+    folds = json.loads(index.read_text())
+    detectors = {
+        k: DoorDetector(
+            dataclasses.replace(
+                config,
+                door_net_config=dataclasses.replace(
+                    config.door_net_config, weights=folder / f"fold{k}.onnx"
+                ),
+            )
+        )
+        for k in sorted(set(folds.values()))
+    }
+    return {stem: detectors[k] for stem, k in folds.items()}, folder
 
 
 @dataclasses.dataclass
@@ -345,30 +377,33 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
     )
 
     runs: dict[int | None, list[Run]] = {side: [] for side in SIDES}
+    classical = dataclasses.replace(config, door_net=False)
+    tests_off = dataclasses.replace(
+        classical,
+        floor_line=False,
+        min_metric_aspect=0.0,
+        max_metric_aspect=float("inf"),
+        eye_level_share=(-float("inf"), float("inf")),
+    )
     variants = {
-        "floor-line test off": dataclasses.replace(config, floor_line=False),
-        "floor-line and world-shape tests off": dataclasses.replace(
-            config,
-            floor_line=False,
-            min_metric_aspect=0.0,
-            max_metric_aspect=float("inf"),
-            eye_level_share=(-float("inf"), float("inf")),
-        ),
-        "tests off, candidate thresholds relaxed (score 0.3, fills 0.5/0.3/0)": dataclasses.replace(
-            config,
-            floor_line=False,
-            min_metric_aspect=0.0,
-            max_metric_aspect=float("inf"),
-            eye_level_share=(-float("inf"), float("inf")),
+        "edges only (the learned stage off)": classical,
+        "edges only, floor-line test off": dataclasses.replace(classical, floor_line=False),
+        "edges only, floor-line and world-shape tests off": tests_off,
+        "edges only, tests off, thresholds relaxed (score 0.3, fills 0.5/0.3/0)": dataclasses.replace(
+            tests_off,
             min_score=0.3,
             min_post_fill=0.5,
             min_top_fill=0.3,
             min_bottom_fill=0.0,
         ),
-        "default, working_max_side_px=640": dataclasses.replace(config, working_max_side_px=640),
+        "edges only, working_max_side_px=640": dataclasses.replace(
+            classical, working_max_side_px=640
+        ),
     }
     variant_runs: dict[str, list[Run]] = {name: [] for name in variants}
     variant_detectors = {name: DoorDetector(cfg) for name, cfg in variants.items()}
+    held_out, folds_folder = _held_out_detectors(config)
+    held_out_runs: list[Run] = []
     sizes: dict[str, tuple[int, int]] = {}
     started = time.perf_counter()
     warmed = False
@@ -389,6 +424,8 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
             if side == DIAGNOSTIC_SIDE:
                 for name, variant in variant_detectors.items():
                     variant_runs[name].append(_detect(variant, scaled, photo.doors))
+                if photo.stem in held_out:
+                    held_out_runs.append(_detect(held_out[photo.stem], scaled, photo.doors))
     elapsed = time.perf_counter() - started
 
     _print_label_stats(photos, sizes)
@@ -425,6 +462,21 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
         print(_row("variant", photos, vr) + f"   [{name}]")
     print(f"\n== what the misses are, at {_side_name(DIAGNOSTIC_SIDE)}, default config")
     _print_categories(photos, runs[DIAGNOSTIC_SIDE], sizes)
+    scored = [p for p in photos if p.stem in held_out]
+    if len(scored) == len(photos):
+        print(
+            f"\n== HELD OUT: each photo scored by the fold model that never saw it "
+            f"({folds_folder}), at {_side_name(DIAGNOSTIC_SIDE)}; the rows above are in-sample"
+        )
+        print(HEADER)
+        print(_row("held out", photos, held_out_runs))
+        _print_categories(photos, held_out_runs, sizes)
+    else:
+        print(
+            f"\nno held-out figure: {folds_folder} has fold models for {len(scored)} of "
+            f"{len(photos)} photos (make train-door-net writes them); the rows above are "
+            "in-sample for the learned stage"
+        )
     print(
         f"\nbench wall time {elapsed:.0f} s ({len(photos)} photos, {len(SIDES)} sizes + variants)"
     )

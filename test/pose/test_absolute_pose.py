@@ -104,6 +104,16 @@ def test_explicit_door_id_and_itspose_errors(view):
         associate([], [DOOR_A], k, None, coarse)
 
 
+def test_a_learned_box_is_no_pnp_target(view):
+    """A door only the learned stage saw is an axis-aligned box, not the door's corners: the
+    association tries the doors outlined by edges and, with none, says why."""
+    k, _, detections = view
+    box = Door(detections[0].corners_px, 0.95, from_edges=False)
+    with pytest.raises(TrackerError, match="learned stage only"):
+        associate([box], [DOOR_A], k, None, CoarsePose())
+    assert associate([box, detections[0]], [DOOR_A], k, None, CoarsePose()).detection_index == 1
+
+
 def test_door_seen_from_behind_is_rejected(view):
     k, truth, detections = view
     flipped = CandidateDoor("back", DOOR_A.corners_map_m, -NORMAL)
@@ -210,4 +220,6 @@ def test_no_door_in_the_image_is_a_clear_failure():
     empty = render_scene(rng, kind=None, distance_m=5.0, angle_deg=10.0)
     camera = CameraModel(k=empty.k, width=640, height=480)
     result = AbsolutePoseEstimator().estimate(empty.image, camera, [DOOR_A])
-    assert not result.success and "no door detected" in result.message
+    assert not result.success
+    # The learned stage may still see a door-like region there: a box, no pose either way.
+    assert "no door detected" in result.message or "learned stage only" in result.message

@@ -3,6 +3,7 @@ door-free scenes, sub-pixel corners, corner order, and the `cityar detect-doors`
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -17,6 +18,9 @@ from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetecto
 from cityar_tracker.absolute_pose.door_shape import default_camera_matrix
 from cityar_tracker.absolute_pose.quad_refinement import refine_quads
 from cityar_tracker.errors import TrackerError
+
+# The edge stage alone (the learned stage off): what its own tests (world shape, floor line) do.
+EDGES = DoorDetectorConfig(door_net=False)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -250,7 +254,8 @@ def test_world_shape_tells_a_door_from_a_door_like_poster():
     poster = _wall_view([(-0.3, 0.3, 1.1, 1.95)], 55.0)
     # The floor-line test off: it rejects the poster as well (wall below it).
     without_shape = DoorDetector(
-        DoorDetectorConfig(
+        dataclasses.replace(
+            EDGES,
             min_metric_aspect=0.0,
             max_metric_aspect=np.inf,
             eye_level_share=(-np.inf, np.inf),
@@ -258,8 +263,8 @@ def test_world_shape_tells_a_door_from_a_door_like_poster():
         )
     )
     assert without_shape.detect(poster).doors
-    assert DoorDetector(DoorDetectorConfig(floor_line=False)).detect(poster).doors == []
-    assert DoorDetector().detect(door).doors
+    assert DoorDetector(dataclasses.replace(EDGES, floor_line=False)).detect(poster).doors == []
+    assert DoorDetector(EDGES).detect(door).doors
 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 8.0])
@@ -269,12 +274,12 @@ def test_floor_line_tells_a_door_from_a_door_shaped_poster_seen_frontally(angle_
     into the floor line. A door on the floor and one 0.3 m up a plinth (the wall's foot
     below it) stand on a floor line."""
     poster = _wall_view([(-0.3, 0.3, 1.0, 2.2)], angle_deg)
-    without_floor = DoorDetector(DoorDetectorConfig(floor_line=False))
+    without_floor = DoorDetector(dataclasses.replace(EDGES, floor_line=False))
     assert without_floor.detect(poster).doors
-    assert DoorDetector().detect(poster).doors == []
+    assert DoorDetector(EDGES).detect(poster).doors == []
     for bottom_m in (0.0, 0.3):
         door = _wall_view([(-0.45, 0.45, bottom_m, bottom_m + 2.0)], angle_deg)
-        assert DoorDetector().detect(door).doors
+        assert DoorDetector(EDGES).detect(door).doors
 
 
 def test_a_floor_line_below_the_bottom_runs_on_under_the_door():
@@ -282,6 +287,6 @@ def test_a_floor_line_below_the_bottom_runs_on_under_the_door():
     the poster: the wall's foot below a plinth would."""
     poster_and_picture = _wall_view([(-0.3, 0.3, 1.0, 2.2), (0.33, 1.5, 0.8, 1.6)], 0.0)
     # The picture is too wide for a door; the poster is found where a line beside it will do.
-    beside_is_enough = DoorDetector(DoorDetectorConfig(floor_line_near_rel=1.0))
+    beside_is_enough = DoorDetector(dataclasses.replace(EDGES, floor_line_near_rel=1.0))
     assert beside_is_enough.detect(poster_and_picture).doors
-    assert DoorDetector().detect(poster_and_picture).doors == []
+    assert DoorDetector(EDGES).detect(poster_and_picture).doors == []

@@ -131,6 +131,7 @@ class AbsolutePoseEstimator:
                 _distort(d.corners_px, distorted_camera),
                 d.score,
                 tuple(_distort(a, distorted_camera) for a in d.alternatives),
+                d.from_edges,
             )
             for d in detection.doors
         ]

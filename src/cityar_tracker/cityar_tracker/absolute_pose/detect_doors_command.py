@@ -1,7 +1,9 @@
 """`cityar detect-doors IMAGE… --json`: the door detector on image files.
 
-One JSON line per image: ``{"image", "doors": [{"corners": [[u, v] ×4], "score"}], "ms"}``,
-corners in the input image's pixels, ordered top-left, top-right, bottom-right, bottom-left; an
+One JSON line per image: ``{"image", "doors": [{"corners": [[u, v] ×4], "score", "from_edges"}],
+"ms"}``, corners in the input image's pixels, ordered top-left, top-right, bottom-right,
+bottom-left; ``from_edges`` false for a door only the learned stage saw (its box: where the
+door is, not its corners). An
 image that cannot be read or detected in gets ``{"image", "error"}`` and the batch goes on (exit
 status 1 at the end when any did).
 """
@@ -33,13 +35,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="longer side (px) the image is downsampled to for detection (default %(default)s)",
     )
     parser.add_argument(
-        "--min-score", type=float, default=DoorDetectorConfig().min_score, help="score threshold"
+        "--min-score",
+        type=float,
+        default=DoorDetectorConfig().min_score,
+        help="score threshold of the edge stage (default %(default)s)",
+    )
+    parser.add_argument(
+        "--edges-only",
+        action="store_true",
+        help="the edge stage alone, without the learned stage's confirmation and boxes",
     )
 
 
 def run(args: argparse.Namespace) -> int:
     detector = DoorDetector(
-        DoorDetectorConfig(working_max_side_px=args.working_size, min_score=args.min_score)
+        DoorDetectorConfig(
+            working_max_side_px=args.working_size,
+            min_score=args.min_score,
+            door_net=not args.edges_only,
+        )
     )
     failed = 0
     for path in args.images:
@@ -59,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
             {
                 "corners": [[round(float(u), 3), round(float(v), 3)] for u, v in d.corners_px],
                 "score": round(d.score, 4),
+                "from_edges": d.from_edges,
             }
             for d in result.doors
         ]

@@ -132,11 +132,18 @@ def associate(
         )
     plausible: list[Association] = []
     rejected: dict[str, int] = {}
+    # A learned box is where a door is, not its corners: no PnP target.
     hypotheses = [
         (index, quad, rank)
         for index, detection in enumerate(detections)
+        if detection.from_edges
         for rank, quad in enumerate((detection.corners_px, *detection.alternatives))
     ]
+    if not hypotheses:
+        raise TrackerError(
+            f"no door outlined by the image's edges ({len(detections)} found by the learned "
+            "stage only, whose boxes are no pose)"
+        )
     for index, quad, rank in hypotheses:
         for door in pool:
             try:

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from cityar_tracker.absolute_pose.door_net import DoorNet, DoorNetConfig, DoorRegion, box_iou
 from cityar_tracker.absolute_pose.door_shape import (
     default_camera_matrix,
     eye_level_fraction,
@@ -141,6 +142,20 @@ class DoorDetectorConfig:
     floor_line_min_fill: float = 0.5
     floor_line_min_inside: float = 0.5
     floor_line_samples: int = 24
+    # The learned stage (door_net): a door found by its edges is kept where the network also
+    # sees a door (a region of any score its config returns, 0.25 up, whose box overlaps the
+    # door's by ``door_net_confirm_iou``); a region the edges do not outline is returned as
+    # the network's box (``Door.from_edges`` False) only where the network is nearly certain
+    # (``door_net_box_min_score``): at 0.6 the boxes found twice the real photos' doors the
+    # edges do (29 % against 14 % TP on two held-out folds) but fired on 16 of the simulator's
+    # 80 door-free images; at 0.9 the detector beats the edges alone on both (the 300 real
+    # photos, each by the model that never saw it: TP 19.0 % / TN 88.0 % against 14.5 % /
+    # 78.0 %; the simulator's door images TN 93.8 % against 92.5 %, same TP), docs/RESULTS.md.
+    # Chosen among 0.6-1.0 on those held-out figures.
+    door_net: bool = True
+    door_net_config: DoorNetConfig = field(default_factory=DoorNetConfig)
+    door_net_confirm_iou: float = 0.3
+    door_net_box_min_score: float = 0.9
 
 
 @dataclass(frozen=True)
@@ -150,11 +165,15 @@ class Door:
 
     ``alternatives`` are other quadrilaterals of the same door that scored lower (a frame's
     outer edge around its leaf, a glazed leaf's pane): which of them is the model's opening is
-    not decidable from the image alone, so the association tries them against the model."""
+    not decidable from the image alone, so the association tries them against the model.
+    ``from_edges``: the corners are the image's edges refined to sub-pixel (a PnP target);
+    False: the learned stage's axis-aligned box, good to a few per cent of the door's size
+    (where a door is, not a pose)."""
 
     corners_px: np.ndarray
     score: float
     alternatives: tuple[np.ndarray, ...] = ()
+    from_edges: bool = True
 
 
 @dataclass
@@ -191,6 +210,7 @@ class DoorDetector:
 
     def __init__(self, config: DoorDetectorConfig | None = None) -> None:
         self.config = config or DoorDetectorConfig()
+        self._net = DoorNet(self.config.door_net_config) if self.config.door_net else None
 
     def detect(self, image: np.ndarray, camera_matrix: np.ndarray | None = None) -> DetectionResult:
         """Doors in ``image`` (H×W, H×W×1, H×W×3 BGR or H×W×4 BGRA uint8), best first.
@@ -242,7 +262,36 @@ class DoorDetector:
                 if group:
                     doors.append(Door(group[0], float(score), tuple(group[1:])))
                 n += count
+        if self._net is not None:
+            doors = _with_regions(
+                doors,
+                self._net.regions(image),
+                cfg.door_net_confirm_iou,
+                cfg.door_net_box_min_score,
+            )
         return DetectionResult(doors=doors, ms=(time.perf_counter() - start) * 1000.0)
+
+
+def _with_regions(
+    doors: list[Door], regions: list[DoorRegion], confirm_iou: float, box_min_score: float
+) -> list[Door]:
+    """The doors found by their edges that a region confirms (box IoU ≥ ``confirm_iou``), best
+    region first; a region of ``box_min_score`` or more that confirms none becomes a box door
+    in its place."""
+    # Corners are pixel centres, box edges half a pixel out from them.
+    boxes = np.array([[*d.corners_px.min(axis=0), *d.corners_px.max(axis=0)] for d in doors])
+    boxes = boxes.reshape(-1, 4) + 0.5
+    kept: list[Door] = []
+    taken = np.zeros(len(doors), bool)
+    for region in regions:
+        overlap = box_iou(region.box_px, boxes) if len(boxes) else np.zeros(0)
+        confirmed = np.nonzero((overlap >= confirm_iou) & ~taken)[0]
+        if len(confirmed):
+            taken[confirmed] = True
+            kept.extend(doors[i] for i in confirmed)
+        elif region.score >= box_min_score and not (overlap >= confirm_iou).any():
+            kept.append(Door(region.corners_px(), region.score, from_edges=False))
+    return kept
 
 
 def _door_shaped(quads_px: np.ndarray, camera_matrix: np.ndarray, cfg: DoorDetectorConfig):
