@@ -14,6 +14,11 @@ Each recording runs twice: without and with the fix's uncertainty limits
 σ (the root of their covariance's position and rotation trace) and corner RMS without the limits
 are printed for right and wrong fixes apart.
 
+Models: the two shipped ones with doors and the parametric buildings of ``cityar
+generate-buildings`` for the seeds ``CITYAR_GENERATED`` lists (default 1–5: models nothing was
+tuned on, LOD3 facades with reveals, plinths, single and double doors, LOD2 neighbours).
+Detectors: the default (edges confirmed by the learned stage) and the edge stage alone.
+
 Run: ``make bench`` or ``.venv/bin/pytest test/bench/bench_absolute_pose_models.py -s -o
 addopts="" -o python_files="bench_*.py"``; ``CITYAR_SEEDS=11,12`` picks seeds. Prints tables;
 asserts nothing.
@@ -37,11 +42,15 @@ from cityar_ros.camera_model import CameraModel
 from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseConfig, AbsolutePoseEstimator
 from cityar_tracker.absolute_pose.door_association import CoarsePose
 from cityar_tracker.absolute_pose.door_candidates import DoorCandidates
+from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
 from cityar_tracker.graph.graph_scoring import open_bag, read_camera_info
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / "build" / "bench_models"
-MODELS = ("lod4_building_v2.gml", "Building_LOD3-EPSG25832.gml")
+GENERATED = tuple(
+    f"generated_{int(g)}" for g in os.environ.get("CITYAR_GENERATED", "1,2,3,4,5").split(",") if g
+)
+MODELS = ("lod4_building_v2.gml", "Building_LOD3-EPSG25832.gml", *GENERATED)
 SEEDS = tuple(int(s) for s in os.environ.get("CITYAR_SEEDS", "11,12,13").split(","))
 WRONG_POSITION_M = 0.3
 WRONG_ROTATION_DEG = 2.0
@@ -74,7 +83,12 @@ def _recording(model: str, seed: int) -> tuple[Path, Path]:
     CACHE.mkdir(parents=True, exist_ok=True)
     db = CACHE / f"{Path(model).stem}.sqlite"
     if not db.exists():
-        _cityar("import", str(REPO / "data" / "citygml" / model), "--db", str(db))
+        source = REPO / "data" / "citygml" / model
+        if model.startswith("generated_"):
+            source = CACHE / f"{model}.gml"
+            seed_text = model.removeprefix("generated_")
+            _cityar("generate-buildings", "--seed", seed_text, "--out", str(source), "--replace")
+        _cityar("import", str(source), "--db", str(db))
     bag = CACHE / f"{Path(model).stem}_seed{seed}"
     if not (bag / "metadata.yaml").exists():
         _cityar("simulate", str(db), "--scenario", "door-approach", "--seed", str(seed),
@@ -116,12 +130,12 @@ def _coarse(frame: Frame, rng: np.random.Generator) -> CoarsePose:
     )
 
 
-def _run(db: Path, bag: Path, config: AbsolutePoseConfig) -> dict:
+def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetectorConfig) -> dict:
     rng = np.random.default_rng(3)
     k, dist, (width, height) = read_camera_info(bag)
     camera = CameraModel(k=k, width=width, height=height, dist=np.asarray(dist, np.float64)[:5])
     candidates = DoorCandidates(str(db), DOOR_RADIUS_M, EDGE_RADIUS_M)
-    estimator = AbsolutePoseEstimator(config=config)
+    estimator = AbsolutePoseEstimator(detector=DoorDetector(detector), config=config)
     frames = _frames(bag)
     pos_err, rot_err, sigma_m, sigma_deg, rms, ms = [], [], [], [], [], []
     for frame in frames:
@@ -156,10 +170,16 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig) -> dict:
     }
 
 
-# Without and with the uncertainty limits of a fix (AbsolutePoseConfig's defaults).
+# Without and with the uncertainty limits of a fix (AbsolutePoseConfig's defaults), with the
+# default detector and with its edge stage alone.
 CONFIGS = (
-    ("no σ limit", AbsolutePoseConfig(max_position_sigma_m=0.0, max_rotation_sigma_deg=0.0)),
-    ("σ limits", AbsolutePoseConfig()),
+    (
+        "no σ limit",
+        AbsolutePoseConfig(max_position_sigma_m=0.0, max_rotation_sigma_deg=0.0),
+        DoorDetectorConfig(),
+    ),
+    ("σ limits", AbsolutePoseConfig(), DoorDetectorConfig()),
+    ("σ limits, edges only", AbsolutePoseConfig(), DoorDetectorConfig(door_net=False)),
 )
 
 
@@ -188,11 +208,11 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
         "/ median / p95 (right fixes) | rot mean / median / p95 | worst wrong (m, °) | ms median |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    totals = {name: {"fixes": 0, "wrong": 0, "in_view": 0} for name, _ in CONFIGS}
+    totals = {name: {"fixes": 0, "wrong": 0, "in_view": 0} for name, _, _ in CONFIGS}
     unlimited: dict[str, list[np.ndarray]] = {"right_fixes": [], "wrong_fixes": []}
-    for model, seed, (name, config) in itertools.product(MODELS, SEEDS, CONFIGS):
+    for model, seed, (name, config, detector) in itertools.product(MODELS, SEEDS, CONFIGS):
         db, bag = _recording(model, seed)
-        r = _run(db, bag, config)
+        r = _run(db, bag, config, detector)
         for key in totals[name]:
             totals[name][key] += r[key]
         if not (config.max_position_sigma_m or config.max_rotation_sigma_deg):

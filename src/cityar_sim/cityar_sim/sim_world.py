@@ -2,7 +2,9 @@
 
 Everything is in the ``map`` frame (metres). :func:`load_sim_world` reads it from a city database
 through ``cityar_store``; :func:`box_room_world` builds a small synthetic hall with one door, a
-window and a table for tests that must not depend on the importer.
+window and a table for tests that must not depend on the importer. "In a building" means in its
+ground outline (the store's footprint polygon) between its lowest and highest point: a rotated
+building's axis-aligned box also covers the street in front of it.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
 
 from cityar_sim.errors import SimulationError
 
@@ -67,13 +71,27 @@ class SimRoom:
 
 
 @dataclass(frozen=True)
+class SimFootprint:
+    """A building's ground outline ``polygon_map`` (shapely (Multi)Polygon in map xy, m) and the
+    heights ``min_z_m``..``max_z_m`` (map z, m) it stands between; ±inf where the store has no
+    box for it."""
+
+    gml_id: str
+    polygon_map: BaseGeometry
+    min_z_m: float
+    max_z_m: float
+
+
+@dataclass(frozen=True)
 class SimWorld:
     """A model for the simulator.
 
     ``triangles_map_m`` (T, 3, 3) float32; ``object_ids`` (T,) int64 (≥ 0); ``classes`` (T,) the
     CityGML class of each triangle's object; ``rgba`` (T, 4) its material's diffuse colour (from
     the model's X3DMaterial or a per-class default); ``buildings_min/max_map_m`` (B, 3) boxes of
-    the buildings, used as "indoors"; ``srid``/``origin_crs_m``: the DB's CRS and origin.
+    the top-level buildings (the site's extent); ``footprints`` every building's (and building
+    part's) ground outline, what "indoors" and "in a building" test; ``srid``/``origin_crs_m``:
+    the DB's CRS and origin.
     """
 
     triangles_map_m: np.ndarray
@@ -84,17 +102,40 @@ class SimWorld:
     rooms: tuple[SimRoom, ...]
     buildings_min_map_m: np.ndarray
     buildings_max_map_m: np.ndarray
+    footprints: tuple[SimFootprint, ...]
     srid: int
     origin_crs_m: np.ndarray
     name: str = ""
 
     def indoor(self, points_map_m: np.ndarray) -> np.ndarray:
-        """True for the N×3 ``map`` points inside any building's box."""
-        p = np.asarray(points_map_m, dtype=np.float64).reshape(-1, 1, 3)
-        lo, hi = self.buildings_min_map_m[None], self.buildings_max_map_m[None]
-        if lo.shape[1] == 0:
-            return np.zeros(p.shape[0], bool)
-        return np.any(np.all((p >= lo) & (p <= hi), axis=2), axis=1)
+        """True for the N×3 ``map`` points (m) inside a building: in its footprint and between
+        its lowest and highest point. The GNSS has no fix and the magnetometer is disturbed
+        there."""
+        p = np.asarray(points_map_m, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(p.shape[0], bool)
+        for f in self.footprints:
+            between = (p[:, 2] >= f.min_z_m) & (p[:, 2] <= f.max_z_m)
+            out |= between & shapely.contains_xy(f.polygon_map, p[:, 0], p[:, 1])
+        return out
+
+    def in_footprint(self, points_map_m: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+        """True for the N×2 or N×3 ``map`` points (m) whose xy lies in a building's footprint
+        grown by ``margin_m`` (m), whatever their height."""
+        p = np.asarray(points_map_m, dtype=np.float64)
+        p = p.reshape(-1, p.shape[-1])
+        out = np.zeros(p.shape[0], bool)
+        for f in self.footprints:
+            polygon = shapely.buffer(f.polygon_map, margin_m) if margin_m > 0 else f.polygon_map
+            out |= shapely.contains_xy(polygon, p[:, 0], p[:, 1])
+        return out
+
+    def footprint_union(self, margin_m: float = 0.0) -> BaseGeometry:
+        """All footprints as one geometry (map xy, m), grown by ``margin_m`` (m); empty when the
+        model has no building."""
+        polygons = [f.polygon_map for f in self.footprints]
+        if margin_m > 0.0:
+            polygons = [shapely.buffer(g, margin_m) for g in polygons]
+        return shapely.union_all(polygons)
 
     def room(self, room_id: int | None) -> SimRoom | None:
         """The room with this object id (None when unknown)."""
@@ -209,6 +250,9 @@ def box_room_world(
         rooms=(room,),
         buildings_min_map_m=np.array([[-0.3, -0.3, -0.3]]),
         buildings_max_map_m=np.array([[sx + 0.3, sy + 0.3, sz + 0.3]]),
+        footprints=(
+            SimFootprint("box-room", shapely.box(-0.3, -0.3, sx + 0.3, sy + 0.3), -0.3, sz + 0.3),
+        ),
         srid=25832,
         origin_crs_m=np.array([458000.0, 5438000.0, 100.0]),
         name="box-room",
@@ -232,6 +276,7 @@ def load_sim_world(db_path: Path) -> SimWorld:
         with CityStore(db) as store:
             triangles = store.all_triangles()
             store_doors = store.doors()
+            store_footprints = store.footprints()
             origin = np.asarray(store.origin_model_m, np.float64)
             srid = int(store.srid)
         conn = connect_read_only(db)
@@ -245,6 +290,10 @@ def load_sim_world(db_path: Path) -> SimWorld:
                 "WHERE min_x IS NOT NULL AND parent_id IN (SELECT id FROM city_models) "
                 "ORDER BY id"
             ).fetchall()
+            heights = {
+                str(r[0]): (r[1], r[2])
+                for r in conn.execute("SELECT gml_id, min_z, max_z FROM buildings").fetchall()
+            }
         finally:
             conn.close()
     except StoreError as err:
@@ -269,6 +318,10 @@ def load_sim_world(db_path: Path) -> SimWorld:
         lo, hi = boxes[:, :3] - origin, boxes[:, 3:] - origin
     else:
         lo = hi = np.zeros((0, 3))
+    footprints = tuple(
+        SimFootprint(f.building_id, f.polygon_map, *_height_range_m(heights, f.building_id, origin))
+        for f in store_footprints
+    )
     return SimWorld(
         triangles_map_m=np.ascontiguousarray(triangles.vertices_map_m[keep], np.float32),
         object_ids=object_ids,
@@ -278,9 +331,22 @@ def load_sim_world(db_path: Path) -> SimWorld:
         rooms=rooms,
         buildings_min_map_m=lo,
         buildings_max_map_m=hi,
+        footprints=footprints,
         srid=srid,
         origin_crs_m=origin,
         name=db.stem,
+    )
+
+
+def _height_range_m(
+    heights: dict[str, tuple[float | None, float | None]], gml_id: str, origin: np.ndarray
+) -> tuple[float, float]:
+    """A building's lowest and highest map z (m) from its box in the model CRS; unbounded where
+    the box is unknown (a building without geometry of its own)."""
+    lo, hi = heights.get(gml_id, (None, None))
+    return (
+        -np.inf if lo is None else float(lo) - float(origin[2]),
+        np.inf if hi is None else float(hi) - float(origin[2]),
     )
 
 

@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "query": ("cityar_store.query_command", "the thesis's typical queries Q1-Q5"),
     "object": ("cityar_store.object_command", "everything the database knows of one object"),
     "simulate": ("cityar_sim.simulate_command", "simulate a phone recording with ground truth"),
+    "generate-buildings": (
+        "cityar_sim.generate_buildings_command",
+        "write a seeded CityGML 2.0 LOD3 test model with doors and windows",
+    ),
     "orient": (
         "cityar_tracker.orientation.orient_command",
         "the orientation filter, offline on a CSV",
