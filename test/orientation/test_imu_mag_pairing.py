@@ -230,3 +230,16 @@ def test_the_first_heading_comes_from_the_reading_the_first_samples_waited_for()
     # The same flat phone, its heading from the reading: a quarter turn apart.
     dot = abs(float(np.dot(north_y.quat_map_from_imu, north_x.quat_map_from_imu)))
     assert abs(np.degrees(2 * np.arccos(min(1.0, dot))) - 90.0) < 1.0
+
+
+def test_a_reading_stamped_an_hour_ahead_holds_back_none_of_the_readings_behind_it():
+    """issue #23: a magnetometer reading with a bad clock (or left over from a replay's first
+    pass) waits for a sample of its own stamp; the readings after it still pair."""
+    p, filt = pairing()
+    mag(p, 0, 1.0)
+    imu(p, 5)
+    mag(p, 3_600_000, 9.0)
+    for t in range(10, 60, 10):
+        mag(p, t - 2, float(t))
+        imu(p, t)
+    assert paired(filt) == {5: 1.0, 10: 10.0, 20: 20.0, 30: 30.0, 40: 40.0, 50: 50.0}

@@ -245,3 +245,24 @@ def test_the_output_is_the_attitude_at_the_sample_stamp_not_half_a_step_later():
     error = relative_error_deg(track.quat_map_from_imu, rec.truth_quat, rest, fast)
     assert rate.max() > 1.5
     assert np.median(error) < 0.05, np.median(error)
+
+
+@pytest.mark.parametrize("jump_s", [3600.0, -2.0])
+def test_one_stamp_an_hour_ahead_or_a_replay_starting_over_costs_a_sample_not_the_stream(jump_s):
+    """issue #23: a single IMU sample stamped an hour in the future, or a bag replayed again
+    (--loop: stamps 2 s back), never becomes the new "now" for good: the stream is taken up
+    again after one dropped sample."""
+    config = OrientationFilterConfig()
+    online = OrientationFilter(config)
+    gyro, accel = np.zeros(3), np.array([0.0, 0.0, 9.81])
+    start_ns, period_ns = 10**9, 5_000_000
+    for k in range(400):
+        assert online.update(start_ns + k * period_ns, gyro, accel) is not None
+    if jump_s > 0:
+        online.update(start_ns + int(jump_s * 1e9), gyro, accel)
+        resumed_ns = start_ns + 400 * period_ns
+    else:
+        resumed_ns = start_ns + 400 * period_ns + int(jump_s * 1e9)
+    kept = [online.update(resumed_ns + k * period_ns, gyro, accel) is not None for k in range(400)]
+    assert sum(kept) >= 398 and all(kept[2:])
+    assert online.drops.restart == 1

@@ -165,9 +165,17 @@ class ImuMagPairing(Generic[Payload]):
         return done
 
     def _process(self, sample: _WaitingSample[Payload]) -> FilteredSample[Payload]:
+        # The newest reading stamped before the sample goes with it and the older ones go; one
+        # stamped ahead of it waits for its own sample. Readings are searched, not taken from
+        # the front only: one stamped far ahead (a bad clock, a replay starting over) must not
+        # hold back every reading that arrives behind it.
         mag = None
-        while self._pending_mag and self._pending_mag[0][0] < sample.stamp_ns:
-            mag = self._pending_mag.popleft()[1]
+        if self._pending_mag:
+            before = [r for r in self._pending_mag if r[0] < sample.stamp_ns]
+            if before:
+                mag = max(before, key=lambda r: r[0])[1]
+                ahead = [r for r in self._pending_mag if r[0] >= sample.stamp_ns]
+                self._pending_mag = deque(ahead, maxlen=self.config.pending_mag_depth)
         estimate = self._filter.update(sample.stamp_ns, sample.gyro_radps, sample.accel_mps2, mag)
         drops = self._filter.drops
         changed = None

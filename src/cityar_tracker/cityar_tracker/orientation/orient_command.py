@@ -1,5 +1,9 @@
 """`cityar orient IN.csv --out OUT.csv [--mode 6d|9d] [--rate HZ]`: the orientation filter offline.
 
+The IMU and magnetometer rates are estimated from the stamps as the orientation node does
+(``sample_rate``), so the command and a replay through the node agree; ``--rate`` /
+``--mag-rate`` fix them instead.
+
 IN columns ``t,ax,ay,az,gx,gy,gz,mx,my,mz`` (s, m/s², rad/s, µT), axes of ``phone_imu``. A row's
 magnetometer cells are a new reading when they are filled and do not repeat the row above
 exactly (a CSV may hold the last reading on every row); empty or NaN cells mean no new reading. OUT ``t,qw,qx,qy,qz``: ``phone_imu`` → ENU world, one row per
@@ -44,14 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="HZ",
-        help="IMU rate (default: from the median sample interval)",
+        help="fixed IMU rate (default: estimated from the stamps as they come)",
     )
     parser.add_argument(
         "--mag-rate",
         type=float,
         default=None,
         metavar="HZ",
-        help="magnetometer rate (default: from the new readings)",
+        help="fixed magnetometer rate (default: estimated from the new readings' rows)",
     )
     parser.add_argument("--lat", type=float, default=None, help="latitude (deg, WGS84)")
     parser.add_argument("--lon", type=float, default=None, help="longitude (deg, WGS84)")
@@ -112,12 +116,15 @@ def new_mag_rows(mag_ut: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rate_from_stamps(stamp_ns: np.ndarray, what: str) -> float:
+def _check_seconds(stamp_ns: np.ndarray, path: Path) -> None:
+    """Refuses stamps whose median interval is no IMU's (1 Hz to 10 kHz): column t in ms or µs."""
     d = np.diff(np.sort(stamp_ns))
     d = d[d > 0]
-    if d.size == 0:
-        raise TrackerError(f"cannot tell the {what} rate from the stamps: give it explicitly")
-    return 1e9 / float(np.median(d))
+    if d.size and not 1.0 <= 1e9 / float(np.median(d)) <= 10_000.0:
+        raise TrackerError(
+            f"{path}: the samples come at {1e9 / float(np.median(d)):g} Hz; column t must be in "
+            "seconds (or give --rate)"
+        )
 
 
 def _heading(args) -> tuple[HeadingCorrection, object]:
@@ -142,23 +149,12 @@ def run(args: argparse.Namespace) -> int:
         data = read_imu_csv(args.csv_in)
         stamp_ns = np.round(data[:, 0] * 1e9).astype(np.int64)
         mag_t = new_mag_rows(data[:, 7:10])
-        rate = args.rate or _rate_from_stamps(stamp_ns, "IMU")
-        if not 1.0 <= rate <= 10_000.0:
-            raise TrackerError(
-                f"{args.csv_in}: the samples come at {rate:g} Hz; column t must be in seconds "
-                "(or give --rate)"
-            )
-        new = ~np.isnan(mag_t[:, 0])
-        if args.mag_rate:
-            mag_rate = args.mag_rate
-        elif new.sum() >= 2:
-            mag_rate = _rate_from_stamps(stamp_ns[new], "magnetometer")
-        else:
-            mag_rate = rate
+        if args.rate is None:
+            _check_seconds(stamp_ns, args.csv_in)
         heading, reference = _heading(args)
         config = OrientationFilterConfig(
-            rate_hz=rate,
-            mag_rate_hz=mag_rate,
+            rate_hz=args.rate,
+            mag_rate_hz=args.mag_rate,
             mode=args.mode,
             heading=heading,
             mag_reference=reference,
@@ -177,9 +173,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     d = track.drops
     print(
-        f"cityar orient: {track.stamp_ns.size} samples at {rate:.1f} Hz ({args.mode}); dropped "
-        f"{d.dropped} (non-finite {d.non_finite}, zero-norm {d.zero_norm}, duplicate "
-        f"{d.duplicate}, out-of-order {d.out_of_order}), gaps {d.gap}, bad mag {d.mag_invalid}",
+        f"cityar orient: {track.stamp_ns.size} samples ({args.mode}); {track.rates.describe()}; "
+        f"dropped {d.dropped} (non-finite {d.non_finite}, zero-norm {d.zero_norm}, duplicate "
+        f"{d.duplicate}, out-of-order {d.out_of_order}), gaps {d.gap}, restarts {d.restart}, "
+        f"bad mag {d.mag_invalid}",
         file=sys.stderr,
     )
     return 0

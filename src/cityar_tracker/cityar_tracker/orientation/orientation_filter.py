@@ -16,10 +16,23 @@ VQF's earth frames are ENU; its 9D frame is magnetic-north aligned. The magnetic
 Input semantics, shared by the online ``OrientationFilter`` and the batch ``estimate_orientation``
 so both give the same quaternions: samples at a nominal rate; each sample's gyro is scaled by its
 real interval over the nominal one (jitter, dropped samples), capped at ``max_gap_s``. The
-magnetometer comes at its own rate (``mag_rate_hz``): a sample carries a new reading or none
-(``None`` online, a NaN row in the batch), and VQF's magnetometer step runs only on new readings. Bad input is dropped and counted (``DropCounts``), never propagated: non-finite or
-zero-norm vectors, out-of-order or duplicate stamps; gaps longer than three nominal intervals are
-counted (the sample itself is used).
+magnetometer comes at its own rate: a sample carries a new reading or none (``None`` online, a
+NaN row in the batch), and VQF's magnetometer step runs only on new readings. Bad input is
+dropped and counted (``DropCounts``), never propagated: non-finite or zero-norm vectors,
+out-of-order or duplicate stamps; gaps longer than three nominal intervals are counted (the
+sample itself is used), and so is a stream that starts over (its stamps far back: the sample is
+used, the attitude and bias carry on).
+
+Rates: VQF's sample times are constructor arguments that set its time constants, bias and rest
+detection timers. Fixed (``rate_hz``, ``mag_rate_hz``), or by default estimated from the stamps
+(``sample_rate.SampleRateEstimator``: the IMU's, and the magnetometer's from the stamps of the
+samples that carry a new reading, which are the readings VQF gets). VQF starts at
+``INITIAL_RATE_HZ`` / ``INITIAL_MAG_RATE_HZ`` and is rebuilt at the estimated sample times
+whenever the rate in effect moves: after 16 intervals when the start guess is off by more than
+10 %, when the estimate settles (64 intervals), later on a change of more than 10 %; the new VQF
+carries the old one's state on (``_rebuilt_vqf``). The gyro scaling keeps the integrated angle
+right whatever the sample time; a wrong one stretches the time constants (a 50 Hz stream taken
+for 200 Hz: 4×) and scales the gyro that bias and rest detection see.
 
 Covariance (rad², about ``map`` x, y, z): tilt from a floor plus the low-passed linear
 acceleration (which is what corrupts the accelerometer's gravity direction); heading in 6D grows
@@ -39,19 +52,32 @@ from vqf import VQF
 from cityar_ros.quaternion import multiply_wxyz
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.orientation.magnetic_model import HeadingCorrection, MagneticReference
+from cityar_tracker.orientation.sample_rate import (
+    CARRIED_STREAM,
+    SampleRateConfig,
+    SampleRateEstimator,
+    Stamp,
+    is_material_change,
+)
 
 GRAVITY_MPS2 = 9.80665
 MODES = ("6d", "9d")
+# Where VQF starts while the rates are estimated (Hz): the simulator's and a phone's fast IMU,
+# Android's "game" magnetometer. A wrong guess holds for 16 intervals (0.3 s at 50 Hz).
+INITIAL_RATE_HZ = 200.0
+INITIAL_MAG_RATE_HZ = 50.0
 _NS = 1e-9
 
 
 @dataclass(frozen=True)
 class OrientationFilterConfig:
-    """Tuning; times in s, angles in rad. ``smoothing_tau_s`` > 0 adds the thesis's EWMA output
-    smoothing (eq 2.27-2.28, alpha = Ts / (tau + Ts)); it never feeds back into the filter."""
+    """Tuning; times in s, angles in rad. ``rate_hz`` / ``mag_rate_hz`` (Hz) fix the IMU's and
+    the magnetometer's rates; None (the default) estimates each from the stamps. ``smoothing_tau_s``
+    > 0 adds the thesis's EWMA output smoothing (eq 2.27-2.28, alpha = Ts / (tau + Ts)); it never
+    feeds back into the filter."""
 
-    rate_hz: float = 200.0
-    mag_rate_hz: float = 50.0
+    rate_hz: float | None = None
+    mag_rate_hz: float | None = None
     mode: str = "9d"
     heading: HeadingCorrection = field(default_factory=HeadingCorrection)
     mag_reference: MagneticReference | None = None
@@ -68,14 +94,16 @@ class OrientationFilterConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise TrackerError(f"orientation mode must be one of {MODES}, not {self.mode!r}")
-        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise TrackerError(f"orientation rate must be a positive number of Hz: {self.rate_hz}")
+        for what, rate in (("rate", self.rate_hz), ("magnetometer rate", self.mag_rate_hz)):
+            if rate is not None and not (rate > 0 and math.isfinite(rate)):
+                raise TrackerError(f"orientation {what} must be a positive number of Hz: {rate}")
 
 
 @dataclass
 class DropCounts:
-    """How many samples were dropped, by reason; ``gap`` counts intervals > 3 nominal periods and
-    ``mag_invalid`` magnetometer readings that were not used (neither drop the IMU sample)."""
+    """How many samples were dropped, by reason; ``gap`` counts intervals > 3 nominal periods,
+    ``restart`` streams that started over and ``mag_invalid`` magnetometer readings that were not
+    used (none of these drop the IMU sample)."""
 
     non_finite: int = 0
     zero_norm: int = 0
@@ -83,6 +111,7 @@ class DropCounts:
     duplicate: int = 0
     gap: int = 0
     mag_invalid: int = 0
+    restart: int = 0
 
     @property
     def dropped(self) -> int:
@@ -101,9 +130,48 @@ class OrientationEstimate:
 
 
 @dataclass(frozen=True)
+class SampleRates:
+    """The rates VQF runs at (Hz), what the stamps say (``*_measured_hz``, None until the estimate
+    settles), and whether each rate follows the stamps (``*_estimated``) or is fixed."""
+
+    imu_hz: float
+    imu_measured_hz: float | None
+    imu_estimated: bool
+    mag_hz: float
+    mag_measured_hz: float | None
+    mag_estimated: bool
+
+    @property
+    def mismatch(self) -> bool:
+        """True when the stamps contradict a fixed rate by more than 10 %."""
+        return any(
+            not estimated
+            and measured is not None
+            and is_material_change(used, measured, SampleRateConfig.change_fraction)
+            for used, measured, estimated in (
+                (self.imu_hz, self.imu_measured_hz, self.imu_estimated),
+                (self.mag_hz, self.mag_measured_hz, self.mag_estimated),
+            )
+        )
+
+    def describe(self) -> str:
+        """One line for a log: per stream, the measured rate and the one the filter runs at."""
+
+        def one(name: str, used: float, measured: float | None, estimated: bool) -> str:
+            seen = "not measured yet" if measured is None else f"{measured:.1f} Hz measured"
+            how = "estimated" if estimated else "fixed"
+            return f"{name} {seen}, filter at {used:.1f} Hz ({how})"
+
+        return (
+            f"{one('IMU', self.imu_hz, self.imu_measured_hz, self.imu_estimated)}; "
+            f"{one('magnetometer', self.mag_hz, self.mag_measured_hz, self.mag_estimated)}"
+        )
+
+
+@dataclass(frozen=True)
 class OrientationTrack:
     """Batch output: the kept samples' stamps (M,), quaternions (M, 4) wxyz, covariances
-    (M, 3, 3) rad², rest and disturbance flags (M,), and the drop counts."""
+    (M, 3, 3) rad², rest and disturbance flags (M,), the drop counts and the rates at the end."""
 
     stamp_ns: np.ndarray
     quat_map_from_imu: np.ndarray
@@ -111,6 +179,7 @@ class OrientationTrack:
     rest: np.ndarray
     mag_disturbed: np.ndarray
     drops: DropCounts
+    rates: SampleRates
 
 
 def accel_mag_quat(accel: np.ndarray, mag: np.ndarray) -> np.ndarray:
@@ -175,15 +244,10 @@ class _PostProcessor:
     """Per-sample output stage after VQF: heading offset, magnetic → grid rotation, covariance,
     smoothing. Plain-float math so the online and the batch path compute alike."""
 
-    def __init__(self, config: OrientationFilterConfig) -> None:
+    def __init__(self, config: OrientationFilterConfig, ts: float) -> None:
         self.c = config
-        self.ts = 1.0 / config.rate_hz
+        self.set_ts(ts)
         self.yaw_corr_q = _yaw_quat(config.heading.yaw_map_from_magnetic_rad)
-        self.alpha_acc = self.ts / (config.tau_acc_s + self.ts)
-        self.alpha_mag = self.ts / (config.tau_mag_s + self.ts)
-        self.alpha_out = (
-            self.ts / (config.smoothing_tau_s + self.ts) if config.smoothing_tau_s > 0 else 1.0
-        )
         self.lin_acc_lp = 0.0
         self.init_sin = 0.0
         self.init_cos = 0.0
@@ -192,6 +256,14 @@ class _PostProcessor:
         # 6D without a magnetometer is relative: its heading is exact at the start, then drifts.
         self.heading_std = config.heading_std_unknown_rad if config.mode == "9d" else 0.0
         self.smoothed: tuple[float, float, float, float] | None = None
+
+    def set_ts(self, ts: float) -> None:
+        """The IMU's sample time (s) the gains and the heading drift are per sample of."""
+        c = self.c
+        self.ts = ts
+        self.alpha_acc = ts / (c.tau_acc_s + ts)
+        self.alpha_mag = ts / (c.tau_mag_s + ts)
+        self.alpha_out = ts / (c.smoothing_tau_s + ts) if c.smoothing_tau_s > 0 else 1.0
 
     def step(self, q6, q9, acc, gyr, mag_new, have_mag: bool, rest, mag_dist, bias_sigma: float):
         c = self.c
@@ -247,9 +319,9 @@ class _PostProcessor:
         return self.smoothed
 
 
-def _make_vqf(config: OrientationFilterConfig) -> VQF:
-    ts = 1.0 / config.rate_hz
-    vqf = VQF(ts, magTs=1.0 / config.mag_rate_hz, tauAcc=config.tau_acc_s, tauMag=config.tau_mag_s)
+def _make_vqf(config: OrientationFilterConfig, ts: float, mag_ts: float) -> VQF:
+    """A fresh VQF at the IMU's and the magnetometer's sample times (s)."""
+    vqf = VQF(ts, magTs=mag_ts, tauAcc=config.tau_acc_s, tauMag=config.tau_mag_s)
     if config.mag_reference is not None:
         # The WMM's norm and dip let VQF judge disturbances from the first sample on, instead of
         # waiting for 20 deg/s of motion to accept a field (magNewMinGyr). VQF sees µT.
@@ -257,17 +329,192 @@ def _make_vqf(config: OrientationFilterConfig) -> VQF:
     return vqf
 
 
+# VQF's second-order low-pass filters, whose coefficients depend on the sample time: (state,
+# last output or None where VQF keeps none, coefficient name without its B / A).
+_LOW_PASS_STATES = (
+    ("accLpState", "lastAccLp", "accLp"),
+    ("motionBiasEstRLpState", None, "accLp"),
+    ("motionBiasEstBiasLpState", None, "accLp"),
+    ("restGyrLpState", "restLastGyrLp", "restGyrLp"),
+    ("restAccLpState", "restLastAccLp", "restAccLp"),
+    ("magNormDipLpState", "magNormDip", "magNormDipLp"),
+)
+
+
+def _scale_low_pass(lp: list[float], factor: float) -> np.ndarray:
+    """A VQF low-pass state (interleaved pairs) of a signal multiplied by ``factor``; in the
+    averaging start-up (NaN first) only the sums after the sample count scale."""
+    out = np.array(lp, dtype=np.float64)
+    if np.isnan(out[0]):
+        out[2:] *= factor
+    else:
+        out *= factor
+    return out
+
+
+@dataclass(frozen=True)
+class _SampleTimes:
+    """The sample times VQF runs at (s); ``*_after_guess``: VQF ran at a start guess before
+    these, not at a measured rate."""
+
+    ts: float
+    mag_ts: float
+    imu_after_guess: bool = False
+    mag_after_guess: bool = False
+
+
+def _rebuilt_vqf(old: VQF, config: OrientationFilterConfig, times: _SampleTimes) -> VQF:
+    """A VQF at new sample times (s) that carries on from ``old``: its whole state (attitude 6D
+    and 9D, gyro bias and its covariance, rest and disturbance detection, the accepted field) is
+    copied, and the low-pass filters' states are moved to the new coefficients the way VQF's own
+    ``setTauAcc`` does (exact in steady state, no output jump otherwise; where VQF keeps no last
+    output, its state's first half stands in, as there). A filter still in its averaging start-up
+    counts samples, and at the new sample time the count is the time it was meant to be.
+
+    After a start guess, what VQF accumulated is in the guess's units. It is fed the gyro scaled
+    by interval / sample time, so what it measured of the gyro (bias, the rest detector's
+    low-pass and deviation, the motion bias filter's bias) scales by old / new sample time (a
+    50 Hz stream's bias learnt at the 200 Hz guess is 4× too large), and its timers (rest,
+    undisturbed field, field candidate: a sample time per sample) by new / old. The bias
+    covariance stays: after a guess's few samples it is still the prior, which is in real units
+    (scaled, it made VQF 16× too sure of a bias it had hardly learnt, and on the bench's walk
+    the heading drifted away); for a bias actually learnt it errs on the safe side. After a
+    measured rate (a stream that changed its rate) the state is taken as it is: it was learnt at
+    the right rate up to the change, the samples since at the old one are a transient."""
+    new = _make_vqf(config, times.ts, times.mag_ts)
+    state = old.state
+    c_old, c_new = old.coeffs, new.coeffs
+    if times.imu_after_guess:
+        k = c_old["gyrTs"] / times.ts
+        state["bias"] = (np.array(state["bias"], dtype=np.float64) * k).tolist()
+        state["restLastGyrLp"] = (np.array(state["restLastGyrLp"], dtype=np.float64) * k).tolist()
+        state["restLastSquaredDeviations"][0] *= k * k
+        for name in ("restGyrLpState", "motionBiasEstBiasLpState"):
+            state[name] = _scale_low_pass(state[name], k).tolist()
+        state["restT"] /= k
+    if times.mag_after_guess:
+        m = times.mag_ts / c_old["magTs"]
+        state["magUndisturbedT"] *= m
+        state["magCandidateT"] *= m
+    for name, last, coeffs in _LOW_PASS_STATES:
+        lp = np.array(state[name], dtype=np.float64)
+        last_y = lp[0::2].copy() if last is None else np.array(state[last], dtype=np.float64)
+        VQF.filterAdaptStateForCoeffChange(
+            last_y,
+            np.asarray(c_old[coeffs + "B"], dtype=np.float64),
+            np.asarray(c_old[coeffs + "A"], dtype=np.float64),
+            np.asarray(c_new[coeffs + "B"], dtype=np.float64),
+            np.asarray(c_new[coeffs + "A"], dtype=np.float64),
+            lp,
+        )
+        state[name] = lp
+    new.state = state
+    return new
+
+
+class _Rates:
+    """The IMU's and the magnetometer's rate estimators and the sample times (s) VQF runs at:
+    the same steps for the online and the batch filter, so both rebuild VQF at the same sample."""
+
+    def __init__(self, config: OrientationFilterConfig) -> None:
+        self.imu_estimated = config.rate_hz is None
+        self.mag_estimated = config.mag_rate_hz is None
+        self.imu = SampleRateEstimator(config.rate_hz or INITIAL_RATE_HZ)
+        self.mag = SampleRateEstimator(config.mag_rate_hz or INITIAL_MAG_RATE_HZ, CARRIED_STREAM)
+        self.times = _SampleTimes(self.imu.period_s, self.mag.period_s)
+        self._imu_at_guess = self.imu_estimated
+        self._mag_at_guess = self.mag_estimated
+        self._moved = False  # an estimator's rate moved or settled since the last retune
+        # The node logs the rates when an estimate settles or changes (also a fixed rate's).
+        self.report_pending = False
+
+    @property
+    def ts(self) -> float:
+        return self.times.ts
+
+    @property
+    def mag_ts(self) -> float:
+        return self.times.mag_ts
+
+    def add_imu(self, stamp_ns: int) -> Stamp:
+        verdict = self.imu.add(stamp_ns)
+        self._moved = self._moved or self.imu.changed
+        return verdict
+
+    def add_mag(self, stamp_ns: int) -> None:
+        """The stamp of the IMU sample that carries a new reading to VQF."""
+        self.mag.add(stamp_ns)
+        self._moved = self._moved or self.mag.changed
+
+    def retune(self) -> _SampleTimes | None:
+        """After a sample's stamps went to ``add_imu`` / ``add_mag``: the new sample times when
+        they changed (VQF must be rebuilt), else None."""
+        if not self._moved:
+            return None  # the sample times follow the estimators' rates, which did not move
+        self._moved = False
+        self.report_pending = True
+        ts = self.imu.period_s if self.imu_estimated else self.ts
+        mag_ts = self.mag.period_s if self.mag_estimated else self.mag_ts
+        if (ts, mag_ts) == (self.ts, self.mag_ts):
+            return None
+        imu_after_guess = self._imu_at_guess and ts != self.ts
+        mag_after_guess = self._mag_at_guess and mag_ts != self.mag_ts
+        self._imu_at_guess = self._imu_at_guess and not imu_after_guess
+        self._mag_at_guess = self._mag_at_guess and not mag_after_guess
+        self.times = _SampleTimes(ts, mag_ts, imu_after_guess, mag_after_guess)
+        return self.times
+
+    def gap_period_s(self) -> float:
+        """The period a gap is judged against (s): the one in effect, but while it is the start
+        guess at least the shortest interval seen, so that a stream slower than the guess does
+        not count each of its samples as a gap."""
+        shortest = self.imu.shortest_interval_ns
+        if not self.imu_estimated or not self.imu.guessed or shortest is None:
+            return self.ts
+        return max(self.ts, shortest * _NS)
+
+    def snapshot(self) -> SampleRates:
+        return SampleRates(
+            1.0 / self.ts,
+            self.imu.measured_hz,
+            self.imu_estimated,
+            1.0 / self.mag_ts,
+            self.mag.measured_hz,
+            self.mag_estimated,
+        )
+
+
+def _count_rejected(drops: DropCounts, verdict: Stamp) -> None:
+    if verdict is Stamp.DUPLICATE:
+        drops.duplicate += 1
+    else:
+        drops.out_of_order += 1
+
+
 class OrientationFilter:
-    """Online filter: feed samples in stamp order with ``update``; ``drops`` counts rejects."""
+    """Online filter: feed samples in arrival order with ``update``; ``drops`` counts rejects,
+    ``rates`` tells the sample rates, ``take_rates_report`` them once after they settle or
+    change."""
 
     def __init__(self, config: OrientationFilterConfig) -> None:
         self.config = config
-        self._ts = 1.0 / config.rate_hz
-        self._vqf = _make_vqf(config)
-        self._post = _PostProcessor(config)
+        self._rates = _Rates(config)
+        self._vqf = _make_vqf(config, self._rates.ts, self._rates.mag_ts)
+        self._post = _PostProcessor(config, self._rates.ts)
         self._last_stamp_ns: int | None = None
         self._have_mag = False
         self.drops = DropCounts()
+
+    @property
+    def rates(self) -> SampleRates:
+        return self._rates.snapshot()
+
+    def take_rates_report(self) -> SampleRates | None:
+        """The rates, when an estimate settled or changed since the last call; else None."""
+        if not self._rates.report_pending:
+            return None
+        self._rates.report_pending = False
+        return self._rates.snapshot()
 
     def update(
         self,
@@ -292,20 +539,28 @@ class OrientationFilter:
             setattr(self.drops, reason, getattr(self.drops, reason) + 1)
             return None
         stamp_ns = int(stamp_ns)
-        if self._last_stamp_ns is None:
-            dt_s = self._ts
-        else:
-            if stamp_ns == self._last_stamp_ns:
-                self.drops.duplicate += 1
-                return None
-            if stamp_ns < self._last_stamp_ns:
-                self.drops.out_of_order += 1
-                return None
-            dt_s = (stamp_ns - self._last_stamp_ns) * _NS
-            if dt_s > 3.0 * self._ts:
+        rates = self._rates
+        verdict = rates.add_imu(stamp_ns)
+        if not verdict.accepted:
+            _count_rejected(self.drops, verdict)
+            return None
+        if mag_ut is not None:
+            rates.add_mag(stamp_ns)
+        times = rates.retune()
+        if times is not None:
+            self._vqf = _rebuilt_vqf(self._vqf, self.config, times)
+            self._post.set_ts(times.ts)
+        last_ns = self._last_stamp_ns
+        if verdict is Stamp.NEXT and last_ns is not None:
+            dt_s = (stamp_ns - last_ns) * _NS
+            if dt_s > 3.0 * rates.gap_period_s():
                 self.drops.gap += 1
+        else:
+            dt_s = rates.ts
+            if verdict is Stamp.RESTART:
+                self.drops.restart += 1
         self._last_stamp_ns = stamp_ns
-        scale = min(dt_s, self.config.max_gap_s) / self._ts
+        scale = min(dt_s, self.config.max_gap_s) / rates.ts
         gyr = np.ascontiguousarray(gyro_radps, dtype=np.float64) * scale
         acc = np.ascontiguousarray(accel_mps2, dtype=np.float64)
         v = self._vqf
@@ -330,21 +585,63 @@ class OrientationFilter:
         return OrientationEstimate(stamp_ns, np.array(q), cov, rest, mag_dist)
 
 
-def _validate_batch(stamp_ns, gyr, acc, drops: DropCounts) -> np.ndarray:
-    """Mask of kept rows, applying the online rules in order (non-finite, zero norm, stamps)."""
+def _valid_values(gyr: np.ndarray, acc: np.ndarray, drops: DropCounts) -> np.ndarray:
+    """Mask of the rows whose values the online filter takes (non-finite, zero norm)."""
     finite = np.isfinite(gyr).all(1)
     acc_finite = np.isfinite(acc).all(1)
     acc_zero = acc_finite & (np.einsum("ij,ij->i", acc, acc) < 1e-24)
     drops.non_finite += int(np.sum(~finite | ~acc_finite))
     drops.zero_norm += int(np.sum(finite & acc_zero))
-    ok = finite & acc_finite & ~acc_zero
-    kept_stamps = np.where(ok, stamp_ns, np.iinfo(np.int64).min)
-    prev_max = np.concatenate(([np.iinfo(np.int64).min], np.maximum.accumulate(kept_stamps)[:-1]))
-    dup = ok & (stamp_ns == prev_max)
-    back = ok & (stamp_ns < prev_max)
-    drops.duplicate += int(np.sum(dup))
-    drops.out_of_order += int(np.sum(back))
-    return ok & ~dup & ~back
+    return finite & acc_finite & ~acc_zero
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """Kept rows ``start`` onwards run at ``times`` until the next segment."""
+
+    start: int
+    times: _SampleTimes
+
+
+def _walk_stamps(
+    stamp_ns: np.ndarray,
+    valid: np.ndarray,
+    is_new_mag: np.ndarray,
+    rates: _Rates,
+    drops: DropCounts,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[_Segment]]:
+    """The online stamp rules row by row: the kept rows, each one's interval (s), its gap period
+    (s), and where the sample times change. A stream's first sample (and a restart's) gets the
+    sample time in effect as its interval."""
+    kept: list[int] = []
+    dt_s: list[float] = []
+    gap_s: list[float] = []
+    segments = [_Segment(0, rates.times)]
+    last_ns = 0
+    new_mag = is_new_mag.tolist()
+    for k in np.flatnonzero(valid).tolist():
+        stamp = int(stamp_ns[k])
+        verdict = rates.add_imu(stamp)
+        if not verdict.accepted:
+            _count_rejected(drops, verdict)
+            continue
+        if new_mag[k]:
+            rates.add_mag(stamp)
+        times = rates.retune()
+        if times is not None:
+            if segments[-1].start == len(kept):
+                segments.pop()  # a segment without rows: VQF was rebuilt before using it
+            segments.append(_Segment(len(kept), times))
+        if verdict is Stamp.NEXT:
+            dt_s.append((stamp - last_ns) * _NS)
+        else:
+            dt_s.append(rates.ts)
+            if verdict is Stamp.RESTART:
+                drops.restart += 1
+        gap_s.append(rates.gap_period_s())
+        last_ns = stamp
+        kept.append(k)
+    return np.array(kept, dtype=np.int64), np.array(dt_s), np.array(gap_s), segments
 
 
 def estimate_orientation(
@@ -363,8 +660,7 @@ def estimate_orientation(
     if gyr.shape != (n, 3) or acc.shape != (n, 3):
         raise TrackerError("estimate_orientation: gyro and accel must be (N, 3) like the stamps")
     drops = DropCounts()
-    keep = _validate_batch(stamp_ns, gyr, acc, drops)
-    ts = 1.0 / config.rate_hz
+    valid = _valid_values(gyr, acc, drops)
 
     # Rows without a new reading stay zero: VQF skips a [0, 0, 0] magnetometer sample.
     mag_new = np.zeros((n, 3))
@@ -380,23 +676,32 @@ def estimate_orientation(
         have_mag = np.logical_or.accumulate(is_new)
         mag_new[is_new] = mag[is_new] * 1e6
 
-    idx = np.flatnonzero(keep)
+    rates = _Rates(config)
+    idx, dt_s, gap_s, segments = _walk_stamps(stamp_ns, valid, is_new, rates, drops)
     s = stamp_ns[idx]
-    dt_s = np.empty(idx.size)
-    if idx.size:
-        dt_s[0] = ts
-        dt_s[1:] = np.diff(s) * _NS
-    drops.gap += int(np.sum(dt_s > 3.0 * ts))
-    scale = np.minimum(dt_s, config.max_gap_s) / ts
     if idx.size == 0:
         empty = np.zeros(0, bool)
-        return OrientationTrack(s, np.zeros((0, 4)), np.zeros((0, 3, 3)), empty, empty, drops)
+        return OrientationTrack(
+            s, np.zeros((0, 4)), np.zeros((0, 3, 3)), empty, empty, drops, rates.snapshot()
+        )
+    drops.gap += int(np.sum(dt_s > 3.0 * gap_s))
+    ts_rows = np.empty(idx.size)
+    bounds = [seg.start for seg in segments[1:]] + [idx.size]
+    for seg, end in zip(segments, bounds, strict=True):
+        ts_rows[seg.start : end] = seg.times.ts
+    scale = np.minimum(dt_s, config.max_gap_s) / ts_rows
     g = np.ascontiguousarray(gyr[idx] * scale[:, None])
     a = np.ascontiguousarray(acc[idx])
     m = np.ascontiguousarray(mag_new[idx])
-    out = _make_vqf(config).updateBatch(g, a, m)
+    vqf = _make_vqf(config, segments[0].times.ts, segments[0].times.mag_ts)
+    parts = []
+    for seg, end in zip(segments, bounds, strict=True):
+        if seg.start > 0:
+            vqf = _rebuilt_vqf(vqf, config, seg.times)
+        parts.append(vqf.updateBatch(g[seg.start : end], a[seg.start : end], m[seg.start : end]))
+    out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
-    post = _PostProcessor(config)
+    post = _PostProcessor(config, segments[0].times.ts)
     # Plain Python floats in the per-sample loop: numpy scalars would cost more than VQF itself.
     q6s, q9s = out["quat6D"].tolist(), out["quat9D"].tolist()
     rests, dists = out["restDetected"].tolist(), out["magDistDetected"].tolist()
@@ -404,11 +709,14 @@ def estimate_orientation(
     news, haves = is_new[idx].tolist(), have_mag[idx].tolist()
     a_list, g_list, m_list = a.tolist(), g.tolist(), m.tolist()
     step = post.step
-    results = [
-        step(q6s[k], q9s[k], a_list[k], g_list[k], m_list[k] if news[k] else None, haves[k],
-             rests[k], dists[k], sigmas[k])
-        for k in range(idx.size)
-    ]  # fmt: skip
+    results = []
+    for seg, end in zip(segments, bounds, strict=True):
+        post.set_ts(seg.times.ts)
+        results += [
+            step(q6s[k], q9s[k], a_list[k], g_list[k], m_list[k] if news[k] else None, haves[k],
+                 rests[k], dists[k], sigmas[k])
+            for k in range(seg.start, end)
+        ]  # fmt: skip
     quats = np.array([r[0] for r in results], dtype=np.float64).reshape(-1, 4)
     covs = np.zeros((idx.size, 3, 3))
     covs[:, 0, 0] = covs[:, 1, 1] = [r[1] for r in results]
@@ -420,4 +728,5 @@ def estimate_orientation(
         rest=out["restDetected"].astype(bool),
         mag_disturbed=out["magDistDetected"].astype(bool),
         drops=drops,
+        rates=rates.snapshot(),
     )

@@ -10,8 +10,10 @@ Parameters (imu_tools names where the job is the same): ``use_mag`` (true: 9D ab
 6D relative, the magnetometer then only sets the initial heading), ``world_frame`` (``enu``
 only), ``declination`` and ``meridian_convergence`` (rad; NaN: from the WMM / pyproj at the
 place), the place as ``db`` (the city DB: its origin and CRS) or ``latitude``/``longitude``
-(deg) with ``crs``, ``date`` (YYYY-MM-DD, empty: today), ``rate`` and ``mag_rate`` (Hz),
-``tau_acc``/``tau_mag`` (s, VQF's time constants), ``smoothing_tau`` (s, EWMA of eq 2.27, 0 off),
+(deg) with ``crs``, ``date`` (YYYY-MM-DD, empty: today), ``rate`` and ``mag_rate`` (Hz; 0, the
+default: estimated from the stamps, logged once settled and on every change; a positive rate is
+fixed, and a warning says when the stamps contradict it), ``tau_acc``/``tau_mag`` (s, VQF's time
+constants), ``smoothing_tau`` (s, EWMA of eq 2.27, 0 off),
 ``publish_tf`` and ``fixed_frame``, ``sync_mag`` (false; true: each IMU sample waits for the
 magnetometer stream to pass its stamp, so a replay reproduces `cityar orient` exactly).
 """
@@ -40,6 +42,8 @@ from cityar_tracker.orientation.imu_mag_pairing import (
     ImuMagPairingConfig,
 )
 from cityar_tracker.orientation.orientation_filter import (
+    INITIAL_MAG_RATE_HZ,
+    INITIAL_RATE_HZ,
     OrientationFilter,
     OrientationFilterConfig,
 )
@@ -57,14 +61,24 @@ def _vector(v: Vector3) -> np.ndarray:
     return np.array([v.x, v.y, v.z])
 
 
+def _rate(fixed_hz: float | None, initial_hz: float) -> str:
+    return f"{fixed_hz:.0f} Hz" if fixed_hz else f"the stamps' rate (from {initial_hz:.0f} Hz)"
+
+
 class OrientationNode:
     """Turns Imu / MagneticField messages into pairing calls and publishes what comes out."""
 
     def __init__(
-        self, node: Node, pairing: ImuMagPairing[Imu], fixed_frame: str, publish_tf: bool
+        self,
+        node: Node,
+        pairing: ImuMagPairing[Imu],
+        orientation_filter: OrientationFilter,
+        fixed_frame: str,
+        publish_tf: bool,
     ) -> None:
         self._log = node.get_logger()
         self._pairing = pairing
+        self._filter = orientation_filter
         self._fixed_frame = fixed_frame
         reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         self._imu_pub = node.create_publisher(Imu, IMU_OUT, reliable)
@@ -90,13 +104,17 @@ class OrientationNode:
         self._publish(self._pairing.flush_if_stalled(time.monotonic_ns()))
 
     def _publish(self, samples: list[FilteredSample[Imu]]) -> None:
+        rates = self._filter.take_rates_report()
+        if rates is not None:
+            log = self._log.warning if rates.mismatch else self._log.info
+            log(f"sample rates: {rates.describe()}")
         for sample in samples:
             drops = sample.drops_changed
             if drops is not None:
                 self._log.warning(
                     f"IMU input: {drops.dropped} dropped (non-finite {drops.non_finite}, "
                     f"zero-norm {drops.zero_norm}, duplicate {drops.duplicate}, out-of-order "
-                    f"{drops.out_of_order}), {drops.gap} gaps",
+                    f"{drops.out_of_order}), {drops.gap} gaps, {drops.restart} restarts",
                     throttle_duration_sec=5.0,
                 )
             est = sample.estimate
@@ -148,9 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         heading, reference = heading_from_parameters(
             place, when, p("declination", math.nan).value, p("meridian_convergence", math.nan).value
         )
+        rate, mag_rate = p("rate", 0.0).value, p("mag_rate", 0.0).value
         config = OrientationFilterConfig(
-            rate_hz=p("rate", 200.0).value,
-            mag_rate_hz=p("mag_rate", 50.0).value,
+            # 0: estimated from the stamps (a browser's 60 Hz is no 200 Hz phone)
+            rate_hz=rate or None,
+            mag_rate_hz=mag_rate or None,
             mode="9d" if use_mag else "6d",
             heading=heading,
             mag_reference=reference,
@@ -160,13 +180,15 @@ def main(argv: list[str] | None = None) -> int:
         )
     except (TrackerError, ValueError) as err:
         return exit_at_start(node, f"orientation: {err}")
+    orientation_filter = OrientationFilter(config)
     pairing: ImuMagPairing[Imu] = ImuMagPairing(
-        OrientationFilter(config), ImuMagPairingConfig(sync_mag=sync_mag)
+        orientation_filter, ImuMagPairingConfig(sync_mag=sync_mag)
     )
-    OrientationNode(node, pairing, fixed_frame, publish_tf)
+    OrientationNode(node, pairing, orientation_filter, fixed_frame, publish_tf)
     log.info(
-        f"orientation {config.mode} at {config.rate_hz:.0f} Hz into {fixed_frame}: declination "
-        f"{math.degrees(heading.declination_rad):.2f} deg, meridian convergence "
+        f"orientation {config.mode} at {_rate(config.rate_hz, INITIAL_RATE_HZ)} into "
+        f"{fixed_frame}, magnetometer at {_rate(config.mag_rate_hz, INITIAL_MAG_RATE_HZ)}: "
+        f"declination {math.degrees(heading.declination_rad):.2f} deg, meridian convergence "
         f"{math.degrees(heading.meridian_convergence_rad):.2f} deg"
     )
     spin_until_shutdown(node)
