@@ -14,6 +14,11 @@ class FusionConfig:
     """Tuning of the fusion; rates are 1-σ growth per second since the anchor."""
 
     buffer_s: float = 10.0
+    # The IMU clock minus the camera clock at one instant (s): an anchor image stamped t is
+    # related to the orientation at t + this. Where the camera's stamps are late (a capture
+    # pipeline stamping frames when they reach it), the orientation they get is too late by as
+    # much, and a turning phone's anchor is off by the turn rate times it.
+    camera_time_offset_s: float = 0.0
     blend_s: float = 0.5
     # A tracked anchor's correction is small and comes every few frames: faded in faster.
     tracked_blend_s: float = 0.1

@@ -6,7 +6,9 @@ rate — while the node keeps up: on samples it takes more than 20 ms after thei
 ``fusion_session.FusionSession``; this shell only converts messages and parameters.
 
 Parameters: ``screen_orientation`` (portrait | landscape: t_cam_from_imu), ``fixed_frame``,
-``camera_frame``, ``publish_tf``, ``use_coarse_position`` (subscribe to `/cityar/position`).
+``camera_frame``, ``publish_tf``, ``use_coarse_position`` (subscribe to `/cityar/position`),
+``camera_time_offset`` (s: the IMU clock minus the camera clock; an anchor image stamped t gets
+the orientation at t + offset; logged at start).
 """
 
 from __future__ import annotations
@@ -132,7 +134,7 @@ class FusionNode:
 def main(argv: list[str] | None = None) -> int:
     from cityar_ros.phone_frames import t_cam_from_imu
     from cityar_ros.ros_env import spin_until_shutdown, start_node
-    from cityar_tracker.fusion.pose_fusion import PoseFusion
+    from cityar_tracker.fusion.pose_fusion import FusionConfig, PoseFusion
 
     node = start_node("fusion", argv)
     screen = node.declare_parameter("screen_orientation", "portrait").value
@@ -140,8 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     camera_frame = node.declare_parameter("camera_frame", "camera_optical").value
     publish_tf = node.declare_parameter("publish_tf", True).value
     use_coarse = node.declare_parameter("use_coarse_position", True).value
+    offset_s = float(node.declare_parameter("camera_time_offset", 0.0).value)
     session = FusionSession(
-        PoseFusion(t_cam_from_imu(screen)[:3, :3]),
+        PoseFusion(t_cam_from_imu(screen)[:3, :3], FusionConfig(camera_time_offset_s=offset_s)),
         fixed_frame,
         camera_frame,
         bool(publish_tf),
@@ -149,7 +152,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     # The node's subscriptions and timer hold the shell's callbacks, and with them the shell.
     FusionNode(node, session, use_coarse_position=bool(use_coarse))
-    node.get_logger().info(f"fusing into {fixed_frame} -> {camera_frame} ({screen})")
+    node.get_logger().info(
+        f"fusing into {fixed_frame} -> {camera_frame} ({screen}), camera-IMU time offset "
+        f"{offset_s * 1e3:+.1f} ms"
+    )
     spin_until_shutdown(node)
     return 0
 

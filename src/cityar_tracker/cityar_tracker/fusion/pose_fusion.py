@@ -91,6 +91,7 @@ class PoseFusion:
         self._r_cam_from_imu = Rotation.from_matrix(r_cam_from_imu)
         self._cfg = config or FusionConfig()
         self._orientation = OrientationHistory(self._cfg.buffer_s)
+        self._camera_offset_ns = round(self._cfg.camera_time_offset_s * 1e9)
         self._anchor: _Anchor | None = None
         self._blend_from: tuple[Rotation, np.ndarray] | None = None
         self._blend_start_ns = 0
@@ -134,7 +135,8 @@ class PoseFusion:
         covariance: np.ndarray,
         tracked: bool = False,
     ) -> bool:
-        """An optical pose of the image taken at ``stamp_ns``; False when the stamp is older than
+        """An optical pose of the image taken at ``stamp_ns`` (camera clock; the fusion works on
+        the IMU's, ``camera_time_offset_s`` later); False when the stamp is older than
         the orientation buffer (the anchor cannot be related to the IMU and is dropped). An
         anchor newer than the newest orientation sample (the filter's output is late) waits for
         the orientation to reach its stamp.
@@ -144,6 +146,7 @@ class PoseFusion:
         estimate instead of being averaged with it again — which would also filter its rotation
         and position apart, where the edges fix them together (a yaw traded against a sideways
         shift that fits the same lines)."""
+        stamp_ns += self._camera_offset_ns
         if not self._orientation or stamp_ns < self._orientation.first_ns:
             self.anchors_rejected += 1
             return False
