@@ -141,7 +141,8 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
     for frame in frames:
         image = cv2.imdecode(frame.jpeg, cv2.IMREAD_COLOR)
         coarse = _coarse(frame, rng)
-        result = estimator.estimate(image, camera, candidates.near(coarse.position_map_m), coarse)
+        doors = candidates.near(coarse.position_map_m, coarse.position_sigma_m)
+        result = estimator.estimate(image, camera, doors, coarse)
         ms.append(result.latency_ms)
         if result.success:
             pos_err.append(float(np.linalg.norm(result.t_map_from_cam[:3, 3] - frame.p_map_cam_m)))

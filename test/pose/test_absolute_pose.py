@@ -8,6 +8,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+import shapely
 
 from cityar_ros.camera_model import CameraModel
 from cityar_ros.rigid_transform import invert_rigid
@@ -112,6 +113,22 @@ def test_a_learned_box_is_no_pnp_target(view):
     with pytest.raises(TrackerError, match="learned stage only"):
         associate([box], [DOOR_A], k, None, CoarsePose())
     assert associate([box, detections[0]], [DOOR_A], k, None, CoarsePose()).detection_index == 1
+
+
+def test_a_door_in_the_inner_corner_of_an_l_shaped_building_is_seen_from_its_yard(view):
+    """The free-space test reads the building's footprint, not its bounding box: from the yard
+    of an L (inside the box, outside the building) its exterior door is seen; from inside the
+    building it is not."""
+    k, truth, detections = view
+    # The building lies behind the door's wall (y < 0) and, east of the door, a wing runs
+    # north past the camera (x 3–8 m, y 0–8 m).
+    footprint = shapely.Polygon([(-6, -8), (8, -8), (8, 8), (3, 8), (3, 0), (-6, 0)])
+    door = CandidateDoor("a", DOOR_A.corners_map_m, NORMAL, footprint, camera_in_space=False)
+    coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))
+    assert associate(detections, [door], k, None, coarse).door.door_id == "a"
+    boxed = replace(door, space_map_xy=shapely.box(*footprint.bounds))
+    with pytest.raises(TrackerError, match="free space"):
+        associate(detections, [boxed], k, None, coarse)
 
 
 def test_door_seen_from_behind_is_rejected(view):

@@ -63,8 +63,7 @@ def test_from_inside_the_room_the_door_faces_the_camera_with_the_rooms_edges(
     assert face.door_id == DOOR_ID
     assert float((camera - centre) @ face.normal_map) > 0
     assert face.camera_in_space
-    assert face.space_box_map_m is not None
-    assert np.all(face.space_box_map_m[0] <= camera) and np.all(camera <= face.space_box_map_m[1])
+    assert face.space_map_xy is not None and face.in_space(camera)
     room_edges = candidates.store.room_edges(ROOM_ID)
     assert face.edges_map_m is not None
     np.testing.assert_allclose(face.edges_map_m[:4], _outline(face.corners_map_m))
@@ -153,3 +152,14 @@ def test_an_unreadable_database_is_a_tracker_error_naming_it(tmp_path: Path) -> 
     missing = tmp_path / "missing.sqlite"
     with pytest.raises(TrackerError, match=r"missing\.sqlite"):
         DoorCandidates(str(missing), RADIUS_M)
+
+
+def test_a_coarse_position_near_the_doors_plane_leaves_both_faces(
+    candidates: DoorCandidates,
+) -> None:
+    """1 m in front of the door with a σ of 3 m the position may be on either side: both
+    faces are candidates; with σ 0.3 m, or 8 m away with σ 3 m, only the side it is on."""
+    near = _room_side(candidates, 1.0)
+    assert len(candidates.near(near, position_sigma_m=3.0)) == 2
+    assert len(candidates.near(near, position_sigma_m=0.3)) == 1
+    assert len(candidates.near(_room_side(candidates, 8.0), position_sigma_m=3.0)) == 1

@@ -98,3 +98,45 @@ def test_edges_seen_replace_the_hidden_side() -> None:
     np.testing.assert_allclose(seen[1], door_outline[1] + REVEAL_M * NORMAL)
     np.testing.assert_allclose(seen[[0, 2, 3]], door_outline[[0, 2, 3]])
     np.testing.assert_allclose(seen[4], floor_line[0])
+
+
+def _hole_quad_px(t_cam_from_map: np.ndarray, on_hole: list[int]) -> np.ndarray:
+    """What a detector outlines when it takes the ``on_hole`` sides at the hole's edge (the wall
+    against the jamb) where their jamb is in view: each corner where its two sides' projected
+    lines (door edge or hole edge) meet."""
+    visible = OpeningObservation(DOOR, NORMAL, REVEAL_M, np.zeros((4, 2)))
+    camera = np.linalg.inv(t_cam_from_map)[:3, 3]
+    hole = visible.occluded_sides(camera)
+    hole[on_hole] = True
+    sides = np.stack([DOOR, np.roll(DOOR, -1, axis=0)], axis=1)
+    sides[hole] += REVEAL_M * NORMAL
+    lines = [np.cross(*np.hstack([_project(t_cam_from_map, s), np.ones((2, 1))])) for s in sides]
+    corners = [np.cross(lines[(i - 1) % 4], lines[i]) for i in range(4)]
+    return np.array([c[:2] / c[2] for c in corners])
+
+
+@pytest.mark.parametrize(
+    ("position", "on_hole"),
+    [
+        ([2.0, 2.5, 1.4], [1]),  # the far jamb's outer edge taken (the sample LOD3 facade)
+        ([-2.5, 3.0, 1.5], [0, 2, 3]),  # the whole hole in the wall face
+        ([0.2, 3.0, 1.2], [0, 1, 2, 3]),  # from in front: every jamb in view, the hole taken
+    ],
+)
+def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
+    """Where a jamb faces the camera its side shows two edges, the door's and the hole's a
+    strip further out; a quadrilateral on the hole's is read as such and the pose is exact,
+    where reading it as the door's tilts the pose by degrees."""
+    truth = look_at(np.array(position, float), np.array([0.0, 0.0, 1.0]))
+    quad_px = _hole_quad_px(truth, on_hole)
+    door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
+    coarse = CoarsePose(down_in_camera(truth))
+    plain = OpeningObservation(DOOR, NORMAL, REVEAL_M, quad_px)
+    misread, _ = plain.solve(truth, K, None, 0.7, coarse.gravity_down_cam)
+    assert max(np.array(pose_errors(misread, truth)) / [0.02, 0.3]) > 1.0
+    chosen = associate([Door(quad_px, 0.9)], [door], K, None, coarse)
+    position_m, rotation_deg = pose_errors(chosen.solution.t_cam_from_map, truth)
+    assert position_m < 0.005 and rotation_deg < 0.05
+    camera = np.linalg.inv(chosen.solution.t_cam_from_map)[:3, 3]
+    read = chosen.opening.hole_sides(camera)
+    assert read[on_hole].all()

@@ -165,7 +165,7 @@ class AbsolutePoseEstimator:
             result.latency_ms = (time.perf_counter() - start) * 1000.0
             return result
         corners_px = chosen.corners_px
-        opening = chosen.door.observed_as(corners_px)
+        opening = chosen.opening
         # The association's pose is its best IPPE branch (already past a reveal).
         t_cam_from_map = chosen.solution.t_cam_from_map
         n_points = 4

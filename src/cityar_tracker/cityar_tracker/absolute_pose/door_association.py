@@ -15,8 +15,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
 
 from cityar_tracker.absolute_pose.door_detector import Door
 from cityar_tracker.absolute_pose.pnp import PnPSolution, gravity_error_rad, solve_pnp
@@ -29,21 +32,37 @@ class CandidateDoor:
     """A model door: gml:id and its corners (4×3, map, m; TL, TR, BR, BL seen from the side
     ``normal_map`` points to).
 
-    ``space_box_map_m`` (2×3: min, max corner, map, m), when given, is the box of the room (or
-    building) the door belongs to, and ``camera_in_space`` says on which side of it a camera
-    seeing this face stands: inside for the face turned to the room, outside for the other. A
-    door is seen mirrored from its far side, so this free-space test is what tells the two faces
-    apart when no coarse position or absolute heading is known. ``reveal_m`` is how far the door
+    ``space_map_xy`` (a shapely geometry, map xy, m), when given, is the plan of the space the
+    door belongs to (its room's box, else its building's footprint: a box would hold the yard of
+    an L-shaped building), and ``camera_in_space`` says on which side of it a camera seeing this
+    face stands: inside for the face turned to the room, outside for the other. A door is seen
+    mirrored from its far side, so this free-space test is what tells the two faces apart when
+    no coarse position or absolute heading is known. ``reveal_m`` is how far the door
     sits back in its wall on this side; ``edges_map_m`` (S×2×3, map, m) the model segments a
     camera on this side sees around the door (for support and edge refinement)."""
 
     door_id: str
     corners_map_m: np.ndarray
     normal_map: np.ndarray
-    space_box_map_m: np.ndarray | None = None
+    space_map_xy: BaseGeometry | None = None
     camera_in_space: bool = True
     reveal_m: float = 0.0
     edges_map_m: np.ndarray | None = None
+
+    def in_space(self, position_map_m: np.ndarray) -> bool:
+        """Is the position (map, m; its xy) within ``SPACE_MARGIN_M`` of the door's space?
+        True when the door has none."""
+        if self._space_grown is None:
+            return True
+        return bool(shapely.contains_xy(self._space_grown, *np.asarray(position_map_m)[:2]))
+
+    @cached_property
+    def _space_grown(self) -> BaseGeometry | None:
+        if self.space_map_xy is None:
+            return None
+        grown = self.space_map_xy.buffer(SPACE_MARGIN_M)
+        shapely.prepare(grown)
+        return grown
 
     def observed_as(self, corners_px: np.ndarray) -> OpeningObservation:
         """This face of the door matched to an image quadrilateral (4×2 px)."""
@@ -67,11 +86,13 @@ class CoarsePose:
 @dataclass(frozen=True)
 class Association:
     """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
-    its PnP pose and the cost terms (σ-normalised)."""
+    how the quadrilateral reads on the door (``opening``: which sides are the wall hole's), its
+    PnP pose and the cost terms (σ-normalised)."""
 
     detection_index: int
     corners_px: np.ndarray
     door: CandidateDoor
+    opening: OpeningObservation
     solution: PnPSolution
     cost: float
     terms: dict[str, float]
@@ -96,8 +117,12 @@ HAND_HEIGHT_ABOVE_SILL_M = (0.5, 2.5)
 # heading (σ ≈ 25–35° indoors) this still rejects a door seen mirrored, from its other face.
 HEADING_GATE_SIGMA = 3.0
 # Levenberg–Marquardt steps per visibility round when a hypothesis is re-solved past a reveal:
-# enough to rank it (the chosen one is refined further).
-REVEAL_LM_STEPS = 8
+# 8 left a 20 cm reveal seen at 45° at 2 px RMS, 30 reach its 0.1 px (the chosen one is refined
+# further).
+REVEAL_LM_STEPS = 30
+# A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
+# its side is not re-read as the hole's.
+MIN_JAMB_PX = 1.0
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
 SPACE_MARGIN_M = 0.3
 
@@ -165,9 +190,10 @@ def associate(
             # Gate on the corner pose first (a reveal moves it by centimetres, not metres): only
             # a plausible hypothesis pays for the re-solve past the reveal.
             _, reason = _terms(solution, door, coarse, pixel_sigma_px, fit_gate=False)
+            opening = door.observed_as(quad)
             if not reason:
-                solution = _seen_past_the_reveal(
-                    solution, door.observed_as(quad), k, dist, coarse, pixel_sigma_px
+                solution, opening = _seen_past_the_reveal(
+                    solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
             if reason:
@@ -175,7 +201,7 @@ def associate(
                 continue
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            plausible.append(Association(index, quad, door, solution, 0.0, terms))
+            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms))
     if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
@@ -196,32 +222,47 @@ def _seen_past_the_reveal(
     dist: np.ndarray | None,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-) -> PnPSolution:
+) -> tuple[PnPSolution, OpeningObservation]:
     """The corner pose re-solved with the sides a recessed door shows from where it puts the
-    camera (unchanged when the door is flush or nothing of it is hidden)."""
-    camera = solution.t_map_from_cam[:3, 3]
-    if not opening.occluded_sides(camera).any():
-        return solution
-    t_cam_from_map, _ = opening.solve(
-        solution.t_cam_from_map,
-        k,
-        dist,
-        pixel_sigma_px,
-        coarse.gravity_down_cam,
-        coarse.gravity_sigma_rad,
-        iterations=REVEAL_LM_STEPS,
+    camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
+    hole's edge instead of the door's: the reading whose corners fit best, with its pose
+    (unchanged when the door is flush or shows no jamb and hides no side)."""
+    if opening.reveal_m <= 0.0:
+        return solution, opening
+
+    def solved(reading: OpeningObservation, start: np.ndarray) -> PnPSolution:
+        t_cam_from_map, _ = reading.solve(
+            start,
+            k,
+            dist,
+            pixel_sigma_px,
+            coarse.gravity_down_cam,
+            coarse.gravity_sigma_rad,
+            iterations=REVEAL_LM_STEPS,
+        )
+        g_err = (
+            float("nan")
+            if coarse.gravity_down_cam is None
+            else gravity_error_rad(t_cam_from_map, coarse.gravity_down_cam)
+        )
+        return replace(
+            solution,
+            t_cam_from_map=t_cam_from_map,
+            rms_px=reading.rms_px(t_cam_from_map, k, dist),
+            gravity_error_rad=g_err,
+        )
+
+    if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
+        solution = solved(opening, solution.t_cam_from_map)
+    jambs = np.flatnonzero(
+        opening.jambs_in_view_px(solution.t_cam_from_map, k, dist) >= MIN_JAMB_PX
     )
-    g_err = (
-        float("nan")
-        if coarse.gravity_down_cam is None
-        else gravity_error_rad(t_cam_from_map, coarse.gravity_down_cam)
-    )
-    return replace(
-        solution,
-        t_cam_from_map=t_cam_from_map,
-        rms_px=opening.rms_px(t_cam_from_map, k, dist),
-        gravity_error_rad=g_err,
-    )
+    best = (solution, opening)
+    for reading in opening.readings(jambs)[1:]:
+        candidate = solved(reading, solution.t_cam_from_map)
+        if candidate.rms_px < best[0].rms_px:
+            best = (candidate, reading)
+    return best
 
 
 def _terms(
@@ -238,14 +279,8 @@ def _terms(
         return {}, "camera behind the door"
     if fit_gate and solution.rms_px > MAX_RMS_PX:
         return {}, "corners do not fit the door's shape"
-    if door.space_box_map_m is not None:
-        lo, hi = (
-            door.space_box_map_m[0, :2] - SPACE_MARGIN_M,
-            door.space_box_map_m[1, :2] + SPACE_MARGIN_M,
-        )
-        inside = bool(np.all(position[:2] >= lo) and np.all(position[:2] <= hi))
-        if inside != door.camera_in_space:
-            return {}, "camera not in the free space this face of the door is seen from"
+    if door.space_map_xy is not None and door.in_space(position) != door.camera_in_space:
+        return {}, "camera not in the free space this face of the door is seen from"
     height = float(position[2] - door.corners_map_m[:, 2].min())
     if not HAND_HEIGHT_ABOVE_SILL_M[0] <= height <= HAND_HEIGHT_ABOVE_SILL_M[1]:
         return {}, "camera not at a hand-held height above the door's sill"

@@ -1,6 +1,6 @@
 """The model doors an absolute pose run may see: read once from the city store, deduplicated,
-each face (the side a camera stands on) built on first use with its corners, reveal, room box
-and the model edges around it. ROS-free: the node shell builds one at start-up.
+each face (the side a camera stands on) built on first use with its corners, reveal, free space
+(room box or building footprint) and the model edges around it. ROS-free: the node shell builds one at start-up.
 
 Everything is in ``map`` (m): the store's model CRS minus the database's origin.
 """
@@ -11,11 +11,18 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
 
 from cityar_store.city_store import CityStore, Door
 from cityar_store.errors import StoreError
-from cityar_tracker.absolute_pose.door_association import CandidateDoor
+from cityar_tracker.absolute_pose.door_association import SPACE_MARGIN_M, CandidateDoor
 from cityar_tracker.errors import TrackerError
+
+# A coarse position nearer a door's plane than this many of its σ does not tell its faces apart.
+FACE_SIDE_SIGMAS = 2.0
+# How far in front of a door's face (past the doorway's slack, m) the side it faces is probed.
+FACE_PROBE_M = 0.5
 
 
 class DoorCandidates:
@@ -46,17 +53,19 @@ class DoorCandidates:
         self.edge_radius_m = edge_radius_m
         self.openings = openings
         self._cache: dict[tuple[str, int], CandidateDoor] = {}
-        self._space_boxes = {d.gml_id: self._space_box(d) for d in self.doors}
         self._rooms = {d.gml_id: d.room_id for d in self.doors if d.room_id}
+        self._room_boxes = {
+            door_id: box
+            for door_id, room in self._rooms.items()
+            if (box := self._box_of(room)) is not None
+        }
+        self._spaces = {d.gml_id: self._space(d) for d in self.doors}
         self._room_edge_cache: dict[str, np.ndarray] = {}
 
-    def _space_box(self, door: Door) -> np.ndarray | None:
-        """The box (2×3, map) of the room the door belongs to, else of its building."""
-        owner = door.room_id or door.building_id
-        if not owner:
-            return None
+    def _box_of(self, gml_id: str) -> np.ndarray | None:
+        """The bounding box (2×3: min, max corner, map, m) of a store object, None if unknown."""
         try:
-            info = self.store.object_info(owner).info
+            info = self.store.object_info(gml_id).info
             box = np.array(
                 [[info[f"min_{a}"] for a in "xyz"], [info[f"max_{a}"] for a in "xyz"]],
                 dtype=np.float64,
@@ -65,10 +74,28 @@ class DoorCandidates:
             return None
         return box - self.store.origin_model_m
 
-    def near(self, position_map_m: np.ndarray | None) -> list[CandidateDoor]:
-        """Candidate doors with their corners as seen from the camera's side. Without a coarse
-        position the side is unknown: both faces of every door are candidates (a door is seen
-        from either side, mirrored) and the association decides."""
+    def _space(self, door: Door) -> BaseGeometry | None:
+        """The plan (map xy) of the space a door belongs to: its room's box, else its
+        building's footprint; None when neither is known."""
+        box = self._room_boxes.get(door.gml_id)
+        if box is not None:
+            return shapely.box(*box[0, :2], *box[1, :2])
+        if not door.building_id:
+            return None
+        try:
+            footprints = self.store.footprints([door.building_id])
+        except StoreError:
+            return None
+        return shapely.union_all([f.polygon_map for f in footprints]) if footprints else None
+
+    def near(
+        self, position_map_m: np.ndarray | None, position_sigma_m: float = 0.0
+    ) -> list[CandidateDoor]:
+        """Candidate doors with their corners as seen from the camera's side. The side is
+        unknown without a coarse position, and also where the position is within
+        ``FACE_SIDE_SIGMAS`` of its σ (``position_sigma_m``, m) of the door's plane (a camera at
+        a grazing angle, a GNSS fix off by metres): then both faces of the door are candidates
+        (a door is seen from either side, mirrored) and the association decides."""
         out = []
         for door in self.doors:
             centre = door.corners.corners_map_m.mean(axis=0)
@@ -78,8 +105,11 @@ class DoorCandidates:
                 continue
             if float(np.linalg.norm(centre - position_map_m)) > self.radius_m:
                 continue
-            side = 1 if float((position_map_m - centre) @ normal) >= 0 else -1
-            out.append(self._face(door.gml_id, centre, normal, side))
+            ahead_m = float((position_map_m - centre) @ normal)
+            if abs(ahead_m) < FACE_SIDE_SIGMAS * position_sigma_m:
+                out += [self._face(door.gml_id, centre, normal, side) for side in (1, -1)]
+            else:
+                out.append(self._face(door.gml_id, centre, normal, 1 if ahead_m >= 0 else -1))
         return out
 
     def _face(
@@ -88,18 +118,17 @@ class DoorCandidates:
         key = (gml_id, side)
         if key not in self._cache:
             corners = self.store.opening_corners(gml_id, centre + side * normal)
-            box = self._space_boxes.get(gml_id)
-            into_space = True
-            if box is not None:
-                into_space = float((box.mean(axis=0) - centre) @ corners.normal_map) > 0.0
             door = CandidateDoor(
                 gml_id,
                 corners.corners_map_m,
                 corners.normal_map,
-                box,
-                into_space,
-                self.store.opening_reveal_m(gml_id, corners.normal_map),
+                self._spaces.get(gml_id),
+                reveal_m=self.store.opening_reveal_m(gml_id, corners.normal_map),
             )
+            # This face is turned to the door's space when a point in front of it, past the
+            # doorway's slack, lies in the space.
+            ahead = centre + (SPACE_MARGIN_M + FACE_PROBE_M) * corners.normal_map
+            door = replace(door, camera_in_space=door.in_space(ahead))
             if self.edge_radius_m is not None:
                 door = replace(door, edges_map_m=self.edges_around(door, self.edge_radius_m))
             self._cache[key] = door
@@ -133,7 +162,7 @@ class DoorCandidates:
         do; None outside every room."""
         best, best_volume = None, math.inf
         for door_id, room in self._rooms.items():
-            box = self._space_boxes.get(door_id)
+            box = self._room_boxes.get(door_id)
             if box is None or not np.all((box[0] <= position_map_m) & (position_map_m <= box[1])):
                 continue
             volume = float(np.prod(box[1] - box[0]))

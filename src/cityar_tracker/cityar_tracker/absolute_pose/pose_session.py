@@ -130,10 +130,9 @@ class AbsolutePoseSession:
     ) -> AbsolutePose:
         """A door fix on the frame (BGR, distorted as ``camera`` says) taken at ``stamp_ns``,
         among the doors around the coarse position, or on ``door_id`` alone when given."""
-        doors = self.candidates.near(self.position_map_m)
-        return self.estimator.estimate(
-            image_bgr, camera, doors, self.coarse_pose(stamp_ns), door_id or None
-        )
+        coarse = self.coarse_pose(stamp_ns)
+        doors = self.candidates.near(coarse.position_map_m, coarse.position_sigma_m)
+        return self.estimator.estimate(image_bgr, camera, doors, coarse, door_id or None)
 
     def track(
         self,

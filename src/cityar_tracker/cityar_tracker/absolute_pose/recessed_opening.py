@@ -11,13 +11,18 @@ its own edge (the jamb on that side faces the camera) or the wall hole's edge in
 visible door edges is a point correspondence, any other corner is held by its two sides as
 point-to-line distances (the image corner is where the two projected lines meet).
 
+Where a jamb faces the camera the image shows two edges on that side, the door's and, a strip
+further out, the hole's; a detector may outline either (the hole's is often the stronger: wall
+against jamb). ``on_hole`` says which sides of the quadrilateral are the hole's although their
+jamb is in view; the association tries the readings and keeps the one the corners fit best.
+
 Sides are numbered from the corners TL TR BR BL: 0 top (TL→TR), 1 right, 2 bottom, 3 left.
 Frames: map (m), camera_optical, pixels of an undistorted image; poses ``t_cam_from_map``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import cv2
@@ -40,6 +45,41 @@ class OpeningObservation:
     normal_map: np.ndarray
     reveal_m: float
     corners_px: np.ndarray
+    on_hole: tuple[bool, bool, bool, bool] = (False, False, False, False)
+
+    def hole_sides(self, camera_map_m: np.ndarray) -> np.ndarray:
+        """Per side (4 bool): is the quadrilateral's side the wall hole's edge (hidden door
+        edge, or read so by ``on_hole``)?"""
+        if self.reveal_m <= 0.0:
+            return np.zeros(4, bool)
+        return self.occluded_sides(camera_map_m) | np.asarray(self.on_hole, bool)
+
+    def readings(self, sides: np.ndarray) -> list[OpeningObservation]:
+        """This observation read with each subset of ``sides`` (indices) taken as the hole's
+        edge; the first is the plain reading (none)."""
+        out = []
+        for mask in range(1 << len(sides)):
+            on_hole = np.zeros(4, bool)
+            on_hole[[s for b, s in enumerate(sides) if mask >> b & 1]] = True
+            out.append(replace(self, on_hole=tuple(bool(v) for v in on_hole)))
+        return out
+
+    def jambs_in_view_px(
+        self, t_cam_from_map: np.ndarray, k: np.ndarray, dist: np.ndarray | None
+    ) -> np.ndarray:
+        """Per side (4, px): how wide the jamb shows in the image, between the door's edge and
+        the hole's (at the sides' midpoints); 0 where it is hidden or the door is flush."""
+        if self.reveal_m <= 0.0:
+            return np.zeros(4)
+        corners = np.asarray(self.corners_map_m, np.float64)
+        mid = 0.5 * (corners + np.roll(corners, -1, axis=0))
+        ends = np.concatenate([mid, mid + self.reveal_m * np.asarray(self.normal_map)])
+        rvec = cv2.Rodrigues(t_cam_from_map[:3, :3])[0]
+        uv, _ = cv2.projectPoints(ends, rvec, t_cam_from_map[:3, 3], k, _dist(dist))
+        uv = uv.reshape(2, 4, 2)
+        width = np.linalg.norm(uv[1] - uv[0], axis=1)
+        width[self.occluded_sides(invert_rigid(t_cam_from_map)[:3, 3])] = 0.0
+        return width
 
     def occluded_sides(self, camera_map_m: np.ndarray) -> np.ndarray:
         """Per side (4 bool): is the door's edge hidden by the wall in front of it? It is when
@@ -66,9 +106,8 @@ class OpeningObservation:
         """The four sides (4×2×3, map m) that bound what the camera sees of the opening."""
         corners = np.asarray(self.corners_map_m, np.float64)
         front = self.reveal_m * np.asarray(self.normal_map, np.float64)
-        hidden = self.occluded_sides(camera_map_m)
         sides = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
-        sides[hidden] += front
+        sides[self.hole_sides(camera_map_m)] += front
         return sides
 
     def problem(
@@ -84,8 +123,13 @@ class OpeningObservation:
         """The least-squares problem of this observation with the sides visible from the
         camera of ``t_cam_from_map``; ``extra`` adds residuals (e.g. edge samples)."""
         camera = invert_rigid(t_cam_from_map)[:3, 3]
-        hidden = self.occluded_sides(camera)
+        hidden = self.hole_sides(camera)
         corners_px = np.asarray(self.corners_px, np.float64)
+        corners_map_m = np.asarray(self.corners_map_m, np.float64)
+        if hidden.all():
+            # The whole hole outlined: its corners are points, in the wall's face.
+            corners_map_m = corners_map_m + self.reveal_m * np.asarray(self.normal_map)
+            hidden = np.zeros(4, bool)
         as_point = ~(hidden | np.roll(hidden, 1))  # corner i lies between sides i−1 and i
         blocks = [] if extra is None else [extra]
         if not as_point.all():
@@ -99,7 +143,7 @@ class OpeningObservation:
                 _line_residuals(np.array(lines), np.array(targets), k, dist, pixel_sigma_px)
             )
         return PoseProblem(
-            np.asarray(self.corners_map_m, np.float64)[as_point],
+            corners_map_m[as_point],
             corners_px[as_point],
             k,
             dist,
@@ -125,12 +169,12 @@ class OpeningObservation:
         solved."""
         current = t_cam_from_map
         for _ in range(MAX_VISIBILITY_ROUNDS):
-            before = self.occluded_sides(invert_rigid(current)[:3, 3])
+            before = self.hole_sides(invert_rigid(current)[:3, 3])
             problem = self.problem(
                 current, k, dist, pixel_sigma_px, gravity_down_cam, gravity_sigma_rad, extra
             )
             current, _ = problem.solve(current, iterations)
-            if np.array_equal(before, self.occluded_sides(invert_rigid(current)[:3, 3])):
+            if np.array_equal(before, self.hole_sides(invert_rigid(current)[:3, 3])):
                 break
         return current, problem
 
@@ -154,6 +198,10 @@ class OpeningObservation:
         return float(np.sqrt(np.mean(residuals**2) * 2.0)) if len(residuals) else 0.0
 
 
+def _dist(dist: np.ndarray | None) -> np.ndarray:
+    return np.zeros(5) if dist is None else np.asarray(dist, np.float64)
+
+
 def _line_residuals(
     lines_map_m: np.ndarray,
     targets_px: np.ndarray,
@@ -165,7 +213,7 @@ def _line_residuals(
     Jacobian: for a line through p1, p2 and a point whose foot is at p1 + t (p2 − p1), the
     distance moves by −n·((1 − t) dp1 + t dp2), n the line's unit normal."""
     ends = np.ascontiguousarray(lines_map_m.reshape(-1, 3))
-    d = np.zeros(5) if dist is None else np.asarray(dist, np.float64)
+    d = _dist(dist)
 
     def extra(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # Plain arithmetic on the few lines: einsum and norm cost more than the projection.
