@@ -20,7 +20,8 @@ tuned on, LOD3 facades with reveals, plinths, single and double doors, LOD2 neig
 Detectors: the default (edges confirmed by the learned stage) and the edge stage alone.
 
 Run: ``make bench`` or ``.venv/bin/pytest test/bench/bench_absolute_pose_models.py -s -o
-addopts="" -o python_files="bench_*.py"``; ``CITYAR_SEEDS=11,12`` picks seeds. Prints tables;
+addopts="" -o python_files="bench_*.py"``; ``CITYAR_SEEDS=11,12`` picks seeds,
+``CITYAR_POSE_CONFIGS=1`` the configurations (by position in ``ALL_CONFIGS``). Prints tables;
 asserts nothing.
 """
 
@@ -173,7 +174,7 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
 
 # Without and with the uncertainty limits of a fix (AbsolutePoseConfig's defaults), with the
 # default detector and with its edge stage alone.
-CONFIGS = (
+ALL_CONFIGS = (
     (
         "no σ limit",
         AbsolutePoseConfig(max_position_sigma_m=0.0, max_rotation_sigma_deg=0.0),
@@ -181,6 +182,10 @@ CONFIGS = (
     ),
     ("σ limits", AbsolutePoseConfig(), DoorDetectorConfig()),
     ("σ limits, edges only", AbsolutePoseConfig(), DoorDetectorConfig(door_net=False)),
+)
+# CITYAR_POSE_CONFIGS picks some by their position (0, 1, 2), e.g. "1": the default alone.
+CONFIGS = tuple(
+    ALL_CONFIGS[int(i)] for i in os.environ.get("CITYAR_POSE_CONFIGS", "0,1,2").split(",") if i
 )
 
 
@@ -239,6 +244,8 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
     )
     print("|---|---|---|---|---|")
     for kind, parts in unlimited.items():
+        if not parts:
+            continue
         sigma_m, sigma_deg, rms = np.concatenate(parts, axis=1)
         print(
             f"| {kind.removesuffix('_fixes')} | {len(rms)} | {_percentiles(sigma_m)} | {_percentiles(sigma_deg)} "

@@ -140,3 +140,24 @@ def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
     camera = np.linalg.inv(chosen.solution.t_cam_from_map)[:3, 3]
     read = chosen.opening.hole_sides(camera)
     assert read[on_hole].all()
+
+
+@pytest.mark.parametrize("position", [[-2.0, 4.0, 1.5], [1.5, 3.0, 1.4], [0.3, 5.0, 1.6]])
+def test_a_flush_door_outlined_by_its_casing_is_read_so(position) -> None:
+    """A quadrilateral on the outer edge of an 8 cm casing (posts and top; the frame stands on
+    the floor) is read as the door grown by a casing, within the widths tried, and the pose
+    comes out within a centimetre and a tenth of a degree; the door's own outline, with corner
+    noise, is read plain."""
+    truth = look_at(np.array(position, float), np.array([0.0, 0.0, 1.0]))
+    door = CandidateDoor("d", DOOR, NORMAL)
+    coarse = CoarsePose(down_in_camera(truth))
+    cased = OpeningObservation(DOOR, NORMAL, 0.0, np.zeros((4, 2)), casing_m=0.08)
+    quad_px = _project(truth, cased.outline_corners_map_m)
+    misread = solve_pnp(DOOR, quad_px, K, gravity_down_cam=down_in_camera(truth))
+    assert max(np.array(pose_errors(misread.t_cam_from_map, truth)) / [0.02, 0.3]) > 1.0
+    chosen = associate([Door(quad_px, 0.9)], [door], K, None, coarse)
+    position_m, rotation_deg = pose_errors(chosen.solution.t_cam_from_map, truth)
+    assert position_m < 0.01 and rotation_deg < 0.1
+    assert chosen.opening.casing_m == pytest.approx(0.08, abs=0.011)
+    noisy = _project(truth, DOOR) + np.random.default_rng(4).normal(0.0, 0.3, (4, 2))
+    assert associate([Door(noisy, 0.9)], [door], K, None, coarse).opening.casing_m == 0.0

@@ -125,7 +125,14 @@ class AbsolutePoseEstimator:
         # undistorted image (same K, no distortion); report detections in input pixels.
         distorted_camera = camera
         image, camera = self.undistort(image, camera)
-        detection = self.detector.detect(image, camera_matrix=camera.k)
+        # The candidates' own shapes widen the detector's (a double door is squatter than a
+        # single door's 1.5–4 height / width).
+        aspects = [d.aspect for d in doors if door_id is None or d.door_id == door_id]
+        detection = self.detector.detect(
+            image,
+            camera_matrix=camera.k,
+            door_aspects=(min(aspects), max(aspects)) if aspects else None,
+        )
         reported = [
             Door(
                 _distort(d.corners_px, distorted_camera),

@@ -49,6 +49,13 @@ class CandidateDoor:
     reveal_m: float = 0.0
     edges_map_m: np.ndarray | None = None
 
+    @property
+    def aspect(self) -> float:
+        """Height / width of the door (its posts' and its top and bottom's mean lengths)."""
+        c = np.asarray(self.corners_map_m, np.float64)
+        sides = np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)  # top, right, bottom, left
+        return float((sides[1] + sides[3]) / max(sides[0] + sides[2], 1e-9))
+
     def in_space(self, position_map_m: np.ndarray) -> bool:
         """Is the position (map, m; its xy) within ``SPACE_MARGIN_M`` of the door's space?
         True when the door has none."""
@@ -123,6 +130,10 @@ REVEAL_LM_STEPS = 30
 # A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
 # its side is not re-read as the hole's.
 MIN_JAMB_PX = 1.0
+# Casing widths (m) a flush door's quadrilateral is also read with (architraves and frames:
+# 3-15 cm), and the χ² drop of the corners that takes a casing reading over the plain one.
+CASING_WIDTHS_M = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
+CASING_MIN_GAIN = 4.0
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
 SPACE_MARGIN_M = 0.3
 
@@ -187,12 +198,12 @@ def associate(
             except TrackerError:
                 rejected["no pose"] = rejected.get("no pose", 0) + 1
                 continue
-            # Gate on the corner pose first (a reveal moves it by centimetres, not metres): only
-            # a plausible hypothesis pays for the re-solve past the reveal.
-            _, reason = _terms(solution, door, coarse, pixel_sigma_px, fit_gate=False)
+            # Gate on the corner pose first with the gates a reading of the corners (reveal,
+            # casing) cannot move by metres: only a plausible hypothesis pays for the readings.
+            _, reason = _terms(solution, door, coarse, pixel_sigma_px, shape_gates=False)
             opening = door.observed_as(quad)
             if not reason:
-                solution, opening = _seen_past_the_reveal(
+                solution, opening = _best_reading(
                     solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
@@ -215,7 +226,7 @@ def associate(
     )
 
 
-def _seen_past_the_reveal(
+def _best_reading(
     solution: PnPSolution,
     opening: OpeningObservation,
     k: np.ndarray,
@@ -223,12 +234,13 @@ def _seen_past_the_reveal(
     coarse: CoarsePose,
     pixel_sigma_px: float,
 ) -> tuple[PnPSolution, OpeningObservation]:
-    """The corner pose re-solved with the sides a recessed door shows from where it puts the
+    """The reading of the quadrilateral on the door whose corners fit best, with its pose.
+
+    A recessed door: the corner pose re-solved with the sides it shows from where it puts the
     camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
-    hole's edge instead of the door's: the reading whose corners fit best, with its pose
-    (unchanged when the door is flush or shows no jamb and hides no side)."""
-    if opening.reveal_m <= 0.0:
-        return solution, opening
+    hole's edge instead of the door's. A flush door: read as outlined by a casing of each of
+    ``CASING_WIDTHS_M``, kept only when that lowers the corners' χ² by ``CASING_MIN_GAIN``
+    (one more parameter fits any noise a little better)."""
 
     def solved(reading: OpeningObservation, start: np.ndarray) -> PnPSolution:
         t_cam_from_map, _ = reading.solve(
@@ -252,6 +264,26 @@ def _seen_past_the_reveal(
             gravity_error_rad=g_err,
         )
 
+    if opening.reveal_m <= 0.0:
+        readings = [replace(opening, casing_m=w) for w in CASING_WIDTHS_M]
+        fits = [solved(r, solution.t_cam_from_map) for r in readings]
+        i = int(np.argmin([f.rms_px for f in fits]))
+        if 0 < i < len(fits) - 1:
+            # The corners' χ² is near quadratic in the width: its vertex through the best
+            # and its neighbours.
+            w, e = (
+                np.array(CASING_WIDTHS_M[i - 1 : i + 2]),
+                [f.rms_px**2 for f in fits[i - 1 : i + 2]],
+            )
+            a, b, _ = np.polyfit(w, e, 2)
+            if a > 0.0:
+                reading = replace(opening, casing_m=float(np.clip(-b / (2 * a), w[0], w[2])))
+                vertex = solved(reading, fits[i].t_cam_from_map)
+                if vertex.rms_px < fits[i].rms_px:
+                    readings[i], fits[i] = reading, vertex
+        # χ² of the four corners (two residuals each) at the corners' σ.
+        gain = 4.0 * (solution.rms_px**2 - fits[i].rms_px ** 2) / pixel_sigma_px**2
+        return (fits[i], readings[i]) if gain >= CASING_MIN_GAIN else (solution, opening)
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
     jambs = np.flatnonzero(
@@ -270,24 +302,27 @@ def _terms(
     door: CandidateDoor,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-    fit_gate: bool = True,
+    shape_gates: bool = True,
 ) -> tuple[dict[str, float], str | None]:
+    """The cost terms of a hypothesis, or why it is none. ``shape_gates`` False leaves out the
+    gates a reading of the corners moves by more than centimetres and a degree (their fit, the
+    camera's height and tilt: a casing read as the door's edge tilts a frontal pose far)."""
     t_map_from_cam = solution.t_map_from_cam
     position = t_map_from_cam[:3, 3]
     centre = door.corners_map_m.mean(axis=0)
     if float((position - centre) @ door.normal_map) <= 0.0:
         return {}, "camera behind the door"
-    if fit_gate and solution.rms_px > MAX_RMS_PX:
+    if shape_gates and solution.rms_px > MAX_RMS_PX:
         return {}, "corners do not fit the door's shape"
     if door.space_map_xy is not None and door.in_space(position) != door.camera_in_space:
         return {}, "camera not in the free space this face of the door is seen from"
     height = float(position[2] - door.corners_map_m[:, 2].min())
-    if not HAND_HEIGHT_ABOVE_SILL_M[0] <= height <= HAND_HEIGHT_ABOVE_SILL_M[1]:
+    if shape_gates and not HAND_HEIGHT_ABOVE_SILL_M[0] <= height <= HAND_HEIGHT_ABOVE_SILL_M[1]:
         return {}, "camera not at a hand-held height above the door's sill"
     terms = {"reprojection": (solution.rms_px / pixel_sigma_px) ** 2}
     if coarse.gravity_down_cam is not None:
         g = gravity_error_rad(solution.t_cam_from_map, coarse.gravity_down_cam)
-        if g > GRAVITY_GATE_SIGMA * coarse.gravity_sigma_rad:
+        if shape_gates and g > GRAVITY_GATE_SIGMA * coarse.gravity_sigma_rad:
             return {}, "pose disagrees with gravity"
         terms["gravity"] = (g / coarse.gravity_sigma_rad) ** 2
     if coarse.position_map_m is not None:

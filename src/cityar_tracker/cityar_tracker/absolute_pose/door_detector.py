@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -56,6 +56,9 @@ JOIN_SLIDES_PX = (-3.0, -1.5, 0.0, 1.5, 3.0)
 # (one bit each in a uint8 map).
 ORIENTATION_BINS = 8
 REMAP_MAX_ROWS = 32000
+# How far beyond the model doors' own height / width the shape tests reach when widened for
+# them: a corner off by a pixel or two on a far door moves the measured aspect by ~10 %.
+MODEL_ASPECT_SLACK = 1.15
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,21 @@ class DoorDetectorConfig:
     door_net_confirm_iou: float = 0.3
     door_net_box_min_score: float = 0.9
 
+    def holding(self, lowest_aspect: float, highest_aspect: float) -> DoorDetectorConfig:
+        """This configuration with the world and image aspect tests widened, where needed, to
+        hold doors of height / width ``lowest_aspect`` … ``highest_aspect`` (a double door
+        1.8 m wide: 1.2, under the single door's 1.5), with ``MODEL_ASPECT_SLACK`` beyond."""
+        low = min(self.min_metric_aspect, lowest_aspect / MODEL_ASPECT_SLACK)
+        high = max(self.max_metric_aspect, highest_aspect * MODEL_ASPECT_SLACK)
+        return replace(
+            self,
+            min_metric_aspect=low,
+            max_metric_aspect=high,
+            # The image aspect's floor keeps its ratio to the world's (a door seen from below
+            # looks squatter than it is).
+            min_aspect=min(self.min_aspect, low * self.min_aspect / self.min_metric_aspect),
+        )
+
 
 @dataclass(frozen=True)
 class Door:
@@ -212,13 +230,20 @@ class DoorDetector:
         self.config = config or DoorDetectorConfig()
         self._net = DoorNet(self.config.door_net_config) if self.config.door_net else None
 
-    def detect(self, image: np.ndarray, camera_matrix: np.ndarray | None = None) -> DetectionResult:
+    def detect(
+        self,
+        image: np.ndarray,
+        camera_matrix: np.ndarray | None = None,
+        door_aspects: tuple[float, float] | None = None,
+    ) -> DetectionResult:
         """Doors in ``image`` (H×W, H×W×1, H×W×3 BGR or H×W×4 BGRA uint8), best first.
         ``camera_matrix`` (3×3, px of ``image``): the calibration where known, for the
-        world-shape test; otherwise a phone's (``focal_rel``). TrackerError for an image of
-        another type."""
+        world-shape test; otherwise a phone's (``focal_rel``). ``door_aspects``: the lowest and
+        highest height / width of the doors expected (the model's candidates), which widen the
+        shape tests to hold them (:meth:`DoorDetectorConfig.holding`). TrackerError for an
+        image of another type."""
         start = time.perf_counter()
-        cfg = self.config
+        cfg = self.config if door_aspects is None else self.config.holding(*door_aspects)
         image = as_detector_image(image)
         height, width = image.shape[:2]
         scale = min(1.0, cfg.working_max_side_px / max(height, width, 1))

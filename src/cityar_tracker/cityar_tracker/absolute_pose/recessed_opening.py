@@ -15,6 +15,9 @@ Where a jamb faces the camera the image shows two edges on that side, the door's
 further out, the hole's; a detector may outline either (the hole's is often the stronger: wall
 against jamb). ``on_hole`` says which sides of the quadrilateral are the hole's although their
 jamb is in view; the association tries the readings and keeps the one the corners fit best.
+Likewise a door in a flush wall often has a casing (a frame a few centimetres wide around its
+posts and top, standing on the floor beside it) whose outer edge is the one outlined:
+``casing_m`` reads the quadrilateral as the door grown by that much.
 
 Sides are numbered from the corners TL TR BR BL: 0 top (TL→TR), 1 right, 2 bottom, 3 left.
 Frames: map (m), camera_optical, pixels of an undistorted image; poses ``t_cam_from_map``.
@@ -46,6 +49,20 @@ class OpeningObservation:
     reveal_m: float
     corners_px: np.ndarray
     on_hole: tuple[bool, bool, bool, bool] = (False, False, False, False)
+    casing_m: float = 0.0
+
+    @cached_property
+    def outline_corners_map_m(self) -> np.ndarray:
+        """The corners (4×3, map m) of what the quadrilateral outlines in the door's plane: the
+        door's, grown by ``casing_m`` on its posts and top."""
+        corners = np.asarray(self.corners_map_m, np.float64)
+        if self.casing_m <= 0.0:
+            return corners
+        right = corners[1] - corners[0]
+        up = corners[0] - corners[3]
+        right, up = right / np.linalg.norm(right), up / np.linalg.norm(up)
+        grow = np.array([-right + up, right + up, right, -right])
+        return corners + self.casing_m * grow
 
     def hole_sides(self, camera_map_m: np.ndarray) -> np.ndarray:
         """Per side (4 bool): is the quadrilateral's side the wall hole's edge (hidden door
@@ -104,7 +121,7 @@ class OpeningObservation:
 
     def visible_outline_map_m(self, camera_map_m: np.ndarray) -> np.ndarray:
         """The four sides (4×2×3, map m) that bound what the camera sees of the opening."""
-        corners = np.asarray(self.corners_map_m, np.float64)
+        corners = self.outline_corners_map_m
         front = self.reveal_m * np.asarray(self.normal_map, np.float64)
         sides = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
         sides[self.hole_sides(camera_map_m)] += front
@@ -125,7 +142,7 @@ class OpeningObservation:
         camera = invert_rigid(t_cam_from_map)[:3, 3]
         hidden = self.hole_sides(camera)
         corners_px = np.asarray(self.corners_px, np.float64)
-        corners_map_m = np.asarray(self.corners_map_m, np.float64)
+        corners_map_m = self.outline_corners_map_m
         if hidden.all():
             # The whole hole outlined: its corners are points, in the wall's face.
             corners_map_m = corners_map_m + self.reveal_m * np.asarray(self.normal_map)
