@@ -290,3 +290,27 @@ def test_a_floor_line_below_the_bottom_runs_on_under_the_door():
     beside_is_enough = DoorDetector(dataclasses.replace(EDGES, floor_line_near_rel=1.0))
     assert beside_is_enough.detect(poster_and_picture).doors
     assert DoorDetector(EDGES).detect(poster_and_picture).doors == []
+
+
+def test_a_double_door_is_found_when_the_model_expects_one():
+    """A double door (1.8 × 2.1 m: height / width 1.17) is squatter than the single doors the
+    default shape tests hold (1.5–4); told the candidate doors' aspects, the detector takes it
+    in (its outline or its frame's), and its default configuration is untouched."""
+    found = missed = 0
+    for seed, angle in zip(range(4), (0.0, 20.0, -30.0, 40.0), strict=True):
+        scene = render_scene(
+            np.random.default_rng(seed), distance_m=5.0, angle_deg=angle, door_size_m=(1.8, 2.1)
+        )
+        detector = DoorDetector(DoorDetectorConfig(door_net=False))
+        plain = detector.detect(scene.image, camera_matrix=scene.k)
+        told = detector.detect(scene.image, camera_matrix=scene.k, door_aspects=(1.17, 2.3))
+        missed += not any(_hit(d.corners_px, scene.corners_px) for d in plain.doors)
+        found += any(_hit(d.corners_px, scene.corners_px) for d in told.doors)
+    assert missed == 4 and found == 4
+    assert DoorDetectorConfig().holding(1.8, 3.0) == DoorDetectorConfig()
+
+
+def _hit(corners_px: np.ndarray, truth_px: np.ndarray) -> bool:
+    """The door's outline or its frame's (the scenes' frames are ~5 % of the door's width)."""
+    width_px = float(np.linalg.norm(truth_px[1] - truth_px[0]))
+    return float(np.abs(corners_px - truth_px).max()) < 0.1 * width_px

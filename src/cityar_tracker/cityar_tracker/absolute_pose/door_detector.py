@@ -164,16 +164,20 @@ class DoorDetectorConfig:
         """This configuration with the world and image aspect tests widened, where needed, to
         hold doors of height / width ``lowest_aspect`` … ``highest_aspect`` (a double door
         1.8 m wide: 1.2, under the single door's 1.5), with ``MODEL_ASPECT_SLACK`` beyond."""
-        low = min(self.min_metric_aspect, lowest_aspect / MODEL_ASPECT_SLACK)
-        high = max(self.max_metric_aspect, highest_aspect * MODEL_ASPECT_SLACK)
-        return replace(
-            self,
-            min_metric_aspect=low,
-            max_metric_aspect=high,
+        low = lowest_aspect / MODEL_ASPECT_SLACK
+        high = highest_aspect * MODEL_ASPECT_SLACK
+        widened = self
+        if low < self.min_metric_aspect:
             # The image aspect's floor keeps its ratio to the world's (a door seen from below
             # looks squatter than it is).
-            min_aspect=min(self.min_aspect, low * self.min_aspect / self.min_metric_aspect),
-        )
+            widened = replace(
+                widened,
+                min_metric_aspect=low,
+                min_aspect=low * self.min_aspect / self.min_metric_aspect,
+            )
+        if high > self.max_metric_aspect:
+            widened = replace(widened, max_metric_aspect=high)
+        return widened
 
 
 @dataclass(frozen=True)
