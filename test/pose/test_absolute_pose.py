@@ -201,10 +201,9 @@ def test_whole_estimate_from_an_image(scene):
     coarse = CoarsePose(
         gravity_down_cam=down_in_camera(truth), position_map_m=position, position_sigma_m=2.0
     )
-    estimator = AbsolutePoseEstimator()
-    result = estimator.estimate(
-        scene.image, camera, [replace(DOOR_A, edges_map_m=_scene_edges()), DOOR_B], coarse
-    )
+    doors = [replace(DOOR_A, edges_map_m=_scene_edges()), DOOR_B]
+    unlimited = AbsolutePoseConfig(max_position_sigma_m=0.0, max_rotation_sigma_deg=0.0)
+    result = AbsolutePoseEstimator(config=unlimited).estimate(scene.image, camera, doors, coarse)
     assert result.success, result.message
     assert result.door_id == "a" and result.n_points > 4
     position_err, rotation_err = pose_errors(invert_rigid(result.t_map_from_cam), truth)
@@ -213,6 +212,10 @@ def test_whole_estimate_from_an_image(scene):
     assert position_err < 0.35 and rotation_err < 4.0
     sigma = np.sqrt(np.diag(result.covariance))
     assert np.all(sigma > 0) and sigma[:3].max() < 0.5
+    # Its covariance says so: within the accuracy contract's limits it is no fix.
+    rotation_sigma_deg = np.degrees(np.sqrt(np.sum(sigma[3:] ** 2)))
+    published = AbsolutePoseEstimator().estimate(scene.image, camera, doors, coarse)
+    assert published.success == (rotation_sigma_deg <= AbsolutePoseConfig().max_rotation_sigma_deg)
 
 
 @pytest.mark.parametrize(

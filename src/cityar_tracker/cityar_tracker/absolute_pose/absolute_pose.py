@@ -29,6 +29,9 @@ from cityar_tracker.errors import TrackerError
 @dataclass(frozen=True)
 class AbsolutePoseConfig:
     """``corner_sigma_px``: the detector's corner accuracy assumed in the PnP weights;
+    ``outline_sigma_m`` (m): how far the outline a detector finds may lie from the model door's
+    edge (the leaf, the gap around it or the frame: 1–2 cm apart), counted in the fix's
+    covariance — at 40° off the door's normal a width 2 % off turns the pose by 1.4°;
     ``refine_edges``: refine with the model edges when given; ``use_support``: score the model
     neighbourhood of each hypothesis in the association.
 
@@ -42,6 +45,7 @@ class AbsolutePoseConfig:
     """
 
     corner_sigma_px: float = 0.7
+    outline_sigma_m: float = 0.015
     refine_edges: bool = True
     use_support: bool = True
     max_position_sigma_m: float = 0.15
@@ -203,9 +207,20 @@ class AbsolutePoseEstimator:
             coarse.gravity_sigma_rad,
         )
         if n_points == 4:
-            t_cam_from_map, problem = opening.solve(t_cam_from_map, *corner_terms)
-        else:
-            problem = opening.problem(t_cam_from_map, *corner_terms)
+            t_cam_from_map, _ = opening.solve(t_cam_from_map, *corner_terms)
+        # The covariance counts the outline's own ambiguity (leaf, gap or frame: metres, so
+        # more pixels near than far) beside the detector's pixel noise.
+        door_in_cam = t_cam_from_map[:3, :3] @ chosen.door.corners_map_m.mean(axis=0)
+        depth_m = max(float(door_in_cam[2] + t_cam_from_map[2, 3]), 0.1)
+        outline_px = float(camera.k[0, 0]) * cfg.outline_sigma_m / depth_m
+        problem = opening.problem(
+            t_cam_from_map,
+            camera.k,
+            camera.dist_coeffs,
+            float(np.hypot(cfg.corner_sigma_px, outline_px)),
+            coarse.gravity_down_cam,
+            coarse.gravity_sigma_rad,
+        )
         covariance = problem.covariance(t_cam_from_map)
         if n_points > 4:
             # The edge samples tighten the pose; their share of information is not in the

@@ -132,7 +132,7 @@ REVEAL_LM_STEPS = 30
 MIN_JAMB_PX = 1.0
 # Casing widths (m) a flush door's quadrilateral is also read with (architraves and frames:
 # 3-15 cm), and the χ² drop of the corners that takes a casing reading over the plain one.
-CASING_WIDTHS_M = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
+CASING_WIDTHS_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
 CASING_MIN_GAIN = 4.0
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
 SPACE_MARGIN_M = 0.3
