@@ -9,3 +9,9 @@ class CityImportError(Exception):
 
 class CityGMLSyntaxError(CityImportError):
     """Malformed or hostile XML; the message reads ``file:line:col: reason``."""
+
+
+class CityJSONSyntaxError(CityImportError):
+    """Malformed CityJSON / CityJSONSeq; the message reads ``file:line:col: reason`` for a JSON
+    syntax error, ``file: JSON path: reason`` (a CityJSON file) or ``file:line: JSON path: reason``
+    (a CityJSONSeq line) for content that is not CityJSON."""

@@ -1,4 +1,5 @@
-"""``cityar import FILE… --db DB [--terrain XYZ…] [--replace]``: stream CityGML into a city DB."""
+"""``cityar import FILE… --db DB [--terrain XYZ…] [--replace]``: stream CityGML or CityJSON into a
+city DB."""
 
 from __future__ import annotations
 
@@ -12,7 +13,14 @@ from cityar_import.importer import FileSummary, ImportSummary, import_files
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("files", nargs="*", type=Path, metavar="FILE", help="CityGML 1.0/2.0 files")
+    parser.add_argument(
+        "files",
+        nargs="*",
+        type=Path,
+        metavar="FILE",
+        help="CityGML 1.0/2.0 files; CityJSON 1.1/2.0 (.json, .city.json) and CityJSONSeq "
+        "(.jsonl, .city.jsonl) files",
+    )
     parser.add_argument("--db", type=Path, required=True, help="city database to write")
     parser.add_argument(
         "--terrain",
@@ -37,8 +45,9 @@ def _print_file(fs: FileSummary) -> None:
         print(f"{head}{fs.terrain_points} terrain points in {fs.seconds:.2f} s")
     else:
         n_objects = sum(fs.classes.values())
+        version = fs.version if fs.kind == "cityjson" else f"CityGML {fs.version}"
         print(
-            f"{head}CityGML {fs.version}, {fs.srs_name or 'no srsName'}: {n_objects} objects, "
+            f"{head}{version}, {fs.srs_name or 'no srsName'}: {n_objects} objects, "
             f"{fs.polygons} polygons ({fs.invalid_polygons} invalid), {fs.triangles} triangles, "
             f"{fs.terrain_triangles} TIN triangles in {fs.seconds:.2f} s "
             f"({rate:.1f} MB/s, {n_objects / max(fs.seconds, 1e-9):.0f} objects/s)"

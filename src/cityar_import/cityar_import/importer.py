@@ -1,4 +1,4 @@
-"""Import CityGML files and terrain points into a city database, atomically.
+"""Import CityGML / CityJSON files and terrain points into a city database, atomically.
 
 The import writes into a temporary file beside the target (a copy of it when appending) and moves
 it over the target with ``os.replace`` only when everything succeeded, so a failed or interrupted
@@ -30,6 +30,7 @@ import pyproj
 from tqdm import tqdm
 
 from cityar_import import schema
+from cityar_import.cityjson_reader import is_cityjson
 from cityar_import.database_finish import analyze, finish_database
 from cityar_import.database_writer import first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
@@ -175,7 +176,8 @@ class _Session:
         return srid
 
     def citygml(self, path: Path, worker: bool) -> FileSummary:
-        fs = FileSummary(path=path, kind="citygml", size_bytes=path.stat().st_size)
+        kind = "cityjson" if is_cityjson(path) else "citygml"
+        fs = FileSummary(path=path, kind=kind, size_bytes=path.stat().st_size)
         start = time.perf_counter()
         bar = tqdm(
             total=fs.size_bytes,
@@ -245,7 +247,7 @@ class _Session:
         return WriterStart(
             srid=srid,
             origin=self.origin,
-            source_file_id=self._source_file(path, "citygml"),
+            source_file_id=self._source_file(path, fs.kind),
             first_ids=first_free_ids(self.conn),
         )
 

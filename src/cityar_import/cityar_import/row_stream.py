@@ -1,4 +1,4 @@
-"""One CityGML file -> a stream of database rows, produced here or in a worker process.
+"""One CityGML or CityJSON file -> a stream of database rows, made here or in a worker process.
 
 Reading (lxml, the Python walk over the elements) and the object rows are :func:`citygml_rows`, a
 generator of messages; the importer runs the statements it yields, parses the coordinates of the
@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from cityar_import.citygml_reader import CityGMLReader, FeatureBatch
+from cityar_import.cityjson_reader import CityJSONReader, is_cityjson
 from cityar_import.database_writer import DatabaseWriter, FirstIds, PolygonSink, RowSink
 from cityar_import.errors import CityImportError
 from cityar_import.gml_geometry import polygon_rings
@@ -143,7 +144,8 @@ def citygml_rows(path: Path, triangulate_here: Callable[[], bool] | None = None)
     def on_chunk(data: bytes) -> None:
         read[0] += len(data)
 
-    reader = CityGMLReader(path, on_chunk=on_chunk)
+    # CityJSON / CityJSONSeq (by name or content) or CityGML: the same batches either way.
+    reader = (CityJSONReader if is_cityjson(path) else CityGMLReader)(path, on_chunk=on_chunk)
     statements: list[Statement] = []
 
     def sink(sql: str, rows: list[tuple]) -> None:

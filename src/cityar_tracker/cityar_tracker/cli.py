@@ -14,7 +14,10 @@ import sys
 
 # name -> (module, one-line help). A module that is not installed is left out of the listing.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "import": ("cityar_import.import_command", "stream CityGML files into a city database"),
+    "import": (
+        "cityar_import.import_command",
+        "stream CityGML or CityJSON files into a city database",
+    ),
     "info": ("cityar_import.info_command", "what is in a city database"),
     "select": ("cityar_store.select_command", "the thesis's selection around a position"),
     "query": ("cityar_store.query_command", "the thesis's typical queries Q1-Q5"),
