@@ -130,8 +130,9 @@ REVEAL_LM_STEPS = 30
 # A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
 # its side is not re-read as the hole's.
 MIN_JAMB_PX = 1.0
-# Casing widths (m) a flush door's quadrilateral is also read with (architraves and frames:
-# 3-15 cm), and the χ² drop of the corners that takes a casing reading over the plain one.
+# Casing widths (m) a flush door's quadrilateral is also read with (a gap of 1-2 cm around the
+# leaf, architraves and frames up to 15 cm), and the χ² drop of the corners that takes a casing
+# reading over the plain one.
 CASING_WIDTHS_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
 CASING_MIN_GAIN = 4.0
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
