@@ -20,7 +20,11 @@ from cityar_testing.door_scenes import (
     pose_errors,
     render_scene,
 )
-from cityar_tracker.absolute_pose.absolute_pose import AbsolutePoseConfig, AbsolutePoseEstimator
+from cityar_tracker.absolute_pose.absolute_pose import (
+    AbsolutePoseConfig,
+    AbsolutePoseEstimator,
+    within_image,
+)
 from cityar_tracker.absolute_pose.door_association import CandidateDoor, CoarsePose, associate
 from cityar_tracker.absolute_pose.door_detector import Door
 from cityar_tracker.absolute_pose.edge_refinement import (
@@ -243,3 +247,17 @@ def test_no_door_in_the_image_is_a_clear_failure():
     assert not result.success
     # The learned stage may still see a door-like region there: a box, no pose either way.
     assert "no door detected" in result.message or "learned stage only" in result.message
+
+
+def test_a_quadrilateral_cut_by_the_image_border_is_no_pnp_target():
+    """A corner on the image's border is where the image ends: such a quadrilateral is dropped,
+    its door's other quadrilaterals kept (the first whole one leads), a door with none dropped."""
+    whole = np.array([[100.0, 50.0], [180.0, 50.0], [180.0, 300.0], [100.0, 300.0]])
+    cut = whole.copy()
+    cut[:2, 1] = 0.5
+    door = within_image(Door(cut, 0.9, (whole,)), (480, 640, 3))
+    assert door is not None and np.array_equal(door.corners_px, whole) and not door.alternatives
+    assert within_image(Door(cut, 0.9), (480, 640)) is None
+    edge = whole + np.array([539.0, 0.0])  # right posts at u = 719 > 639 - 2
+    assert within_image(Door(edge, 0.9), (480, 640)) is None
+    assert within_image(Door(whole, 0.9), (480, 640)) is not None

@@ -187,3 +187,14 @@ def test_the_lod4_room_approach_is_the_shipped_bags(lod4_db, tmp_path) -> None:
         return np.array(out)
 
     assert np.array_equal(poses(tmp_path / "bag"), poses(REPO / "bags" / "door_approach_lod4"))
+
+
+def test_a_view_that_meets_no_building_is_free_to_its_reach() -> None:
+    """A ray that misses every footprint (its intersection an empty line) is free all the way:
+    generated site 6 crashed the door approach there."""
+    footprints = shapely.union_all([shapely.box(0, 0, 10, 10), shapely.box(20, 0, 30, 10)])
+    start, west = np.array([40.0, 50.0, 2.0]), np.array([-1.0, 0.0, 0.0])
+    assert traj._free_of_footprints_m(footprints, start, west, 30.0) == 30.0
+    towards = np.array([-1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    free_m = traj._free_of_footprints_m(footprints, np.array([35.0, 15.0, 2.0]), towards, 30.0)
+    assert free_m == pytest.approx(np.hypot(5.0, 5.0))

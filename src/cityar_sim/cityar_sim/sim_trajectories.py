@@ -252,9 +252,11 @@ def _free_of_footprints_m(
     does not within that reach."""
     a = np.asarray(start_map_m, float)[:2]
     ray = shapely.LineString([a, a + reach_m * np.asarray(side, float)[:2]])
+    # An intersection may hold empty parts (a ray grazing a vertex): they start nowhere.
     starts = [
         min(ray.project(shapely.Point(c)) for c in shapely.get_coordinates(part))
         for part in shapely.get_parts(ray.intersection(footprints_map))
+        if not part.is_empty
     ]
     return float(min((t for t in starts if t > 1e-6), default=reach_m))
 

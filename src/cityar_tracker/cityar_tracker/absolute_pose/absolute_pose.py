@@ -25,6 +25,9 @@ from cityar_tracker.absolute_pose.door_detector import Door, DoorDetector
 from cityar_tracker.absolute_pose.edge_refinement import edge_support, refine_with_edges
 from cityar_tracker.errors import TrackerError
 
+# How far inside the image (px) a door's corners must lie to be its corners.
+IMAGE_BORDER_PX = 2.0
+
 
 @dataclass(frozen=True)
 class AbsolutePoseConfig:
@@ -83,6 +86,22 @@ def _distort(points_px: np.ndarray, camera: CameraModel) -> np.ndarray:
     rays = np.hstack([normalised, np.ones((len(normalised), 1))])
     uv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k, camera.dist_coeffs)
     return uv.reshape(-1, 2)
+
+
+def within_image(door: Door, shape: tuple[int, ...]) -> Door | None:
+    """The door with only its quadrilaterals whose corners all lie ``IMAGE_BORDER_PX`` or more
+    inside the image (None when none does): a corner on the border is where the image ends,
+    not the door's corner, and taken as one it tilts the pose by degrees."""
+    height, width = shape[:2]
+    lo, hi = IMAGE_BORDER_PX, np.array([width, height]) - 1 - IMAGE_BORDER_PX
+
+    def inside(quad: np.ndarray) -> bool:
+        return bool(np.all((quad >= lo) & (quad <= hi)))
+
+    quads = [q for q in (door.corners_px, *door.alternatives) if inside(q)]
+    if not quads:
+        return None
+    return Door(quads[0], door.score, tuple(quads[1:]), door.from_edges)
 
 
 class AbsolutePoseEstimator:
@@ -160,9 +179,17 @@ class AbsolutePoseEstimator:
                 return 0.0
             return edge_support(image_f, segments, t_cam_from_map, camera.k, camera.dist_coeffs)
 
+        whole = [kept for d in detection.doors if (kept := within_image(d, image.shape))]
+        if detection.doors and not whole:
+            result.message = (
+                f"{len(detection.doors)} door(s) found, each cut by the image's border: no "
+                "corners to take a pose from"
+            )
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
         try:
             chosen: Association = associate(
-                detection.doors,
+                whole,
                 doors,
                 camera.k,
                 camera.dist_coeffs,
