@@ -120,7 +120,6 @@ def _hole_quad_px(t_cam_from_map: np.ndarray, on_hole: list[int]) -> np.ndarray:
     [
         ([2.0, 2.5, 1.4], [1]),  # the far jamb's outer edge taken (the sample LOD3 facade)
         ([-2.5, 3.0, 1.5], [0, 2, 3]),  # the whole hole in the wall face
-        ([0.2, 3.0, 1.2], [0, 1, 2, 3]),  # from in front: every jamb in view, the hole taken
     ],
 )
 def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
@@ -140,6 +139,21 @@ def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
     camera = np.linalg.inv(chosen.solution.t_cam_from_map)[:3, 3]
     read = chosen.opening.hole_sides(camera)
     assert read[on_hole].all()
+
+
+def test_from_in_front_the_hole_and_the_door_are_one_outline_and_the_fix_says_so() -> None:
+    """With every jamb in view the hole's outline is the door's moved by the reveal towards
+    the camera: the corners fit either reading exactly, 10 cm apart along the normal (and the
+    readings between them nearly as well). The association keeps one and its spread holds the
+    others."""
+    truth = look_at(np.array([0.2, 3.0, 1.2]), np.array([0.0, 0.0, 1.0]))
+    quad_px = _hole_quad_px(truth, [0, 1, 2, 3])
+    door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
+    chosen = associate([Door(quad_px, 0.9)], [door], K, None, CoarsePose(down_in_camera(truth)))
+    position_m, _ = pose_errors(chosen.solution.t_cam_from_map, truth)
+    assert position_m < 0.005 or position_m == pytest.approx(REVEAL_M, abs=0.005)
+    spread_m = np.sqrt(np.trace(chosen.reading_spread[:3, :3]))
+    assert REVEAL_M - 0.005 < spread_m < 3 * REVEAL_M
 
 
 @pytest.mark.parametrize("position", [[-2.0, 4.0, 1.5], [1.5, 3.0, 1.4], [0.3, 5.0, 1.6]])

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
+import cv2
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
@@ -94,7 +95,8 @@ class CoarsePose:
 class Association:
     """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
     how the quadrilateral reads on the door (``opening``: which sides are the wall hole's), its
-    PnP pose and the cost terms (σ-normalised)."""
+    PnP pose, the cost terms (σ-normalised) and how far the readings that fit as well spread the
+    pose (``reading_spread``, 6×6: x y z m, rx ry rz rad about map axes)."""
 
     detection_index: int
     corners_px: np.ndarray
@@ -103,6 +105,7 @@ class Association:
     solution: PnPSolution
     cost: float
     terms: dict[str, float]
+    reading_spread: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
 
 
 # Cost weight of full neighbourhood support (support is in [0, 1]).
@@ -127,13 +130,19 @@ HEADING_GATE_SIGMA = 3.0
 # 8 left a 20 cm reveal seen at 45° at 2 px RMS, 30 reach its 0.1 px (the chosen one is refined
 # further).
 REVEAL_LM_STEPS = 30
+# Readings whose corners' χ² is within this of the best one's are told apart by nothing: the
+# pose is open between them (the fix's covariance holds their spread).
+READING_TIE_CHI2 = 1.0
 # A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
 # its side is not re-read as the hole's.
 MIN_JAMB_PX = 1.0
-# Casing widths (m) a flush door's quadrilateral is also read with (a gap of 1-2 cm around the
-# leaf, architraves and frames up to 15 cm), and the χ² drop of the corners that takes a casing
-# reading over the plain one.
-CASING_WIDTHS_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
+# Casing widths (m) a flush door's quadrilateral is read with first (a gap of 1-2 cm around the
+# leaf, architraves and frames up to 15 cm; between them the χ²'s vertex), and the χ² drop of
+# the corners that takes a casing reading over the plain one.
+CASING_WIDTHS_M = (0.05, 0.10, 0.15)
+CASING_VERTEX_STEPS = 3
+# A vertex this close (m) to a width tried ends the search: a millimetre is 0.1° at 5 m.
+CASING_TOLERANCE_M = 2e-4
 CASING_MIN_GAIN = 4.0
 # Slack of the free-space box test (m): a camera in a doorway is in both spaces.
 SPACE_MARGIN_M = 0.3
@@ -204,7 +213,7 @@ def associate(
             _, reason = _terms(solution, door, coarse, pixel_sigma_px, shape_gates=False)
             opening = door.observed_as(quad)
             if not reason:
-                solution, opening = _best_reading(
+                solution, opening, spread = _best_reading(
                     solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
@@ -213,7 +222,7 @@ def associate(
                 continue
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms))
+            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms, spread))
     if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
@@ -234,8 +243,10 @@ def _best_reading(
     dist: np.ndarray | None,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-) -> tuple[PnPSolution, OpeningObservation]:
-    """The reading of the quadrilateral on the door whose corners fit best, with its pose.
+) -> tuple[PnPSolution, OpeningObservation, np.ndarray]:
+    """The reading of the quadrilateral on the door whose corners fit best, with its pose and
+    how far the readings that fit as well (χ² within ``READING_TIE_CHI2``) spread it (6×6, the
+    fix covariance's coordinates).
 
     A recessed door: the corner pose re-solved with the sides it shows from where it puts the
     camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
@@ -266,36 +277,71 @@ def _best_reading(
         )
 
     if opening.reveal_m <= 0.0:
-        readings = [replace(opening, casing_m=w) for w in CASING_WIDTHS_M]
-        fits = [solved(r, solution.t_cam_from_map) for r in readings]
-        i = int(np.argmin([f.rms_px for f in fits]))
-        if 0 < i < len(fits) - 1:
-            # The corners' χ² is near quadratic in the width: its vertex through the best
-            # and its neighbours.
-            w, e = (
-                np.array(CASING_WIDTHS_M[i - 1 : i + 2]),
-                [f.rms_px**2 for f in fits[i - 1 : i + 2]],
-            )
-            a, b, _ = np.polyfit(w, e, 2)
-            if a > 0.0:
-                reading = replace(opening, casing_m=float(np.clip(-b / (2 * a), w[0], w[2])))
-                vertex = solved(reading, fits[i].t_cam_from_map)
-                if vertex.rms_px < fits[i].rms_px:
-                    readings[i], fits[i] = reading, vertex
+        cased = _best_casing(opening, solution, solved)
         # χ² of the four corners (two residuals each) at the corners' σ.
-        gain = 4.0 * (solution.rms_px**2 - fits[i].rms_px ** 2) / pixel_sigma_px**2
-        return (fits[i], readings[i]) if gain >= CASING_MIN_GAIN else (solution, opening)
+        gain = 4.0 * (solution.rms_px**2 - cased[0].rms_px ** 2) / pixel_sigma_px**2
+        return (
+            (*cased, np.zeros((6, 6)))
+            if gain >= CASING_MIN_GAIN
+            else (solution, opening, np.zeros((6, 6)))
+        )
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
     jambs = np.flatnonzero(
         opening.jambs_in_view_px(solution.t_cam_from_map, k, dist) >= MIN_JAMB_PX
     )
-    best = (solution, opening)
-    for reading in opening.readings(jambs)[1:]:
-        candidate = solved(reading, solution.t_cam_from_map)
-        if candidate.rms_px < best[0].rms_px:
-            best = (candidate, reading)
-    return best
+    fits = [(solution, opening)] + [
+        (solved(reading, solution.t_cam_from_map), reading)
+        for reading in opening.readings(jambs)[1:]
+    ]
+    best = min(fits, key=lambda f: f[0].rms_px)
+    # Readings the corners cannot tell from the best (from in front, with every jamb in view,
+    # the hole's outline is the door's moved by the reveal: an exact fit either way) leave the
+    # pose that far open.
+    spread = np.zeros((6, 6))
+    for candidate, _ in fits:
+        if 4.0 * (candidate.rms_px**2 - best[0].rms_px ** 2) / pixel_sigma_px**2 < READING_TIE_CHI2:
+            d = _pose_difference(candidate.t_map_from_cam, best[0].t_map_from_cam)
+            spread += np.outer(d, d)
+    return best[0], best[1], spread
+
+
+def _pose_difference(a_map_from_cam: np.ndarray, b_map_from_cam: np.ndarray) -> np.ndarray:
+    """a − b as (x y z m, rx ry rz rad about map axes), the fix covariance's coordinates."""
+    turn, _ = cv2.Rodrigues(a_map_from_cam[:3, :3] @ b_map_from_cam[:3, :3].T)
+    return np.concatenate([a_map_from_cam[:3, 3] - b_map_from_cam[:3, 3], turn.ravel()])
+
+
+def _best_casing(
+    opening: OpeningObservation,
+    plain: PnPSolution,
+    solved: Callable[[OpeningObservation, np.ndarray], PnPSolution],
+) -> tuple[PnPSolution, OpeningObservation]:
+    """The casing width (``CASING_WIDTHS_M`` and up to ``CASING_VERTEX_STEPS`` vertices of the
+    corners' χ², which is near quadratic in it) whose reading fits the corners best, with its
+    pose; each width solved from the nearest one's pose."""
+    widths = [0.0]
+    fits = [(plain, opening)]
+    for width in CASING_WIDTHS_M:
+        reading = replace(opening, casing_m=width)
+        widths.append(width)
+        fits.append((solved(reading, fits[-1][0].t_cam_from_map), reading))
+    for _ in range(CASING_VERTEX_STEPS):
+        order = np.argsort(widths)
+        w = np.asarray(widths)[order]
+        e = np.array([fits[k][0].rms_px ** 2 for k in order])
+        best = int(np.argmin(e))
+        first = min(max(best - 1, 0), len(w) - 3)
+        a, b, _ = np.polyfit(w[first : first + 3], e[first : first + 3], 2)
+        if a <= 0.0:
+            break
+        vertex = float(np.clip(-b / (2 * a), 0.0, CASING_WIDTHS_M[-1]))
+        if min(abs(vertex - x) for x in widths) < CASING_TOLERANCE_M:
+            break
+        reading = replace(opening, casing_m=vertex)
+        widths.append(vertex)
+        fits.append((solved(reading, fits[order[best]][0].t_cam_from_map), reading))
+    return min(fits, key=lambda f: f[0].rms_px)
 
 
 def _terms(

@@ -296,7 +296,9 @@ class PoseProblem:
                 r_new, j_new = self.evaluate(x + step)
                 new_cost = float(r_new @ r_new)
                 if new_cost < cost:
-                    converged = cost - new_cost < 1e-6 * max(cost, 1e-12)
+                    # Relative, or absolute where the fit is near exact (a cost of σ² units:
+                    # 1e-8 of one is nothing a pose could show).
+                    converged = cost - new_cost < max(1e-6 * cost, 1e-8)
                     x, r, j, cost = x + step, r_new, j_new, new_cost
                     damping = max(damping * 0.3, 1e-9)
                     improved = True
