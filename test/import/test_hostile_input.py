@@ -71,8 +71,9 @@ XXE = """<?xml version="1.0"?>
  xmlns:gml="http://www.opengis.net/gml">&xxe;</gml:name></core:CityModel>
 """
 KML = """<?xml version="1.0"?><kml xmlns="http://www.opengis.net/kml/2.2"><Document/></kml>"""
-CITYGML3 = """<?xml version="1.0"?><core:CityModel
- xmlns:core="http://www.opengis.net/citygml/3.0"></core:CityModel>"""
+# CityGML 3.0 is read (test_citygml3_reader.py); a version after it is not.
+CITYGML4 = """<?xml version="1.0"?><core:CityModel
+ xmlns:core="http://www.opengis.net/citygml/4.0"></core:CityModel>"""
 
 FAILING = {
     "empty": (b"", "empty"),
@@ -81,7 +82,7 @@ FAILING = {
     "entity_bomb": (BILLION_LAUGHS.encode(), "entit"),
     "xxe": (XXE.encode(), "entit"),
     "wrong_namespace": (KML.encode(), "not a CityGML"),
-    "citygml3": (CITYGML3.encode(), "not supported"),
+    "unknown_citygml_version": (CITYGML4.encode(), "not supported"),
     "mismatched_tags": ((HEAD + "<core:cityObjectMember></bldg:Building>" + TAIL).encode(), "tag"),
 }
 

@@ -1,1 +1,1 @@
-"""CityGML 1.0/2.0 and terrain into a SpatiaLite city database, triangulated at import."""
+"""CityGML 1.0/2.0/3.0, CityJSON and terrain into a SpatiaLite city database, triangulated."""

@@ -1,11 +1,14 @@
-"""Streaming CityGML 1.0/2.0 reader: lxml iterparse over the top-level members, cleared as it goes.
+"""Streaming CityGML 1.0/2.0/3.0 reader: lxml iterparse over the top-level members, cleared as it
+goes.
 
 Each ``cityObjectMember`` / ``featureMember`` / ``appearanceMember`` is parsed into plain records
 when its end tag arrives and then removed from the tree, so memory is bounded by the largest single
 feature, not the file. Elements are matched by local name (CityGML 1.0 and 2.0 differ only in
-namespace URIs); the version is read from the namespaces. The XML is parsed with entity resolution,
-DTD loading and network access off, and a DOCTYPE declaring entities (XXE, entity bombs) is
-rejected before parsing starts.
+namespace URIs); the version is read from the namespaces. CityGML 3.0 (GML 3.2) is read by the
+same walk: the names it adds or renames are in citygml3_names.py, its gml:id is GML 3.2's, and a
+ring whose coordinates cannot be read is an error naming its line (in 1.0/2.0 an invalid polygon).
+The XML is parsed with entity resolution, DTD loading and network access off, and a DOCTYPE
+declaring entities (XXE, entity bombs) is rejected before parsing starts.
 """
 
 from __future__ import annotations
@@ -20,11 +23,19 @@ from typing import BinaryIO
 import numpy as np
 from lxml import etree
 
-from cityar_import.citygml_model import AppearanceRecord, CityObjectRecord, PolygonRecord
+from cityar_import import citygml3_names as citygml3
+from cityar_import.citygml_model import (
+    AppearanceRecord,
+    CityObjectRecord,
+    GeometryRef,
+    PolygonRecord,
+)
 from cityar_import.errors import CityGMLSyntaxError, CityImportError
 from cityar_import.gml_geometry import (
-    GML_ID,
+    GML31,
+    GML32,
     XLINK_HREF,
+    CoordinateError,
     GeometryCollector,
     href_id,
     local_name,
@@ -54,7 +65,12 @@ _MEMBER_TAGS = (
     "{*}featureMember",
     "{*}featureMembers",
     "{*}appearanceMember",
+    "{*}versionMember",  # CityGML 3.0 versioning: skipped and counted
+    "{*}versionTransitionMember",
 )
+SUPPORTED_VERSIONS = ("1.0", "2.0", citygml3.VERSION)
+# CityGML 1.0/2.0: the features stored are the schema's classes, by their own names.
+_CLASSES: dict[str, str] = {c: c for c in TABLE_OF_CLASS if c != "CityModel"}
 _SURFACE_DATA = {"X3DMaterial", "ParameterizedTexture", "GeoreferencedTexture"}
 _SCALAR_FIELDS = {
     "ambientIntensity",
@@ -72,6 +88,13 @@ _SCALAR_FIELDS = {
     "specularColor",
 }
 _PROLOG_LIMIT_BYTES = 1 << 20
+# Generic attribute kinds with a number for a value (CityGML 1.0/2.0 spelling, then 3.0's).
+_INT_ATTRIBUTES = frozenset({"intAttribute", "IntAttribute"})
+_FLOAT_ATTRIBUTES = frozenset(
+    {"doubleAttribute", "measureAttribute", "DoubleAttribute", "MeasureAttribute"}
+)
+_ATTRIBUTE_SETS = frozenset({"genericAttributeSet", "GenericAttributeSet"})
+_XAL3 = f"{{{citygml3.XAL3_NAMESPACE}}}"
 
 # What a child element of a city object is, decided once per distinct tag.
 _GML, _GEOMETRY, _FEATURES, _APPEARANCE, _GENERIC, _XAL, _TIN, _SKIP, _ATTRIBUTE = range(9)
@@ -81,22 +104,23 @@ _TAG_KINDS: dict[str, tuple[int, str, int | None]] = {}
 def _classify(tag: str) -> tuple[int, str, int | None]:
     ns, _, name = tag[1:].partition("}")
     lod_match = _LOD_PROPERTY.match(name)
+    v3 = citygml3.is_citygml3(ns)
     kind: tuple[int, str, int | None]
     if ns.startswith("http://www.opengis.net/gml"):
         kind = (_GML, name, None)
     elif lod_match:
         kind = (_GEOMETRY, name, int(lod_match.group(1)))
-    elif name in _FEATURE_PROPERTIES:
+    elif name in _FEATURE_PROPERTIES or (v3 and name in citygml3.FEATURE_PROPERTIES):
         kind = (_FEATURES, name, None)
     elif name == "appearance":
         kind = (_APPEARANCE, name, None)
-    elif "/generics/" in ns:
+    elif "/generics/" in ns or (v3 and name == "genericAttribute"):
         kind = (_GENERIC, name, None)
     elif name == "xalAddress":
         kind = (_XAL, name, None)
     elif name == "tin":
         kind = (_TIN, name, None)
-    elif name in ("multiPoint", "extent"):
+    elif name in ("multiPoint", "extent") or (v3 and name in citygml3.SKIPPED_PROPERTIES):
         kind = (_SKIP, name, None)
     else:
         kind = (_ATTRIBUTE, name, None)
@@ -265,7 +289,7 @@ def _envelope(el: etree._Element, srs_names: Counter[str]) -> tuple[float, ...] 
 
 
 class CityGMLReader:
-    """Streams one CityGML 1.0/2.0 file into FeatureBatches.
+    """Streams one CityGML 1.0/2.0/3.0 file into FeatureBatches.
 
     After iteration: ``version`` (e.g. ``"2.0"``), ``srs_names`` (srsName spellings seen, with
     counts), ``skipped`` (unknown or unsupported elements by name, with counts).
@@ -281,6 +305,12 @@ class CityGMLReader:
         self._templates: dict[str, list[PolygonRecord]] = {}
         # srsName spellings on geometry elements (counted once each, not per element).
         self._srs_seen: set[str] = set()
+        # Set from the version: feature local name -> stored class ("": not stored, its children
+        # kept), the GML names, strict coordinates, CityGML 3.0's derived attributes.
+        self._class_of = _CLASSES
+        self._gml = GML31
+        self._strict = False
+        self._v3 = False
 
     @property
     def srs_names(self) -> Counter[str]:
@@ -295,13 +325,18 @@ class CityGMLReader:
         self.version = _citygml_version(nsmap, root_ns)
         if root_name != "CityModel" or "citygml" not in root_ns:
             raise CityImportError(
-                f"{self.path}:1:1: not a CityGML 1.0/2.0 file: the root element is "
+                f"{self.path}:1:1: not a CityGML file: the root element is "
                 f"{{{root_ns}}}{root_name}, expected CityModel in a CityGML namespace"
             )
-        if self.version not in ("1.0", "2.0"):
+        if self.version not in SUPPORTED_VERSIONS:
             raise CityImportError(
-                f"{self.path}:1:1: CityGML {self.version} is not supported (1.0 and 2.0 are)"
+                f"{self.path}:1:1: CityGML {self.version} is not supported (1.0, 2.0 and 3.0 are)"
             )
+        if self.version == citygml3.VERSION:
+            self._class_of = citygml3.stored_classes()
+            self._gml = GML32
+            self._strict = True
+            self._v3 = True
         with self.path.open("rb") as raw:
             events = etree.iterparse(
                 _ProgressReader(raw, self._on_chunk),
@@ -321,7 +356,12 @@ class CityGMLReader:
                     if self.model is None:
                         self.model = self._city_model(root)
                         yield FeatureBatch(objects=[self.model])
-                    yield self._member(member)
+                    try:
+                        batch = self._member(member)
+                    except CoordinateError as err:
+                        line = f":{err.line}" if err.line else ""
+                        raise CityGMLSyntaxError(f"{self.path}{line}: {err}") from None
+                    yield batch
                     member.clear()
                     while member.getprevious() is not None:
                         del root[0]
@@ -331,8 +371,15 @@ class CityGMLReader:
             except etree.XMLSyntaxError as err:
                 raise _syntax_error(self.path, err) from None
 
+    def _collector(
+        self, polygons: list[PolygonRecord], refs: list[GeometryRef]
+    ) -> GeometryCollector:
+        return GeometryCollector(
+            polygons, refs, self.skipped, self._srs_seen, self._gml, self._strict
+        )
+
     def _city_model(self, root: etree._Element) -> CityObjectRecord:
-        model = CityObjectRecord(cls="CityModel", gml_id=root.get(GML_ID), parent=None)
+        model = CityObjectRecord(cls="CityModel", gml_id=root.get(self._gml.id), parent=None)
         for child in root:
             tag = child.tag
             if type(tag) is not str:
@@ -344,6 +391,14 @@ class CityGMLReader:
                 model.description = _text(child)
             elif name == "boundedBy":
                 model.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
+            elif name == "engineeringCRS":  # CityGML 3.0: a local CRS, not applied
+                crs = citygml3.engineering_crs(child, self._gml.id)
+                model.attributes.setdefault(name, []).append(crs)
+                label = crs.get("gml_id") or crs.get("identifier") or "without gml:id"
+                self.skipped[
+                    f"the local engineering CRS {label}: not applied (coordinates kept as they "
+                    "are; its anchor point is in the CityModel's attributes)"
+                ] += 1
         return model
 
     def _member(self, member: etree._Element) -> FeatureBatch:
@@ -355,11 +410,53 @@ class CityGMLReader:
             name = local_name(tag)
             if name == "Appearance":
                 self._appearance(el, None, batch)
-            elif name in TABLE_OF_CLASS and name != "CityModel":
-                self._feature(el, name, self.model, batch)
             else:
-                self.skipped[name] += 1
+                self._child_feature(el, name, self.model, batch)
         return batch
+
+    def _child_feature(
+        self,
+        el: etree._Element,
+        name: str,
+        parent: CityObjectRecord | None,
+        batch: FeatureBatch,
+    ) -> None:
+        """Feature ``el`` (local name ``name``) under ``parent``: stored as its class, passed
+        through to its children (CityGML 3.0 Storey, BuildingUnit), or skipped and counted."""
+        cls = self._class_of.get(name)
+        if cls is None:
+            self.skipped[name] += 1
+        elif not cls:
+            self.skipped[f"{name} (not stored; its stored children kept on its parent)"] += 1
+            self._pass_through(el, name, parent, batch)
+        elif (
+            self._v3
+            and parent is not None
+            and parent.cls in citygml3.OPENINGS
+            and cls in citygml3.OPENINGS
+        ):
+            # A 3.0 Door's or Window's DoorSurface / WindowSurface: the opening itself.
+            self.skipped[f"{name} of {parent.cls} (its polygons kept on the {parent.cls})"] += 1
+            self._feature(el, cls, parent.parent, batch, into=parent)
+        else:
+            self._feature(el, cls, parent, batch)
+
+    def _pass_through(
+        self,
+        el: etree._Element,
+        name: str,
+        parent: CityObjectRecord | None,
+        batch: FeatureBatch,
+    ) -> None:
+        for child in el:
+            tag = child.tag
+            if type(tag) is not str:
+                continue
+            kind, prop, _ = _TAG_KINDS.get(tag) or _classify(tag)
+            if kind == _FEATURES:
+                self._children(child, parent, batch)
+            elif kind in (_GEOMETRY, _TIN):
+                self.skipped[f"{prop} of {name}"] += 1
 
     def _feature(
         self,
@@ -367,9 +464,14 @@ class CityGMLReader:
         cls: str,
         parent: CityObjectRecord | None,
         batch: FeatureBatch,
+        into: CityObjectRecord | None = None,
     ) -> None:
-        obj = CityObjectRecord(cls=cls, gml_id=el.get(GML_ID), parent=parent)
-        batch.objects.append(obj)
+        """A feature's record (or, with ``into``, that record's content) from its element."""
+        if into is None:
+            obj = CityObjectRecord(cls=cls, gml_id=el.get(self._gml.id), parent=parent)
+            batch.objects.append(obj)
+        else:
+            obj = into
         for child in el:
             tag = child.tag
             known = _TAG_KINDS.get(tag)
@@ -388,6 +490,10 @@ class CityGMLReader:
                     obj.attributes.setdefault(name, []).append(value)
                     if name == "lod" and isinstance(value, str) and value.isdigit():
                         obj.lod = int(value)
+                if self._v3:
+                    derived = citygml3.derived_attribute(name, child)
+                    if derived is not None:
+                        obj.attributes.setdefault(derived[0], []).append(derived[1])
             elif kind == _FEATURES:
                 self._children(child, obj, batch)
             elif kind == _GML:
@@ -396,7 +502,8 @@ class CityGMLReader:
                 elif name == "description":
                     obj.description = _text(child)
                 elif name == "boundedBy":
-                    obj.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
+                    if into is None:  # a merged surface's envelope is not the opening's
+                        obj.envelope = _envelope(child, self._envelope_srs)  # type: ignore[assignment]
                 else:
                     obj.attributes.setdefault(name, []).append(_value(child))
             elif kind == _GENERIC:
@@ -412,7 +519,9 @@ class CityGMLReader:
             else:
                 self.skipped[f"{name} of {cls}"] += 1
 
-    def _children(self, prop: etree._Element, obj: CityObjectRecord, batch: FeatureBatch) -> None:
+    def _children(
+        self, prop: etree._Element, obj: CityObjectRecord | None, batch: FeatureBatch
+    ) -> None:
         if prop.get(XLINK_HREF) is not None and not len(prop):
             self.skipped[f"xlink feature reference in {local_name(prop.tag)}"] += 1
             return
@@ -420,11 +529,7 @@ class CityGMLReader:
             tag = sub.tag
             if type(tag) is not str:
                 continue
-            name = local_name(tag)
-            if name in TABLE_OF_CLASS and name != "CityModel":
-                self._feature(sub, name, obj, batch)
-            else:
-                self.skipped[name] += 1
+            self._child_feature(sub, local_name(tag), obj, batch)
 
     def _geometry_property(
         self, prop: etree._Element, obj: CityObjectRecord, lod: int | None, name: str
@@ -435,7 +540,7 @@ class CityGMLReader:
         if kind == _CURVES:
             self.skipped[f"curve geometry {name}"] += 1
             return
-        out = GeometryCollector(obj.polygons, obj.refs, self.skipped, self._srs_seen)
+        out = self._collector(obj.polygons, obj.refs)
         before = len(obj.polygons) + len(obj.refs)
         if kind == _IMPLICIT:
             self._implicit(prop, lod, name, out)
@@ -465,17 +570,17 @@ class CityGMLReader:
                     for pos in part.iter("{*}pos", "{*}coordinates"):
                         pts = _text(pos).replace(",", " ").split()
                         reference = np.array(pts[:3] + ["0"] * (3 - len(pts[:3])), np.float64)
-                elif pname == "relativeGMLGeometry":
+                elif pname in ("relativeGMLGeometry", "relativeGeometry"):  # 2.0, 3.0
                     href = part.get(XLINK_HREF)
                     if href:
                         template = self._templates.get(href_id(href))
                         if template is None:
                             self.skipped["dangling ImplicitGeometry template"] += 1
                     else:
-                        collected = GeometryCollector([], [], self.skipped, self._srs_seen)
+                        collected = self._collector([], [])
                         for geom in part:
                             parse_geometry(geom, lod, name, collected)
-                            gid = geom.get(GML_ID) if type(geom.tag) is str else None
+                            gid = geom.get(self._gml.id) if type(geom.tag) is str else None
                             if gid and len(self._templates) < 10_000:
                                 self._templates[gid] = collected.polygons
                         template = collected.polygons
@@ -483,26 +588,39 @@ class CityGMLReader:
                 out.polygons.extend(transform_polygons(template, matrix, reference))
 
     def _generic(self, el: etree._Element, into: dict[str, object], prefix: str) -> None:
+        """A generic attribute: 1.0/2.0 ``gen:stringAttribute name="n"`` (…, sets), 3.0
+        ``genericAttribute`` around ``gen:StringAttribute`` with ``gen:name`` (…, sets)."""
         kind = local_name(el.tag)
-        key = prefix + (el.get("name") or kind)
-        if kind == "genericAttributeSet":
+        if kind == "genericAttribute":  # 3.0: the property holding one attribute
             for sub in el:
                 if type(sub.tag) is str:
-                    self._generic(sub, into, key + "/")
+                    self._generic(sub, into, prefix)
             return
+        name = el.get("name")
         raw: str | None = None
         uom: str | None = None
         for sub in el:
-            if type(sub.tag) is str and local_name(sub.tag) == "value":
+            if type(sub.tag) is not str:
+                continue
+            sub_name = local_name(sub.tag)
+            if sub_name == "value":
                 raw = _text(sub)
                 uom = sub.get("uom")
+            elif sub_name == "name" and name is None:
+                name = _text(sub)
+        key = prefix + (name or kind)
+        if kind in _ATTRIBUTE_SETS:
+            for sub in el:
+                if type(sub.tag) is str and local_name(sub.tag) not in ("name", "codeSpace"):
+                    self._generic(sub, into, key + "/")
+            return
         if raw is None:
             raw = _text(el)
         value: object = raw
         try:
-            if kind == "intAttribute":
+            if kind in _INT_ATTRIBUTES:
                 value = int(raw)
-            elif kind in ("doubleAttribute", "measureAttribute"):
+            elif kind in _FLOAT_ATTRIBUTES:
                 value = float(raw)
         except ValueError:
             value = raw
@@ -522,6 +640,11 @@ class CityGMLReader:
             text = _text(sub)
             if text:
                 parts.setdefault(local_name(sub.tag), []).append(text)
+        obj.attributes["xalAddress"] = [parts]  # type: ignore[list-item]
+        for address in el:
+            if type(address.tag) is str and address.tag.startswith(_XAL3):
+                obj.address = citygml3.xal3_address(address)  # CityGML 3.0: xAL 3
+                return
         first = {k: v[0] for k, v in parts.items()}
         obj.address = {
             "country": first.get("CountryName", ""),
@@ -530,7 +653,6 @@ class CityGMLReader:
             "house_number": first.get("ThoroughfareNumber", first.get("PremiseNumber", "")),
             "postal_code": first.get("PostalCodeNumber", ""),
         }
-        obj.attributes["xalAddress"] = [parts]  # type: ignore[list-item]
 
     def _appearance(
         self, el: etree._Element, owner: CityObjectRecord | None, batch: FeatureBatch
@@ -542,7 +664,7 @@ class CityGMLReader:
             name = local_name(child.tag)
             if name == "theme":
                 theme = _text(child)
-            elif name == "surfaceDataMember":
+            elif name in ("surfaceDataMember", "surfaceData"):  # 2.0, 3.0
                 if child.get(XLINK_HREF):
                     self.skipped["xlink surfaceDataMember"] += 1
                 for data in child:
@@ -554,7 +676,7 @@ class CityGMLReader:
     ) -> AppearanceRecord:
         cls = local_name(el.tag)
         record = AppearanceRecord(
-            cls=cls, gml_id=el.get(GML_ID), theme=theme, owner=owner, fields={}
+            cls=cls, gml_id=el.get(self._gml.id), theme=theme, owner=owner, fields={}
         )
         for child in el:
             if type(child.tag) is not str:
@@ -578,6 +700,40 @@ class CityGMLReader:
                     found = True
                 if not found:
                     record.targets.append((href_id(uri), None, None))
+            elif name == "textureParameterization":  # 3.0: target and coordinates together
+                self._texture_association(child, record)
             elif name in ("referencePoint", "orientation", "preferWorldFile"):
                 record.fields[name] = _text(child) or " ".join(_flatten(child).values())
         return record
+
+    def _texture_association(self, prop: etree._Element, record: AppearanceRecord) -> None:
+        """A 3.0 ``app:TextureAssociation``: its ``app:target`` and the ``app:TexCoordList``'s
+        ``app:textureCoordinates`` with the ``app:ring`` each is for (paired in order)."""
+        if prop.get(XLINK_HREF) is not None and not len(prop):
+            self.skipped["xlink textureParameterization"] += 1
+        for association in prop:
+            if type(association.tag) is not str:
+                continue
+            target: str | None = None
+            coordinates: list[etree._Element] = []
+            rings: list[str] = []
+            for part in association.iter():
+                if type(part.tag) is not str:
+                    continue
+                name = local_name(part.tag)
+                if name == "target":
+                    target = href_id(_text(part))
+                elif name == "textureCoordinates":
+                    coordinates.append(part)
+                elif name == "ring":
+                    rings.append(href_id(_text(part)))
+            if target is None:
+                continue
+            for k, coord_list in enumerate(coordinates):
+                try:
+                    st = np.array(_text(coord_list).split(), np.float32).reshape(-1, 2)
+                except ValueError:
+                    st = None
+                record.targets.append((target, rings[k] if k < len(rings) else None, st))
+            if not coordinates:
+                record.targets.append((target, None, None))

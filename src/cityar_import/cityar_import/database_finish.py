@@ -23,7 +23,8 @@ from cityar_import.object_bboxes import union
 _MATERIALISED = (
     "RoofSurface", "WallSurface", "GroundSurface", "ClosureSurface", "CeilingSurface",
     "InteriorWallSurface", "FloorSurface", "OuterCeilingSurface", "OuterFloorSurface", "Door",
-    "Window", "BuildingInstallation", "IntBuildingInstallation", "BuildingFurniture",
+    "Window", "BuildingInstallation", "IntBuildingInstallation", "BuildingConstructiveElement",
+    "BuildingFurniture",
 )  # fmt: skip
 _GEOMETRY_COPY_COLUMNS = (
     "lod, property, geometry_type, reversed, n_rings, n_points, area_m2, valid, invalid_reason, "

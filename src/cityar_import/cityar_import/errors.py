@@ -8,7 +8,8 @@ class CityImportError(Exception):
 
 
 class CityGMLSyntaxError(CityImportError):
-    """Malformed or hostile XML; the message reads ``file:line:col: reason``."""
+    """Malformed or hostile XML; the message reads ``file:line:col: reason`` (a CityGML 3.0 ring
+    whose coordinates are unreadable: ``file:line: reason``, the line of its gml:posList)."""
 
 
 class CityJSONSyntaxError(CityImportError):

@@ -1,4 +1,5 @@
-"""GML 3.1 surface geometry (as CityGML 1.0/2.0 use it) -> PolygonRecords and GeometryRefs.
+"""GML surface geometry -> PolygonRecords and GeometryRefs: GML 3.1.1 (CityGML 1.0/2.0) and
+GML 3.2 (CityGML 3.0), whose elements differ only in their namespace (GMLNames).
 
 Handles Polygon (exterior/interior, GML2 outer/innerBoundaryIs), Triangle, Rectangle,
 PolygonPatch; the aggregates MultiSurface, CompositeSurface, Shell, Solid, MultiSolid,
@@ -6,7 +7,9 @@ CompositeSolid, Surface (patches), TriangulatedSurface, Tin, MultiGeometry; Orie
 (``orientation="-"`` reverses its base surface); coordinates from posList, pos, coordinates or
 point properties with srsDimension 2 or 3 (inherited from enclosing elements). ``xlink:href``
 members become GeometryRefs that the writer resolves after the whole file is stored. Curves and
-points are not surfaces: they are counted, not stored.
+points are not surfaces: they are counted, not stored. Unreadable coordinates make an invalid
+polygon (its parse error kept), or, where the collector is ``strict`` (CityGML 3.0), a
+CoordinateError naming the line.
 """
 
 from __future__ import annotations
@@ -20,12 +23,28 @@ from lxml import etree
 
 from cityar_import.citygml_model import GeometryRef, PolygonRecord
 
-GML_ID = "{http://www.opengis.net/gml}id"
 XLINK_HREF = "{http://www.w3.org/1999/xlink}href"
 
-_GML_POLYGON = "{http://www.opengis.net/gml}Polygon"
-_GML_LINEAR_RING = "{http://www.opengis.net/gml}LinearRing"
-_GML_POS_LIST = "{http://www.opengis.net/gml}posList"
+
+@dataclass(frozen=True, slots=True)
+class GMLNames:
+    """The gml:id attribute and the tags of the common case, in one GML version's namespace."""
+
+    id: str
+    polygon: str
+    linear_ring: str
+    pos_list: str
+
+    @staticmethod
+    def of(namespace: str) -> GMLNames:
+        return GMLNames(
+            *(f"{{{namespace}}}{n}" for n in ("id", "Polygon", "LinearRing", "posList"))
+        )
+
+
+GML31 = GMLNames.of("http://www.opengis.net/gml")  # CityGML 1.0 / 2.0
+GML32 = GMLNames.of("http://www.opengis.net/gml/3.2")  # CityGML 3.0
+GML_ID = GML31.id
 _POLYGONS = {"Polygon", "Triangle", "Rectangle", "PolygonPatch"}
 _AGGREGATES = {
     "MultiSurface",
@@ -87,14 +106,26 @@ def href_id(href: str) -> str:
     return href.rpartition("#")[2]
 
 
+class CoordinateError(ValueError):
+    """Unreadable coordinates met by a strict collector; ``line``: the line of their element."""
+
+    def __init__(self, message: str, line: int | None) -> None:
+        super().__init__(message)
+        self.line = line
+
+
 @dataclass
 class GeometryCollector:
-    """Where geometry's polygons, references, skipped elements and srsNames go."""
+    """Where geometry's polygons, references, skipped elements and srsNames go; ``gml``: the GML
+    namespace's names; ``strict``: unreadable coordinates raise CoordinateError (instead of
+    making an invalid polygon), so the reader parses every ring itself."""
 
     polygons: list[PolygonRecord] = field(default_factory=list)
     refs: list[GeometryRef] = field(default_factory=list)
     skipped: Counter[str] = field(default_factory=Counter)
     srs_names: set[str] = field(default_factory=set)
+    gml: GMLNames = GML31
+    strict: bool = False
 
 
 def parse_coordinates(text: str, dim: int) -> np.ndarray:
@@ -207,17 +238,19 @@ def _boundary_rings(el: etree._Element) -> Iterator[tuple[bool, etree._Element]]
                 yield is_outer is True, ring_el
 
 
-def _pos_list_texts(el: etree._Element, dim: int, srs_names: set[str]) -> list[str] | None:
+def _pos_list_texts(
+    el: etree._Element, dim: int, srs_names: set[str], gml: GMLNames
+) -> list[str] | None:
     """The rings of polygon ``el`` as gml:posList texts, outer ring first, when every ring is a
     gml:LinearRing of one 3D posList and the exterior comes first (the common case); else None.
     """
     texts: list[str] = []
     outer_found = False
     for is_outer, ring_el in _boundary_rings(el):
-        if ring_el.tag != _GML_LINEAR_RING or len(ring_el) != 1:
+        if ring_el.tag != gml.linear_ring or len(ring_el) != 1:
             return None
         pos_list = ring_el[0]
-        if pos_list.tag != _GML_POS_LIST:
+        if pos_list.tag != gml.pos_list:
             return None
         srs = pos_list.get("srsName")
         if srs:
@@ -244,14 +277,14 @@ def _polygon(
     out: GeometryCollector,
 ) -> None:
     geometry_type = "Polygon" if name == "PolygonPatch" else name
+    gml_id = el.get(out.gml.id)
     # The coordinates of the common case are parsed by the importer, in its own process: the
-    # reader's bounds the import (row_stream.py).
-    texts = _pos_list_texts(el, dim, out.srs_names)
+    # reader's bounds the import (row_stream.py). A strict collector parses them here, where
+    # the line of an unreadable ring is known.
+    texts = None if out.strict else _pos_list_texts(el, dim, out.srs_names, out.gml)
     if texts is not None:
         out.polygons.append(
-            PolygonRecord(
-                [], el.get(GML_ID), geometry_type, lod, prop, reversed_, aggregates, None, texts
-            )
+            PolygonRecord([], gml_id, geometry_type, lod, prop, reversed_, aggregates, None, texts)
         )
         return
     rings: list[np.ndarray] = []
@@ -262,6 +295,13 @@ def _polygon(
         try:
             ring = parse_ring(ring_el, _dimension(el, dim), srs_names)
         except ValueError as err:
+            if out.strict:
+                line = next((c.sourceline for c in ring_el if type(c.tag) is str), None)
+                raise CoordinateError(
+                    f"unreadable coordinates in gml:{name} "
+                    f"{repr(gml_id) if gml_id else '(no gml:id)'}: {err}",
+                    line or ring_el.sourceline or el.sourceline,
+                ) from None
             error = f"unreadable coordinates: {err}"
             ring = np.zeros((0, 3))
         if reversed_:
@@ -275,7 +315,7 @@ def _polygon(
         error = error or "no exterior ring"
         rings.insert(0, np.zeros((0, 3)))
     out.polygons.append(
-        PolygonRecord(rings, el.get(GML_ID), geometry_type, lod, prop, reversed_, aggregates, error)
+        PolygonRecord(rings, gml_id, geometry_type, lod, prop, reversed_, aggregates, error)
     )
 
 
@@ -330,9 +370,10 @@ def parse_geometry(
     elif name not in _AGGREGATES:
         out.skipped[f"non-surface geometry {name}" if name in _NON_SURFACES else name] += 1
         return
-    gml_id = el.get(GML_ID)
+    gml_id = el.get(out.gml.id)
     if gml_id:
         aggregates = (*aggregates, gml_id)
+    polygon_tag = out.gml.polygon
     for member in el:
         mtag = member.tag
         if type(mtag) is not str:
@@ -345,7 +386,7 @@ def parse_geometry(
             out.refs.append(GeometryRef(href_id(href), lod, prop, reversed_))
             continue
         for sub in member:
-            if sub.tag == _GML_POLYGON:  # the common case, without the general dispatch
+            if sub.tag == polygon_tag:  # the common case, without the general dispatch
                 srs = sub.get("srsName")
                 if srs:
                     out.srs_names.add(srs)

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="*",
         type=Path,
         metavar="FILE",
-        help="CityGML 1.0/2.0 files; CityJSON 1.1/2.0 (.json, .city.json) and CityJSONSeq "
+        help="CityGML 1.0/2.0/3.0 files; CityJSON 1.1/2.0 (.json, .city.json) and CityJSONSeq "
         "(.jsonl, .city.jsonl) files",
     )
     parser.add_argument("--db", type=Path, required=True, help="city database to write")

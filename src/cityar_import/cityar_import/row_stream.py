@@ -327,7 +327,12 @@ def _relay(path: Path, process: BaseProcess, ours: Connection) -> RowStream:
                 raise RuntimeError(f"import worker failed:\n{message.details}")
             answer = yield message
             if isinstance(message, Header):
-                ours.send(answer)
+                try:
+                    ours.send(answer)
+                except (BrokenPipeError, ConnectionResetError):
+                    # The worker failed right after its header and is gone: its error is the
+                    # next message still in the pipe (else EOF: it died).
+                    continue
             elif isinstance(message, Done):
                 done = True
                 return

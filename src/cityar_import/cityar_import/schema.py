@@ -24,6 +24,7 @@ TABLE_OF_CLASS: dict[str, str] = {
     "BuildingPart": "building_parts",
     "BuildingInstallation": "building_installations",
     "IntBuildingInstallation": "building_installations",
+    "BuildingConstructiveElement": "building_installations",  # CityGML 3.0, CityJSON 2.0
     "BuildingFurniture": "building_furniture",
     "Room": "rooms",
     "RoofSurface": "boundary_surfaces",
