@@ -253,9 +253,6 @@ class AbsolutePoseEstimator:
             # The edge samples tighten the pose; their share of information is not in the
             # corner-only covariance, so scale it by the point count (conservatively, √).
             covariance = covariance * np.sqrt(4.0 / n_points)
-        # What the corners cannot decide (another reading of the door's outline as good) the
-        # edges do not either: that spread stays.
-        covariance = covariance + chosen.reading_spread
         rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist_coeffs)
         sigma_position_m = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
         sigma_rotation_deg = float(np.degrees(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0))))

@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 
-import cv2
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
@@ -95,8 +94,7 @@ class CoarsePose:
 class Association:
     """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
     how the quadrilateral reads on the door (``opening``: which sides are the wall hole's), its
-    PnP pose, the cost terms (σ-normalised) and how far the readings that fit as well spread the
-    pose (``reading_spread``, 6×6: x y z m, rx ry rz rad about map axes)."""
+    PnP pose and the cost terms (σ-normalised)."""
 
     detection_index: int
     corners_px: np.ndarray
@@ -105,7 +103,6 @@ class Association:
     solution: PnPSolution
     cost: float
     terms: dict[str, float]
-    reading_spread: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
 
 
 # Cost weight of full neighbourhood support (support is in [0, 1]).
@@ -130,9 +127,6 @@ HEADING_GATE_SIGMA = 3.0
 # 8 left a 20 cm reveal seen at 45° at 2 px RMS, 30 reach its 0.1 px (the chosen one is refined
 # further).
 REVEAL_LM_STEPS = 30
-# Readings whose corners' χ² is within this of the best one's are told apart by nothing: the
-# pose is open between them (the fix's covariance holds their spread).
-READING_TIE_CHI2 = 1.0
 # A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
 # its side is not re-read as the hole's.
 MIN_JAMB_PX = 1.0
@@ -213,7 +207,7 @@ def associate(
             _, reason = _terms(solution, door, coarse, pixel_sigma_px, shape_gates=False)
             opening = door.observed_as(quad)
             if not reason:
-                solution, opening, spread = _best_reading(
+                solution, opening = _best_reading(
                     solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
@@ -222,7 +216,7 @@ def associate(
                 continue
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms, spread))
+            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms))
     if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
@@ -243,10 +237,8 @@ def _best_reading(
     dist: np.ndarray | None,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-) -> tuple[PnPSolution, OpeningObservation, np.ndarray]:
-    """The reading of the quadrilateral on the door whose corners fit best, with its pose and
-    how far the readings that fit as well (χ² within ``READING_TIE_CHI2``) spread it (6×6, the
-    fix covariance's coordinates).
+) -> tuple[PnPSolution, OpeningObservation]:
+    """The reading of the quadrilateral on the door whose corners fit best, with its pose.
 
     A recessed door: the corner pose re-solved with the sides it shows from where it puts the
     camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
@@ -280,11 +272,7 @@ def _best_reading(
         cased = _best_casing(opening, solution, solved)
         # χ² of the four corners (two residuals each) at the corners' σ.
         gain = 4.0 * (solution.rms_px**2 - cased[0].rms_px ** 2) / pixel_sigma_px**2
-        return (
-            (*cased, np.zeros((6, 6)))
-            if gain >= CASING_MIN_GAIN
-            else (solution, opening, np.zeros((6, 6)))
-        )
+        return cased if gain >= CASING_MIN_GAIN else (solution, opening)
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
     jambs = np.flatnonzero(
@@ -294,22 +282,7 @@ def _best_reading(
         (solved(reading, solution.t_cam_from_map), reading)
         for reading in opening.readings(jambs)[1:]
     ]
-    best = min(fits, key=lambda f: f[0].rms_px)
-    # Readings the corners cannot tell from the best (from in front, with every jamb in view,
-    # the hole's outline is the door's moved by the reveal: an exact fit either way) leave the
-    # pose that far open.
-    spread = np.zeros((6, 6))
-    for candidate, _ in fits:
-        if 4.0 * (candidate.rms_px**2 - best[0].rms_px ** 2) / pixel_sigma_px**2 < READING_TIE_CHI2:
-            d = _pose_difference(candidate.t_map_from_cam, best[0].t_map_from_cam)
-            spread += np.outer(d, d)
-    return best[0], best[1], spread
-
-
-def _pose_difference(a_map_from_cam: np.ndarray, b_map_from_cam: np.ndarray) -> np.ndarray:
-    """a − b as (x y z m, rx ry rz rad about map axes), the fix covariance's coordinates."""
-    turn, _ = cv2.Rodrigues(a_map_from_cam[:3, :3] @ b_map_from_cam[:3, :3].T)
-    return np.concatenate([a_map_from_cam[:3, 3] - b_map_from_cam[:3, 3], turn.ravel()])
+    return min(fits, key=lambda f: f[0].rms_px)
 
 
 def _best_casing(
