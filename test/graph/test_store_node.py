@@ -54,6 +54,7 @@ def test_every_service_from_another_process(lod4_db: Path, ros_env: dict[str, st
             "select": [
                 {"position": in_room, "in_map_frame": False, "radius_m": 100.0},
                 {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "in_map_frame": False},
+                {"position": {"x": float("nan"), "y": 0.0, "z": 0.0}, "in_map_frame": False},
             ],
             "concurrent_select": {"position": in_room, "n": 6},
             "object_info": [BUILDING, EXTERIOR_DOOR, "no-such-id"],
@@ -73,7 +74,7 @@ def test_every_service_from_another_process(lod4_db: Path, ros_env: dict[str, st
     finally:
         log = stop_node(node)
 
-    room, far = got["select"]
+    room, far, invalid = got["select"]
     assert room["success"], room["message"]
     assert room["selection_case"] == "in_room"
     assert room["room_id"] == room_id and room["building_id"] == BUILDING
@@ -82,7 +83,10 @@ def test_every_service_from_another_process(lod4_db: Path, ros_env: dict[str, st
     assert room["n_objects"] > 5 and room["n_batches"] > 1 and room["polygon_count"] > 10
     assert room["vertices_ok"] and room["index_ok"]
     assert "BuildingFurniture" in room["object_classes"]
-    assert not far["success"] and "no city model" in far["message"]
+    # Outside every model is an answer (nothing there); only a position that is no point fails.
+    assert far["success"] and far["selection_case"] == "outside", far["message"]
+    assert far["city_model_id"] == "" and far["n_objects"] == 0
+    assert not invalid["success"] and "not a finite point" in invalid["message"]
 
     concurrent = got["concurrent_select"]
     assert concurrent["n_ok"] == 6

@@ -12,6 +12,7 @@ import pytest
 
 from cityar_import.database_info import database_info, database_messages
 from cityar_import.importer import import_files
+from cityar_import.spatialite import connect_spatialite
 from cityar_tracker.cli import main
 
 HEAD = """<?xml version="1.0" encoding="UTF-8"?>
@@ -228,3 +229,84 @@ def test_unknown_crs_is_kept_verbatim_with_a_warning(
     assert conn.execute("SELECT value FROM metadata WHERE key = 'srs_name'").fetchone() == (
         '"urn:x-local:site-grid"',
     )
+
+
+IDENTITY = "1 0 0 0  0 1 0 0  0 0 1 0  0 0 0 1"
+
+
+def furniture(matrix: str, reference: str) -> str:
+    """A Building whose Room holds a BuildingFurniture given by an ImplicitGeometry."""
+    return f"""<core:cityObjectMember><bldg:Building gml:id="b9">
+  <bldg:interiorRoom><bldg:Room gml:id="r9">
+   <bldg:interiorFurniture><bldg:BuildingFurniture gml:id="f9">
+    <bldg:lod4ImplicitRepresentation><core:ImplicitGeometry>
+     <core:transformationMatrix>{matrix}</core:transformationMatrix>
+     <core:relativeGMLGeometry><gml:MultiSurface gml:id="f9-template"><gml:surfaceMember>
+      <gml:Polygon><gml:exterior><gml:LinearRing>
+       <gml:posList srsDimension="3">0 0 0 1 0 0 1 1 0 0 1 0 0 0 0</gml:posList>
+      </gml:LinearRing></gml:exterior></gml:Polygon>
+     </gml:surfaceMember></gml:MultiSurface></core:relativeGMLGeometry>
+     <core:referencePoint><gml:Point><gml:pos>{reference}</gml:pos></gml:Point></core:referencePoint>
+    </core:ImplicitGeometry></bldg:lod4ImplicitRepresentation>
+   </bldg:BuildingFurniture></bldg:interiorFurniture>
+  </bldg:Room></bldg:interiorRoom>
+</bldg:Building></core:cityObjectMember>
+"""
+
+
+BAD_IMPLICIT = {
+    "matrix with a word": (
+        "1 0 0 x  0 1 0 0  0 0 1 0  0 0 0 1",
+        "500003 5600003 10",
+        "transformationMatrix",
+    ),
+    "matrix of 12 values": (
+        "1 0 0 0  0 1 0 0  0 0 1 0",
+        "500003 5600003 10",
+        "transformationMatrix",
+    ),
+    "empty matrix": ("", "500003 5600003 10", "transformationMatrix"),
+    "reference point with a word": (IDENTITY, "500003 north 10", "<gml:pos>"),
+    "reference point of 4 values": (IDENTITY, "500003 5600003 10 1", "<gml:pos>"),
+    "reference point of 1 value": (IDENTITY, "500003", "<gml:pos>"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_IMPLICIT))
+def test_malformed_implicit_geometry_names_file_and_line(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    matrix, reference, tag = BAD_IMPLICIT[case]
+    text = HEAD + building("b1", SQUARE) + furniture(matrix, reference) + TAIL
+    line = next(i for i, row in enumerate(text.splitlines(), 1) if tag in row)
+    bad = tmp_path / "implicit.gml"
+    bad.write_text(text)
+    db = tmp_path / "implicit.sqlite"
+    code, err = _run(capsys, "import", str(bad), "--db", str(db), "--no-progress")
+    assert code == 1 and "Traceback" not in err
+    first = err.splitlines()[0]
+    assert first.startswith(f"cityar import: {bad}:{line}: "), err
+    assert "ImplicitGeometry" in first
+    assert ("transformationMatrix" if tag == "transformationMatrix" else "referencePoint") in first
+    # No database behind, nor the import's temporary files.
+    assert not db.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["implicit.gml"]
+
+
+def test_well_formed_implicit_geometry_imports(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A 2D reference point is placed at height 0 (as before); the matrix scales by 2.
+    text = HEAD + furniture(IDENTITY.replace("1", "2", 3), "500003 5600003") + TAIL
+    src = tmp_path / "implicit.gml"
+    src.write_text(text)
+    db = tmp_path / "implicit.sqlite"
+    code, err = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
+    assert code == 0, err
+    conn = connect_spatialite(db, read_only=True)
+    got = conn.execute(
+        "SELECT area_m2, MbrMinX(geom), ST_MinZ(geom), ST_MaxZ(geom) FROM geometries "
+        "WHERE object_gml_id = 'f9'"
+    ).fetchone()
+    conn.close()
+    assert got == (pytest.approx(4.0), 500003.0, 0.0, 0.0)

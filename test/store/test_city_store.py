@@ -141,9 +141,45 @@ def test_select_outside_among_lod2_buildings(nrw_db: Path, nrw_xml: list[XmlBuil
     _check_triangles_per_object(scene, nrw_db)
 
 
-def test_select_far_away_is_an_error(lod4_db: Path) -> None:
-    with CityStore(lod4_db) as store, pytest.raises(StoreError, match="in no city model"):
-        store.select((400000.0, 5400000.0, 100.0))
+def test_select_far_away_is_outside_with_nothing(lod4_db: Path) -> None:
+    with CityStore(lod4_db) as store:
+        scene = store.select((400000.0, 5400000.0, 100.0))
+    assert (scene.case, scene.city_model_id, scene.building_id, scene.room_id) == (
+        "outside",
+        "",
+        "",
+        "",
+    )
+    assert scene.object_ids == [] and scene.batches == [] and scene.polygon_count == 0
+    assert scene.buildings_in_radius == [] and len(scene.terrain_points_map_m) == 0
+
+
+def test_select_past_the_models_edge_shows_the_building(
+    lod4_db: Path, lod4_tree: etree._ElementTree
+) -> None:
+    with CityStore(lod4_db) as store:
+        east = store.bbox_model_m[3] + 10.0  # 10 m east of the model's box
+        scene = store.select((east, IN_ROOM[1], IN_ROOM[2]), radius_m=30.0)
+        near = store.select(EAST_OF_BUILDING, radius_m=30.0)
+    assert (scene.case, scene.city_model_id) == ("outside", "")
+    assert scene.buildings_in_radius == [BUILDING]
+    # The same hull as seen from inside the model's box.
+    assert scene.polygon_count == near.polygon_count > 0
+    assert _city_objects(scene) == _city_objects(near)
+    _check_render_ready(scene)
+
+
+def test_select_at_a_position_that_is_not_a_finite_point_is_an_error(lod4_db: Path) -> None:
+    with CityStore(lod4_db) as store:
+        for bad in [(np.nan, IN_ROOM[1], IN_ROOM[2]), (IN_ROOM[0], np.inf, IN_ROOM[2])]:
+            with pytest.raises(StoreError, match="not a finite point"):
+                store.select(bad)
+            with pytest.raises(StoreError, match="not a finite point"):
+                store.decide(bad)
+        # Not a point at all: said so, not taken for a damaged file.
+        for bad in [IN_ROOM[:2], (*IN_ROOM, 1.0), "east"]:
+            with pytest.raises(StoreError, match="not a point"):
+                store.select(bad, in_map_frame=True)  # type: ignore[arg-type]
 
 
 def test_select_in_map_frame_matches_model_crs(lod4_db: Path) -> None:
@@ -180,6 +216,13 @@ def _check_triangles_per_object(scene, db: Path) -> None:
         assert mine.shape == want.shape, gml_id
         key = lambda a: a.reshape(len(a), -1).tolist()  # noqa: E731
         assert sorted(key(mine)) == sorted(key(want)), gml_id
+
+
+def _city_objects(scene) -> set[str]:
+    """The scene's objects but the terrain's."""
+    return {
+        o for o, c in zip(scene.object_ids, scene.object_classes, strict=True) if c != "TINRelief"
+    }
 
 
 def _check_render_ready(scene) -> None:

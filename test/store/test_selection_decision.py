@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -97,9 +98,43 @@ def test_above_the_roof_is_outside() -> None:
     assert decide(_source(), 210, 110, 30.0, 100).case == OUTSIDE
 
 
-def test_far_away_is_an_error() -> None:
-    with pytest.raises(StoreError, match="in no city model"):
-        decide(_source(), 5000, 5000, 0, 100)
+def test_far_away_is_outside_with_nothing_near() -> None:
+    d = decide(_source(), 5000, 5000, 0, 100)
+    assert (d.case, d.city_model_id, d.building_id, d.room_id) == (OUTSIDE, "", "", "")
+    assert d.buildings_in_radius == ()
+
+
+def test_beside_every_model_the_buildings_within_the_radius_are_near() -> None:
+    # 5 m east of the model's edge, 95 m from the building "far": outside, "far" near.
+    d = decide(_source(), 1005, 905, 1.6, 100)
+    assert (d.case, d.city_model_id) == (OUTSIDE, "")
+    assert d.buildings_in_radius == ("far",)
+    assert decide(_source(), 1005, 905, 1.6, 50).buildings_in_radius == ()
+
+
+def test_a_single_buildings_model_has_an_outside() -> None:
+    # The model's box is the building's: a step past its wall is outside, not an error.
+    box = Box(100, 100, 0, 110, 105, 5)
+    source = ListSource(
+        models=[Candidate("one", box)], buildings={"one": [Candidate("house", box)]}
+    )
+    assert decide(source, 105, 102, 1.6, 100).case == IN_BUILDING
+    d = decide(source, 111, 102, 1.6, 100)
+    assert (d.case, d.buildings_in_radius) == (OUTSIDE, ("house",))
+
+
+@pytest.mark.parametrize(
+    "position", [(math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (105.0, 102.0, -math.inf)]
+)
+def test_a_position_that_is_not_finite_is_an_error(position: tuple[float, float, float]) -> None:
+    with pytest.raises(StoreError, match="not a finite point"):
+        decide(_source(), *position, 100)
+
+
+@pytest.mark.parametrize("radius", [math.nan, math.inf, -1.0])
+def test_a_radius_that_is_no_distance_is_an_error(radius: float) -> None:
+    with pytest.raises(StoreError, match="radius"):
+        decide(_source(), 105, 102, 1.6, radius)
 
 
 def test_buildings_of_a_neighbouring_tile_are_in_the_radius() -> None:

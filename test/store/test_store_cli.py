@@ -27,10 +27,25 @@ def test_select_json_contract(lod4_db: Path) -> None:
     assert out["polygons"] == 977 and out["triangles"] > out["polygons"]
 
 
-def test_select_far_away_fails_cleanly(lod4_db: Path) -> None:
+def test_select_far_away_is_outside_with_a_note(lod4_db: Path) -> None:
     done = _run("select", str(lod4_db), "--at", "0", "0", "0", "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert (out["case"], out["city_model"], out["building"], out["room"]) == (
+        "outside",
+        "",
+        None,
+        None,
+    )
+    assert (out["objects"], out["polygons"], out["triangles"]) == (0, 0, 0)
+    # Where the models are, for a map-frame position given without --map.
+    assert "in no city model" in done.stderr and "--map" in done.stderr
+
+
+def test_select_at_a_position_that_is_not_finite_fails_cleanly(lod4_db: Path) -> None:
+    done = _run("select", str(lod4_db), "--at", "nan", "5438352.5", "113.6", "--json")
     assert done.returncode == 1
-    assert "in no city model" in done.stderr and "Traceback" not in done.stderr
+    assert "not a finite point" in done.stderr and "Traceback" not in done.stderr
     assert done.stdout == ""
 
 

@@ -288,6 +288,32 @@ def _envelope(el: etree._Element, srs_names: Counter[str]) -> tuple[float, ...] 
     return None
 
 
+def _implicit_numbers(
+    el: etree._Element, text: str, sizes: tuple[int, ...], what: str
+) -> np.ndarray:
+    """The numbers of an ImplicitGeometry's ``what`` (its transformationMatrix, a referencePoint's
+    position), ``sizes`` of them. Anything else is a CoordinateError naming ``el``'s line: a
+    matrix that cannot be read places the template nowhere sensible, so it is no invalid polygon
+    to keep but an error in the file, reported like unreadable ring coordinates (file:line)."""
+    values = text.split()
+    shown = text if len(text) <= 80 else text[:77] + "..."
+    try:
+        numbers = np.array(values, dtype=np.float64)
+    except ValueError:
+        raise CoordinateError(
+            f"unreadable {what} of an ImplicitGeometry: {shown!r} is not a list of numbers",
+            el.sourceline,
+        ) from None
+    if numbers.size not in sizes:
+        expected = " or ".join(map(str, sizes))
+        raise CoordinateError(
+            f"{what} of an ImplicitGeometry has {numbers.size} values ({shown!r}), "
+            f"expected {expected}",
+            el.sourceline,
+        )
+    return numbers
+
+
 class CityGMLReader:
     """Streams one CityGML 1.0/2.0/3.0 file into FeatureBatches.
 
@@ -563,13 +589,13 @@ class CityGMLReader:
                     continue
                 pname = local_name(part.tag)
                 if pname == "transformationMatrix":
-                    values = np.array(_text(part).split(), dtype=np.float64)
-                    if values.size == 16:
-                        matrix = values.reshape(4, 4)
+                    matrix = _implicit_numbers(part, _text(part), (16,), pname).reshape(4, 4)
                 elif pname == "referencePoint":
                     for pos in part.iter("{*}pos", "{*}coordinates"):
-                        pts = _text(pos).replace(",", " ").split()
-                        reference = np.array(pts[:3] + ["0"] * (3 - len(pts[:3])), np.float64)
+                        # gml:coordinates separates a point's values by commas.
+                        text = _text(pos).replace(",", " ")
+                        point = _implicit_numbers(pos, text, (2, 3), pname)
+                        reference = np.append(point, 0.0) if point.size == 2 else point
                 elif pname in ("relativeGMLGeometry", "relativeGeometry"):  # 2.0, 3.0
                     href = part.get(XLINK_HREF)
                     if href:

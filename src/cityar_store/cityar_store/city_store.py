@@ -17,7 +17,8 @@ queries Q1–Q5 (5.2.1) are :meth:`CityStore.all_buildings`, :meth:`~CityStore.b
 (deciding with ``selection``), ``render_triangles`` (a selection's rows and batches, the whole
 model's triangles), ``terrain_tables`` (interpolating with ``terrain_height``),
 ``typical_queries``, ``object_info``, ``openings`` (corners by ``opening_corners``),
-``room_edges`` and ``floor_plan`` (footprints, wall segments).
+``room_edges`` and ``floor_plan`` (footprints, wall segments). Every read runs under
+:func:`~cityar_store.damaged_database.reading`: a damaged file is a StoreError naming it.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ from cityar_store import (
     terrain_tables,
     typical_queries,
 )
+from cityar_store.damaged_database import reading, reports_damage
+from cityar_store.errors import StoreError
 from cityar_store.floor_plan import WALL_CLASSES, Footprint
 from cityar_store.object_info import ObjectInfo
 from cityar_store.opening_corners import OpeningCorners
@@ -78,16 +81,22 @@ class CityStore:
     """Read-only city database (context manager).
 
     ``CityStore(path)`` checks the schema and reads the metadata; it raises StoreError for a
-    missing or foreign file. Attributes: ``origin_model_m`` (3, float64, model CRS of the map
-    origin), ``srid`` (EPSG code of the model CRS, 0 unknown), ``bbox_model_m`` (6 floats),
-    ``body_height_m`` (added to the terrain height for the device height).
+    missing, foreign or damaged file (so do the queries, for damage the opening did not meet).
+    Attributes: ``origin_model_m`` (3, float64, model CRS of the map origin), ``srid`` (EPSG
+    code of the model CRS, 0 unknown), ``bbox_model_m`` (6 floats), ``body_height_m`` (added to
+    the terrain height for the device height).
     """
 
     def __init__(self, db_path: str | Path, body_height_m: float = BODY_HEIGHT_M) -> None:
         self.path = Path(db_path)
         self.body_height_m = float(body_height_m)
         self._db = StoreConnection(self.path)
-        meta = read_metadata(self._db)
+        try:
+            with reading(self.path):
+                meta = read_metadata(self._db)
+        except StoreError:
+            self._db.close()  # a foreign or damaged file keeps no connection open
+            raise
         self.origin_model_m = meta.origin_model_m
         self.srid = meta.srid
         self.bbox_model_m = meta.bbox_model_m
@@ -119,6 +128,7 @@ class CityStore:
         return np.asarray(position_map_m, dtype=np.float64) + self.origin_model_m
 
     # ---- selection (thesis 4.2.1, Fig 4.5) ------------------------------------------------------
+    @reports_damage
     def decide(
         self,
         position: Sequence[float],
@@ -126,11 +136,10 @@ class CityStore:
         in_map_frame: bool = False,
     ) -> SelectionDecision:
         """Only the Fig 4.5 decision (case, city model, building, room) for a position."""
-        p = self.to_model(position) if in_map_frame else np.asarray(position, dtype=np.float64)
-        return scene_selection.decide_position(
-            self._db, p, radius_m, bbox_model_m=self.bbox_model_m, srid=self.srid
-        )
+        p = self._position_model_m(position, in_map_frame)
+        return scene_selection.decide_position(self._db, p, radius_m)
 
+    @reports_damage
     def select(
         self,
         position: Sequence[float],
@@ -139,22 +148,23 @@ class CityStore:
     ) -> Scene:
         """The thesis's selection around ``position`` (model CRS, or map when ``in_map_frame``).
 
-        Outside: the hulls and exterior installations of the buildings within ``radius_m``. In a
-        building without a room: that building's hull. In a room: the room's surfaces, furniture,
-        interior installations and openings. Always: terrain triangles and points in the radius.
-        A position in no city model raises StoreError.
+        Outside: the hulls and exterior installations of the buildings within ``radius_m``
+        (also for a position in no city model: then possibly none). In a building without a
+        room: that building's hull. In a room: the room's own polygons, surfaces, furniture,
+        interior installations and openings. Always: terrain triangles and points in the
+        radius. A position that is not finite raises StoreError; ``radius_m`` ≤ 0 is the
+        default radius.
         """
         t0 = time.perf_counter()
         if radius_m <= 0:
             radius_m = DEFAULT_RADIUS_M
-        p_model = self.to_model(position) if in_map_frame else np.asarray(position, np.float64)
+        p_model = self._position_model_m(position, in_map_frame)
         scene = scene_selection.select_scene(
             self._db,
             p_model,
             radius_m,
             origin_model_m=self.origin_model_m,
             srid=self.srid,
-            bbox_model_m=self.bbox_model_m,
             utf8=self._utf8,
         )
         return replace(
@@ -163,12 +173,25 @@ class CityStore:
             query_ms=1000.0 * (time.perf_counter() - t0),
         )
 
+    def _position_model_m(self, position: Sequence[float], in_map_frame: bool) -> np.ndarray:
+        """A selection's position in the model CRS; StoreError for anything but 3 numbers (a
+        wrong shape would otherwise fail in the decoding, where it reads as a damaged file)."""
+        try:
+            p = np.asarray(position, dtype=np.float64)
+        except (TypeError, ValueError):
+            p = np.zeros(0)
+        if p.shape != (3,):
+            raise StoreError(f"position {position!r} is not a point (x, y, z): no selection")
+        return p + self.origin_model_m if in_map_frame else p
+
     # ---- object info -----------------------------------------------------------------------
+    @reports_damage
     def object_info(self, gml_id: str) -> ObjectInfo:
         """All columns, attributes, generic attributes, addresses, materials and parent chain."""
         return object_info.object_info(self._db, gml_id)
 
     # ---- openings (thesis 4.3.2) --------------------------------------------------------------
+    @reports_damage
     def opening_corners(
         self, gml_id: str, camera_position_map_m: Sequence[float] | None = None
     ) -> OpeningCorners:
@@ -177,12 +200,14 @@ class CityStore:
             self._db, self.origin_model_m, gml_id, camera_position_map_m
         )
 
+    @reports_damage
     def opening_reveal_m(self, gml_id: str, normal_map: Sequence[float]) -> float:
         """Depth (m) of the reveal an opening sits in, seen from the side ``normal_map`` points
         to (see ``opening_corners.reveal_depth_m``); 0 when flush or when its building's walls
         do not show one."""
         return openings.reveal_of_opening_m(self._db, self.origin_model_m, gml_id, normal_map)
 
+    @reports_damage
     def doors(
         self,
         classes: Sequence[str] = ("Door",),
@@ -194,10 +219,12 @@ class CityStore:
         return openings.doors(self._db, self.origin_model_m, classes, near_map_m, radius_m)
 
     # ---- terrain (thesis 4.3.1) ---------------------------------------------------------------
+    @reports_damage
     def terrain_height(self, x_map_m: float, y_map_m: float) -> TerrainHeight:
         """Terrain height (map z, m) at (x, y) in map: TIN triangle, else nearest points."""
         return terrain_tables.terrain_height_at(self._db, self.origin_model_m, x_map_m, y_map_m)
 
+    @reports_damage
     def device_height(
         self, x_map_m: float, y_map_m: float, body_height_m: float | None = None
     ) -> float:
@@ -206,39 +233,47 @@ class CityStore:
         return self.terrain_height(x_map_m, y_map_m).terrain_z_map_m + body
 
     # ---- whole-model exports ----------------------------------------------------------------
+    @reports_damage
     def all_triangles(self, include_terrain: bool = True) -> TriangleSet:
         """Every render triangle (and, by default, every terrain triangle as TINRelief)."""
         return render_triangles.all_triangles(self._db, include_terrain)
 
+    @reports_damage
     def footprints(self, building_ids: Sequence[str] | None = None) -> list[Footprint]:
         """Ground outlines (map xy) of buildings: the union of their GroundSurface polygons,
         else the 2D hull of their render triangles."""
         return floor_plan.footprints(self._db, self.origin_model_m, building_ids)
 
+    @reports_damage
     def room_edges(self, room_id: str, classes: Sequence[str] = ROOM_EDGE_CLASSES) -> np.ndarray:
         """The distinct polygon edges (S×2×3 float64, map, m) of a room's surfaces: where its
         walls, floor and ceiling meet — the lines a camera in the room sees, for edge-based pose
         refinement."""
         return room_edges.room_edges(self._db, self.origin_model_m, room_id, classes)
 
+    @reports_damage
     def wall_segments(self, building_id: str) -> np.ndarray:
         """Horizontal segments (S×2×2 float64, map xy, m) of a building's walls (WallSurface and
         InteriorWallSurface): each wall polygon's extent along its horizontal direction."""
         return floor_plan.wall_segments(self._db, self.origin_model_m, building_id)
 
     # ---- thesis queries Q1–Q5 (5.2.1) ---------------------------------------------------------
+    @reports_damage
     def all_buildings(self) -> list[tuple[str, str | None]]:
         """Q1: every top-level building as (gml_id, name)."""
         return typical_queries.all_buildings(self._db)
 
+    @reports_damage
     def building(self, gml_id: str) -> dict[str, Any]:
         """Q2: one building by gml:id (its columns); StoreError when unknown."""
         return typical_queries.building(self._db, gml_id)
 
+    @reports_damage
     def openings_of_building(self, name: str) -> list[tuple[str, str, str]]:
         """Q3: the openings of the buildings named ``name`` as (gml_id, class, building gml_id)."""
         return typical_queries.openings_of_building(self._db, name)
 
+    @reports_damage
     def surface_polygons_of_buildings_with_height(
         self, height_m: float, tolerance_m: float = 0.005
     ) -> list[tuple[int, str | None, str, str]]:
@@ -250,6 +285,7 @@ class CityStore:
             self._db, height_m, tolerance_m
         )
 
+    @reports_damage
     def buildings_in_radius(
         self, city_model_name: str, position_model_m: Sequence[float], radius_m: float
     ) -> list[tuple[str, float]]:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from cityar_store.errors import StoreError
 from cityar_store.scene import DEFAULT_RGBA, FALLBACK_RGBA, MeshBatch
 from cityar_store.store_connection import StoreConnection
 
@@ -114,10 +115,14 @@ def hull_render_set(db: StoreConnection, building_keys: Sequence[int], utf8: boo
 
 
 def room_render_set(db: StoreConnection, room_key: int, utf8: bool) -> RenderSet:
-    """The room's surfaces, furniture, installations and openings. Those whose geometry is
-    an xlink (the room's side of a door) have their own copy of it (the importer's xlink
-    copies); the Room's own solid only references its surfaces and is left out."""
-    where = "WHERE t.room_id = ? AND t.object_class != 'Room'"
+    """Every render row of the room: its surfaces, furniture, installations and openings, and
+    the Room's own polygons. Those whose geometry is an xlink (the room's side of a door) have
+    their own copy of it (the importer's xlink copies)."""
+    # A Room has render rows of its own only where it defines polygons itself (a room given
+    # by its lod4Solid alone, without boundary surfaces): a Room's solid that references its
+    # surfaces by xlink stores nothing (containers get no xlink copies), so nothing is drawn
+    # twice, and leaving the class out would leave such a room empty.
+    where = "WHERE t.room_id = ?"
     folded = _folded(db, where, (room_key,), one_lod=False, utf8=utf8)
     if folded is not None:
         return folded
@@ -259,6 +264,12 @@ def all_triangles(db: StoreConnection, include_terrain: bool = True) -> Triangle
     material_index = {k: i for i, k in enumerate(material_keys)}
     counts = np.fromiter((r[3] for r in rows), np.int64, len(rows))
     vertices = np.frombuffer(b"".join(r[4] for r in rows), np.float32).reshape(-1, 3, 3)
+    if int(counts.sum()) != len(vertices) or (counts < 0).any():
+        # Counts that disagree with the BLOBs would give triangles the wrong objects silently.
+        raise StoreError(
+            f"{db.path} is damaged: render_triangles counts {int(counts.sum())} triangles, "
+            f"its BLOBs hold {len(vertices)}"
+        )
     obj = np.repeat(np.fromiter((index_of[r[0]] for r in rows), np.uint32, len(rows)), counts)
     mat = np.repeat(
         np.fromiter(

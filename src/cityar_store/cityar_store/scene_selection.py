@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 import shapely
 
-from cityar_store.errors import StoreError
 from cityar_store.render_triangles import (
     RenderSet,
     hull_render_set,
@@ -24,24 +23,10 @@ from cityar_store.store_connection import BOX_COLUMNS, StoreConnection
 from cityar_store.terrain_tables import terrain_points_near, terrain_triangle_rows
 
 
-def decide_position(
-    db: StoreConnection,
-    p_model: np.ndarray,
-    radius_m: float,
-    *,
-    bbox_model_m: Sequence[float],
-    srid: int,
-) -> SelectionDecision:
-    """The Fig 4.5 decision for ``p_model`` (model CRS, m); a position in no city model raises
-    StoreError naming the extent the models cover (``bbox_model_m``, EPSG:``srid``)."""
-    try:
-        return decide(SqlSelectionSource(db), *map(float, p_model[:3]), radius_m)
-    except StoreError as err:
-        b = bbox_model_m
-        raise StoreError(
-            f"{err}: the models cover x {b[0]:.1f}..{b[3]:.1f}, y {b[1]:.1f}..{b[4]:.1f} "
-            f"(model CRS, EPSG:{srid}); a map-frame position needs in_map_frame / --map"
-        ) from None
+def decide_position(db: StoreConnection, p_model: np.ndarray, radius_m: float) -> SelectionDecision:
+    """The Fig 4.5 decision for ``p_model`` (model CRS, m) within ``radius_m`` (m); StoreError
+    for a position that is not finite (a position outside every model is case ``outside``)."""
+    return decide(SqlSelectionSource(db), *map(float, p_model[:3]), radius_m)
 
 
 def select_scene(
@@ -51,17 +36,17 @@ def select_scene(
     *,
     origin_model_m: np.ndarray,
     srid: int,
-    bbox_model_m: Sequence[float],
     utf8: bool,
 ) -> Scene:
     """What the selection around ``p_model`` (model CRS, m) within ``radius_m`` (m, > 0) shows.
 
-    Outside: the hulls and exterior installations of the buildings within the radius. In a
-    building without a room: that building's hull. In a room: the room's surfaces, furniture,
-    interior installations and openings. Always: terrain triangles and points in the radius.
-    ``origin_model_m``, ``srid``, ``bbox_model_m`` and ``utf8`` are the database's metadata.
+    Outside (also outside every city model): the hulls and exterior installations of the
+    buildings within the radius, possibly none. In a building without a room: that building's
+    hull. In a room: everything of the room (its own polygons, surfaces, furniture, interior
+    installations, openings). Always: terrain triangles and points in the radius.
+    ``origin_model_m``, ``srid`` and ``utf8`` are the database's metadata.
     """
-    d = decide_position(db, p_model, radius_m, bbox_model_m=bbox_model_m, srid=srid)
+    d = decide_position(db, p_model, radius_m)
     if d.case == IN_ROOM:
         rows = room_render_set(db, d.room.key, utf8)  # type: ignore[union-attr]
     else:

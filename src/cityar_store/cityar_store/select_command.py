@@ -29,9 +29,19 @@ def run(args: argparse.Namespace) -> int:
     try:
         with CityStore(args.db) as store:
             scene = store.select(args.at, radius_m=args.radius, in_map_frame=args.map)
+            b, srid = store.bbox_model_m, store.srid
     except StoreError as err:
         print(f"cityar select: {err}", file=sys.stderr)
         return 1
+    if not scene.city_model_id:
+        # Outside every model is an answer, not an error; but a map-frame position given as
+        # model CRS lands there too, so say where the models are (stderr: --json stays clean).
+        print(
+            f"cityar select: note: the position is in no city model; the models cover "
+            f"x {b[0]:.1f}..{b[3]:.1f}, y {b[1]:.1f}..{b[4]:.1f} (model CRS, EPSG:{srid}); "
+            "a map-frame position needs --map",
+            file=sys.stderr,
+        )
     summary = {
         "case": scene.case,
         "city_model": scene.city_model_id,

@@ -1,15 +1,20 @@
 """The thesis's selection decision (Fig 4.5) over any source of bounding boxes.
 
-Semantic hierarchy first, geometric tests last: the position must lie in a city model's box;
+Semantic hierarchy first, geometric tests last: the city models whose box holds the position;
 the buildings of the city models near the position (a tiled city has one model per tile) within
 the radius are the candidates, the building whose box holds it, that building's
 rooms, the room whose box holds it. Only then is a building's footprint tested (a box is coarse
-for L-shaped buildings). The source behind :class:`SelectionSource` answers from indices; this
-module holds the decision, so it reads like the activity diagram and is tested on plain data.
+for L-shaped buildings). A position in no city model's box is ``outside``, with the buildings of
+the models near it within the radius (none when no model is near): a single building's model
+has no "outside" of its own, and a user walking past a model's edge is still somewhere. Only a
+position (or radius) that is no finite number is an error. The source behind
+:class:`SelectionSource` answers from indices; this module holds the decision, so it reads like
+the activity diagram and is tested on plain data.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
@@ -86,8 +91,9 @@ class SelectionSource(Protocol):
 
 @dataclass(frozen=True)
 class SelectionDecision:
-    """Where a position is: the case and the objects that decided it. ``city_models`` holds the
-    position, smallest first; ``near`` are the buildings within the radius."""
+    """Where a position is: the case and the objects that decided it. ``city_models`` hold the
+    position, smallest first (none: the position is outside every model, ``city_model_id`` is
+    ""); ``near`` are the buildings within the radius."""
 
     case: str
     city_models: tuple[Candidate, ...]
@@ -115,18 +121,24 @@ class SelectionDecision:
 def decide(
     source: SelectionSource, x: float, y: float, z: float, radius_m: float
 ) -> SelectionDecision:
-    """Fig 4.5: which case a position (x, y, z) is in, within ``radius_m``."""
+    """Fig 4.5: which case a position (x, y, z) is in, within ``radius_m`` (m, ≥ 0).
+    StoreError only for a position or radius that is not a finite number."""
+    if not all(map(math.isfinite, (x, y, z))):
+        raise StoreError(f"position ({x}, {y}, {z}) is not a finite point: no selection")
+    if not math.isfinite(radius_m) or radius_m < 0:
+        raise StoreError(f"radius {radius_m} m is not a finite distance ≥ 0: no selection")
     around = [
         m for m in source.city_models_near(x, y, radius_m) if m.box.distance_xy(x, y) <= radius_m
     ]
     models = tuple(sorted((m for m in around if m.box.holds_xy(x, y)), key=lambda c: _area(c.box)))
-    if not models:
-        raise StoreError(
-            f"position ({x:.3f}, {y:.3f}, {z:.3f}) is in no city model of the database"
-        )
     # A city split into tiles (one CityModel per file) still shows the neighbouring tile's
-    # buildings within the radius: the models near the position give the candidates.
-    near = tuple(source.buildings_near(around, x, y, radius_m))
+    # buildings within the radius: the models near the position give the candidates. So does
+    # a position beside every model (past a single building's model's edge).
+    near = tuple(source.buildings_near(around, x, y, radius_m)) if around else ()
+    if not models:
+        # In no city model's box, so in none of its buildings' (the importer widens a model's
+        # envelope until it holds its features): outside, with whatever is near.
+        return SelectionDecision(OUTSIDE, models, None, None, near)
     holding = sorted(
         (b for b in near if b.box.holds(x, y, z, below_m=BELOW_BUILDING_TOLERANCE_M)),
         key=lambda b: b.box.volume,

@@ -15,6 +15,7 @@ from typing import Any
 
 from cityar_import.errors import CityImportError
 from cityar_import.spatialite import connect_spatialite
+from cityar_store.damaged_database import sqlite_failure
 from cityar_store.errors import StoreError
 
 MMAP_BYTES = 256 * 2**20
@@ -84,7 +85,7 @@ class StoreConnection:
             with self.connection() as conn:
                 return conn.execute(sql, params).fetchall()
         except sqlite3.Error as err:
-            raise StoreError(f"query on {self.path} failed: {err}") from None
+            raise sqlite_failure(self.path, "query", err) from None
 
     def query_dicts(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
         """Rows as {column: value}."""
@@ -94,7 +95,7 @@ class StoreConnection:
                 names = [c[0] for c in cur.description]
                 return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
         except sqlite3.Error as err:
-            raise StoreError(f"query on {self.path} failed: {err}") from None
+            raise sqlite_failure(self.path, "query", err) from None
 
     def object_row(self, gml_id: str) -> tuple[int, str, str]:
         """(id, class, table) of a gml:id; StoreError when unknown."""

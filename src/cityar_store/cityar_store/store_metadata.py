@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from cityar_store.damaged_database import is_damage, sqlite_failure
 from cityar_store.errors import StoreError
 from cityar_store.store_connection import StoreConnection
 
@@ -28,7 +29,8 @@ class StoreMetadata:
 
 
 def read_metadata(db: StoreConnection) -> StoreMetadata:
-    """The metadata table, checked; StoreError for a foreign file or an unsupported schema."""
+    """The metadata table, checked; StoreError for a foreign or damaged file or an unsupported
+    schema."""
     meta = _metadata_table(db)
     version = meta.get("schema_version")
     if version not in SUPPORTED_SCHEMA_VERSIONS:
@@ -36,10 +38,19 @@ def read_metadata(db: StoreConnection) -> StoreMetadata:
             f"{db.path} has schema version {version}; this store reads "
             f"{SUPPORTED_SCHEMA_VERSIONS} (re-import it with this version of `cityar import`)"
         )
+    origin = np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
+    bbox = [float(v) for v in meta.get("bbox") or [0.0] * 6]
+    # Every map position is offset by the origin: one that is no 3-vector of numbers (a damaged
+    # metadata row) would fail later, in any query, far from its cause.
+    if origin.shape != (3,) or not np.isfinite(origin).all() or len(bbox) != 6:
+        raise StoreError(
+            f"{db.path} has damaged metadata (origin {meta.get('origin')!r}, bbox "
+            f"{meta.get('bbox')!r}); import it again with `cityar import`"
+        )
     return StoreMetadata(
-        origin_model_m=np.asarray(meta.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64),
+        origin_model_m=origin,
         srid=int(meta.get("srid") or 0),
-        bbox_model_m=list(meta.get("bbox") or [0.0] * 6),
+        bbox_model_m=bbox,
         utf8=db.query("PRAGMA encoding")[0][0] == "UTF-8",
     )
 
@@ -49,6 +60,8 @@ def _metadata_table(db: StoreConnection) -> dict[str, Any]:
         with db.connection() as conn:
             rows = conn.execute("SELECT key, value FROM metadata").fetchall()
     except sqlite3.DatabaseError as err:
+        if is_damage(err):  # a city database, or any SQLite file, damaged
+            raise sqlite_failure(db.path, "reading the metadata", err) from None
         raise StoreError(
             f"{db.path} is not a city database ({err}); create one with `cityar import`"
         ) from None

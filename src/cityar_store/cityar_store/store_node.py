@@ -5,9 +5,10 @@ Run: ``python -m cityar_store.store_node --ros-args -p db:=PATH [-p body_height_
 (SelectScene), ``/cityar/store/object_info`` (ObjectInfo), ``/cityar/store/opening_corners``
 (OpeningCorners), ``/cityar/store/terrain_height`` (TerrainHeight). Calls run concurrently
 (multi-threaded executor, reentrant group; the store keeps one SQLite connection per thread).
-A missing database, an unknown id or a position outside the model is answered with
+A missing or damaged database, an unknown id or a position that is not finite is answered with
 ``success = false`` and a message, and logged; the node keeps serving (a database that appears
-later is opened on the next call).
+later is opened on the next call). A position outside every city model is a selection like any
+other (case ``outside``, what lies within the radius), decided by the core.
 """
 
 from __future__ import annotations
