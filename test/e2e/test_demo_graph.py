@@ -56,10 +56,11 @@ def test_demo_graph_on_the_shipped_bag(tmp_path: Path, ros_env: dict[str, str]) 
     frames = scores["frames"]
     assert frames >= 100
     # The door is first 8.8 m away: a fix comes once the pose is certain enough to be published
-    # (AbsolutePoseConfig's σ limits), from then on every frame has a fused pose, and every
-    # camera frame with a fused pose is augmented and logged (a few may fall between the first
-    # fix and the renderer's scene arriving).
-    assert scores["first_fix_s"] is not None and scores["first_fix_s"] < 5.0, scores
+    # (AbsolutePoseConfig's σ limits, and no other reading of the door's outline as good and
+    # further off than a fix may be: 5.2 s into the bag, 3.1 s before that test), from then on
+    # every frame has a fused pose, and every camera frame with a fused pose is augmented and
+    # logged (a few may fall between the first fix and the renderer's scene arriving).
+    assert scores["first_fix_s"] is not None and scores["first_fix_s"] < 6.5, scores
     augmented = rrd_row_counts(rrd).get("/" + ENTITY_AUGMENTED, 0)
     fused_frames = scores["overlay"]["n"]
     assert fused_frames >= 0.8 * scores["frames_from_first_fix"], scores

@@ -141,6 +141,20 @@ def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
     assert read[on_hole].all()
 
 
+def test_from_in_front_the_hole_and_the_door_are_one_outline_and_the_association_says_so() -> None:
+    """With every jamb in view the hole's outline is the door's moved by the reveal towards
+    the camera: the corners fit either reading exactly, 10 cm apart along the normal. The
+    association keeps one and says how far the other puts the camera (the estimate refuses a
+    fix where that is more than a fix may be off)."""
+    truth = look_at(np.array([0.2, 3.0, 1.2]), np.array([0.0, 0.0, 1.0]))
+    quad_px = _hole_quad_px(truth, [0, 1, 2, 3])
+    door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
+    chosen = associate([Door(quad_px, 0.9)], [door], K, None, CoarsePose(down_in_camera(truth)))
+    position_m, _ = pose_errors(chosen.solution.t_cam_from_map, truth)
+    assert position_m < 0.005 or position_m == pytest.approx(REVEAL_M, abs=0.005)
+    assert chosen.rival_offset[0] == pytest.approx(REVEAL_M, abs=0.01)
+
+
 @pytest.mark.parametrize("position", [[-2.0, 4.0, 1.5], [1.5, 3.0, 1.4], [0.3, 5.0, 1.6]])
 def test_a_flush_door_outlined_by_its_casing_is_read_so(position) -> None:
     """A quadrilateral on the outer edge of an 8 cm casing (posts and top; the frame stands on

@@ -34,7 +34,8 @@ class AbsolutePoseConfig:
     """``corner_sigma_px``: the detector's corner accuracy assumed in the PnP weights;
     ``outline_sigma_m`` (m): how far the outline a detector finds may lie from the model door's
     edge (the leaf, the gap around it or the frame: 1–2 cm apart), counted in the fix's
-    covariance — at 40° off the door's normal a width 2 % off turns the pose by 1.4°;
+    covariance of a flush door's fix — at 40° off the door's normal a width 2 % off turns the
+    pose by 1.4°;
     ``refine_edges``: refine with the model edges when given; ``use_support``: score the model
     neighbourhood of each hypothesis in the association.
 
@@ -236,10 +237,15 @@ class AbsolutePoseEstimator:
         if n_points == 4:
             t_cam_from_map, _ = opening.solve(t_cam_from_map, *corner_terms)
         # The covariance counts the outline's own ambiguity (leaf, gap or frame: metres, so
-        # more pixels near than far) beside the detector's pixel noise.
+        # more pixels near than far) beside the detector's pixel noise — around a flush door,
+        # where nothing modelled bounds it; a recessed door's outline lies on the hole's or the
+        # door's edge, and the readings decide which (or say they cannot, below). Measured: the
+        # same σ on recessed doors too (a third of it, even) leaves the shipped LOD4 room's
+        # 60 s look-around without a single fix.
         door_in_cam = t_cam_from_map[:3, :3] @ chosen.door.corners_map_m.mean(axis=0)
         depth_m = max(float(door_in_cam[2] + t_cam_from_map[2, 3]), 0.1)
-        outline_px = float(camera.k[0, 0]) * cfg.outline_sigma_m / depth_m
+        outline_m = cfg.outline_sigma_m if chosen.door.reveal_m <= 0.0 else 0.0
+        outline_px = float(camera.k[0, 0]) * outline_m / depth_m
         problem = opening.problem(
             t_cam_from_map,
             camera.k,
@@ -256,6 +262,19 @@ class AbsolutePoseEstimator:
         rms = opening.rms_px(t_cam_from_map, camera.k, camera.dist_coeffs)
         sigma_position_m = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
         sigma_rotation_deg = float(np.degrees(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0))))
+        # Readings as good as the chosen one further apart than a fix may be off (the contract:
+        # twice the σ limits) leave the pose undecided.
+        rival_m, rival_deg = chosen.rival_offset
+        if (cfg.max_position_sigma_m > 0 and rival_m > 2 * cfg.max_position_sigma_m) or (
+            cfg.max_rotation_sigma_deg > 0 and rival_deg > 2 * cfg.max_rotation_sigma_deg
+        ):
+            result.message = (
+                f"{message}: not a fix, the door's outline reads two ways as well, "
+                f"{rival_m:.2f} m / {rival_deg:.1f}° apart"
+            )
+            result.reprojection_error_px = rms
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
         if (cfg.max_position_sigma_m > 0 and sigma_position_m > cfg.max_position_sigma_m) or (
             cfg.max_rotation_sigma_deg > 0 and sigma_rotation_deg > cfg.max_rotation_sigma_deg
         ):

@@ -94,7 +94,8 @@ class CoarsePose:
 class Association:
     """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
     how the quadrilateral reads on the door (``opening``: which sides are the wall hole's), its
-    PnP pose and the cost terms (σ-normalised)."""
+    PnP pose, the cost terms (σ-normalised) and how far (m, °) the other readings of the
+    quadrilateral that fit as well put the camera (``rival_offset``)."""
 
     detection_index: int
     corners_px: np.ndarray
@@ -103,6 +104,7 @@ class Association:
     solution: PnPSolution
     cost: float
     terms: dict[str, float]
+    rival_offset: tuple[float, float] = (0.0, 0.0)
 
 
 # Cost weight of full neighbourhood support (support is in [0, 1]).
@@ -127,6 +129,8 @@ HEADING_GATE_SIGMA = 3.0
 # 8 left a 20 cm reveal seen at 45° at 2 px RMS, 30 reach its 0.1 px (the chosen one is refined
 # further).
 REVEAL_LM_STEPS = 30
+# Readings whose corners' χ² is within this of the best one's are told apart by nothing.
+READING_TIE_CHI2 = 1.0
 # A jamb narrower than this in the image (px) cannot be told from the door's edge beside it:
 # its side is not re-read as the hole's.
 MIN_JAMB_PX = 1.0
@@ -207,7 +211,7 @@ def associate(
             _, reason = _terms(solution, door, coarse, pixel_sigma_px, shape_gates=False)
             opening = door.observed_as(quad)
             if not reason:
-                solution, opening = _best_reading(
+                solution, opening, rival = _best_reading(
                     solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
@@ -216,7 +220,7 @@ def associate(
                 continue
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms))
+            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms, rival))
     if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
@@ -237,8 +241,10 @@ def _best_reading(
     dist: np.ndarray | None,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-) -> tuple[PnPSolution, OpeningObservation]:
-    """The reading of the quadrilateral on the door whose corners fit best, with its pose.
+) -> tuple[PnPSolution, OpeningObservation, tuple[float, float]]:
+    """The reading of the quadrilateral on the door whose corners fit best, with its pose and
+    how far (m, °) the readings that fit as well (χ² within ``READING_TIE_CHI2``) put the camera
+    from it.
 
     A recessed door: the corner pose re-solved with the sides it shows from where it puts the
     camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
@@ -272,7 +278,7 @@ def _best_reading(
         cased = _best_casing(opening, solution, solved)
         # χ² of the four corners (two residuals each) at the corners' σ.
         gain = 4.0 * (solution.rms_px**2 - cased[0].rms_px ** 2) / pixel_sigma_px**2
-        return cased if gain >= CASING_MIN_GAIN else (solution, opening)
+        return (*cased, (0.0, 0.0)) if gain >= CASING_MIN_GAIN else (solution, opening, (0.0, 0.0))
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
     jambs = np.flatnonzero(
@@ -282,7 +288,18 @@ def _best_reading(
         (solved(reading, solution.t_cam_from_map), reading)
         for reading in opening.readings(jambs)[1:]
     ]
-    return min(fits, key=lambda f: f[0].rms_px)
+    best = min(fits, key=lambda f: f[0].rms_px)
+    # The readings the corners cannot tell from the best (from in front, with every jamb in
+    # view, the hole's outline is the door's moved by the reveal: an exact fit either way):
+    # how far they put the camera from it.
+    rival_m, rival_deg = 0.0, 0.0
+    for candidate, _ in fits:
+        if 4.0 * (candidate.rms_px**2 - best[0].rms_px ** 2) / pixel_sigma_px**2 < READING_TIE_CHI2:
+            a, b = candidate.t_map_from_cam, best[0].t_map_from_cam
+            rival_m = max(rival_m, float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
+            turn = np.clip((np.trace(a[:3, :3] @ b[:3, :3].T) - 1.0) / 2.0, -1.0, 1.0)
+            rival_deg = max(rival_deg, float(np.degrees(np.arccos(turn))))
+    return best[0], best[1], (rival_m, rival_deg)
 
 
 def _best_casing(
