@@ -1,5 +1,6 @@
 """The launcher over real DDS: two nodes in separate processes exchange messages; a killed node is
-restarted and traffic resumes; Ctrl-C stops everything within 5 s."""
+restarted (the shared-memory segments it left removed) and traffic resumes; Ctrl-C stops
+everything within 5 s."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from cityar_ros.shm_segments import segments_of
 from cityar_testing.bag_fixtures import write_test_bag
 from cityar_testing.ros_listener import Listener
 
@@ -59,10 +61,15 @@ relay:
             assert listener.wait_for(lambda: listener.count("/relayed") >= 5, 30), log.read_text()
             relay_pid = _pid_of(log, "relay")
             assert relay_pid is not None
+            relay_segments = segments_of(relay_pid)
+            assert relay_segments, "the relay holds no FastDDS shared-memory segment"
             os.kill(relay_pid, signal.SIGKILL)
             assert listener.wait_for(lambda: "restarting in" in log.read_text(), 10), (
                 log.read_text()
             )
+            # SIGKILL left the relay's segments in /dev/shm; the launcher removed them.
+            assert "shared-memory segment(s) relay left" in log.read_text()
+            assert not any(p.exists() for p in relay_segments)
             assert listener.wait_for(lambda: (_pid_of(log, "relay") or relay_pid) != relay_pid, 10)
             after_restart = listener.count("/relayed")
             assert listener.wait_for(lambda: listener.count("/relayed") >= after_restart + 5, 30), (

@@ -3,6 +3,12 @@
 Messages are taken as raw CDR (no deserialisation) and written as received. Ctrl-C / SIGTERM stops
 taking new messages, drains what DDS has already delivered, and closes the bag, so the bag is
 complete and readable and nothing received is lost.
+
+A recorder that is killed (SIGKILL, a crash, the machine's OOM killer) cannot close the bag: the
+MCAP file then lacks its summary and the directory its ``metadata.yaml``. So that what it received
+is on disk all the same, the open MCAP chunk is closed and the file flushed to the OS every
+``--flush-interval`` seconds (default 1): the file's bytes up to the last flush are complete
+records, and ``cityar reindex OUT`` (``bag_repair``) turns them into a complete bag.
 """
 
 from __future__ import annotations
@@ -17,6 +23,9 @@ from pathlib import Path
 from cityar_ros.errors import RosError
 from cityar_tracker.errors import TrackerError
 
+# Seconds between chunk flushes: what a killed recorder loses at most (plus DDS's own queues).
+DEFAULT_FLUSH_INTERVAL_S = 1.0
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", type=Path, help="rosbag2 directory to create (must not exist)")
@@ -24,6 +33,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--all", action="store_true", help="record every topic that appears")
     parser.add_argument(
         "--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: never)"
+    )
+    parser.add_argument(
+        "--flush-interval",
+        type=float,
+        default=DEFAULT_FLUSH_INTERVAL_S,
+        metavar="S",
+        help="close the MCAP chunk and flush the file every S seconds, so a killed recorder "
+        "loses at most about S seconds (`cityar reindex OUT` repairs its bag); 0: only when a "
+        f"chunk reaches 1 MiB (default {DEFAULT_FLUSH_INTERVAL_S:g})",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
@@ -35,6 +53,9 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     if args.out.exists():
         print(f"cityar record: {args.out} exists; choose a new directory", file=sys.stderr)
         return 2
+    if not args.flush_interval >= 0:
+        print("cityar record: --flush-interval must be >= 0", file=sys.stderr)
+        return 2
     try:
         return _record(args, ros_args)
     except (TrackerError, RosError) as err:
@@ -42,11 +63,19 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         return 1
 
 
-class _BagSink:
-    """The rosbags writer and its connections, one per topic."""
+class BagSink:
+    """The rosbags writer and its connections, one per topic (ROS-free: the recorder's core).
+
+    rosbags' MCAP writer keeps the chunk it fills in memory until it holds 1 MiB (many seconds of
+    IMU samples) and writes the summary only at ``close``. ``flush`` closes the open chunk early
+    and hands the file's bytes to the OS, so a process killed after it leaves complete records up
+    to there (``bag_repair`` reads them back); the page cache keeps them through a process kill,
+    not through a power loss (no fsync).
+    """
 
     def __init__(self, path: Path) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.storage_mcap import McapWriter
 
         from cityar_ros.bag_typestore import project_typestore
 
@@ -55,6 +84,19 @@ class _BagSink:
         self._writer.open()
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        # rosbags' (pinned in constraints.txt) MCAP writer: its open chunk is closed early by flush.
+        storage = self._writer.storage
+        self._mcap = (
+            storage
+            if isinstance(storage, McapWriter) and callable(getattr(storage, "close_chunk", None))
+            else None
+        )
+        if self._mcap is None:
+            print(
+                "cityar record: this rosbags version's MCAP writer cannot be flushed early; "
+                "a killed recorder loses its last chunk (up to 1 MiB)",
+                file=sys.stderr,
+            )
 
     def add_topic(self, topic: str, type_name: str) -> None:
         if type_name not in self._typestore.fielddefs:
@@ -69,6 +111,16 @@ class _BagSink:
     def write(self, topic: str, stamp_ns: int, raw: bytes) -> None:
         self._writer.write(self._connections[topic], stamp_ns, raw)
         self.counts[topic] += 1
+
+    def flush(self) -> None:
+        """Write the messages taken since the last flush as one complete MCAP chunk (with its
+        message indexes) and flush the file (only the flush when no message came since)."""
+        mcap = self._mcap
+        if mcap is None or self._writer.storage is None:
+            return
+        if mcap.chunk.msgs:
+            mcap.close_chunk()
+        mcap.bio.flush()
 
     def close(self) -> None:
         self._writer.close()
@@ -91,7 +143,7 @@ def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     node = rclpy.create_node("cityar_recorder")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    sink = _BagSink(args.out)
+    sink = BagSink(args.out)
     wanted = set(args.topics or [])
     subscribed: set[str] = set()
 
@@ -128,12 +180,16 @@ def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
 
     started = time.monotonic()
     last_scan = 0.0
+    last_flush = started
     try:
         while not stop.is_set():
             now = time.monotonic()
             if now - last_scan > 0.25 and (not wanted or subscribed != wanted):
                 subscribe_new()
                 last_scan = now
+            if args.flush_interval and now - last_flush >= args.flush_interval:
+                sink.flush()
+                last_flush = now
             executor.spin_once(timeout_sec=0.05)
             if args.duration and now - started >= args.duration:
                 break

@@ -3,7 +3,9 @@
 The launcher prefixes every log line with its node's name, restarts a node that dies (with
 exponential backoff, up to the node's ``max_restarts``), stops everything on Ctrl-C / SIGTERM
 within 5 s, and exits non-zero when a node failed for good. Children get the project's FastDDS
-profile (16 MB shared-memory segment) through ``ros_env.node_env``. Config format:
+profile (16 MB shared-memory segment) through ``ros_env.node_env``; a child that dies without
+closing them (SIGKILL, a crash) leaves its segments in /dev/shm, and the launcher removes those of
+its own children (``cityar_ros.shm_segments``). Config format:
 ``cityar_tracker.graph.launch_config``.
 """
 
@@ -18,13 +20,14 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from importlib.resources import files
 from pathlib import Path
 
 import yaml
 
 from cityar_ros.ros_env import node_env
+from cityar_ros.shm_segments import remove_dead_segments, segments_of
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.graph.launch_config import NodeSpec, load_config
 
@@ -35,6 +38,8 @@ BACKOFF_MAX_S = 10.0
 STABLE_AFTER_S = 30.0
 STOP_SIGINT_WAIT_S = 3.0
 STOP_SIGTERM_WAIT_S = 1.5
+# How often the running children's FastDDS segments are looked up (to remove them once dead).
+SEGMENT_SCAN_S = 0.5
 
 
 @dataclass
@@ -45,6 +50,7 @@ class _Child:
     started_at: float = 0.0
     restart_at: float | None = None
     state: str = "starting"  # running | waiting | done | failed
+    segments: set[Path] = field(default_factory=set)  # its FastDDS shared-memory segments
 
 
 class Launcher:
@@ -143,6 +149,8 @@ class Launcher:
             return self._supervise()
         finally:
             self._stop_all()
+            for child in self._children:
+                self._remove_segments(child)
             self._tmp.cleanup()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -151,8 +159,14 @@ class Launcher:
         for child in self._children:
             self._start(child)
         exit_code = 0
+        last_segment_scan = 0.0
         while not self._stop.wait(0.05):
             now = time.monotonic()
+            if now - last_segment_scan >= SEGMENT_SCAN_S:
+                last_segment_scan = now
+                for child in self._children:
+                    if child.state == "running" and child.popen is not None:
+                        child.segments |= segments_of(child.popen.pid)
             for child in self._children:
                 if (
                     child.state == "waiting"
@@ -176,6 +190,7 @@ class Launcher:
 
     def _on_exit(self, child: _Child, rc: int, now: float) -> int:
         """Decide what a node's exit means; returns a non-zero launch exit code to remember."""
+        self._remove_segments(child)
         spec = child.spec
         if spec.required:
             self.log("launch", f"{spec.name} (required) exited with code {rc}; stopping all")
@@ -210,6 +225,20 @@ class Launcher:
             f"(restart {child.restarts}/{spec.max_restarts})",
         )
         return 0
+
+    def _remove_segments(self, child: _Child) -> None:
+        """Remove the shared-memory segments a dead child left (none after a clean exit); only
+        those whose lock no process holds (``shm_segments``), so a live one is never touched."""
+        if not child.segments:
+            return
+        removed = remove_dead_segments(min_age_s=0.0, only=child.segments)
+        child.segments -= set(removed)
+        if removed:
+            self.log(
+                "launch",
+                f"removed {len(removed)} shared-memory segment(s) {child.spec.name} left in "
+                f"{removed[0].parent}",
+            )
 
     def _stop_all(self) -> None:
         running = [
