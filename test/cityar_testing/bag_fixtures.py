@@ -1,10 +1,13 @@
-"""A small bag with Imu, Image and a cityar_msgs type, written with rosbags, for graph tests."""
+"""Bags for graph tests, written with rosbags: a small one with Imu, Image and a cityar_msgs type;
+copies of a recording without some topics, with others renamed, in MCAP or sqlite3 storage."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from cityar_ros.bag_typestore import project_typestore
@@ -12,8 +15,11 @@ from cityar_ros.bag_typestore import project_typestore
 START_NS = 1_700_000_000_000_000_000
 
 
-def write_test_bag(path: Path, seconds: float = 1.0, seed: int = 7) -> dict[str, list[bytes]]:
-    """Imu 100 Hz, 640×480 rgb8 Image 10 Hz, DoorDetections 5 Hz; returns the raw CDR by topic."""
+def write_test_bag(
+    path: Path, seconds: float = 1.0, seed: int = 7, images: bool = True
+) -> dict[str, list[bytes]]:
+    """Imu 100 Hz, 640×480 rgb8 Image 10 Hz (unless ``images`` is off), DoorDetections 5 Hz;
+    returns the raw CDR by topic."""
     ts = project_typestore()
     rng = np.random.default_rng(seed)
     Imu = ts.types["sensor_msgs/msg/Imu"]
@@ -49,7 +55,7 @@ def write_test_bag(path: Path, seconds: float = 1.0, seed: int = 7) -> dict[str,
             linear_acceleration_covariance=np.zeros(9),
         )
         events.append((t, "/phone/imu/data_raw", msg))
-    for i in range(int(seconds * 10)):
+    for i in range(int(seconds * 10) if images else 0):
         t = START_NS + i * 100_000_000
         pixels = rng.integers(0, 255, size=640 * 480 * 3, dtype=np.uint8)
         msg = Image(
@@ -80,6 +86,8 @@ def write_test_bag(path: Path, seconds: float = 1.0, seed: int = 7) -> dict[str,
         "/phone/camera/image_raw": "sensor_msgs/msg/Image",
         "/cityar/doors": "cityar_msgs/msg/DoorDetections",
     }
+    if not images:
+        del types["/phone/camera/image_raw"], raw["/phone/camera/image_raw"]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         conns = {
             topic: writer.add_connection(topic, typ, typestore=ts) for topic, typ in types.items()
@@ -89,3 +97,31 @@ def write_test_bag(path: Path, seconds: float = 1.0, seed: int = 7) -> dict[str,
             raw[topic].append(bytes(data))
             writer.write(conns[topic], t, data)
     return raw
+
+
+def copy_bag(
+    source: Path,
+    out: Path,
+    drop_prefixes: Sequence[str] = (),
+    rename: Mapping[str, str] | None = None,
+    storage: str = "mcap",
+) -> dict[str, int]:
+    """Copy the rosbag2 recording ``source`` to ``out`` (``storage``: "mcap" or "sqlite3"),
+    message by message as raw CDR with the original log times, leaving out the topics starting
+    with one of ``drop_prefixes`` and renaming the topics of ``rename`` (old: new). Returns the
+    messages written per (new) topic."""
+    rename = dict(rename or {})
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    ts = project_typestore()
+    counts: dict[str, int] = {}
+    with AnyReader([source]) as reader, Writer(out, version=9, storage_plugin=plugin) as writer:
+        kept = [c for c in reader.connections if not c.topic.startswith(tuple(drop_prefixes))]
+        conns = {}
+        for c in kept:
+            topic = rename.get(c.topic, c.topic)
+            conns[c.id] = writer.add_connection(topic, c.msgtype, typestore=ts)
+            counts.setdefault(topic, 0)
+        for conn, log_ns, raw in reader.messages(connections=kept):
+            writer.write(conns[conn.id], log_ns, raw)
+            counts[rename.get(conn.topic, conn.topic)] += 1
+    return counts

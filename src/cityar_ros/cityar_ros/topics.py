@@ -16,6 +16,16 @@ FIX_SATELLITES = "/phone/fix/satellites"
 CAMERA_IMAGE = "/phone/camera/image_raw"
 CAMERA_IMAGE_COMPRESSED = "/phone/camera/image_raw/compressed"
 CAMERA_INFO = "/phone/camera/camera_info"
+# The sensor topics the graph's nodes read (what a bag player or the bridge must feed).
+SENSOR_INPUTS = (
+    IMU_RAW,
+    MAG,
+    FIX,
+    FIX_SATELLITES,
+    CAMERA_IMAGE,
+    CAMERA_IMAGE_COMPRESSED,
+    CAMERA_INFO,
+)
 
 # What the graph computes.
 ORIENTATION = "/cityar/imu/data"

@@ -32,15 +32,28 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "the orientation filter, offline on a CSV",
     ),
     "detect-doors": ("cityar_tracker.absolute_pose.detect_doors_command", "find doors in images"),
-    "eval": ("cityar_tracker.graph.eval_command", "run the graph on a bag and score it"),
-    "demo": ("cityar_tracker.graph.demo_command", "the main job on the shipped model and bag"),
+    "eval": (
+        "cityar_tracker.graph.eval_command",
+        "run the graph on a recording and score it (errors only where it has ground truth)",
+    ),
+    "demo": (
+        "cityar_tracker.graph.demo_command",
+        "the main job on the shipped model and bag, or on any recording (--bag, --remap)",
+    ),
     "launch": ("cityar_tracker.graph.launcher", "start the node graph from one YAML file"),
     "bridge": (
         "cityar_tracker.bridge.bridge_command",
         "serve the phone page and stream into the graph",
     ),
-    "play": ("cityar_tracker.graph.bag_player", "publish a rosbag2 recording into the live graph"),
+    "play": (
+        "cityar_tracker.graph.bag_player",
+        "publish a rosbag2 recording (MCAP or sqlite3) into the live graph, --remap to rename",
+    ),
     "record": ("cityar_tracker.graph.bag_recorder", "record live topics into a rosbag2 MCAP bag"),
+    "reindex": (
+        "cityar_tracker.graph.reindex_command",
+        "repair a bag whose recorder was killed: index, summary, metadata.yaml",
+    ),
 }
 
 

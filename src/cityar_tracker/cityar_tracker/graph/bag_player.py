@@ -1,8 +1,10 @@
 """`cityar play`: publish a rosbag2 recording into the live graph with its original timing.
 
 Messages go out as the raw CDR bytes stored in the bag (no deserialisation), so what a subscriber
-receives is byte-identical to what was recorded. Runs as a node too (the launcher starts it as
-``python -m cityar_tracker.graph.bag_player BAG [options]``).
+receives is byte-identical to what was recorded. Reads rosbag2 MCAP and sqlite3 (``.db3``) bags
+(rosbags' AnyReader). ``--remap FROM:=TO`` / ``--remap-file`` publish a recording's topic under
+another name (``topic_remap``: a recording from another app onto the contract's topics). Runs as a
+node too (the launcher starts it as ``python -m cityar_tracker.graph.bag_player BAG [options]``).
 """
 
 from __future__ import annotations
@@ -16,13 +18,26 @@ from pathlib import Path
 
 from cityar_ros.errors import RosError
 from cityar_tracker.errors import TrackerError
+from cityar_tracker.graph.topic_remap import (
+    TopicRemap,
+    add_remap_arguments,
+    joined_remap_arguments,
+    remap_from_arguments,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap/.db3)")
+    parser.add_argument(
+        "bag", type=Path, help="rosbag2 directory (metadata.yaml + .mcap or sqlite3 .db3)"
+    )
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("--loop", action="store_true", help="start again at the end")
-    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
+    parser.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="only these topics (each by its recorded or its remapped name)",
+    )
     parser.add_argument(
         "--wait-subscribers",
         type=float,
@@ -41,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="publish best-effort (as most sensor drivers and phone apps do) instead of reliable",
     )
+    add_remap_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -77,37 +93,45 @@ def _play(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     from cityar_ros.ros_types import message_class
 
     reader = _open_reader(args.bag)
-    connections = [c for c in reader.connections if not args.topics or c.topic in args.topics]
-    if args.topics:
-        missing = sorted(set(args.topics) - {c.topic for c in connections})
-        if missing:
-            raise TrackerError(f"topics not in {args.bag}: {', '.join(missing)}")
-    if not connections:
-        raise TrackerError(f"{args.bag} has no messages to play")
+    try:
+        remap = remap_from_arguments(args)
+        connections = _selected(reader.connections, remap, args.topics, args.bag)
+    except TrackerError:
+        reader.close()
+        raise
+    if remap and not args.quiet:
+        print(f"cityar play: remapped {remap.describe()}", file=sys.stderr)
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     apply_to_current_process()
-    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    # Without ROS arguments rclpy would parse sys.argv, where rcl takes a ``--remap``'s
+    # FROM:=TO for a (deprecated) remap rule of its own.
+    rclpy.init(
+        args=ros_args if ros_args is not None else sys.argv[:1],
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
     node = rclpy.create_node("cityar_player")
     try:
         reliability = (
             ReliabilityPolicy.BEST_EFFORT if args.best_effort else ReliabilityPolicy.RELIABLE
         )
         qos = QoSProfile(depth=1000, reliability=reliability)
-        publishers = {}
+        # One publisher per published name; each connection (by id) publishes through its own.
+        publishers: dict[str, object] = {}
+        by_connection = {}
         for conn in connections:
-            if conn.topic not in publishers:
-                publishers[conn.topic] = node.create_publisher(
-                    message_class(conn.msgtype), conn.topic, qos
-                )
+            name = remap.published(conn.topic)
+            if name not in publishers:
+                publishers[name] = node.create_publisher(message_class(conn.msgtype), name, qos)
+            by_connection[conn.id] = publishers[name]
         _wait_for_subscribers(publishers, args.wait_subscribers, stop)
         if stop.wait(args.delay):
             return 0
         n_total = 0
         while not stop.is_set():
-            n_total += _play_once(reader, connections, publishers, args.rate, stop, args.quiet)
+            n_total += _play_once(reader, connections, by_connection, args.rate, stop, args.quiet)
             if not args.loop:
                 break
         if not args.quiet:
@@ -121,6 +145,25 @@ def _play(args: argparse.Namespace, ros_args: list[str] | None) -> int:
         reader.close()
 
 
+def _selected(connections, remap: TopicRemap, wanted: list[str] | None, bag: Path) -> list:
+    """The bag's connections to play: all, or those ``wanted`` by their recorded or remapped
+    name; TrackerError for a bad remap, a wanted topic the bag lacks or nothing to play."""
+    remap.check(sorted({c.topic for c in connections}), bag)
+    chosen = [
+        c
+        for c in connections
+        if not wanted or c.topic in wanted or remap.published(c.topic) in wanted
+    ]
+    if wanted:
+        names = {c.topic for c in chosen} | {remap.published(c.topic) for c in chosen}
+        missing = sorted(set(wanted) - names)
+        if missing:
+            raise TrackerError(f"topics not in {bag}: {', '.join(missing)}")
+    if not chosen:
+        raise TrackerError(f"{bag} has no messages to play")
+    return chosen
+
+
 def _wait_for_subscribers(publishers: dict, timeout_s: float, stop: threading.Event) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.is_set():
@@ -129,7 +172,7 @@ def _wait_for_subscribers(publishers: dict, timeout_s: float, stop: threading.Ev
         stop.wait(0.05)
 
 
-def _play_once(reader, connections, publishers, rate: float, stop, quiet: bool) -> int:
+def _play_once(reader, connections, by_connection, rate: float, stop, quiet: bool) -> int:
     start_wall = time.monotonic()
     start_bag_ns = None
     duration_s = max((reader.end_time - reader.start_time) / 1e9, 1e-9)
@@ -142,7 +185,7 @@ def _play_once(reader, connections, publishers, rate: float, stop, quiet: bool) 
         delay = due - time.monotonic()
         if delay > 0 and stop.wait(delay):
             break
-        publishers[conn.topic].publish(bytes(raw))
+        by_connection[conn.id].publish(bytes(raw))
         n += 1
         now = time.monotonic()
         if not quiet and now - last_report > 0.5:
@@ -159,6 +202,7 @@ def _play_once(reader, connections, publishers, rate: float, stop, quiet: bool) 
 def main(argv: list[str] | None = None) -> int:
     from cityar_ros.ros_env import command_as_node
 
+    argv = joined_remap_arguments(sys.argv if argv is None else argv)
     return command_as_node("cityar_player", __doc__, add_arguments, run, argv)
 
 

@@ -1,10 +1,16 @@
-"""`cityar demo`: the main job end to end on the shipped model and bag.
+"""`cityar demo`: the main job end to end on the shipped model and bag, or on any recording.
 
-1. imports the shipped LOD4 CityGML model into ``out/demo.sqlite`` (``cityar import``);
-2. starts the whole graph with the launcher (every node its own process), replays the shipped
-   door-approach bag through it and records the outputs (``cityar eval``'s run);
-3. writes ``out/demo.rrd`` (the render node's rerun log), ``out/report.md`` (accuracy against the
-   truth and the thesis's numbers, latencies) and ``out/augmented.png`` (one augmented frame).
+1. imports the CityGML model (the shipped LOD4 one, or ``--model``) into ``out/demo.sqlite``
+   (``cityar import``);
+2. starts the whole graph with the launcher (every node its own process), replays the bag (the
+   shipped door-approach bag, or ``--bag``: any rosbag2 recording, MCAP or sqlite3, its topics
+   remapped onto the contract's with ``--remap`` / ``--remap-file``) through it and records the
+   outputs (``cityar eval``'s run);
+3. writes ``out/demo.rrd`` (the render node's rerun log), ``out/report.md`` (what the graph did —
+   fixes, their residuals and σ, tracking, coverage, latencies, inputs — and, when the bag has the
+   simulator's ground truth, the accuracy against it and the thesis's numbers; without truth the
+   report says the errors are not scored), ``out/scores.json`` and ``out/augmented.png`` (one
+   augmented frame).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 from cityar_ros import topics
 from cityar_ros.rigid_transform import invert_rigid, rigid_from_rt
 from cityar_tracker.errors import TrackerError
+from cityar_tracker.graph.topic_remap import TopicRemap, add_remap_arguments, remap_from_arguments
 
 REPO = Path(__file__).resolve().parents[4]
 DEMO_MODEL = REPO / "data" / "citygml" / "lod4_building_v2.gml"
@@ -35,11 +42,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=Path("out"), help="output directory (default out/)"
     )
     parser.add_argument(
-        "--bag", type=Path, help="bag to replay (default: the shipped one in bags/)"
+        "--bag",
+        type=Path,
+        help="rosbag2 recording to replay, MCAP or sqlite3 (default: the shipped one in bags/); "
+        "one without /ground_truth/* (the phone bridge's, another app's) gets a report of what "
+        "needs no truth",
     )
     parser.add_argument("--model", type=Path, default=DEMO_MODEL, help="CityGML model of the bag")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph")
+    add_remap_arguments(parser, (*topics.SENSOR_INPUTS, topics.TRUTH_CAMERA_POSE))
 
 
 def shipped_bag() -> Path:
@@ -69,11 +81,16 @@ def _import_model(model: Path, db: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cityar_tracker.graph.eval_command import evaluate
+    from cityar_tracker.graph.graph_run import phone_topics
 
     t0 = time.monotonic()
     out: Path = args.out
     try:
+        remap = remap_from_arguments(args)
         bag = args.bag or shipped_bag()
+        if not bag.exists():
+            raise TrackerError(f"no bag at {bag}")
+        phone_topics(bag, remap)  # a remap that does not fit the bag fails before the import
         out.mkdir(parents=True, exist_ok=True)
         db = out / "demo.sqlite"
         print(f"cityar demo: importing {args.model.name} -> {db}", file=sys.stderr)
@@ -85,59 +102,108 @@ def run(args: argparse.Namespace) -> int:
         rrd.unlink(missing_ok=True)
         print(f"cityar demo: replaying {bag.name} through the graph", file=sys.stderr)
         result = evaluate(
-            bag, db, run_dir, rate=args.rate, rrd_path=rrd.resolve(), domain_id=args.domain_id
+            bag,
+            db,
+            run_dir,
+            rate=args.rate,
+            rrd_path=rrd.resolve(),
+            domain_id=args.domain_id,
+            remap=remap,
         )
         png = out / "augmented.png"
-        frame_note = write_augmented_png(bag, db, run_dir / "recorded", png)
+        png.unlink(missing_ok=True)
+        try:
+            frame_note = write_augmented_png(bag, db, run_dir / "recorded", png, remap)
+            picture: Path | None = png
+        except TrackerError as err:
+            # No augmented frame to draw is a finding of the run, not a failure of the demo.
+            frame_note, picture = str(err), None
         elapsed = time.monotonic() - t0
         from cityar_tracker.graph.graph_scoring import json_ready
 
         (out / "scores.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
-        (out / "report.md").write_text(report_markdown(result, bag, elapsed, png, frame_note))
+        (out / "report.md").write_text(
+            report_markdown(result, bag, elapsed, picture, frame_note, remap)
+        )
     except TrackerError as err:
         print(f"cityar demo: {err}", file=sys.stderr)
         return 1
-    a = result["absolute_pose"]
     print(
         f"\ncityar demo: done in {elapsed:.0f} s\n"
-        f"  absolute pose: {a['position_err_m'] * 100:.1f} cm, {a['rotation_err_deg']:.2f}° mean (n={a['n']})\n"
-        f"  fused overlay: {result['overlay_px']:.2f} px mean, {result['overlay']['px_p95']:.2f} px p95\n"
-        f"  report: {out / 'report.md'}   picture: {png}\n"
+        + "\n".join(f"  {line}" for line in _summary(result))
+        + f"\n  report: {out / 'report.md'}   picture: {picture or frame_note}\n"
         f"  open the recording with:  {_rerun_command()} {rrd}"
     )
     return 0 if result["launch_exit_code"] == 0 else 1
 
 
-def write_augmented_png(bag: Path, db: Path, recorded: Path, png: Path) -> str:
+def _summary(result: dict) -> list[str]:
+    f = result["fixes"]
+    lines = [
+        f"fixes: {f['n']} ({_fmt(f['per_s'])} per s of camera data), corner residual "
+        f"{_fmt(f['residual_px_median'])} px median; fused pose at "
+        f"{_fmt(result['fused_coverage'], 100, 0)} % of the camera frames"
+    ]
+    if not result["ground_truth"]:
+        return [*lines, str(result["not_scored"])]
+    a = result["absolute_pose"]
+    return [
+        *lines,
+        f"absolute pose: {_fmt(a['position_err_m'], 100, 1)} cm, "
+        f"{_fmt(a['rotation_err_deg'])}° mean (n={a['n']})",
+        f"fused overlay: {_fmt(result['overlay_px'])} px mean, "
+        f"{_fmt(result['overlay']['px_p95'])} px p95",
+    ]
+
+
+def write_augmented_png(
+    bag: Path, db: Path, recorded: Path, png: Path, remap: TopicRemap | None = None
+) -> str:
     """Render the model over the camera frame nearest the middle of the fused track with the fused
-    pose (the overlay style the render node uses) and save it; returns a one-line description."""
+    pose (the overlay style the render node uses) and save it; returns a one-line description.
+    The bag's camera topics are read as ``remap`` publishes them (compressed images, else raw);
+    TrackerError when there is no fused pose or no camera frame to draw."""
     import cv2
 
     from cityar_render.overlay import OverlayRenderer
     from cityar_ros.camera_model import CameraModel
+    from cityar_ros.errors import RosError
+    from cityar_ros.image_messages import image_from_compressed, image_from_raw
     from cityar_store.city_store import CityStore
     from cityar_tracker.graph.graph_scoring import open_bag, read_camera_info, read_tracks
 
+    remap = remap or TopicRemap()
     fused = read_tracks(recorded, (topics.CAMERA_POSE,))[topics.CAMERA_POSE]
     if len(fused) == 0:
         raise TrackerError("the graph published no /cityar/camera_pose: no augmented frame to draw")
-    k, dist, (width, height) = read_camera_info(bag)
     target_ns = int(fused.stamps_ns[len(fused) // 2])
-    frame = None
     with open_bag(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == topics.CAMERA_IMAGE_COMPRESSED]
+        present = sorted({c.topic for c in reader.connections})
+        info_topic = remap.recorded(topics.CAMERA_INFO, present)
         best = None
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            if best is None or abs(stamp - target_ns) < abs(best[0] - target_ns):
-                best = (stamp, bytes(msg.data))
+        for image_topic, decode in (
+            (topics.CAMERA_IMAGE_COMPRESSED, image_from_compressed),
+            (topics.CAMERA_IMAGE, image_from_raw),
+        ):
+            source = remap.recorded(image_topic, present)
+            conns = [c for c in reader.connections if c.topic == source]
+            for conn, _, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                if best is None or abs(stamp - target_ns) < abs(best[0] - target_ns):
+                    best = (stamp, msg, decode)
+            if best is not None:
+                break
     if best is None:
-        raise TrackerError(f"{bag} has no compressed camera images")
-    stamp_ns, jpeg = best
-    frame = cv2.cvtColor(
-        cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB
-    )
+        raise TrackerError(f"{bag} has no camera images to draw on")
+    if info_topic is None:
+        raise TrackerError(f"{bag} has no {topics.CAMERA_INFO}: no camera to draw with")
+    k, dist, (width, height) = read_camera_info(bag, info_topic)
+    stamp_ns, msg, decode = best
+    try:
+        frame = decode(msg, "rgb")
+    except RosError as err:
+        raise TrackerError(f"the camera frame nearest the fused track's middle: {err}") from None
     ok, pose = fused.at(np.array([stamp_ns]), 50_000_000)
     if not ok[0]:
         raise TrackerError("no fused pose near the chosen camera frame")
@@ -162,23 +228,48 @@ def _fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
     return f"{value * scale:.{digits}f}"
 
 
-def report_markdown(result: dict, bag: Path, elapsed_s: float, png: Path, frame_note: str) -> str:
-    a, f, o, lat = result["absolute_pose"], result["fused"], result["overlay"], result["latency"]
-    machine = (
-        f"{platform.machine()}, {platform.system()} {platform.release()}, {_cpu_count()} cores"
+def _share(value: float | None) -> str:
+    return f"{_fmt(value, 100, 0)} %"
+
+
+def _measured_without_truth(result: dict) -> list[str]:
+    """The report's table of what needs no ground truth."""
+    f, t, frames = result["fixes"], result["tracking"], result["frames"]
+    first = (
+        f"; first fix {_fmt(result['first_fix_s'])} s after the first camera frame"
+        if result["first_fix_s"] is not None
+        else ""
     )
+    augmented = result.get("augmented")
     lines = [
-        "# CityAR demo report",
-        "",
-        f"Bag `{bag.name}` replayed through the full graph (every node its own process) in "
-        f"{elapsed_s:.0f} s on {machine}, no GPU.",
-        "",
-        f"![augmented frame]({png.name})",
-        "",
-        f"Left: the simulated camera frame; right: the model overlaid with the fused pose ({frame_note}).",
-        "",
-        "## Accuracy against the simulator's ground truth",
-        "",
+        "| | value |",
+        "|---|---|",
+        f"| camera frames | {frames} over {_fmt(result['camera_s'], 1, 1)} s |",
+        f"| absolute-pose fixes (door PnP) | {f['n']} of {f['tried']} door runs, "
+        f"{_fmt(f['per_s'])} per s of camera data{first} |",
+        f"| their corners' reprojection residual (RMS, px) | {_fmt(f['residual_px_median'])} "
+        f"median, {_fmt(f['residual_px'])} mean, {_fmt(f['residual_px_p95'])} p95 "
+        f"(n = {f['residual_n']}) |",
+        f"| their σ (RMS of the axes), position / rotation | "
+        f"{_fmt(f['sigma_position_m'], 100, 1)} cm / {_fmt(f['sigma_rotation_deg'])}° median, "
+        f"{_fmt(f['sigma_position_m_p95'], 100, 1)} cm / {_fmt(f['sigma_rotation_deg_p95'])}° p95 |",
+        f"| model-edge tracked poses (between fixes) | {t['n']}, {_fmt(t['per_s'])} per s; "
+        f"σ {_fmt(t['sigma_position_m'], 100, 1)} cm / {_fmt(t['sigma_rotation_deg'])}° median; "
+        "edge residuals: not published by the graph |",
+        f"| camera frames with a fused pose | {_share(result['fused_coverage'])} |",
+    ]
+    if augmented is not None:
+        lines.append(
+            f"| camera frames augmented (logged to the .rrd) | {_share(augmented['share'])} "
+            f"({augmented['n']}) |"
+        )
+    lines.append(f"| IMU samples with an orientation | {_share(result['orientation_coverage'])} |")
+    return lines
+
+
+def _accuracy(result: dict) -> list[str]:
+    a, f, o = result["absolute_pose"], result["fused"], result["overlay"]
+    return [
         "| | n | position mean | median | p95 | rotation mean | median | p95 | thesis (5.4.1) |",
         "|---|---|---|---|---|---|---|---|---|",
         f"| absolute pose (door PnP) | {a['n']} | {_fmt(a['position_err_m'], 100)} cm | "
@@ -194,6 +285,55 @@ def report_markdown(result: dict, bag: Path, elapsed_s: float, png: Path, frame_
         f"{_fmt(o['px_median'])} px median, {_fmt(o['px_p95'])} px p95 over {o['n']} frames "
         f"(fused pose at {_fmt(result['fused_coverage'], 100, 0)} % of the {result['frames']} frames; "
         f"first optical fix {_fmt(result['first_fix_s'])} s into the bag).",
+    ]
+
+
+def report_markdown(
+    result: dict,
+    bag: Path,
+    elapsed_s: float,
+    png: Path | None,
+    frame_note: str,
+    remap: TopicRemap | None = None,
+) -> str:
+    """The demo's report: what the graph did (no truth needed), the accuracy against the
+    simulator's truth when the bag has it (else that it is not scored), latencies, inputs.
+    ``png`` None: no augmented frame was drawn, ``frame_note`` says why."""
+    lat = result["latency"]
+    machine = (
+        f"{platform.machine()}, {platform.system()} {platform.release()}, {_cpu_count()} cores"
+    )
+    played = f", its topics remapped ({remap.describe()})" if remap else ""
+    lines = [
+        "# CityAR demo report",
+        "",
+        f"Bag `{bag.name}` replayed through the full graph (every node its own process){played} "
+        f"in {elapsed_s:.0f} s on {machine}, no GPU.",
+        "",
+    ]
+    if png is not None:
+        lines += [
+            f"![augmented frame]({png.name})",
+            "",
+            f"Left: the camera frame; right: the model overlaid with the fused pose ({frame_note}).",
+        ]
+    else:
+        lines.append(f"No augmented frame drawn: {frame_note}.")
+    lines += [
+        "",
+        "## What the graph did (needs no ground truth)",
+        "",
+        *_measured_without_truth(result),
+    ]
+    lines += ["", "## Accuracy against the simulator's ground truth", ""]
+    if result["ground_truth"]:
+        lines += _accuracy(result)
+    else:
+        lines.append(
+            f"No ground truth in the bag: errors not scored (it has no `{topics.TRUTH_CAMERA_POSE}`;"
+            " the figures above need none)."
+        )
+    lines += [
         "",
         "## Latencies through the graph (DDS, separate processes)",
         "",
@@ -205,8 +345,13 @@ def report_markdown(result: dict, bag: Path, elapsed_s: float, png: Path, frame_
         "orientation_ms": "IMU sample → /cityar/imu/data",
         "fused_pose_ms": "IMU sample → /cityar/camera_pose",
     }
-    for key, label in names.items():
-        s = lat[key]
+    rows = [(label, lat[key]) for key, label in names.items()]
+    augmented = result.get("augmented")
+    if augmented is not None:
+        rows.append(
+            ("camera frame → augmented frame logged (render node)", augmented["latency_ms"])
+        )
+    for label, s in rows:
         lines.append(
             f"| {label} | {s['n']} | {_fmt(s['mean'])} ms | {_fmt(s['median'])} ms | {_fmt(s['p95'])} ms |"
         )
@@ -214,6 +359,19 @@ def report_markdown(result: dict, bag: Path, elapsed_s: float, png: Path, frame_
         "",
         "Thesis (Pixel 2 XL): door detection 215 ms mean at 480×360; the optical pose was the slow,",
         "intermittent part the IMU bridged (4.3.3).",
+        "",
+        "## Inputs",
+        "",
+        "| topic | in the bag | reached the recorder |",
+        "|---|---|---|",
+    ]
+    for topic, counts in result["inputs"].items():
+        reached = "–" if counts["recorded"] is None else str(counts["recorded"])
+        lines.append(f"| `{topic}` | {counts['in_bag']} | {reached} |")
+    lines += [
+        "",
+        "The nodes publish no counts of the inputs they drop: why a frame got no fix or no pose",
+        "(no orientation near its stamp, no door found, too uncertain, …) is in their log lines.",
         "",
         f"Open the recording: `{_rerun_command()} out/demo.rrd`.",
         "",

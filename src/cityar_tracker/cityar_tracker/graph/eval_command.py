@@ -1,5 +1,12 @@
-"""`cityar eval BAG --db DB --json`: run the graph on a simulated bag and score it against the
-bag's ground truth (absolute pose, fused pose, overlay reprojection of the model's door corners)."""
+"""`cityar eval BAG --db DB --json`: run the graph on a recording and score it.
+
+Any rosbag2 recording (MCAP or sqlite3) with the graph's sensor topics — named as the contract
+names them, or remapped onto them with ``--remap FROM:=TO`` / ``--remap-file`` — is played
+through the graph. What needs no truth is always measured (the absolute-pose fixes: count, rate,
+the corners' reprojection residual, their σ; tracked poses; the share of camera frames with a
+fused pose and, with ``--rrd``, augmented; latencies; inputs lost on the way). A simulated bag's
+``/ground_truth/camera_pose`` adds the errors: absolute pose, fused pose, overlay reprojection of
+the model's door corners. Without it the errors are null and ``not_scored`` says why."""
 
 from __future__ import annotations
 
@@ -11,20 +18,29 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
+from cityar_ros import topics
 from cityar_tracker.errors import TrackerError
+from cityar_tracker.graph.topic_remap import TopicRemap, add_remap_arguments, remap_from_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="simulated rosbag2 with /ground_truth/* topics")
+    parser.add_argument(
+        "bag",
+        type=Path,
+        help="rosbag2 recording (MCAP or sqlite3) with the graph's /phone/* sensor topics (or "
+        "others, with --remap); a simulated bag's /ground_truth/camera_pose adds the errors",
+    )
     parser.add_argument(
         "--db", type=Path, required=True, help="the city database of the bag's model"
     )
     parser.add_argument("--json", action="store_true", help="print the scores as one JSON object")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("--keep", type=Path, help="keep the recorded outputs in this directory")
-    parser.add_argument("--rrd", type=Path, help="also run the renderer, logging to this .rrd file")
+    parser.add_argument(
+        "--rrd",
+        type=Path,
+        help="also run the renderer, logging to this .rrd file (and score the augmented frames)",
+    )
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph")
     parser.add_argument(
         "--fixes",
@@ -38,17 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="no model-edge tracking between door fixes: the IMU alone carries the pose",
     )
-
-
-def door_corner_points(db: Path) -> np.ndarray:
-    """Every door's 4 corners (map, m) — the model points the overlay error is measured on."""
-    from cityar_store.city_store import CityStore
-
-    with CityStore(db) as store:
-        doors = store.doors()
-    if not doors:
-        raise TrackerError(f"{db} has no doors to score the overlay on")
-    return np.vstack([d.corners.corners_map_m for d in doors])
+    add_remap_arguments(parser, (*topics.SENSOR_INPUTS, topics.TRUTH_CAMERA_POSE))
 
 
 def evaluate(
@@ -60,9 +66,11 @@ def evaluate(
     domain_id: int | None = None,
     max_fixes: int = 0,
     edge_tracking: bool = True,
+    remap: TopicRemap | None = None,
 ) -> dict:
-    """Run the graph on ``bag`` (outputs recorded under ``workdir``) and score it."""
-    from cityar_tracker.graph.graph_run import run_graph_on_bag
+    """Run the graph on ``bag`` (its topics renamed by ``remap``; outputs recorded under
+    ``workdir``) and score it."""
+    from cityar_tracker.graph.graph_run import phone_topics, run_graph_on_bag
     from cityar_tracker.graph.graph_scoring import score_run
 
     for path, what in ((bag, "bag"), (db, "database")):
@@ -70,7 +78,8 @@ def evaluate(
             raise TrackerError(f"no {what} at {path}")
     # The nodes may run elsewhere than here: hand them absolute paths.
     bag, db, workdir = bag.resolve(), db.resolve(), workdir.resolve()
-    points = door_corner_points(db)
+    remap = remap or TopicRemap()
+    phone_topics(bag, remap)  # a bad remap or a bag without sensor topics fails before the run
     recorded = workdir / "recorded"
     code = run_graph_on_bag(
         bag,
@@ -81,18 +90,64 @@ def evaluate(
         domain_id=domain_id,
         max_fixes=max_fixes,
         edge_tracking=edge_tracking,
+        remap=remap,
     )
     if not recorded.exists():
         raise TrackerError("the graph run recorded nothing (see the node logs above)")
-    result = score_run(bag, recorded, points)
+    result = score_run(bag, recorded, db, remap, rrd_path)
     result["launch_exit_code"] = code
     return result
+
+
+def _num(value: float | None, fmt: str, unit: str = "") -> str:
+    import math
+
+    if value is None or not math.isfinite(value):
+        return "–"
+    return f"{value:{fmt}}{unit}"
+
+
+def summary_lines(result: dict) -> list[str]:
+    """The scores as a few lines of text (what `cityar eval` prints without ``--json``)."""
+    f, t = result["fixes"], result["tracking"]
+    lines = [
+        f"{'fixes:':14} n={f['n']} of {f['tried']} tried  "
+        f"{_num(f['per_s'], '.2f', '/s')} of camera data  "
+        f"residual {_num(f['residual_px_median'], '.2f', ' px')} median  "
+        f"σ {_num(f['sigma_position_m'], '.3f', ' m')}, {_num(f['sigma_rotation_deg'], '.2f', '°')}"
+        " median",
+        f"{'tracked:':14} n={t['n']}  σ {_num(t['sigma_position_m'], '.3f', ' m')} median",
+        f"{'fused:':14} {_num(100 * result['fused_coverage'], '.0f', ' %')} of "
+        f"{result['frames']} camera frames",
+    ]
+    augmented = result.get("augmented")
+    if augmented is not None:
+        lines.append(
+            f"{'augmented:':14} {_num(100 * augmented['share'], '.0f', ' %')} of the camera frames"
+        )
+    if not result["ground_truth"]:
+        lines.append(result["not_scored"])
+        return lines
+    for label, key in (("absolute pose", "absolute_pose"), ("tracked pose", "tracked_pose"),
+                       ("fused pose", "fused")):  # fmt: skip
+        s = result[key]
+        if s["n"]:
+            lines.append(
+                f"{label + ':':14} n={s['n']}  {s['position_err_m']:.3f} m  "
+                f"{s['rotation_err_deg']:.2f}°"
+            )
+    lines.append(
+        f"{'overlay:':14} {_num(result['overlay_px'], '.2f', ' px')} mean, "
+        f"p95 {_num(result['overlay']['px_p95'], '.2f', ' px')}"
+    )
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     tmp = None
     try:
+        remap = remap_from_arguments(args)
         if args.keep:
             args.keep.mkdir(parents=True, exist_ok=True)
             workdir = args.keep
@@ -111,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
             domain_id=args.domain_id,
             max_fixes=args.fixes,
             edge_tracking=not args.no_tracking,
+            remap=remap,
         )
     except TrackerError as err:
         print(f"cityar eval: {err}", file=sys.stderr)
@@ -123,14 +179,5 @@ def run(args: argparse.Namespace) -> int:
 
         print(json.dumps(json_ready(result), allow_nan=False))
     else:
-        for label, key in (("absolute pose", "absolute_pose"), ("tracked pose", "tracked_pose"),
-                           ("fused pose", "fused")):  # fmt: skip
-            s = result[key]
-            if s["n"]:
-                print(
-                    f"{label + ':':14} n={s['n']}  {s['position_err_m']:.3f} m  "
-                    f"{s['rotation_err_deg']:.2f}°"
-                )
-        p95 = result["overlay"]["px_p95"]
-        print(f"overlay:       {result['overlay_px']:.2f} px mean, p95 {p95:.2f} px")
+        print("\n".join(summary_lines(result)))
     return 0 if result["launch_exit_code"] == 0 else 1

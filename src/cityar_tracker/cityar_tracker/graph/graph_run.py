@@ -1,6 +1,8 @@
 """Run the CityAR graph on a recorded bag and record what it publishes (for `cityar eval` and
 `cityar demo`): the launcher starts the graph of ``graph/graph.yaml`` plus a bag player (required:
-when it ends, everything stops) and a recorder of the graph's outputs."""
+when it ends, everything stops) and a recorder of the graph's outputs. The player plays only the
+bag's topics the graph reads, under their contract names (``topic_remap``: a recording whose
+topics are named otherwise is played remapped)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,13 @@ from cityar_ros.ros_env import node_env
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.graph.launch_config import NodeSpec, load_config
 from cityar_tracker.graph.launcher import DEFAULT_CONFIG, Launcher
+from cityar_tracker.graph.topic_remap import TopicRemap
+
+# The sensor topics the graph reads (what a bag player or the bridge feeds it).
+GRAPH_INPUTS = topics.SENSOR_INPUTS
+# What a recording may be remapped onto for `cityar eval` / `cityar demo`: the graph's inputs and
+# the truth the scoring reads.
+REMAP_TARGETS = (*GRAPH_INPUTS, topics.TRUTH_CAMERA_POSE)
 
 # The graph's outputs, plus the inputs whose arrival times the latencies are measured from.
 OUTPUT_TOPICS = (
@@ -28,16 +37,38 @@ OUTPUT_TOPICS = (
 )
 
 
-def phone_topics(bag: Path) -> list[str]:
-    """The sensor topics of a bag (what the graph consumes; truth topics are never played)."""
+def bag_topics(bag: Path) -> list[str]:
+    """Every topic of a bag, sorted."""
     from cityar_tracker.graph.graph_scoring import open_bag
 
     with open_bag(bag) as reader:
-        found = sorted(
-            {c.topic for c in reader.connections if c.topic.startswith(topics.PHONE_PREFIX)}
-        )
+        return sorted({c.topic for c in reader.connections})
+
+
+def check_remap(remap: TopicRemap, present: list[str], bag: Path) -> None:
+    """TrackerError when ``remap`` does not fit the bag (``present``: its topics) or maps a topic
+    onto one the graph and the scoring do not read."""
+    remap.check(present, bag)
+    for source, target in remap.rules.items():
+        if target not in REMAP_TARGETS:
+            raise TrackerError(
+                f"--remap {source}:={target}: the graph does not read {target} (it reads "
+                f"{', '.join(GRAPH_INPUTS)}; the scoring {topics.TRUTH_CAMERA_POSE})"
+            )
+
+
+def phone_topics(bag: Path, remap: TopicRemap | None = None) -> list[str]:
+    """The bag's topics (as recorded) that the graph reads once remapped; truth topics and the
+    topics no node reads are never played (a player waits for every topic's subscriber)."""
+    remap = remap or TopicRemap()
+    present = bag_topics(bag)
+    check_remap(remap, present, bag)
+    found = [t for t in present if remap.published(t) in GRAPH_INPUTS]
     if not found:
-        raise TrackerError(f"{bag} has no /phone/* topics to play")
+        raise TrackerError(
+            f"{bag} has none of the topics the graph reads ({', '.join(GRAPH_INPUTS)}); its "
+            f"topics: {', '.join(present) or 'none'}. Name them with --remap FROM:=TO"
+        )
     return found
 
 
@@ -49,10 +80,16 @@ def graph_specs(
     rate: float,
     max_fixes: int = 0,
     edge_tracking: bool = True,
+    remap: TopicRemap | None = None,
 ) -> list[NodeSpec]:
     """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, the absolute
     pose limited to ``max_fixes`` automatic door fixes (0: no limit) and tracking the model's
-    edges between them unless ``edge_tracking`` is off, plus the player and the recorder."""
+    edges between them unless ``edge_tracking`` is off, plus the player (publishing the bag's
+    topics as ``remap`` names them) and the recorder."""
+    remap = remap or TopicRemap()
+    played = phone_topics(bag, remap)
+    # Rules for topics the graph does not read (the truth's) stay off the player.
+    player_remap = TopicRemap({s: t for s, t in remap.rules.items() if s in played})
     specs = []
     for spec in load_config(DEFAULT_CONFIG):
         if spec.name == "render" and rrd_path is None:
@@ -91,8 +128,9 @@ def graph_specs(
                 "2",
                 "--linger",
                 "3",
+                *player_remap.as_arguments(),
                 "--topics",
-                *phone_topics(bag),
+                *played,
             ),
             respawn=False,
             required=True,
@@ -111,13 +149,15 @@ def run_graph_on_bag(
     log=sys.stderr,
     max_fixes: int = 0,
     edge_tracking: bool = True,
+    remap: TopicRemap | None = None,
 ) -> int:
-    """Play ``bag`` through the graph; the outputs land in the rosbag2 directory ``recorded``.
+    """Play ``bag`` through the graph (its topics renamed by ``remap``); the outputs land in the
+    rosbag2 directory ``recorded``.
     Returns the launcher's exit code; raises TrackerError when SIGINT or SIGTERM stopped it
     (the graph is stopped first)."""
     if recorded.exists():
         raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
-    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking)
+    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking, remap)
     env = node_env(domain_id=domain_id, localhost_only=True)
     launcher = Launcher(specs, env, log=log)
     code = launcher.run()
