@@ -70,6 +70,7 @@ class Frame:
     r_map_from_cam: np.ndarray
     p_map_cam_m: np.ndarray
     door_in_view: bool
+    stamp_ns: int
 
 
 def _cityar(*args: str) -> None:
@@ -115,7 +116,9 @@ def _frames(bag: Path) -> list[Frame]:
                 doors[stamp] = len(msg.doors) > 0
             else:
                 images[stamp] = np.frombuffer(msg.data, np.uint8).copy()
-    return [Frame(images[s], *truth[s], doors.get(s, False)) for s in sorted(images) if s in truth]
+    return [
+        Frame(images[s], *truth[s], doors.get(s, False), s) for s in sorted(images) if s in truth
+    ]
 
 
 def _coarse(frame: Frame, rng: np.random.Generator) -> CoarsePose:
@@ -139,6 +142,10 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
     estimator = AbsolutePoseEstimator(detector=DoorDetector(detector), config=config)
     frames = _frames(bag)
     pos_err, rot_err, sigma_m, sigma_deg, rms, ms = [], [], [], [], [], []
+    # The rate goal: a right fix in every second a door is in view.
+    start_ns = frames[0].stamp_ns if frames else 0
+    door_seconds = {(f.stamp_ns - start_ns) // 1_000_000_000 for f in frames if f.door_in_view}
+    fixed_seconds: set[int] = set()
     for frame in frames:
         image = cv2.imdecode(frame.jpeg, cv2.IMREAD_COLOR)
         coarse = _coarse(frame, rng)
@@ -149,6 +156,8 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
             pos_err.append(float(np.linalg.norm(result.t_map_from_cam[:3, 3] - frame.p_map_cam_m)))
             turn = Rotation.from_matrix(frame.r_map_from_cam.T @ result.t_map_from_cam[:3, :3])
             rot_err.append(float(np.degrees(turn.magnitude())))
+            if pos_err[-1] <= WRONG_POSITION_M and rot_err[-1] <= WRONG_ROTATION_DEG:
+                fixed_seconds.add((frame.stamp_ns - start_ns) // 1_000_000_000)
             cov = result.covariance
             sigma_m.append(float(np.sqrt(np.trace(cov[:3, :3]))))
             sigma_deg.append(float(np.degrees(np.sqrt(np.trace(cov[3:, 3:])))))
@@ -160,6 +169,8 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
         "size": f"{width}×{height}",
         "frames": len(frames),
         "in_view": sum(f.door_in_view for f in frames),
+        "door_s": len(door_seconds),
+        "fixed_s": len(door_seconds & fixed_seconds),
         "fixes": len(pos),
         "wrong": int(wrong.sum()),
         "pos_cm": pos[~wrong] * 100.0,
@@ -211,10 +222,14 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
     )
     print(
         "| model | seed | size | fix acceptance | frames (door in view) | fixes | wrong | pos mean "
-        "/ median / p95 (right fixes) | rot mean / median / p95 | worst wrong (m, °) | ms median |"
+        "/ median / p95 (right fixes) | rot mean / median / p95 | worst wrong (m, °) | ms median "
+        "| seconds with a door: with a right fix |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    totals = {name: {"fixes": 0, "wrong": 0, "in_view": 0} for name, _, _ in CONFIGS}
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    totals = {
+        name: {"fixes": 0, "wrong": 0, "in_view": 0, "door_s": 0, "fixed_s": 0}
+        for name, _, _ in CONFIGS
+    }
     unlimited: dict[str, list[np.ndarray]] = {"right_fixes": [], "wrong_fixes": []}
     for model, seed, (name, config, detector) in itertools.product(MODELS, SEEDS, CONFIGS):
         db, bag = _recording(model, seed)
@@ -230,12 +245,14 @@ def test_absolute_pose_on_every_model_and_seed() -> None:
         print(
             f"| {Path(model).stem} | {seed} | {r['size']} | {name} | {r['frames']} ({r['in_view']}) "
             f"| {r['fixes']} | {r['wrong']} | {_stats(r['pos_cm'], 'cm')} "
-            f"| {_stats(r['rot_deg'], '°')} | {worst} | {np.median(r['ms']):.1f} |"
+            f"| {_stats(r['rot_deg'], '°')} | {worst} | {np.median(r['ms']):.1f} "
+            f"| {r['door_s']}: {r['fixed_s']} |"
         )
     for name, total in totals.items():
         print(
             f"all, {name}: {total['fixes']} fixes on {total['in_view']} frames with a door in "
-            f"view, {total['wrong']} wrong"
+            f"view, {total['wrong']} wrong; a right fix in {total['fixed_s']} of the "
+            f"{total['door_s']} seconds with a door in view"
         )
     print("\nwithout the σ limits:")
     print(
