@@ -180,14 +180,18 @@ class AbsolutePoseEstimator:
                 return 0.0
             return edge_support(image_f, segments, t_cam_from_map, camera.k, camera.dist_coeffs)
 
+        def refused(message: str, rms_px: float = float("nan")) -> AbsolutePose:
+            result.message = message
+            result.reprojection_error_px = rms_px
+            result.latency_ms = (time.perf_counter() - start) * 1000.0
+            return result
+
         whole = [kept for d in detection.doors if (kept := within_image(d, image.shape))]
         if detection.doors and not whole:
-            result.message = (
+            return refused(
                 f"{len(detection.doors)} door(s) found, each cut by the image's border: no "
                 "corners to take a pose from"
             )
-            result.latency_ms = (time.perf_counter() - start) * 1000.0
-            return result
         try:
             chosen: Association = associate(
                 whole,
@@ -200,9 +204,7 @@ class AbsolutePoseEstimator:
                 pixel_sigma_px=cfg.corner_sigma_px,
             )
         except TrackerError as err:
-            result.message = str(err)
-            result.latency_ms = (time.perf_counter() - start) * 1000.0
-            return result
+            return refused(str(err))
         corners_px = chosen.corners_px
         opening = chosen.opening
         # The association's pose is its best IPPE branch (already past a reveal).
@@ -268,24 +270,20 @@ class AbsolutePoseEstimator:
         if (cfg.max_position_sigma_m > 0 and rival_m > 2 * cfg.max_position_sigma_m) or (
             cfg.max_rotation_sigma_deg > 0 and rival_deg > 2 * cfg.max_rotation_sigma_deg
         ):
-            result.message = (
+            return refused(
                 f"{message}: not a fix, the door's outline reads two ways as well, "
-                f"{rival_m:.2f} m / {rival_deg:.1f}° apart"
+                f"{rival_m:.2f} m / {rival_deg:.1f}° apart",
+                rms,
             )
-            result.reprojection_error_px = rms
-            result.latency_ms = (time.perf_counter() - start) * 1000.0
-            return result
         if (cfg.max_position_sigma_m > 0 and sigma_position_m > cfg.max_position_sigma_m) or (
             cfg.max_rotation_sigma_deg > 0 and sigma_rotation_deg > cfg.max_rotation_sigma_deg
         ):
-            result.message = (
+            return refused(
                 f"{message}: not a fix, too uncertain (σ {sigma_position_m:.2f} m, "
                 f"{sigma_rotation_deg:.1f}°; limits {cfg.max_position_sigma_m} m, "
-                f"{cfg.max_rotation_sigma_deg}°)"
+                f"{cfg.max_rotation_sigma_deg}°)",
+                rms,
             )
-            result.reprojection_error_px = rms
-            result.latency_ms = (time.perf_counter() - start) * 1000.0
-            return result
         result.success = True
         result.message = message
         result.t_map_from_cam = invert_rigid(t_cam_from_map)

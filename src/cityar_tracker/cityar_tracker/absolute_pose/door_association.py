@@ -19,6 +19,7 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from scipy.spatial.transform import Rotation
 from shapely.geometry.base import BaseGeometry
 
 from cityar_tracker.absolute_pose.door_detector import Door
@@ -276,8 +277,9 @@ def _best_reading(
 
     if opening.reveal_m <= 0.0:
         cased = _best_casing(opening, solution, solved)
-        # χ² of the four corners (two residuals each) at the corners' σ.
-        gain = 4.0 * (solution.rms_px**2 - cased[0].rms_px ** 2) / pixel_sigma_px**2
+        gain = _corners_chi2(solution.rms_px, pixel_sigma_px) - _corners_chi2(
+            cased[0].rms_px, pixel_sigma_px
+        )
         return (*cased, (0.0, 0.0)) if gain >= CASING_MIN_GAIN else (solution, opening, (0.0, 0.0))
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
@@ -292,14 +294,21 @@ def _best_reading(
     # The readings the corners cannot tell from the best (from in front, with every jamb in
     # view, the hole's outline is the door's moved by the reveal: an exact fit either way):
     # how far they put the camera from it.
+    best_chi2 = _corners_chi2(best[0].rms_px, pixel_sigma_px)
     rival_m, rival_deg = 0.0, 0.0
     for candidate, _ in fits:
-        if 4.0 * (candidate.rms_px**2 - best[0].rms_px ** 2) / pixel_sigma_px**2 < READING_TIE_CHI2:
+        if _corners_chi2(candidate.rms_px, pixel_sigma_px) - best_chi2 < READING_TIE_CHI2:
             a, b = candidate.t_map_from_cam, best[0].t_map_from_cam
             rival_m = max(rival_m, float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
-            turn = np.clip((np.trace(a[:3, :3] @ b[:3, :3].T) - 1.0) / 2.0, -1.0, 1.0)
-            rival_deg = max(rival_deg, float(np.degrees(np.arccos(turn))))
+            turn = Rotation.from_matrix(a[:3, :3] @ b[:3, :3].T).magnitude()
+            rival_deg = max(rival_deg, float(np.degrees(turn)))
     return best[0], best[1], (rival_m, rival_deg)
+
+
+def _corners_chi2(rms_px: float, pixel_sigma_px: float) -> float:
+    """χ² of a quadrilateral's four corners (two residuals each) at the corners' σ, from their
+    RMS distance (px)."""
+    return 4.0 * rms_px**2 / pixel_sigma_px**2
 
 
 def _best_casing(

@@ -1,6 +1,7 @@
 """The model doors an absolute pose run may see: read once from the city store, deduplicated,
 each face (the side a camera stands on) built on first use with its corners, reveal, free space
-(room box or building footprint) and the model edges around it. ROS-free: the node shell builds one at start-up.
+(room box or building footprint) and the model edges around it. ROS-free: the node shell builds
+one at start-up.
 
 Everything is in ``map`` (m): the store's model CRS minus the database's origin.
 """

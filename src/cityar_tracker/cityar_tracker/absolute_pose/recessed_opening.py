@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from cityar_ros.rigid_transform import invert_rigid
-from cityar_tracker.absolute_pose.pnp import Extra, PoseProblem, stacked_residuals
+from cityar_tracker.absolute_pose.pnp import Extra, PoseProblem, dist_coeffs, stacked_residuals
 
 # Rounds of "decide the visible sides, solve": one flip at most in practice.
 MAX_VISIBILITY_ROUNDS = 3
@@ -92,7 +92,7 @@ class OpeningObservation:
         mid = 0.5 * (corners + np.roll(corners, -1, axis=0))
         ends = np.concatenate([mid, mid + self.reveal_m * np.asarray(self.normal_map)])
         rvec = cv2.Rodrigues(t_cam_from_map[:3, :3])[0]
-        uv, _ = cv2.projectPoints(ends, rvec, t_cam_from_map[:3, 3], k, _dist(dist))
+        uv, _ = cv2.projectPoints(ends, rvec, t_cam_from_map[:3, 3], k, dist_coeffs(dist))
         uv = uv.reshape(2, 4, 2)
         width = np.linalg.norm(uv[1] - uv[0], axis=1)
         width[self.occluded_sides(invert_rigid(t_cam_from_map)[:3, 3])] = 0.0
@@ -215,10 +215,6 @@ class OpeningObservation:
         return float(np.sqrt(np.mean(residuals**2) * 2.0)) if len(residuals) else 0.0
 
 
-def _dist(dist: np.ndarray | None) -> np.ndarray:
-    return np.zeros(5) if dist is None else np.asarray(dist, np.float64)
-
-
 def _line_residuals(
     lines_map_m: np.ndarray,
     targets_px: np.ndarray,
@@ -230,7 +226,7 @@ def _line_residuals(
     Jacobian: for a line through p1, p2 and a point whose foot is at p1 + t (p2 − p1), the
     distance moves by −n·((1 − t) dp1 + t dp2), n the line's unit normal."""
     ends = np.ascontiguousarray(lines_map_m.reshape(-1, 3))
-    d = _dist(dist)
+    d = dist_coeffs(dist)
 
     def extra(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # Plain arithmetic on the few lines: einsum and norm cost more than the projection.
