@@ -6,7 +6,8 @@ cd "$(dirname "$0")/.."
 VENV=${VENV:-$PWD/.venv}
 mkdir -p build
 APT_PACKAGES=(python3-venv python3-dev cmake g++ make libsqlite3-mod-spatialite
-  libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromium)
+  libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromium postgresql-15 postgresql-15-postgis-3
+  proj-data)
 t0=$(date +%s)
 
 missing=()

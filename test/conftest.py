@@ -6,9 +6,14 @@ import itertools
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from cityar_testing.postgres_cluster import PostgisCluster
 
 REPO = Path(__file__).resolve().parents[1]
 # The sample CityGML files the repository ships (data/SOURCES.md says where each comes from).
@@ -49,3 +54,15 @@ def lod4_db(tmp_path_factory: pytest.TempPathFactory, sample_citygml: Path) -> P
     )
     assert done.returncode == 0, f"cityar import failed:\n{done.stderr[-3000:]}"
     return db
+
+
+@pytest.fixture(scope="session")
+def postgis() -> Iterator[PostgisCluster]:
+    """A PostgreSQL + PostGIS cluster of this test session (initdb in a temporary folder, a free
+    loopback port), stopped and removed at the end; skipped where the server is not installed."""
+    from cityar_testing.postgres_cluster import NO_SERVER_REASON, postgis_cluster, server_available
+
+    if not server_available():
+        pytest.skip(NO_SERVER_REASON)
+    with postgis_cluster() as cluster:
+        yield cluster

@@ -11,6 +11,7 @@ from collections.abc import Callable
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 
@@ -23,7 +24,11 @@ class Listener:
         topics: dict[str, type],
         raw: bool = False,
         on_message: Callable[[str, object], None] | None = None,
+        use_sim_time: bool = False,
+        qos: QoSProfile | None = None,
     ) -> None:
+        """``use_sim_time``: the node's ROS clock follows /clock; ``qos``: the subscriptions'
+        (default reliable, depth 1000, volatile)."""
         for key in (
             "ROS_DOMAIN_ID",
             "ROS_AUTOMATIC_DISCOVERY_RANGE",
@@ -36,13 +41,17 @@ class Listener:
         self._on_message = on_message
         self._ctx = Context()
         rclpy.init(context=self._ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("test_listener", context=self._ctx)
+        self.node = rclpy.create_node(
+            "test_listener",
+            context=self._ctx,
+            parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)],
+        )
         self._executor = SingleThreadedExecutor(context=self._ctx)
         self._executor.add_node(self.node)
         self.messages: dict[str, list] = {t: [] for t in topics}
         self.arrivals: dict[str, list[float]] = {t: [] for t in topics}
         self._lock = threading.Lock()
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        qos = qos or QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for topic, cls in topics.items():
             self.node.create_subscription(cls, topic, self._callback(topic), qos, raw=raw)
         self._stop = threading.Event()

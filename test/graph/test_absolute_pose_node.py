@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cityar_ros.ros_env import EXIT_PERMANENT
 from cityar_testing.node_process import start_node, stop_node
 
 pytestmark = pytest.mark.graph
@@ -71,7 +72,7 @@ def test_missing_database_parameter_is_an_error(ros_env: dict[str, str]) -> None
         rc = proc.wait(timeout=30)
     finally:
         log = stop_node(proc)
-    assert rc == 2
+    assert rc == EXIT_PERMANENT
     assert "db" in log and "required" in log
 
 

@@ -180,7 +180,8 @@ def test_local_engineering_crs_is_kept_local_with_srid_0(imported: dict[str, Pat
     warnings = [kind for kind, _, _ in database_messages(db) if "CRS" in kind]
     assert warnings == [
         "skipped " + LOCAL_CRS_SKIPPED,
-        "unknown CRS '#local-CRS-1': kept verbatim, SRID 0",
+        "unknown CRS '#local-CRS-1': kept verbatim, SRID 0 (taken as a local CRS in metres: "
+        "GNSS positions cannot be placed in this model)",
     ]
     (attributes,) = conn.execute("SELECT attributes FROM city_models").fetchone()
     assert json.loads(attributes)["engineeringCRS"] == [

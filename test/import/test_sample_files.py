@@ -341,8 +341,8 @@ def test_info_json_has_the_contract_keys(
     assert main(["info", str(imported["lod4_building_v2.gml"]), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert set(info) == {
-        "counts", "srid", "bbox", "origin", "triangles", "polygon_area_m2",
-        "triangulated_area_m2", "invalid_polygons",
+        "counts", "srid", "vertical_srid", "bbox", "origin", "triangles", "polygon_area_m2",
+        "triangulated_area_m2", "invalid_polygons", "themes", "appearance_theme",
     }  # fmt: skip
     assert len(info["bbox"]) == 6 and len(info["origin"]) == 3
     assert info["counts"]["Door"] == 2 and info["counts"]["Room"] == 1

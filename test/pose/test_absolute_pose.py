@@ -21,6 +21,7 @@ from cityar_testing.door_scenes import (
     render_scene,
 )
 from cityar_tracker.absolute_pose.absolute_pose import (
+    EDGE_TIE_MARGIN,
     AbsolutePoseConfig,
     AbsolutePoseEstimator,
     within_image,
@@ -29,6 +30,7 @@ from cityar_tracker.absolute_pose.door_association import CandidateDoor, CoarseP
 from cityar_tracker.absolute_pose.door_detector import Door
 from cityar_tracker.absolute_pose.edge_refinement import (
     edge_support,
+    edges_chi2,
     refine_with_edges,
     sample_segments,
     visible_samples,
@@ -182,6 +184,18 @@ def test_edges_refine_a_corner_pose(scene):
     support_truth = edge_support(scene.image, _scene_edges(), truth, scene.k, None)
     far = look_at(np.array([2.0, 4.0, 1.4]), np.array([1.5, 0.0, 1.0]))
     assert support_truth > 0.8 > edge_support(scene.image, _scene_edges(), far, scene.k, None)
+
+
+def test_the_edges_chi2_tells_the_true_pose_from_one_a_reveal_away(scene):
+    """The model edges laid on the image by the true pose and by one 10 cm nearer the wall
+    (a door read as its wall hole): the true one's χ² is lower by far more than the tie margin,
+    and a pose compared with itself ties exactly."""
+    truth = scene.t_cam_from_map
+    nearer = truth.copy()
+    nearer[:3, 3] += truth[:3, :3] @ np.array([0.0, 0.0, -0.10])
+    chi2 = edges_chi2(scene.image, _scene_edges(), [truth, nearer, truth], scene.k, None)
+    assert chi2[1] - chi2[0] > 4.0 * EDGE_TIE_MARGIN
+    assert chi2[2] == chi2[0]
 
 
 def test_visible_samples_without_distortion_match_opencv(scene):

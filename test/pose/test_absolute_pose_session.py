@@ -78,13 +78,16 @@ def test_the_nearest_stamped_item_within_the_gap_is_found() -> None:
     assert queue.nearest(0, 50 * MS) is None
 
 
-def test_a_fused_pose_outside_every_room_is_not_tracked(candidates: DoorCandidates) -> None:
+def test_outside_the_rooms_the_facades_are_tracked_and_a_blank_frame_refused(
+    candidates: DoorCandidates,
+) -> None:
     session = _session(candidates)
     t_map_from_cam = np.eye(4)
     t_map_from_cam[:3, 3] = [30.0, 9.5, 1.6]  # east of the building
     camera = CameraModel(k=K, width=640, height=480)
     image = np.zeros((480, 640, 3), np.uint8)
-    assert session.track(image, camera, 0, 0, t_map_from_cam, np.eye(6) * 0.01) is None
+    track = session.track(image, camera, 0, 0, t_map_from_cam, np.eye(6) * 0.01)
+    assert track is not None and not track.success and track.message
 
 
 def test_a_frame_without_a_door_gives_no_fix(candidates: DoorCandidates) -> None:

@@ -135,7 +135,7 @@ def test_the_openings_within_the_edge_radius_in_a_parallel_wall_join_a_faces_edg
     assert candidates.edges_around(face, apart_m - 0.5).shape == (4, 2, 3)
 
 
-def test_the_tracking_edges_are_the_rooms_inside_it_and_none_outside(
+def test_the_tracking_edges_are_the_rooms_inside_it_and_the_facades_outside(
     candidates: DoorCandidates,
 ) -> None:
     inside = _room_side(candidates, 3.0)
@@ -145,7 +145,18 @@ def test_the_tracking_edges_are_the_rooms_inside_it_and_none_outside(
     np.testing.assert_allclose(edges, candidates.store.room_edges(ROOM_ID))
     outside = _room_side(candidates, -3.0)
     assert candidates.room_at(outside) is None
-    assert candidates.tracking_edges(outside) is None
+    facade = candidates.tracking_edges(outside)
+    assert facade is not None and facade.shape[1:] == (2, 3) and len(facade) >= 4
+    # From in front of the door the camera sees the door's wall and the roof's near slope, no
+    # line of the wall behind the building.
+    centre, _ = _door(candidates)
+    away = (centre - outside)[:2] / np.linalg.norm((centre - outside)[:2])
+    (footprint,) = candidates.store.footprints()
+    corners_xy = np.asarray(footprint.polygon_map.exterior.coords)[:, :2]
+    depth_m = float(np.max((corners_xy - centre[:2]) @ away))
+    assert depth_m > 4.0
+    assert np.all((facade.reshape(-1, 3)[:, :2] - centre[:2]) @ away < depth_m - 0.5)
+    assert candidates.tracking_edges(outside) is facade
 
 
 def test_an_unreadable_database_is_a_tracker_error_naming_it(tmp_path: Path) -> None:

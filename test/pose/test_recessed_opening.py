@@ -144,15 +144,19 @@ def test_a_quad_on_the_holes_edges_is_read_so(position, on_hole) -> None:
 def test_from_in_front_the_hole_and_the_door_are_one_outline_and_the_association_says_so() -> None:
     """With every jamb in view the hole's outline is the door's moved by the reveal towards
     the camera: the corners fit either reading exactly, 10 cm apart along the normal. The
-    association keeps one and says how far the other puts the camera (the estimate refuses a
-    fix where that is more than a fix may be off)."""
+    association keeps one and hands on the other as a tie (the estimate refuses a fix where
+    that puts the camera further off than a fix may be, unless the edges around tell)."""
     truth = look_at(np.array([0.2, 3.0, 1.2]), np.array([0.0, 0.0, 1.0]))
     quad_px = _hole_quad_px(truth, [0, 1, 2, 3])
     door = CandidateDoor("d", DOOR, NORMAL, reveal_m=REVEAL_M)
     chosen = associate([Door(quad_px, 0.9)], [door], K, None, CoarsePose(down_in_camera(truth)))
     position_m, _ = pose_errors(chosen.solution.t_cam_from_map, truth)
     assert position_m < 0.005 or position_m == pytest.approx(REVEAL_M, abs=0.005)
-    assert chosen.rival_offset[0] == pytest.approx(REVEAL_M, abs=0.01)
+    apart_m = max(
+        np.linalg.norm(tie.t_map_from_cam[:3, 3] - chosen.solution.t_map_from_cam[:3, 3])
+        for tie, _ in chosen.ties
+    )
+    assert apart_m == pytest.approx(REVEAL_M, abs=0.01)
 
 
 @pytest.mark.parametrize("position", [[-2.0, 4.0, 1.5], [1.5, 3.0, 1.4], [0.3, 5.0, 1.6]])

@@ -225,6 +225,18 @@ def test_rest_is_still_and_outdoor_walk_has_gnss(world, tmp_path):
     assert len(fixes) >= 10 and len(msgs["/phone/fix/satellites"]) == len(fixes)
     lat = np.array([m.latitude for _, m in fixes])
     assert np.all((lat > 49.0) & (lat < 49.2))  # the model is in Karlsruhe (EPSG:25832)
+    # Ellipsoidal, as phones report: the model height plus Karlsruhe's ~48 m of geoid.
+    from cityar_import.geoid_heights import geoid_undulation_m
+
+    lon = np.array([m.longitude for _, m in fixes])
+    truth = msgs["/ground_truth/imu_pose"]
+    true_z_m = world.origin_crs_m[2] + np.interp(
+        [t for t, _ in fixes], [t for t, _ in truth], [m.pose.position.z for _, m in truth]
+    )
+    alt_m = np.array([m.altitude for _, m in fixes])
+    # The cold start's vertical error is ~10 m over these 14 fixes, the geoid 48 m.
+    assert np.median(alt_m - true_z_m) > 30.0
+    assert abs(np.median(alt_m - geoid_undulation_m(lat, lon) - true_z_m)) < 20.0
 
 
 def test_look_around_ends_where_it_started(world, tmp_path):

@@ -63,9 +63,16 @@ class CityObjectRecord:
     context: tuple[int | None, int | None, int | None, int | None] = (None, None, None, None)
 
 
+# The class of an appearance row that stands for ``surfaceDataMember xlink:href="#id"``: gml_id is
+# the id referenced, theme and owner the referencing Appearance's. The finish copies the surface
+# data with that id (and its targets) into it (database_finish.py).
+SURFACE_DATA_REFERENCE = "SurfaceData xlink"
+
+
 @dataclass(slots=True)
 class AppearanceRecord:
-    """One X3DMaterial / ParameterizedTexture / GeoreferencedTexture with its targets."""
+    """One X3DMaterial / ParameterizedTexture / GeoreferencedTexture with its targets, or a
+    reference to one (class ``SURFACE_DATA_REFERENCE``)."""
 
     cls: str
     gml_id: str | None

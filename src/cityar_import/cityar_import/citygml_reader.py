@@ -25,6 +25,7 @@ from lxml import etree
 
 from cityar_import import citygml3_names as citygml3
 from cityar_import.citygml_model import (
+    SURFACE_DATA_REFERENCE,
     AppearanceRecord,
     CityObjectRecord,
     GeometryRef,
@@ -691,8 +692,12 @@ class CityGMLReader:
             if name == "theme":
                 theme = _text(child)
             elif name in ("surfaceDataMember", "surfaceData"):  # 2.0, 3.0
-                if child.get(XLINK_HREF):
-                    self.skipped["xlink surfaceDataMember"] += 1
+                href = child.get(XLINK_HREF)
+                if href:
+                    # Resolved at the finish: the surface data may come later in the file.
+                    batch.appearances.append(
+                        AppearanceRecord(SURFACE_DATA_REFERENCE, href_id(href), theme, owner, {})
+                    )
                 for data in child:
                     if type(data.tag) is str and local_name(data.tag) in _SURFACE_DATA:
                         batch.appearances.append(self._surface_data(data, theme, owner))
@@ -725,6 +730,8 @@ class CityGMLReader:
                     record.targets.append((href_id(uri), href_id(ring) if ring else None, st))
                     found = True
                 if not found:
+                    if any(True for _ in child.iter("{*}TexCoordGen")):
+                        self.skipped["app:TexCoordGen (texture coordinates not generated)"] += 1
                     record.targets.append((href_id(uri), None, None))
             elif name == "textureParameterization":  # 3.0: target and coordinates together
                 self._texture_association(child, record)

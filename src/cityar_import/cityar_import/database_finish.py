@@ -15,7 +15,16 @@ from collections import Counter
 import numpy as np
 
 from cityar_import import schema
+from cityar_import.citygml_model import SURFACE_DATA_REFERENCE
+from cityar_import.errors import CityImportError
 from cityar_import.object_bboxes import union
+
+# What a surfaceDataMember xlink:href copies from the surface data it names.
+_SURFACE_DATA_COLUMNS = (
+    "class, is_front, ambient_intensity, diffuse_r, diffuse_g, diffuse_b, emissive_r, "
+    "emissive_g, emissive_b, specular_r, specular_g, specular_b, shininess, transparency, "
+    "is_smooth, image_uri, mime_type, texture_type, wrap_mode, border_color"
+)
 
 # Objects whose xlink:href'd geometry is copied to them: semantic leaves (the interior side of a
 # door referencing the exterior door's polygon, reversed). Containers (Building, BuildingPart,
@@ -145,15 +154,65 @@ def _materialise_refs(conn: sqlite3.Connection) -> int:
     return copies
 
 
-def _resolve_appearances(conn: sqlite3.Connection) -> str | None:
-    first = conn.execute("SELECT theme FROM appearances ORDER BY id LIMIT 1").fetchone()
-    if first is None:
+def _resolve_surface_data_references(conn: sqlite3.Connection) -> list[str]:
+    """Fill each ``surfaceDataMember xlink:href`` row (theme and owner its own) with the
+    surface data it names, the first of that gml:id, and its targets; the ids of those naming
+    none are returned (and the rows deleted)."""
+    source = "(SELECT min(d.id) FROM appearances d WHERE d.gml_id = r.gml_id AND d.class != :ref)"
+    conn.execute(
+        "INSERT INTO appearance_targets(appearance_id, target_gml_id, ring_gml_id, tex_coords) "
+        "SELECT r.id, t.target_gml_id, t.ring_gml_id, t.tex_coords FROM appearances r "
+        f"JOIN appearance_targets t ON t.appearance_id = {source} WHERE r.class = :ref "
+        "ORDER BY r.id, t.rowid",
+        {"ref": SURFACE_DATA_REFERENCE},
+    )
+    conn.execute(
+        f"UPDATE appearances AS r SET ({_SURFACE_DATA_COLUMNS}) = "
+        f"(SELECT {_SURFACE_DATA_COLUMNS} FROM appearances d WHERE d.id = {source}) "
+        f"WHERE r.class = :ref AND {source} IS NOT NULL",
+        {"ref": SURFACE_DATA_REFERENCE},
+    )
+    dangling = [
+        row[0]
+        for row in conn.execute(
+            "SELECT DISTINCT gml_id FROM appearances WHERE class = ? ORDER BY gml_id",
+            (SURFACE_DATA_REFERENCE,),
+        )
+    ]
+    conn.execute("DELETE FROM appearances WHERE class = ?", (SURFACE_DATA_REFERENCE,))
+    return dangling
+
+
+def appearance_themes(conn: sqlite3.Connection) -> list[str | None]:
+    """The themes of the appearances, in the order they first appear (None: no theme)."""
+    rows = conn.execute("SELECT theme FROM appearances GROUP BY theme ORDER BY min(id)")
+    return [row[0] for row in rows]
+
+
+def _resolve_appearances(conn: sqlite3.Connection, wanted: str | None) -> str | None:
+    themes = appearance_themes(conn)
+    if wanted is not None and wanted not in themes:
+        found = ", ".join(repr(t) for t in themes) or "none"
+        raise CityImportError(f"appearance theme {wanted!r} is not in the files (themes: {found})")
+    if not themes:
         return None
-    theme = first[0]
+    theme = themes[0] if wanted is None else wanted
     for column, classes in (
         ("material_id", "('X3DMaterial')"),
         ("texture_id", "('ParameterizedTexture', 'GeoreferencedTexture')"),
     ):
+        # A theme without this kind (CityJSON keeps materials and textures in separate themes)
+        # leaves it to the first theme that has it.
+        having = [
+            row[0]
+            for row in conn.execute(
+                f"SELECT theme FROM appearances WHERE class IN {classes} GROUP BY theme "
+                "ORDER BY min(id)"
+            )
+        ]
+        if not having:
+            continue
+        kind_theme = theme if theme in having else having[0]
         conn.execute("DROP TABLE IF EXISTS temp.polygon_appearance")
         conn.execute(
             "CREATE TEMP TABLE polygon_appearance AS "
@@ -168,7 +227,7 @@ def _resolve_appearances(conn: sqlite3.Connection) -> str | None:
             "  JOIN geometry_members m ON m.aggregate_gml_id = t.target_gml_id "
             f" WHERE a.class IN {classes} AND a.theme IS ?"
             ") GROUP BY geometry_id",
-            (theme, theme),
+            (kind_theme, kind_theme),
         )
         conn.execute("CREATE INDEX temp.idx_pa ON polygon_appearance(geometry_id)")
         for table, key in (("geometries", "id"), ("render_triangles", "geometry_id")):
@@ -249,10 +308,14 @@ def _city_model_bboxes(
 
 
 def finish_database(
-    conn: sqlite3.Connection, model_content: dict[int, tuple[float, ...]]
+    conn: sqlite3.Connection,
+    model_content: dict[int, tuple[float, ...]],
+    theme: str | None = None,
 ) -> Counter[str]:
     """Settle the whole-database steps; returns warnings by kind (with counts).
-    ``model_content``: by city model id, the union of the bboxes of the objects loaded."""
+    ``model_content``: by city model id, the union of the bboxes of the objects loaded;
+    ``theme``: the appearance theme that becomes the polygons' materials and textures (None:
+    the first in the files; CityImportError for one no file has)."""
     warnings: Counter[str] = Counter()
     schema.create_indices(conn)
     duplicates = _rename_duplicates(conn)
@@ -266,7 +329,13 @@ def finish_database(
         warnings[
             f"dangling xlink:href to {len(dangling)} unknown gml:id(s), e.g. #{dangling[0]}"
         ] += 1
-    theme = _resolve_appearances(conn)
+    unresolved = _resolve_surface_data_references(conn)
+    if unresolved:
+        warnings[
+            f"dangling surfaceDataMember xlink:href to {len(unresolved)} unknown surface "
+            f"data, e.g. #{unresolved[0]}"
+        ] += 1
+    theme = _resolve_appearances(conn, theme)
     if theme is not None:
         schema.set_metadata(conn, "appearance_theme", theme)
     # After the appearances, so the copies inherit their source polygon's material.

@@ -6,6 +6,7 @@ import sqlite3
 from pathlib import Path
 
 from cityar_import import schema
+from cityar_import.database_finish import appearance_themes
 from cityar_import.errors import CityImportError
 from cityar_import.spatialite import connect_spatialite
 
@@ -21,7 +22,9 @@ def database_info(db: Path) -> dict[str, object]:
     ``counts`` has each CityGML class as the source files hold it (objects by class, appearance
     classes, and ``Polygon`` / ``Triangle`` / ``Rectangle`` geometry elements; TIN triangles
     included in ``Triangle``); ``bbox`` is ``[min_x, min_y, min_z, max_x, max_y, max_z]`` and
-    ``origin`` ``[x, y, z]`` in the model CRS (m); areas in m².
+    ``origin`` ``[x, y, z]`` in the model CRS (m); areas in m². ``vertical_srid``: EPSG code of
+    the heights' CRS (0 not stated); ``themes``: the appearance themes in the files (first
+    seen first, null for none), ``appearance_theme`` the one applied (``cityar import --theme``).
     """
     if not Path(db).is_file():
         raise CityImportError(f"{db}: no such database")
@@ -49,6 +52,9 @@ def database_info(db: Path) -> dict[str, object]:
         return {
             "counts": dict(sorted(counts.items())),
             "srid": int(schema.get_metadata(conn, "srid", 0) or 0),
+            "vertical_srid": int(schema.get_metadata(conn, "vertical_srid", 0) or 0),
+            "themes": appearance_themes(conn),
+            "appearance_theme": schema.get_metadata(conn, "appearance_theme"),
             "bbox": [float(v) for v in bbox],
             "origin": [float(v) for v in origin],
             "triangles": int(_scalar(conn, "SELECT sum(n_triangles) FROM render_triangles")),

@@ -10,6 +10,8 @@ from pathlib import Path
 
 from cityar_import.errors import CityImportError
 from cityar_import.importer import FileSummary, ImportSummary, import_files
+from cityar_import.postgis_import import import_into_postgis, is_postgres_url
+from cityar_import.postgis_schema import public_url
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,7 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="CityGML 1.0/2.0/3.0 files; CityJSON 1.1/2.0 (.json, .city.json) and CityJSONSeq "
         "(.jsonl, .city.jsonl) files",
     )
-    parser.add_argument("--db", type=Path, required=True, help="city database to write")
+    parser.add_argument(
+        "--db",
+        required=True,
+        help="city database to write: a SpatiaLite file, or a PostgreSQL + PostGIS database's "
+        "postgresql://USER:PASSWORD@HOST:PORT/NAME URL (`cityar db-server` starts one)",
+    )
     parser.add_argument(
         "--terrain",
         nargs="+",
@@ -35,6 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--replace", action="store_true", help="rebuild DB from these files instead of appending"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--theme",
+        metavar="NAME",
+        help="appearance theme that becomes the materials and textures (default: the first in "
+        "the files; `cityar info` lists the themes)",
+    )
 
 
 def _print_file(fs: FileSummary) -> None:
@@ -74,18 +87,24 @@ def _print_summary(summary: ImportSummary) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    theme = args.theme
+    if theme is not None and is_postgres_url(args.db):
+        print("cityar import: --theme is for SpatiaLite databases so far", file=sys.stderr)
+        return 2
     try:
-        summary = import_files(
+        target = import_into_postgis if is_postgres_url(args.db) else import_files
+        summary = target(
             list(args.files),
-            args.db,
+            args.db if is_postgres_url(args.db) else Path(args.db),
             terrain=list(args.terrain),
             replace=args.replace,
             progress=not args.no_progress,
             on_file=_print_file,
+            **({} if theme is None else {"theme": theme}),
         )
     except CityImportError as err:
         print(f"cityar import: {err}", file=sys.stderr)
-        print(f"cityar import: {args.db} left unchanged", file=sys.stderr)
+        print(f"cityar import: {public_url(args.db)} left unchanged", file=sys.stderr)
         return 1
     _print_summary(summary)
     return 0

@@ -45,7 +45,7 @@ from cityar_import.row_stream import (
 )
 from cityar_import.rtree_pack import PackedRTree
 from cityar_import.spatialite import connect_spatialite
-from cityar_import.srs import horizontal_epsg
+from cityar_import.srs import horizontal_epsg, vertical_epsg
 from cityar_import.terrain_reader import read_terrain_points
 
 # Files at least this large are read in a worker process (row_stream.py): a fork costs ~10 ms, and
@@ -91,12 +91,16 @@ class FileSummary:
 class ImportSummary:
     """The whole import: per-file summaries, database-wide warnings, wall time."""
 
-    db: Path
+    db: Path | str
     files: list[FileSummary] = field(default_factory=list)
     warnings: Counter[str] = field(default_factory=Counter)
     seconds: float = 0.0
     srid: int = 0
     origin: list[float] = field(default_factory=list)
+
+
+# Said plainly with the SRID-0 warning: not an error, but the tracker cannot use GNSS there.
+_LOCAL_CRS = " (taken as a local CRS in metres: GNSS positions cannot be placed in this model)"
 
 
 class _Session:
@@ -152,9 +156,9 @@ class _Session:
         if srid is None:
             srid = 0
             fs.warnings[
-                f"unknown CRS {fs.srs_name!r}: kept verbatim, SRID 0"
+                f"unknown CRS {fs.srs_name!r}: kept verbatim, SRID 0{_LOCAL_CRS}"
                 if fs.srs_name
-                else "no srsName in the file: SRID 0 (CRS unknown)"
+                else f"no srsName in the file: SRID 0 (CRS unknown){_LOCAL_CRS}"
             ] += 1
         if srid and pyproj.CRS.from_epsg(srid).is_geographic:
             fs.warnings[
@@ -168,6 +172,8 @@ class _Session:
             self._tables_ready()
             schema.set_metadata(self.conn, "srid", srid)
             schema.set_metadata(self.conn, "srs_name", fs.srs_name)
+            verticals = (vertical_epsg(n) for n in names)
+            schema.set_metadata(self.conn, "vertical_srid", next(filter(None, verticals), 0))
         elif srid != self.srid:
             raise CityImportError(
                 f"{path}: its CRS (SRID {srid}, {fs.srs_name!r}) differs from the "
@@ -261,14 +267,15 @@ class _Session:
             [(future.result(), file_id) for file_id, future in self._checksums],
         )
 
-    def finish(self) -> Counter[str]:
-        """Settle the whole database once every file is in; returns database-wide warnings."""
+    def finish(self, theme: str | None = None) -> Counter[str]:
+        """Settle the whole database once every file is in (``theme``: the appearance theme
+        to apply, None the first); returns database-wide warnings."""
         conn = self.conn
         last_loaded = conn.execute("SELECT coalesce(max(id), 0) FROM geometries").fetchone()[0]
         self.spatial_index.start(conn)
         rtree_trigger = self.suspended_triggers.pop(schema.GEOMETRIES_RTREE_TRIGGER, None)
         schema.restore_triggers(conn, self.suspended_triggers.values())
-        warnings = finish_database(conn, self._model_content)
+        warnings = finish_database(conn, self._model_content, theme)
         self.spatial_index.install(conn)
         # The polygons the finish copied (xlink:href), indexed as SpatiaLite's trigger does.
         conn.execute(
@@ -363,13 +370,15 @@ def import_files(
     progress: bool = True,
     on_file: Callable[[FileSummary], None] | None = None,
     worker: bool | None = None,
+    theme: str | None = None,
 ) -> ImportSummary:
     """Import ``citygml`` files (and ``terrain`` point files) into ``db``; atomic.
 
     Without ``replace`` an existing database is appended to (same CRS required); with it the
     database is rebuilt from these files. Raises CityImportError (the target is then unchanged).
     ``worker``: read CityGML in a worker process (None: files of at least WORKER_MIN_BYTES); the
-    database comes out the same either way.
+    database comes out the same either way. ``theme``: the appearance theme that becomes the
+    polygons' materials and textures (None: the first in the files).
     """
     terrain = terrain or []
     for path in [*citygml, *terrain]:
@@ -412,7 +421,7 @@ def import_files(
                     summary.files.append(fs)
                     if on_file is not None:
                         on_file(fs)
-                summary.warnings = session.finish()
+                summary.warnings = session.finish(theme)
                 conn.executemany(
                     "INSERT INTO import_messages VALUES (NULL, ?, ?, NULL)",
                     list(summary.warnings.items()),

@@ -27,6 +27,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{args.db}: SRID {info['srid']}, origin {info['origin']}")
     print(f"bbox {info['bbox']}")
+    if info["vertical_srid"]:
+        print(f"heights EPSG:{info['vertical_srid']}")
+    if info["themes"]:
+        themes = ", ".join(repr(t) for t in info["themes"])  # type: ignore[union-attr]
+        print(f"appearance themes {themes}; applied {info['appearance_theme']!r}")
     width = max(len(k) for k in info["counts"]) if info["counts"] else 8
     for cls, n in info["counts"].items():  # type: ignore[union-attr]
         print(f"  {cls:<{width}}  {n:>9}")

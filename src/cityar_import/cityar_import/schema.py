@@ -15,6 +15,8 @@ import json
 import sqlite3
 from collections.abc import Iterable
 
+from cityar_import.srs import spatial_ref_sys_row
+
 SCHEMA_VERSION = 1
 
 # CityGML class name -> object table. The class column of each row keeps the exact CityGML name.
@@ -309,8 +311,15 @@ def create_tables(conn: sqlite3.Connection, srid: int) -> None:
     """
     init_spatial_metadata(conn)
     known = conn.execute("SELECT count(*) FROM spatial_ref_sys WHERE srid = ?", (srid,))
-    if not known.fetchone()[0]:
-        conn.execute("SELECT InsertEpsgSrid(?)", (srid,))
+    if (
+        not known.fetchone()[0]
+        and not conn.execute("SELECT InsertEpsgSrid(?)", (srid,)).fetchone()[0]
+    ):
+        conn.execute(
+            "INSERT INTO spatial_ref_sys(srid, auth_name, auth_srid, ref_sys_name, proj4text, srtext) "
+            "VALUES (?, ?, ?, ?, ?, ?)",
+            (srid, *spatial_ref_sys_row(srid)),
+        )
     for ddl in _PLAIN_DDL:
         conn.execute(ddl)
     for table in OBJECT_TABLES:

@@ -12,17 +12,23 @@ whenever the camera moved more than ``reselect_distance_m`` from where the scene
 with the same objects keeps the uploaded scene.
 Each camera frame waits for the pose stream to reach its stamp (at most ``max_frame_wait_s``),
 then is composited with the pose nearest in time (at most ``max_pose_dt_s`` away) and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
-``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8).
+``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8), with
+``publish_overlay_jpeg`` on ``/cityar/overlay/image_raw/compressed`` (JPEG at ``jpeg_quality``,
+for rviz2, Foxglove and recordings).
 Serves ``/cityar/pick`` (cityar_msgs/srv/Pick) from the latest id buffer, with the object's info
 from ``/cityar/store/object_info``.
 
-Parameters: ``rrd_path`` ("" = none), ``spawn_viewer`` (false), ``serve_web`` (false),
+Parameters: ``rrd_path`` ("" = none; a file already there is kept as ``<stem>.<n>.rrd``, so a
+restarted node never truncates its recording), ``spawn_viewer`` (false), ``serve_web`` (false),
 ``web_port`` (9090), ``grpc_port`` (9876), ``style`` (shaded | edges | xray), ``alpha`` (0.5),
 ``publish_overlay`` (false), ``pose_topic`` (/cityar/camera_pose; a simulated bag's
 /ground_truth/camera_pose draws the overlay from the truth), ``reselect_distance_m`` (5.0),
 ``reselect_distance_indoor_m`` (1.0), ``scene_radius_m`` (0 = the store's default),
 ``max_pose_dt_s`` (0.25), ``use_sun`` (true), ``jpeg_quality`` (80), ``queue_depth`` (30),
-``max_frame_wait_s`` (1.0: how long a frame waits for the poses to reach its stamp).
+``max_frame_wait_s`` (1.0: how long a frame waits for the poses to reach its stamp),
+``fixed_frame`` (map: the frame every pose input must be in). Every input goes through the
+validation layer (``cityar_ros.input_validation``): dropped inputs are counted on
+``/diagnostics``; a jump back of the inputs' time drops the poses and waiting frames.
 
 SIGINT and SIGTERM end the node: the camera frames already queued are still rendered (at most
 2 s; a second signal skips that), then the .rrd is flushed and closed.
@@ -36,6 +42,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,17 +50,28 @@ import numpy as np
 from cityar_render.errors import RenderError
 from cityar_render.overlay import OverlayParams, OverlayRenderer, OverlayStyle, parse_style
 from cityar_render.picking import PickResult, pick
+from cityar_render.recording_rotation import keep_previous_recording
 from cityar_render.renderer import Frame, Lighting
 from cityar_render.rerun_logger import RerunLogger
 from cityar_render.sun_light import sun_light_at_map_position
 from cityar_ros import topics
 from cityar_ros.adaptive_subscription import AdaptiveSubscription
 from cityar_ros.camera_model import CameraModel, camera_from_info
+from cityar_ros.diagnostics_publisher import DiagnosticsPublisher
 from cityar_ros.errors import RosError
-from cityar_ros.image_messages import image_from_compressed, image_from_raw
+from cityar_ros.image_messages import image_from_compressed, image_from_raw, jpeg_from_rgb
+from cityar_ros.input_validation import DropReason, InputGuard, covariance_problem
+from cityar_ros.message_validation import (
+    COMPRESSED,
+    RAW,
+    image_problem,
+    info_problem,
+    pose_message_problem,
+)
 from cityar_ros.pose_covariance import position_sigma_m
 from cityar_ros.rigid_transform import invert_rigid, rigid_from_rt
 from cityar_ros.time_buffer import StampedBuffer
+from cityar_ros.wall_timer import create_wall_timer
 from cityar_store.scene import MeshBatch, Scene
 
 # Poses kept for matching camera frames (ns): the fusion runs at IMU rate, frames lag a little.
@@ -231,6 +249,11 @@ class OverlaySession:
         self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.batches)
         return True
 
+    def start_over(self) -> None:
+        """Forget the poses (their time line ended: a looped bag); camera and scene stay."""
+        self.poses = StampedBuffer(horizon_ns=POSE_HORIZON_NS)
+        self._pose_logged_ns = 0
+
     def add_pose(self, stamp_ns: int, t_map_from_cam: np.ndarray) -> None:
         latest = self.poses.latest()
         self.poses.add(stamp_ns, t_map_from_cam)
@@ -365,6 +388,7 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("style", "shaded"),
     ("alpha", 0.5),
     ("publish_overlay", False),
+    ("publish_overlay_jpeg", False),
     ("pose_topic", topics.CAMERA_POSE),
     ("reselect_distance_m", 5.0),
     ("reselect_distance_indoor_m", 1.0),
@@ -374,6 +398,7 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("jpeg_quality", 80),
     ("queue_depth", 30),
     ("max_frame_wait_s", 1.0),
+    ("fixed_frame", "map"),
 )
 
 
@@ -381,6 +406,8 @@ def session_from_parameters(p: dict[str, Any]) -> OverlaySession:
     """The session (and its rerun log) the node's parameters ask for; a :class:`RenderError`
     names an unknown style."""
     style = parse_style(str(p["style"]))
+    if p["rrd_path"]:
+        keep_previous_recording(Path(p["rrd_path"]))
     logger = RerunLogger(
         application_id="cityar",
         rrd_path=p["rrd_path"] or None,
@@ -430,6 +457,10 @@ class RenderNode:
         # The camera topic frames are taken from: the first one to deliver.
         self._source: str | None = None
         self._warned: set[str] = set()
+        self._fixed_frame = str(p["fixed_frame"])
+        self._pose_topic = str(p["pose_topic"])
+        self.guard = InputGuard()
+        DiagnosticsPublisher(node, self.guard)
 
         qos = QoSProfile(depth=int(p["queue_depth"]), reliability=ReliabilityPolicy.RELIABLE)
         self._select_client = node.create_client(SelectScene, topics.SELECT_SCENE)
@@ -443,6 +474,12 @@ class RenderNode:
         self._overlay_pub = (
             node.create_publisher(Image, topics.OVERLAY_IMAGE, qos)
             if p["publish_overlay"]
+            else None
+        )
+        self._jpeg_quality = int(p["jpeg_quality"])
+        self._overlay_jpeg_pub = (
+            node.create_publisher(CompressedImage, topics.OVERLAY_IMAGE_COMPRESSED, qos)
+            if p["publish_overlay_jpeg"]
             else None
         )
         node.create_subscription(PoseStamped, str(p["pose_topic"]), self.on_pose, qos)
@@ -474,12 +511,12 @@ class RenderNode:
             ("position", topics.POSITION),
         ):
             node.create_subscription(
-                PoseWithCovarianceStamped, topic, partial(self.on_uncertainty, name), qos
+                PoseWithCovarianceStamped, topic, partial(self.on_uncertainty, name, topic), qos
             )
         node.create_service(Pick, topics.PICK, self.on_pick, callback_group=pick_group)
         # Frames whose poses stopped coming (the fusion lost its anchor, a replay ended) go out
         # when their wait is over.
-        node.create_timer(0.05, self.release_frames)
+        create_wall_timer(node, 0.05, self.release_frames)
 
     def warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
@@ -534,9 +571,22 @@ class RenderNode:
             f"materials ({scene.query_ms:.0f} ms in the store)"
         )
 
+    def _accept(self, stream: str, msg: Any, problem: DropReason | None) -> bool:
+        """The validation layer (``input_validation``) on one input; after the inputs' time
+        jumped back (a looped bag) the poses and waiting frames of the old time line go."""
+        if not self.guard.accept(stream, problem, _stamp_ns(msg)):
+            return False
+        if self.guard.take_restart():
+            self.session.start_over()
+            self.waiting = FrameWait(self.waiting.max_wait_ns, self.waiting.depth)
+            self.log.warning(f"{stream}: time jumped back; poses and waiting frames dropped")
+        return True
+
     def on_pose(self, msg: Any) -> None:
         from cityar_ros.ros_conversions import pose_msg_to_rt
 
+        if not self._accept(self._pose_topic, msg, pose_message_problem(msg, self._fixed_frame)):
+            return
         r, t = pose_msg_to_rt(msg.pose)
         self.session.add_pose(_stamp_ns(msg), rigid_from_rt(r, t))
         if self.session.wants_scene(t):
@@ -544,6 +594,11 @@ class RenderNode:
         self.release_frames()
 
     def on_camera_info(self, msg: Any) -> None:
+        problem = info_problem(msg) or self.guard.frames.problem(
+            topics.CAMERA_INFO, msg.header.frame_id
+        )
+        if not self._accept(topics.CAMERA_INFO, msg, problem):
+            return
         try:
             if self.session.set_camera(camera_from_info(msg)):
                 self.log.info(
@@ -561,6 +616,14 @@ class RenderNode:
             self.log.info(f"camera frames from {source}")
         if self._source != source:
             return
+        camera = self.session.camera
+        size = None if camera is None else (camera.width, camera.height)
+        kind = COMPRESSED if source == topics.CAMERA_IMAGE_COMPRESSED else RAW
+        problem = image_problem(kind, msg, size) or self.guard.frames.problem(
+            source, msg.header.frame_id
+        )
+        if not self._accept(source, msg, problem):
+            return
         self.waiting.add(_stamp_ns(msg), received_ns, (msg, source, decode, received_ns))
         self.release_frames()
 
@@ -573,7 +636,7 @@ class RenderNode:
             self.render_frame(*frame)
 
     def render_frame(self, msg: Any, source: str, decode: Any, received_ns: int) -> None:
-        from sensor_msgs.msg import Image
+        from sensor_msgs.msg import CompressedImage, Image
 
         try:
             image = decode(msg)
@@ -592,14 +655,27 @@ class RenderNode:
             out.step = out.width * 3
             out.data = augmented.tobytes()
             self._overlay_pub.publish(out)
+        if augmented is not None and self._overlay_jpeg_pub is not None:
+            try:
+                data = jpeg_from_rgb(augmented, self._jpeg_quality)
+            except RosError as err:
+                self.warn_once("overlay_jpeg", f"augmented frame not published as JPEG: {err}")
+                return
+            self._overlay_jpeg_pub.publish(
+                CompressedImage(header=msg.header, format="jpeg", data=data)
+            )
 
     def on_doors(self, msg: Any) -> None:
+        if not self._accept(topics.DOORS, msg, None):
+            return
         corners = [np.array([[c.x, c.y] for c in d.corners_px]) for d in msg.doors]
         labels = [d.door_id or f"door {d.score:.2f}" for d in msg.doors]
         self.session.logger.log_doors(_stamp_ns(msg), None, corners, labels)
 
-    def on_uncertainty(self, name: str, msg: Any) -> None:
+    def on_uncertainty(self, name: str, topic: str, msg: Any) -> None:
         """A PoseWithCovarianceStamped's position sigma (m) on the ``name`` timeline."""
+        if not self._accept(topic, msg, covariance_problem(msg.pose.covariance, 6)):
+            return
         sigma = position_sigma_m(msg.pose.covariance)
         self.session.logger.log_sigma(_stamp_ns(msg), name, sigma)
 

@@ -17,6 +17,8 @@ from typing import Any
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from cityar_ros.wall_timer import create_wall_timer
+
 
 def reliability_for(publishers: Iterable[ReliabilityPolicy]) -> ReliabilityPolicy | None:
     """RELIABLE when every publisher is reliable, BEST_EFFORT when any is not; None when there
@@ -50,7 +52,8 @@ class AdaptiveSubscription:
         self._kwargs = kwargs
         self.reliability = ReliabilityPolicy.RELIABLE
         self._subscription = self._create()
-        node.create_timer(check_period_s, self._check)
+        # Discovery goes on in wall time: a node on sim time re-checks before /clock runs.
+        create_wall_timer(node, check_period_s, self._check)
 
     @property
     def topic_name(self) -> str:

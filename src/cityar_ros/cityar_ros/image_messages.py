@@ -2,7 +2,7 @@
 into a 3-channel uint8 array (H, W, 3) in the channel order the caller works in — RGB for the
 overlay and rerun, BGR for OpenCV's detectors. A message that cannot be an image of the size it
 claims raises :class:`RosError` (never a numpy or OpenCV exception), so a node drops the frame
-and goes on."""
+and goes on. And its one JPEG encoder for what a node publishes as a CompressedImage."""
 
 from __future__ import annotations
 
@@ -62,3 +62,18 @@ def image_from_compressed(msg: Any, order: ChannelOrder) -> np.ndarray:
     if image is None:
         raise RosError(f"compressed image ({msg.format!r}, {len(msg.data)} B) could not be decoded")
     return image
+
+
+def jpeg_from_rgb(image_rgb: np.ndarray, quality: int) -> bytes:
+    """An RGB uint8 (H, W, 3) frame as JPEG bytes for a CompressedImage (format ``jpeg``);
+    ``quality`` 1..100. RosError for anything that is no such frame."""
+    if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+        raise RosError(f"a {image_rgb.dtype} {image_rgb.shape} array is no RGB uint8 frame")
+    if not 1 <= quality <= 100:
+        raise RosError(f"JPEG quality must be 1..100, got {quality}")
+    ok, encoded = cv2.imencode(
+        ".jpg", cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
+    if not ok:
+        raise RosError(f"could not JPEG-encode a {image_rgb.shape} frame")
+    return encoded.tobytes()

@@ -12,6 +12,9 @@ from importlib.resources import files
 from pathlib import Path
 
 FASTDDS_PROFILE = Path(str(files("cityar_ros") / "fastdds_profile.xml"))
+# The exit status of a node that failed on something a restart cannot change (bad parameters,
+# a missing or damaged database): sysexits.h's EX_CONFIG. The launcher does not restart it.
+EXIT_PERMANENT = 78
 
 
 def node_env(
@@ -60,13 +63,14 @@ def start_node(name: str, argv: list[str] | None = None, **init_kwargs):
 
 def exit_at_start(node, message: str) -> int:
     """A node that cannot start (bad parameters, no database): log ``message`` as fatal, end
-    the node and rclpy, and return the exit status 2 the launcher reports."""
+    the node and rclpy, and return ``EXIT_PERMANENT``: the launcher gives up on the node at
+    once and names ``message`` as the reason."""
     import rclpy
 
     node.get_logger().fatal(message)
     node.destroy_node()
     rclpy.try_shutdown()
-    return 2
+    return EXIT_PERMANENT
 
 
 def spin_until_shutdown(node) -> None:

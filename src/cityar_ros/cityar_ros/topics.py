@@ -37,7 +37,18 @@ TRACKED_POSE = "/cityar/tracked_pose"
 CAMERA_POSE = "/cityar/camera_pose"
 CAMERA_POSE_WITH_COVARIANCE = "/cityar/camera_pose_with_covariance"
 OVERLAY_IMAGE = "/cityar/overlay/image_raw"
+OVERLAY_IMAGE_COMPRESSED = "/cityar/overlay/image_raw/compressed"
+# The selected city model as TRIANGLE_LIST markers (rviz2, Foxglove), latched.
+MODEL_MARKERS = "/cityar/model/markers"
 TF = "/tf"
+# Every node's input counts (diagnostic_msgs/DiagnosticArray, the ROS convention).
+DIAGNOSTICS = "/diagnostics"
+# The fixed transforms (camera_optical → phone_imu), latched as tf2's static broadcaster does.
+TF_STATIC = "/tf_static"
+# The topics the graph latches (reliable, transient local): players and bridges keep them so.
+LATCHED = (TF_STATIC, MODEL_MARKERS)
+# The bag's time while a player plays it with --clock (nodes with use_sim_time follow it).
+CLOCK = "/clock"
 
 # Services.
 STORE_PREFIX = "/cityar/store"

@@ -23,10 +23,11 @@ ideal=False) -> MagSamples``
     disturbance (steel, wiring) of ``phone.indoor_disturbance_ut``.
 ``geomagnetic_field_map_t(lat_deg, lon_deg, alt_m, when, crs) -> (3,)``
     the Earth's field (WMM via pygeomag) in ``map`` axes (grid East, grid North, Up), Tesla.
-``simulate_gnss(traj, rng, crs, origin_crs_m, rate_hz=1.0, indoor=None, ideal=False)
--> GnssSamples``
-    1 Hz fixes: WGS84 latitude/longitude (deg) and altitude (m, the model's vertical datum, no
-    geoid applied) with a slowly varying 2-3 m error that is larger over the first fixes
+``simulate_gnss(traj, rng, crs, origin_crs_m, rate_hz=1.0, indoor=None, ideal=False,
+vertical_srid=0) -> GnssSamples``
+    1 Hz fixes: WGS84 latitude/longitude (deg) and altitude (m above the WGS84 ellipsoid, as
+    phones report: the model height, in EPSG:``vertical_srid``, plus the EGM96 geoid undulation
+    there; ``cityar_import.geoid_heights``) with a slowly varying 2-3 m error that is larger over the first fixes
     (cold start), a reported horizontal standard deviation and a satellite count; no fix at all
     while ``indoor`` holds.
 
@@ -50,6 +51,7 @@ from scipy.interpolate import CubicSpline
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation, RotationSpline
 
+from cityar_import.geoid_heights import model_heights
 from cityar_import.srs import transformer
 
 GRAVITY_MPS2 = 9.80665
@@ -138,7 +140,7 @@ class MagSamples:
 
 @dataclass(frozen=True)
 class GnssSamples:
-    """One row per fix: stamp_ns int64, lat_deg/lon_deg (WGS84), alt_m (model vertical datum),
+    """One row per fix: stamp_ns int64, lat_deg/lon_deg (WGS84), alt_m (m, ellipsoidal),
     horizontal_std_m (what the receiver reports, 1 sigma), satellites (count), and the true
     position_map_m (M, 3) it was drawn around."""
 
@@ -317,8 +319,11 @@ def simulate_gnss(
     ideal: bool = False,
     error_std_m: float = 2.5,
     error_correlation_s: float = 20.0,
+    vertical_srid: int = 0,
 ) -> GnssSamples:
-    """GNSS fixes along ``traj``; ``origin_crs_m`` (3,) is the DB origin (map = CRS - origin)."""
+    """GNSS fixes along ``traj``; ``origin_crs_m`` (3,) is the DB origin (map = CRS - origin),
+    ``vertical_srid`` the EPSG code of the model's heights (0: not stated, taken as above the
+    geoid). CityImportError when the geoid grid is missing."""
     t_truth = np.asarray(traj.t_s, np.float64)
     t = np.arange(t_truth[0], t_truth[-1] + 1e-9, 1.0 / rate_hz)
     position = CubicSpline(t_truth, np.asarray(traj.position_map_m, np.float64), axis=0)(t)
@@ -345,7 +350,9 @@ def simulate_gnss(
         stamp_ns=_stamps_ns(t[keep]),
         lat_deg=np.asarray(lat)[keep],
         lon_deg=np.asarray(lon)[keep],
-        alt_m=noisy_crs[keep, 2],
+        alt_m=model_heights(vertical_srid).ellipsoidal_height_m(
+            np.asarray(lat)[keep], np.asarray(lon)[keep], noisy_crs[keep, 2]
+        ),
         horizontal_std_m=std_m[keep],
         satellites=sats[keep],
         position_map_m=position[keep],

@@ -91,7 +91,7 @@ class SimWorld:
     the model's X3DMaterial or a per-class default); ``buildings_min/max_map_m`` (B, 3) boxes of
     the top-level buildings (the site's extent); ``footprints`` every building's (and building
     part's) ground outline, what "indoors" and "in a building" test; ``srid``/``origin_crs_m``:
-    the DB's CRS and origin.
+    the DB's CRS and origin; ``vertical_srid``: its heights' CRS (0 not stated).
     """
 
     triangles_map_m: np.ndarray
@@ -106,6 +106,7 @@ class SimWorld:
     srid: int
     origin_crs_m: np.ndarray
     name: str = ""
+    vertical_srid: int = 0
 
     def indoor(self, points_map_m: np.ndarray) -> np.ndarray:
         """True for the N×3 ``map`` points (m) inside a building: in its footprint and between
@@ -279,6 +280,7 @@ def load_sim_world(db_path: Path) -> SimWorld:
             store_footprints = store.footprints()
             origin = np.asarray(store.origin_model_m, np.float64)
             srid = int(store.srid)
+            vertical_srid = int(store.vertical_srid)
         conn = connect_read_only(db)
         try:
             room_rows = conn.execute(
@@ -335,6 +337,7 @@ def load_sim_world(db_path: Path) -> SimWorld:
         srid=srid,
         origin_crs_m=origin,
         name=db.stem,
+        vertical_srid=vertical_srid,
     )
 
 

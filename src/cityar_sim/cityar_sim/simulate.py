@@ -368,7 +368,14 @@ def simulate_bag(world: SimWorld, request: SimulationRequest, out: Path) -> Simu
     mag_var = (phone.mag_noise_ut * 1e-6) ** 2
     for stamp, f in zip(mag.stamp_ns, mag.field_t, strict=True):
         bag.add_mag(START_NS + int(stamp), f, mag_var)
-    gnss = ps.simulate_gnss(imu_truth, rng, crs, world.origin_crs_m, indoor=world.indoor)
+    gnss = ps.simulate_gnss(
+        imu_truth,
+        rng,
+        crs,
+        world.origin_crs_m,
+        indoor=world.indoor,
+        vertical_srid=world.vertical_srid,
+    )
     for i, stamp in enumerate(gnss.stamp_ns):
         bag.add_fix(
             START_NS + int(stamp),

@@ -13,8 +13,8 @@ queries Q1–Q5 (5.2.1) are :meth:`CityStore.all_buildings`, :meth:`~CityStore.b
 :meth:`~CityStore.buildings_in_radius`.
 
 :class:`CityStore` is the facade; each query family is a module of functions over the shared
-:class:`~cityar_store.store_connection.StoreConnection`: ``store_metadata``, ``scene_selection``
-(deciding with ``selection``), ``render_triangles`` (a selection's rows and batches, the whole
+:class:`~cityar_store.store_backend.StoreDatabase` (SpatiaLite or PostGIS):
+``store_metadata``, ``scene_selection`` (deciding with ``selection``), ``render_triangles`` (a selection's rows and batches, the whole
 model's triangles), ``terrain_tables`` (interpolating with ``terrain_height``),
 ``typical_queries``, ``object_info``, ``openings`` (corners by ``opening_corners``),
 ``room_edges`` and ``floor_plan`` (footprints, wall segments). Every read runs under
@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cityar_store import (
+    facade_edges,
     floor_plan,
     object_info,
     openings,
@@ -44,6 +45,7 @@ from cityar_store import (
 )
 from cityar_store.damaged_database import reading, reports_damage
 from cityar_store.errors import StoreError
+from cityar_store.facade_edges import FacadeEdges
 from cityar_store.floor_plan import WALL_CLASSES, Footprint
 from cityar_store.object_info import ObjectInfo
 from cityar_store.opening_corners import OpeningCorners
@@ -53,7 +55,8 @@ from cityar_store.render_triangles import highest_lod as _highest_lod
 from cityar_store.room_edges import ROOM_EDGE_CLASSES
 from cityar_store.scene import Scene
 from cityar_store.selection import SelectionDecision
-from cityar_store.store_connection import MMAP_BYTES, StoreConnection, connect_read_only
+from cityar_store.store_backend import open_database
+from cityar_store.store_connection import MMAP_BYTES, connect_read_only
 from cityar_store.store_metadata import SUPPORTED_SCHEMA_VERSIONS, read_metadata
 from cityar_store.terrain_height import BODY_HEIGHT_M, TerrainHeight
 
@@ -72,6 +75,7 @@ __all__ = [
     "TriangleSet",
     "_highest_lod",
     "connect_read_only",
+    "open_store",
 ]
 
 DEFAULT_RADIUS_M = 100.0
@@ -80,17 +84,20 @@ DEFAULT_RADIUS_M = 100.0
 class CityStore:
     """Read-only city database (context manager).
 
-    ``CityStore(path)`` checks the schema and reads the metadata; it raises StoreError for a
+    ``CityStore(db)`` checks the schema and reads the metadata; it raises StoreError for a
     missing, foreign or damaged file (so do the queries, for damage the opening did not meet).
+    ``db`` is a SpatiaLite file's path or a ``postgresql://`` URL (store_backend.py);
+    :func:`open_store` is the same call for callers that hold a ``db`` string.
     Attributes: ``origin_model_m`` (3, float64, model CRS of the map origin), ``srid`` (EPSG
-    code of the model CRS, 0 unknown), ``bbox_model_m`` (6 floats), ``body_height_m`` (added to
-    the terrain height for the device height).
+    code of the model CRS, 0 unknown), ``vertical_srid`` (EPSG code of its heights' CRS, 0 not
+    stated), ``bbox_model_m`` (6 floats), ``body_height_m`` (added to the terrain height for the
+    device height).
     """
 
     def __init__(self, db_path: str | Path, body_height_m: float = BODY_HEIGHT_M) -> None:
-        self.path = Path(db_path)
         self.body_height_m = float(body_height_m)
-        self._db = StoreConnection(self.path)
+        self._db = open_database(db_path)
+        self.path = self._db.path
         try:
             with reading(self.path):
                 meta = read_metadata(self._db)
@@ -99,6 +106,7 @@ class CityStore:
             raise
         self.origin_model_m = meta.origin_model_m
         self.srid = meta.srid
+        self.vertical_srid = meta.vertical_srid
         self.bbox_model_m = meta.bbox_model_m
         self._utf8 = meta.utf8
 
@@ -252,6 +260,13 @@ class CityStore:
         return room_edges.room_edges(self._db, self.origin_model_m, room_id, classes)
 
     @reports_damage
+    def facade_edges(self, x_map_m: float, y_map_m: float, radius_m: float) -> FacadeEdges:
+        """The polygon edges of the walls, roofs, doors and windows (each building's highest LOD)
+        of the buildings within ``radius_m`` (m) of the map position, each with its polygon's
+        outward normal, and their footprints: what a camera outside sees."""
+        return facade_edges.facade_edges(self._db, self.origin_model_m, x_map_m, y_map_m, radius_m)
+
+    @reports_damage
     def wall_segments(self, building_id: str) -> np.ndarray:
         """Horizontal segments (S×2×2 float64, map xy, m) of a building's walls (WallSurface and
         InteriorWallSurface): each wall polygon's extent along its horizontal direction."""
@@ -294,3 +309,9 @@ class CityStore:
         return typical_queries.buildings_in_radius(
             self._db, city_model_name, position_model_m, radius_m
         )
+
+
+def open_store(db: str | Path, body_height_m: float = BODY_HEIGHT_M) -> CityStore:
+    """The city store over ``db``: a SpatiaLite file's path (also ``sqlite:PATH``) or a
+    PostgreSQL + PostGIS database's ``postgresql://`` URL; StoreError when it cannot be read."""
+    return CityStore(db, body_height_m=body_height_m)

@@ -3,7 +3,6 @@ what pedestrian dead reckoning keeps a walker inside of and out of."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -12,7 +11,7 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from cityar_store.errors import StoreError
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 WALL_CLASSES = ("WallSurface", "InteriorWallSurface")
 
@@ -26,17 +25,20 @@ class Footprint:
 
 
 def footprints(
-    db: StoreConnection, origin_model_m: np.ndarray, building_ids: Sequence[str] | None = None
+    db: StoreDatabase, origin_model_m: np.ndarray, building_ids: Sequence[str] | None = None
 ) -> list[Footprint]:
     """Ground outlines (map xy) of buildings (all when ``building_ids`` is None or empty): the
     union of their GroundSurface polygons, else the 2D hull of their render triangles.
     ``origin_model_m`` is the map origin (model CRS, m); StoreError for an unknown gml:id."""
+    where, params = "", ()
+    if building_ids:
+        values, param = db.in_values(list(building_ids))
+        where, params = f"WHERE b.gml_id IN ({values}) ", (param,)
     rows = db.query(
-        "SELECT b.gml_id, b.id, AsBinary(g.geom) FROM buildings b "
+        "SELECT b.gml_id, b.id, ST_AsBinary(g.geom) FROM buildings b "
         "LEFT JOIN geometries g ON g.building_id = b.id AND g.object_class = 'GroundSurface' "
-        + ("WHERE b.gml_id IN (SELECT value FROM json_each(?)) " if building_ids else "")
-        + "ORDER BY b.id",
-        (json.dumps(list(building_ids)),) if building_ids else (),
+        f"{where}ORDER BY b.id",
+        params,
     )
     by_building: dict[str, tuple[int, list[bytes]]] = {}
     for gml_id, key, wkb in rows:
@@ -66,7 +68,7 @@ def _footprint_from_wkb(origin_model_m: np.ndarray, wkbs: list[bytes]) -> BaseGe
     return shapely.union_all(shapely.make_valid(polys))
 
 
-def _footprint_from_triangles(db: StoreConnection, key: int) -> BaseGeometry | None:
+def _footprint_from_triangles(db: StoreDatabase, key: int) -> BaseGeometry | None:
     blobs = db.query("SELECT vertices_map FROM render_triangles WHERE building_id = ?", (key,))
     if not blobs:
         return None
@@ -74,7 +76,7 @@ def _footprint_from_triangles(db: StoreConnection, key: int) -> BaseGeometry | N
     return shapely.convex_hull(shapely.multipoints(xy.astype(np.float64)))
 
 
-def wall_segments(db: StoreConnection, origin_model_m: np.ndarray, building_id: str) -> np.ndarray:
+def wall_segments(db: StoreDatabase, origin_model_m: np.ndarray, building_id: str) -> np.ndarray:
     """Horizontal segments (S×2×2 float64, map xy, m) of a building's walls (WallSurface and
     InteriorWallSurface): each wall polygon's extent along its horizontal direction.
     ``origin_model_m`` is the map origin (model CRS, m); StoreError when it is no Building."""
@@ -82,7 +84,7 @@ def wall_segments(db: StoreConnection, origin_model_m: np.ndarray, building_id: 
     if object_class != "Building":
         raise StoreError(f"{building_id!r} is a {object_class}, not a Building")
     rows = db.query(
-        "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? AND object_class IN (?, ?)",
+        "SELECT ST_AsBinary(geom) FROM geometries WHERE building_id = ? AND object_class IN (?, ?)",
         (key, *WALL_CLASSES),
     )
     segments = []

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from cityar_store.city_store import CityStore
+from cityar_store.city_store import open_store
 from cityar_store.errors import StoreError
 
 
@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        with CityStore(args.db) as store:
+        with open_store(args.db) as store:
             info = store.object_info(args.id)
     except StoreError as err:
         print(f"cityar object: {err}", file=sys.stderr)

@@ -7,7 +7,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class ObjectInfo:
     parent_chain: list[str]
 
 
-def object_info(db: StoreConnection, gml_id: str) -> ObjectInfo:
+def object_info(db: StoreDatabase, gml_id: str) -> ObjectInfo:
     """All columns, attributes, generic attributes, addresses, materials and parent chain;
     StoreError for an unknown gml:id."""
     key, object_class, table = db.object_row(gml_id)
@@ -38,7 +38,7 @@ def object_info(db: StoreConnection, gml_id: str) -> ObjectInfo:
     return ObjectInfo(gml_id, object_class, info, _parent_chain(db, key, table))
 
 
-def _addresses(db: StoreConnection, key: int) -> list[dict[str, Any]]:
+def _addresses(db: StoreDatabase, key: int) -> list[dict[str, Any]]:
     return db.query_dicts(
         "SELECT gml_id, country, locality, thoroughfare, house_number, postal_code, formatted "
         "FROM addresses WHERE parent_id = ?",
@@ -46,7 +46,7 @@ def _addresses(db: StoreConnection, key: int) -> list[dict[str, Any]]:
     )
 
 
-def _object_materials(db: StoreConnection, key: int) -> list[dict[str, Any]]:
+def _object_materials(db: StoreDatabase, key: int) -> list[dict[str, Any]]:
     return db.query_dicts(
         "SELECT gml_id, class, theme, diffuse_r, diffuse_g, diffuse_b, transparency, "
         "shininess FROM appearances WHERE id IN "
@@ -55,7 +55,7 @@ def _object_materials(db: StoreConnection, key: int) -> list[dict[str, Any]]:
     )
 
 
-def _parent_chain(db: StoreConnection, key: int, table: str) -> list[str]:
+def _parent_chain(db: StoreDatabase, key: int, table: str) -> list[str]:
     chain: list[str] = []
     seen = {key}
     parent = db.query(f"SELECT parent_id FROM {table} WHERE id = ?", (key,))[0][0]

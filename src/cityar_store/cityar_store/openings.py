@@ -4,7 +4,6 @@ near a position."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -21,7 +20,8 @@ from cityar_store.opening_corners import (
     opening_corners,
     reveal_depth_m,
 )
-from cityar_store.store_connection import BOX_COLUMNS, StoreConnection
+from cityar_store.store_backend import StoreDatabase
+from cityar_store.store_connection import BOX_COLUMNS
 
 OPENING_CLASSES = ("Door", "Window")
 
@@ -40,7 +40,7 @@ class Door:
 
 
 def corners_of_opening(
-    db: StoreConnection,
+    db: StoreDatabase,
     origin_model_m: np.ndarray,
     gml_id: str,
     camera_position_map_m: Sequence[float] | None = None,
@@ -52,7 +52,7 @@ def corners_of_opening(
 
 
 def reveal_of_opening_m(
-    db: StoreConnection, origin_model_m: np.ndarray, gml_id: str, normal_map: Sequence[float]
+    db: StoreDatabase, origin_model_m: np.ndarray, gml_id: str, normal_map: Sequence[float]
 ) -> float:
     """Depth (m) of the reveal an opening sits in, seen from the side ``normal_map`` points
     to (see ``opening_corners.reveal_depth_m``); 0 when flush or when its building's walls
@@ -68,8 +68,8 @@ def reveal_of_opening_m(
     box_min = corners.corners_map_m.min(axis=0) - MAX_REVEAL_DEPTH_M + origin_model_m
     box_max = corners.corners_map_m.max(axis=0) + MAX_REVEAL_DEPTH_M + origin_model_m
     rows = db.query(
-        "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? "
-        "AND object_class IN (?, ?) AND MbrIntersects(geom, BuildMbr(?, ?, ?, ?))",
+        "SELECT ST_AsBinary(geom) FROM geometries WHERE building_id = ? "
+        f"AND object_class IN (?, ?) AND {db.geom_in_window('geom')}",
         (entry["building"], *WALL_CLASSES, box_min[0], box_min[1], box_max[0], box_max[1]),
     )
     if not rows:
@@ -79,7 +79,7 @@ def reveal_of_opening_m(
 
 
 def doors(
-    db: StoreConnection,
+    db: StoreDatabase,
     origin_model_m: np.ndarray,
     classes: Sequence[str],
     near_map_m: Sequence[float] | None,
@@ -119,7 +119,7 @@ def doors(
     return out
 
 
-def _opening_key(db: StoreConnection, gml_id: str) -> int:
+def _opening_key(db: StoreDatabase, gml_id: str) -> int:
     """Row id of a door or window; StoreError for an unknown gml:id or another class."""
     key, object_class, _ = db.object_row(gml_id)
     if object_class not in OPENING_CLASSES:
@@ -127,16 +127,17 @@ def _opening_key(db: StoreConnection, gml_id: str) -> int:
     return key
 
 
-def _opening_rows(db: StoreConnection, keys: Sequence[int]) -> dict[int, dict[str, Any]]:
+def _opening_rows(db: StoreDatabase, keys: Sequence[int]) -> dict[int, dict[str, Any]]:
     """Per opening: its polygons (WKB, model CRS), triangles (float32 blobs), and the
     bboxes of its room and building (model CRS). A room's door whose geometry is an xlink
     to the exterior door has its own copy of that polygon (the importer's xlink copies)."""
+    values, param = db.in_values(list(keys))
     rows = db.query(
-        "SELECT o.id, AsBinary(g.geom), t.vertices_map, o.room_id, o.building_id "
+        "SELECT o.id, ST_AsBinary(g.geom), t.vertices_map, o.room_id, o.building_id "
         "FROM openings o JOIN geometries g ON g.object_id = o.id "
         "LEFT JOIN render_triangles t ON t.geometry_id = g.id "
-        "WHERE o.id IN (SELECT value FROM json_each(?))",
-        (json.dumps(list(keys)),),
+        f"WHERE o.id IN ({values})",
+        (param,),
     )
     out: dict[int, dict[str, Any]] = {}
     for oid, wkb, blob, room_key, building_key in rows:
@@ -157,16 +158,16 @@ def _opening_rows(db: StoreConnection, keys: Sequence[int]) -> dict[int, dict[st
     return out
 
 
-def _boxes(db: StoreConnection, keys: Iterable[int | None]) -> dict[int, np.ndarray]:
+def _boxes(db: StoreDatabase, keys: Iterable[int | None]) -> dict[int, np.ndarray]:
     """Room or building row id → its bbox (6 floats, model CRS, m)."""
     wanted = [k for k in keys if k is not None]
     if not wanted:
         return {}
+    values, param = db.in_values(wanted)
     rows = db.query(
-        f"SELECT id, {BOX_COLUMNS} FROM rooms WHERE id IN (SELECT value FROM json_each(?1)) "
-        f"UNION ALL SELECT id, {BOX_COLUMNS} FROM buildings "
-        "WHERE id IN (SELECT value FROM json_each(?1))",
-        (json.dumps(wanted),),
+        f"SELECT id, {BOX_COLUMNS} FROM rooms WHERE id IN ({values}) "
+        f"UNION ALL SELECT id, {BOX_COLUMNS} FROM buildings WHERE id IN ({values})",
+        (param, param),
     )
     return {r[0]: np.asarray(r[1:], dtype=np.float64) for r in rows if None not in r[1:]}
 

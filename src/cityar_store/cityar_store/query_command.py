@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from cityar_store.city_store import CityStore
+from cityar_store.city_store import CityStore, open_store
 from cityar_store.errors import StoreError
 
 # query -> (argument names, call)
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"cityar query: {args.query} takes {wanted}", file=sys.stderr)
         return 2
     try:
-        with CityStore(args.db) as store:
+        with open_store(args.db) as store:
             t0 = time.perf_counter()
             result = call(store, args.args)
             ms = 1000.0 * (time.perf_counter() - t0)

@@ -3,7 +3,6 @@ SQLite where it can), batched per material, and every triangle of the model at o
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -12,7 +11,7 @@ import numpy as np
 
 from cityar_store.errors import StoreError
 from cityar_store.scene import DEFAULT_RGBA, FALLBACK_RGBA, MeshBatch
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 # Classes only seen from inside a room: left out of building hulls (thesis 4.2.1).
 INTERIOR_CLASSES = (
@@ -28,17 +27,10 @@ INTERIOR_CLASSES = (
 # gml_id comes by join: cheaper than a second lookup of tens of thousands of ids.
 _ROW_COLUMNS = "t.object_id, o.gml_id, o.class, t.material_id, t.n_triangles, t.vertices_map, t.lod"
 _ROW_FROM = "render_triangles t JOIN objects o ON o.id = t.object_id"
-# The same rows folded by SQLite into one row of concatenated columns: a wide selection
-# then builds a handful of Python objects instead of seven per polygon (the row path's
-# cost is mostly that). group_concat keeps the scan order in every column and, in a UTF-8
-# database, appends a BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the
-# separator (XML forbids U+001F). Used when no row has a material and all share one LOD.
-_FOLDED_COLUMNS = (
-    "count(*), group_concat(t.object_id), group_concat(o.gml_id, char(31)), "
-    "group_concat(o.class, char(31)), group_concat(t.n_triangles), "
-    "CAST(group_concat(t.vertices_map, '') AS BLOB), count(t.material_id), "
-    "min(coalesce(t.lod, -1)), max(coalesce(t.lod, -1))"
-)
+# The same rows folded by the database into one row of concatenated columns (the backend's
+# ``folded_render_columns``): a wide selection then builds a handful of Python objects instead
+# of seven per polygon (the row path's cost is mostly that). Used when no row has a material
+# and all share one LOD.
 
 
 @dataclass(frozen=True)
@@ -91,18 +83,19 @@ class TriangleSet:
     materials: list[tuple[str, tuple[float, float, float, float]]]
 
 
-def hull_render_set(db: StoreConnection, building_keys: Sequence[int], utf8: bool) -> RenderSet:
+def hull_render_set(db: StoreDatabase, building_keys: Sequence[int], utf8: bool) -> RenderSet:
     """The exterior of these buildings (by row id): every render row outside their rooms
     except the interior classes, at each building (part)'s highest LOD. ``utf8``: the
     database's text is UTF-8."""
     if not building_keys:
         return RenderSet.empty()
     marks = ",".join("?" * len(INTERIOR_CLASSES))
+    values, param = db.in_values(list(building_keys))
     where = (
-        "WHERE t.building_id IN (SELECT value FROM json_each(?)) AND t.room_id IS NULL "
+        f"WHERE t.building_id IN ({values}) AND t.room_id IS NULL "
         f"AND t.object_class NOT IN ({marks})"
     )
-    params = (json.dumps(list(building_keys)), *INTERIOR_CLASSES)
+    params = (param, *INTERIOR_CLASSES)
     folded = _folded(db, where, params, one_lod=True, utf8=utf8)
     if folded is not None:
         return folded
@@ -114,7 +107,7 @@ def hull_render_set(db: StoreConnection, building_keys: Sequence[int], utf8: boo
     return RenderSet.from_rows(highest_lod(rows))
 
 
-def room_render_set(db: StoreConnection, room_key: int, utf8: bool) -> RenderSet:
+def room_render_set(db: StoreDatabase, room_key: int, utf8: bool) -> RenderSet:
     """Every render row of the room: its surfaces, furniture, installations and openings, and
     the Room's own polygons. Those whose geometry is an xlink (the room's side of a door) have
     their own copy of it (the importer's xlink copies)."""
@@ -132,12 +125,12 @@ def room_render_set(db: StoreConnection, room_key: int, utf8: bool) -> RenderSet
 
 
 def _folded(
-    db: StoreConnection, where: str, params: Sequence[Any], one_lod: bool, utf8: bool
+    db: StoreDatabase, where: str, params: Sequence[Any], one_lod: bool, utf8: bool
 ) -> RenderSet | None:
     """The render rows as one folded row; None when the row path is needed (materials,
     or several LODs where ``one_lod`` asks for one)."""
     n, keys, gml_ids, classes, counts, blob, n_materials, low, high = db.query(
-        f"SELECT {_FOLDED_COLUMNS} FROM {_ROW_FROM} {where}", params
+        f"SELECT {db.folded_render_columns()} FROM {_ROW_FROM} {where}", params
     )[0]
     if n == 0:
         return RenderSet.empty()
@@ -164,7 +157,7 @@ def highest_lod(rows: list[tuple]) -> list[tuple]:
 
 
 def mesh_batches(
-    db: StoreConnection, rows: RenderSet
+    db: StoreDatabase, rows: RenderSet
 ) -> tuple[list[str], list[str], list[MeshBatch]]:
     """Render rows → (object gml_ids, their classes, one batch per material); objects
     without a material are batched per class. Column-wise numpy, so that a 45k-polygon
@@ -211,15 +204,16 @@ def mesh_batches(
     return object_ids, object_classes, out
 
 
-def materials(db: StoreConnection, keys: Sequence[int]) -> dict[int, tuple[str, tuple[float, ...]]]:
+def materials(db: StoreDatabase, keys: Sequence[int]) -> dict[int, tuple[str, tuple[float, ...]]]:
     """appearances row id → (material gml:id, diffuse RGBA 0..1); unset colour channels are
     the fallback's, the alpha is 1 − transparency."""
     if not keys:
         return {}
+    values, param = db.in_values(list(keys))
     rows = db.query(
         "SELECT id, gml_id, diffuse_r, diffuse_g, diffuse_b, transparency FROM appearances "
-        "WHERE id IN (SELECT value FROM json_each(?))",
-        (json.dumps(list(keys)),),
+        f"WHERE id IN ({values})",
+        (param,),
     )
     out = {}
     for key, gml_id, r, g, b, transparency in rows:
@@ -234,7 +228,7 @@ def materials(db: StoreConnection, keys: Sequence[int]) -> dict[int, tuple[str, 
     return out
 
 
-def all_triangles(db: StoreConnection, include_terrain: bool = True) -> TriangleSet:
+def all_triangles(db: StoreDatabase, include_terrain: bool = True) -> TriangleSet:
     """Every render triangle (and, by default, every terrain triangle as TINRelief)."""
     rows = db.query(
         "SELECT object_id, object_class, material_id, n_triangles, vertices_map "

@@ -9,13 +9,13 @@ import numpy as np
 import shapely
 
 from cityar_store.errors import StoreError
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 ROOM_EDGE_CLASSES = ("InteriorWallSurface", "FloorSurface", "CeilingSurface")
 
 
 def room_edges(
-    db: StoreConnection,
+    db: StoreDatabase,
     origin_model_m: np.ndarray,
     room_id: str,
     classes: Sequence[str] = ROOM_EDGE_CLASSES,
@@ -28,7 +28,7 @@ def room_edges(
         raise StoreError(f"{room_id!r} is a {object_class}, not a Room")
     marks = ",".join("?" * len(classes))
     rows = db.query(
-        f"SELECT AsBinary(geom) FROM geometries WHERE room_id = ? AND object_class IN ({marks})",
+        f"SELECT ST_AsBinary(geom) FROM geometries WHERE room_id = ? AND object_class IN ({marks})",
         (key, *classes),
     )
     seen: set[tuple] = set()

@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,18 +18,19 @@ from cityar_store.render_triangles import (
 )
 from cityar_store.scene import DEFAULT_RGBA, MeshBatch, Scene
 from cityar_store.selection import IN_ROOM, OUTSIDE, Box, Candidate, SelectionDecision, decide
-from cityar_store.store_connection import BOX_COLUMNS, StoreConnection
+from cityar_store.store_backend import StoreDatabase
+from cityar_store.store_connection import BOX_COLUMNS
 from cityar_store.terrain_tables import terrain_points_near, terrain_triangle_rows
 
 
-def decide_position(db: StoreConnection, p_model: np.ndarray, radius_m: float) -> SelectionDecision:
+def decide_position(db: StoreDatabase, p_model: np.ndarray, radius_m: float) -> SelectionDecision:
     """The Fig 4.5 decision for ``p_model`` (model CRS, m) within ``radius_m`` (m); StoreError
     for a position that is not finite (a position outside every model is case ``outside``)."""
     return decide(SqlSelectionSource(db), *map(float, p_model[:3]), radius_m)
 
 
 def select_scene(
-    db: StoreConnection,
+    db: StoreDatabase,
     p_model: np.ndarray,
     radius_m: float,
     *,
@@ -72,7 +72,7 @@ def select_scene(
 
 
 def _batches_with_terrain(
-    db: StoreConnection, rows: RenderSet, terrain_rows: list[tuple]
+    db: StoreDatabase, rows: RenderSet, terrain_rows: list[tuple]
 ) -> tuple[list[str], list[str], list[MeshBatch]]:
     """The render rows' batches, plus one batch of the terrain triangles whose objects are
     their TINReliefs, listed after the city objects."""
@@ -93,7 +93,7 @@ def _batches_with_terrain(
 class SqlSelectionSource:
     """The selection's questions answered from the database's indices (model CRS)."""
 
-    def __init__(self, db: StoreConnection) -> None:
+    def __init__(self, db: StoreDatabase) -> None:
         self._db = db
 
     def city_models_near(self, x: float, y: float, radius_m: float) -> list[Candidate]:
@@ -101,26 +101,20 @@ class SqlSelectionSource:
         # cheaper than an R*Tree window that may hold thousands of buildings.
         rows = self._db.query(
             f"SELECT id, gml_id, {BOX_COLUMNS} FROM city_models "
-            "WHERE min_x <= ?1 + ?3 AND max_x >= ?1 - ?3 AND min_y <= ?2 + ?3 AND max_y >= ?2 - ?3",
-            (x, y, radius_m),
+            "WHERE min_x <= ? AND max_x >= ? AND min_y <= ? AND max_y >= ?",
+            (x + radius_m, x - radius_m, y + radius_m, y - radius_m),
         )
         return [_candidate(r) for r in rows if None not in r[2:]]
 
     def buildings_near(
         self, city_models: Sequence[Candidate], x: float, y: float, radius_m: float
     ) -> list[Candidate]:
+        models, models_param = self._db.in_values([m.key for m in city_models])
         rows = self._db.query(
             "SELECT b.id, b.gml_id, b.min_x, b.min_y, b.min_z, b.max_x, b.max_y, b.max_z "
             "FROM object_bbox_rtree r JOIN buildings b ON b.id = r.id "
-            "WHERE r.min_x <= ? AND r.max_x >= ? AND r.min_y <= ? AND r.max_y >= ? "
-            "AND b.city_model_id IN (SELECT value FROM json_each(?))",
-            (
-                x + radius_m,
-                x - radius_m,
-                y + radius_m,
-                y - radius_m,
-                json.dumps([m.key for m in city_models]),
-            ),
+            f"WHERE {self._db.bbox_window('r')} AND b.city_model_id IN ({models})",
+            (x - radius_m, y - radius_m, x + radius_m, y + radius_m, models_param),
         )
         rows = [r for r in rows if None not in r[2:]]
         if not rows:
@@ -139,7 +133,7 @@ class SqlSelectionSource:
 
     def footprint_holds(self, building: Candidate, x: float, y: float) -> bool | None:
         rows = self._db.query(
-            "SELECT AsBinary(geom) FROM geometries WHERE building_id = ? "
+            "SELECT ST_AsBinary(geom) FROM geometries WHERE building_id = ? "
             "AND object_class = 'GroundSurface'",
             (building.key,),
         )

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from cityar_store.city_store import DEFAULT_RADIUS_M, CityStore
+from cityar_store.city_store import DEFAULT_RADIUS_M, open_store
 from cityar_store.errors import StoreError
 
 
@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        with CityStore(args.db) as store:
+        with open_store(args.db) as store:
             scene = store.select(args.at, radius_m=args.radius, in_map_frame=args.map)
             b, srid = store.bbox_model_m, store.srid
     except StoreError as err:

@@ -1,5 +1,6 @@
-"""The store's SQLite connections to one city database: opened read-only with SpatiaLite, kept
-idle between queries for any thread to take, and the gml:id lookups every query family shares.
+"""The store's SQLite connections to one city database (the SpatiaLite backend of
+:class:`~cityar_store.store_backend.StoreDatabase`): opened read-only with SpatiaLite, kept idle
+between queries for any thread to take.
 """
 
 from __future__ import annotations
@@ -8,15 +9,16 @@ import json
 import queue
 import sqlite3
 import threading
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from cityar_import.errors import CityImportError
 from cityar_import.spatialite import connect_spatialite
-from cityar_store.damaged_database import sqlite_failure
+from cityar_store.damaged_database import is_damage, sqlite_failure
 from cityar_store.errors import StoreError
+from cityar_store.store_backend import SqlDatabase
 
 MMAP_BYTES = 256 * 2**20
 # The bbox columns (model CRS, m) of the city_models, buildings and rooms tables.
@@ -43,7 +45,7 @@ def connect_read_only(path: str | Path) -> sqlite3.Connection:
         ) from None
 
 
-class StoreConnection:
+class StoreConnection(SqlDatabase):
     """Read-only connections to the city database at ``path``, shared by threads.
 
     Each query takes an idle connection (opening one when none is idle) and gives it back, so
@@ -97,20 +99,45 @@ class StoreConnection:
         except sqlite3.Error as err:
             raise sqlite_failure(self.path, "query", err) from None
 
-    def object_row(self, gml_id: str) -> tuple[int, str, str]:
-        """(id, class, table) of a gml:id; StoreError when unknown."""
-        rows = self.query("SELECT id, class, table_name FROM objects WHERE gml_id = ?", (gml_id,))
-        if not rows:
-            raise StoreError(f"no object with gml:id {gml_id!r} in {self.path}")
-        return rows[0]
+    def metadata_rows(self) -> list[tuple[str, str]]:
+        """The metadata table's rows; StoreError for a file that is no city database."""
+        try:
+            with self.connection() as conn:
+                return conn.execute("SELECT key, value FROM metadata").fetchall()
+        except sqlite3.DatabaseError as err:
+            if is_damage(err):  # a city database, or any SQLite file, damaged
+                raise sqlite_failure(self.path, "reading the metadata", err) from None
+            raise StoreError(
+                f"{self.path} is not a city database ({err}); create one with `cityar import`"
+            ) from None
 
-    def gml_ids(self, ids: Iterable[int]) -> dict[int, tuple[str, str]]:
-        """object id → (gml_id, class)."""
-        wanted = sorted({int(i) for i in ids})
-        if not wanted:
-            return {}
-        rows = self.query(
-            "SELECT id, gml_id, class FROM objects WHERE id IN (SELECT value FROM json_each(?))",
-            (json.dumps(wanted),),
+    def text_is_utf8(self) -> bool:
+        return self.query("PRAGMA encoding")[0][0] == "UTF-8"
+
+    # ---- SpatiaLite's spelling of what the dialects spell differently ----------------------------
+    def in_values(self, values: Sequence[int] | Sequence[str]) -> tuple[str, Any]:
+        return "SELECT value FROM json_each(?)", json.dumps(list(values))
+
+    def bbox_window(self, alias: str) -> str:
+        # The R*Tree's own columns: SQLite answers these constraints from its nodes.
+        return f"{alias}.max_x >= ? AND {alias}.max_y >= ? AND {alias}.min_x <= ? AND {alias}.min_y <= ?"
+
+    def spatial_ids(self, table: str) -> str:
+        return (
+            f"SELECT pkid FROM idx_{table}_geom WHERE xmax >= ? AND ymax >= ? AND xmin <= ? "
+            "AND ymin <= ?"
         )
-        return {r[0]: (r[1], r[2]) for r in rows}
+
+    def geom_in_window(self, column: str) -> str:
+        return f"MbrIntersects({column}, BuildMbr(?, ?, ?, ?))"
+
+    def folded_render_columns(self) -> str:
+        # group_concat keeps the scan order in every column and, in a UTF-8 database, appends
+        # a BLOB's bytes as they are (CAST back to BLOB); gml:ids cannot hold the separator
+        # (XML forbids U+001F).
+        return (
+            "count(*), group_concat(t.object_id), group_concat(o.gml_id, char(31)), "
+            "group_concat(o.class, char(31)), group_concat(t.n_triangles), "
+            "CAST(group_concat(t.vertices_map, '') AS BLOB), count(t.material_id), "
+            "min(coalesce(t.lod, -1)), max(coalesce(t.lod, -1))"
+        )

@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import json
-import sqlite3
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from cityar_store.damaged_database import is_damage, sqlite_failure
 from cityar_store.errors import StoreError
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 SUPPORTED_SCHEMA_VERSIONS = (1,)
 
@@ -20,18 +17,20 @@ SUPPORTED_SCHEMA_VERSIONS = (1,)
 class StoreMetadata:
     """``origin_model_m`` (3, float64): the map origin in the model CRS; ``srid``: EPSG code of
     the model CRS (0 unknown); ``bbox_model_m``: 6 floats, model CRS (m); ``utf8``: whether the
-    database's text is UTF-8 (the folded render rows rely on it)."""
+    database's text is UTF-8 (the folded render rows rely on it); ``vertical_srid``: EPSG code
+    of the heights' CRS (0 not stated, also in databases imported before it was recorded)."""
 
     origin_model_m: np.ndarray
     srid: int
     bbox_model_m: list[float]
     utf8: bool
+    vertical_srid: int = 0
 
 
-def read_metadata(db: StoreConnection) -> StoreMetadata:
+def read_metadata(db: StoreDatabase) -> StoreMetadata:
     """The metadata table, checked; StoreError for a foreign or damaged file or an unsupported
     schema."""
-    meta = _metadata_table(db)
+    meta = {k: json.loads(v) for k, v in db.metadata_rows()}
     version = meta.get("schema_version")
     if version not in SUPPORTED_SCHEMA_VERSIONS:
         raise StoreError(
@@ -50,19 +49,7 @@ def read_metadata(db: StoreConnection) -> StoreMetadata:
     return StoreMetadata(
         origin_model_m=origin,
         srid=int(meta.get("srid") or 0),
+        vertical_srid=int(meta.get("vertical_srid") or 0),
         bbox_model_m=bbox,
-        utf8=db.query("PRAGMA encoding")[0][0] == "UTF-8",
+        utf8=db.text_is_utf8(),
     )
-
-
-def _metadata_table(db: StoreConnection) -> dict[str, Any]:
-    try:
-        with db.connection() as conn:
-            rows = conn.execute("SELECT key, value FROM metadata").fetchall()
-    except sqlite3.DatabaseError as err:
-        if is_damage(err):  # a city database, or any SQLite file, damaged
-            raise sqlite_failure(db.path, "reading the metadata", err) from None
-        raise StoreError(
-            f"{db.path} is not a city database ({err}); create one with `cityar import`"
-        ) from None
-    return {k: json.loads(v) for k, v in rows}

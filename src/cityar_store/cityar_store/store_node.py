@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from cityar_ros import topics
-from cityar_store.city_store import DEFAULT_RADIUS_M, CityStore
+from cityar_store.city_store import DEFAULT_RADIUS_M, CityStore, open_store
 from cityar_store.errors import StoreError
 from cityar_store.scene import Scene
 from cityar_store.terrain_height import BODY_HEIGHT_M
@@ -81,7 +81,7 @@ class StoreService:
             if self._store is None:
                 if not self._db_path:
                     raise StoreError("parameter 'db' is empty: start the node with -p db:=PATH")
-                self._store = CityStore(self._db_path, body_height_m=self._body_height_m)
+                self._store = open_store(self._db_path, body_height_m=self._body_height_m)
             return self._store
 
     def close(self) -> None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from cityar_store.errors import StoreError
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 from cityar_store.terrain_height import (
     NEAREST_POINTS,
     TerrainHeight,
@@ -19,30 +19,28 @@ from cityar_store.terrain_height import (
 TERRAIN_SEARCH_RADII_M = (10.0, 40.0, 160.0, 640.0, 2560.0)
 
 
-def terrain_triangle_rows(db: StoreConnection, p_model: np.ndarray, radius_m: float) -> list[tuple]:
+def terrain_triangle_rows(db: StoreDatabase, p_model: np.ndarray, radius_m: float) -> list[tuple]:
     """Terrain triangles whose bbox is within the radius (m) of ``p_model`` (model CRS, m,
     horizontally): (relief id, 9 map coordinates)."""
     x, y = float(p_model[0]), float(p_model[1])
     return db.query(
         "SELECT t.relief_id, x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
-        "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles t WHERE t.id IN ("
-        "SELECT pkid FROM idx_terrain_triangles_geom "
-        "WHERE xmin <= ? AND xmax >= ? AND ymin <= ? AND ymax >= ?)",
-        (x + radius_m, x - radius_m, y + radius_m, y - radius_m),
+        "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles t "
+        f"WHERE t.id IN ({db.spatial_ids('terrain_triangles')})",
+        (x - radius_m, y - radius_m, x + radius_m, y + radius_m),
     )
 
 
 def terrain_points_near(
-    db: StoreConnection, origin_model_m: np.ndarray, p_model: np.ndarray, radius_m: float
+    db: StoreDatabase, origin_model_m: np.ndarray, p_model: np.ndarray, radius_m: float
 ) -> np.ndarray:
     """DTM points (N×3 float64, map, m) within ``radius_m`` of ``p_model`` (model CRS, m),
     horizontally."""
     x, y = float(p_model[0]), float(p_model[1])
     rows = db.query(
-        "SELECT x_map_m, y_map_m, z_map_m FROM terrain_points WHERE id IN ("
-        "SELECT pkid FROM idx_terrain_points_geom "
-        "WHERE xmin <= ? AND xmax >= ? AND ymin <= ? AND ymax >= ?)",
-        (x + radius_m, x - radius_m, y + radius_m, y - radius_m),
+        "SELECT x_map_m, y_map_m, z_map_m FROM terrain_points "
+        f"WHERE id IN ({db.spatial_ids('terrain_points')})",
+        (x - radius_m, y - radius_m, x + radius_m, y + radius_m),
     )
     pts = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     centre = (np.asarray(p_model, dtype=np.float64) - origin_model_m)[:2]
@@ -50,16 +48,15 @@ def terrain_points_near(
 
 
 def terrain_height_at(
-    db: StoreConnection, origin_model_m: np.ndarray, x_map_m: float, y_map_m: float
+    db: StoreDatabase, origin_model_m: np.ndarray, x_map_m: float, y_map_m: float
 ) -> TerrainHeight:
     """Terrain height (map z, m) at (x, y) in map: TIN triangle, else nearest points."""
     x, y = float(x_map_m) + origin_model_m[0], float(y_map_m) + origin_model_m[1]
     rows = db.query(
         "SELECT x0_map_m, y0_map_m, z0_map_m, x1_map_m, y1_map_m, z1_map_m, "
-        "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles WHERE id IN ("
-        "SELECT pkid FROM idx_terrain_triangles_geom "
-        "WHERE xmin <= ?1 AND xmax >= ?1 AND ymin <= ?2 AND ymax >= ?2)",
-        (x, y),
+        "x2_map_m, y2_map_m, z2_map_m FROM terrain_triangles "
+        f"WHERE id IN ({db.spatial_ids('terrain_triangles')})",
+        (x, y, x, y),
     )
     z = height_in_tin(x_map_m, y_map_m, np.asarray(rows, dtype=np.float64).reshape(-1, 3, 3))
     if z is not None:

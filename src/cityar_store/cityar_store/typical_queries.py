@@ -7,15 +7,15 @@ from typing import Any
 
 from cityar_store.errors import StoreError
 from cityar_store.selection import Box
-from cityar_store.store_connection import StoreConnection
+from cityar_store.store_backend import StoreDatabase
 
 
-def all_buildings(db: StoreConnection) -> list[tuple[str, str | None]]:
+def all_buildings(db: StoreDatabase) -> list[tuple[str, str | None]]:
     """Q1: every top-level building as (gml_id, name)."""
     return db.query("SELECT gml_id, name FROM buildings ORDER BY id")
 
 
-def building(db: StoreConnection, gml_id: str) -> dict[str, Any]:
+def building(db: StoreDatabase, gml_id: str) -> dict[str, Any]:
     """Q2: one building by gml:id (its columns); StoreError when unknown."""
     rows = db.query_dicts("SELECT * FROM buildings WHERE gml_id = ?", (gml_id,))
     if not rows:
@@ -23,7 +23,7 @@ def building(db: StoreConnection, gml_id: str) -> dict[str, Any]:
     return rows[0]
 
 
-def openings_of_building(db: StoreConnection, name: str) -> list[tuple[str, str, str]]:
+def openings_of_building(db: StoreDatabase, name: str) -> list[tuple[str, str, str]]:
     """Q3: the openings of the buildings named ``name`` as (gml_id, class, building gml_id)."""
     return db.query(
         "SELECT o.gml_id, o.class, b.gml_id FROM buildings b "
@@ -33,7 +33,7 @@ def openings_of_building(db: StoreConnection, name: str) -> list[tuple[str, str,
 
 
 def surface_polygons_of_buildings_with_height(
-    db: StoreConnection, height_m: float, tolerance_m: float
+    db: StoreDatabase, height_m: float, tolerance_m: float
 ) -> list[tuple[int, str | None, str, str]]:
     """Q4: polygons of the boundary surfaces (their parts' included) of the buildings whose
     measured height is ``height_m`` (± ``tolerance_m``): (geometry id, polygon gml_id,
@@ -49,7 +49,7 @@ def surface_polygons_of_buildings_with_height(
 
 
 def buildings_in_radius(
-    db: StoreConnection, city_model_name: str, position_model_m: Sequence[float], radius_m: float
+    db: StoreDatabase, city_model_name: str, position_model_m: Sequence[float], radius_m: float
 ) -> list[tuple[str, float]]:
     """Q5: buildings of the city model named ``city_model_name`` whose bbox is within
     ``radius_m`` of ``position_model_m`` (horizontally): (gml_id, distance m), nearest first."""
@@ -57,9 +57,8 @@ def buildings_in_radius(
     rows = db.query(
         "SELECT b.gml_id, b.min_x, b.min_y, b.max_x, b.max_y FROM object_bbox_rtree r "
         "JOIN buildings b ON b.id = r.id JOIN city_models c ON c.id = b.city_model_id "
-        "WHERE r.min_x <= ? AND r.max_x >= ? AND r.min_y <= ? AND r.max_y >= ? "
-        "AND c.name = ?",
-        (x + radius_m, x - radius_m, y + radius_m, y - radius_m, city_model_name),
+        f"WHERE {db.bbox_window('r')} AND c.name = ?",
+        (x - radius_m, y - radius_m, x + radius_m, y + radius_m, city_model_name),
     )
     out = []
     for gml_id, x0, y0, x1, y1 in rows:

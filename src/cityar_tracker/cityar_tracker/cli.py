@@ -19,6 +19,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "stream CityGML or CityJSON files into a city database",
     ),
     "info": ("cityar_import.info_command", "what is in a city database"),
+    "db-server": (
+        "cityar_import.db_server_command",
+        "start a local PostgreSQL + PostGIS server in a folder; prints its --db URL",
+    ),
     "select": ("cityar_store.select_command", "the thesis's selection around a position"),
     "query": ("cityar_store.query_command", "the thesis's typical queries Q1-Q5"),
     "object": ("cityar_store.object_command", "everything the database knows of one object"),
@@ -50,6 +54,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "publish a rosbag2 recording (MCAP or sqlite3) into the live graph, --remap to rename",
     ),
     "record": ("cityar_tracker.graph.bag_recorder", "record live topics into a rosbag2 MCAP bag"),
+    "foxglove": (
+        "cityar_tracker.graph.foxglove_server",
+        "serve the live graph to the Foxglove app over WebSocket (ws://127.0.0.1:8765)",
+    ),
     "reindex": (
         "cityar_tracker.graph.reindex_command",
         "repair a bag whose recorder was killed: index, summary, metadata.yaml",

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from cityar_ros.camera_model import CameraModel
 from cityar_ros.rigid_transform import invert_rigid
@@ -22,11 +23,29 @@ from cityar_tracker.absolute_pose.door_association import (
     associate,
 )
 from cityar_tracker.absolute_pose.door_detector import Door, DoorDetector
-from cityar_tracker.absolute_pose.edge_refinement import edge_support, refine_with_edges
+from cityar_tracker.absolute_pose.edge_refinement import (
+    edge_matches,
+    edge_support,
+    edges_chi2,
+    refine_with_edges,
+)
+from cityar_tracker.absolute_pose.recessed_opening import OpeningObservation
 from cityar_tracker.errors import TrackerError
 
 # How far inside the image (px) a door's corners must lie to be its corners.
 IMAGE_BORDER_PX = 2.0
+# A reading of the door's outline whose model edges around lie worse on the image than the
+# chosen one's by this much χ² (edge_refinement.edges_chi2) is no rival: the likelihood-ratio
+# test's 95 % point for one parameter, as for the casing's width (door_association).
+EDGE_TIE_MARGIN = 4.0
+# A fix whose model neighbourhood (the other openings, the room's lines: not the door's own
+# outline, which any pose from its corners fits) puts at least MIN_NEIGHBOURHOOD_SAMPLES edge
+# samples in the image must find an image edge within 3 px for this share of them. Measured on
+# five generated and shipped recordings (320×240): right fixes 0.27 at their 1st percentile,
+# 0.43 at the 5th; a door read 66° off its true pose (its quadrilateral's corners misplaced into
+# a trapezoid that fits them at 0.65 px) 0.14 — a brick facade's texture alone gives that much.
+MIN_NEIGHBOURHOOD_SUPPORT = 0.25
+MIN_NEIGHBOURHOOD_SAMPLES = 20
 
 
 @dataclass(frozen=True)
@@ -212,23 +231,35 @@ class AbsolutePoseEstimator:
         n_points = 4
         segments = chosen.door.edges_map_m
         message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
-        if cfg.refine_edges and segments is not None and len(segments):
-            camera_map_m = invert_rigid(t_cam_from_map)[:3, 3]
+        edges = cfg.refine_edges and segments is not None and len(segments) > 0
+
+        def refine(
+            t_start: np.ndarray, reading: OpeningObservation
+        ) -> tuple[np.ndarray, int, np.ndarray]:
+            """The pose refined on the door's edges as ``reading`` has them and the model
+            edges around, the edge samples that carried it, and the edges used."""
+            camera_map_m = invert_rigid(t_start)[:3, 3]
+            seen = reading.edges_seen_with(segments, camera_map_m)
             refined = refine_with_edges(
                 image_f,
                 camera.k,
                 camera.dist_coeffs,
-                t_cam_from_map,
-                opening,
-                opening.edges_seen_with(segments, camera_map_m),
+                t_start,
+                reading,
+                seen,
                 coarse.gravity_down_cam,
                 coarse.gravity_sigma_rad,
                 corner_sigma_px=cfg.corner_sigma_px,
             )
-            if refined.n_edge_points:
-                t_cam_from_map = refined.t_cam_from_map
-                n_points += refined.n_edge_points
-                message += f", refined with {refined.n_edge_points} edge samples"
+            if not refined.n_edge_points:
+                return t_start, 0, seen
+            return refined.t_cam_from_map, refined.n_edge_points, seen
+
+        if edges:
+            t_cam_from_map, n_edge, seen_segments = refine(t_cam_from_map, opening)
+            if n_edge:
+                n_points += n_edge
+                message += f", refined with {n_edge} edge samples"
         corner_terms = (
             camera.k,
             camera.dist_coeffs,
@@ -265,16 +296,54 @@ class AbsolutePoseEstimator:
         sigma_position_m = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
         sigma_rotation_deg = float(np.degrees(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0))))
         # Readings as good as the chosen one further apart than a fix may be off (the contract:
-        # twice the σ limits) leave the pose undecided.
-        rival_m, rival_deg = chosen.rival_offset
-        if (cfg.max_position_sigma_m > 0 and rival_m > 2 * cfg.max_position_sigma_m) or (
-            cfg.max_rotation_sigma_deg > 0 and rival_deg > 2 * cfg.max_rotation_sigma_deg
-        ):
+        # twice the σ limits) leave the pose undecided — unless the model's edges around the
+        # door, each reading refined on them, tell them apart.
+        rivals = []
+        for tie_solution, tie_reading in chosen.ties:
+            t_tie = tie_solution.t_cam_from_map
+            if edges:
+                t_tie, _, _ = refine(t_tie, tie_reading)
+            apart_m, apart_deg = _apart(t_tie, t_cam_from_map)
+            if (cfg.max_position_sigma_m > 0 and apart_m > 2 * cfg.max_position_sigma_m) or (
+                cfg.max_rotation_sigma_deg > 0 and apart_deg > 2 * cfg.max_rotation_sigma_deg
+            ):
+                rivals.append((t_tie, apart_m, apart_deg))
+        if rivals and edges and n_points > 4:
+            chi2 = edges_chi2(
+                image_f,
+                seen_segments,
+                [t_cam_from_map, *(r[0] for r in rivals)],
+                camera.k,
+                camera.dist_coeffs,
+            )
+            # The chosen reading stands where its edges beat every rival's by the margin; a
+            # rival that beats it so would be the reading, but one reading winning on the edges
+            # while losing on the corners is too little to publish.
+            rivals = [
+                r for r, c in zip(rivals, chi2[1:], strict=True) if c - chi2[0] < EDGE_TIE_MARGIN
+            ]
+        if rivals:
+            rival_m = max(r[1] for r in rivals)
+            rival_deg = max(r[2] for r in rivals)
             return refused(
                 f"{message}: not a fix, the door's outline reads two ways as well, "
                 f"{rival_m:.2f} m / {rival_deg:.1f}° apart",
                 rms,
             )
+        if segments is not None and len(segments):
+            around = _without_outline(segments, chosen.door.corners_map_m)
+            visible, matched = edge_matches(
+                image_f, around, t_cam_from_map, camera.k, camera.dist_coeffs
+            )
+            if (
+                visible >= MIN_NEIGHBOURHOOD_SAMPLES
+                and matched < MIN_NEIGHBOURHOOD_SUPPORT * visible
+            ):
+                return refused(
+                    f"{message}: not a fix, the model around the door does not lie on the "
+                    f"image ({matched} of {visible} edge samples found an edge)",
+                    rms,
+                )
         if (cfg.max_position_sigma_m > 0 and sigma_position_m > cfg.max_position_sigma_m) or (
             cfg.max_rotation_sigma_deg > 0 and sigma_rotation_deg > cfg.max_rotation_sigma_deg
         ):
@@ -295,3 +364,18 @@ class AbsolutePoseEstimator:
         result.n_points = n_points
         result.latency_ms = (time.perf_counter() - start) * 1000.0
         return result
+
+
+def _apart(t_a_cam_from_map: np.ndarray, t_b_cam_from_map: np.ndarray) -> tuple[float, float]:
+    """How far apart two camera poses put the camera: position (m) and rotation (°)."""
+    a, b = invert_rigid(t_a_cam_from_map), invert_rigid(t_b_cam_from_map)
+    turn = Rotation.from_matrix(a[:3, :3] @ b[:3, :3].T).magnitude()
+    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.degrees(turn))
+
+
+def _without_outline(segments_map_m: np.ndarray, corners_map_m: np.ndarray) -> np.ndarray:
+    """The segments (S×2×3, map) that are not a side of the door's own outline (both ends on
+    its corners, to the millimetre)."""
+    ends = segments_map_m.reshape(-1, 1, 3)
+    on_corner = np.any(np.linalg.norm(ends - corners_map_m[None], axis=2) < 1e-3, axis=1)
+    return segments_map_m[~on_corner.reshape(-1, 2).all(axis=1)]

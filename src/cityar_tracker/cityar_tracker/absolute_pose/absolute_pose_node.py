@@ -39,8 +39,17 @@ from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
 from cityar_msgs.msg import DoorDetection, DoorDetections
 from cityar_ros import topics
 from cityar_ros.camera_model import CameraModel, camera_from_info
+from cityar_ros.diagnostics_publisher import DiagnosticsPublisher
 from cityar_ros.errors import RosError
 from cityar_ros.image_messages import image_from_compressed, image_from_raw
+from cityar_ros.input_validation import (
+    DropReason,
+    InputGuard,
+    finite_problem,
+    frame_problem,
+    quaternion_problem,
+)
+from cityar_ros.message_validation import image_problem, info_problem, pose_message_problem
 from cityar_ros.phone_frames import t_cam_from_imu
 from cityar_ros.pose_covariance import position_sigma_m
 from cityar_ros.rigid_transform import invert_rigid
@@ -156,7 +165,9 @@ def detection_messages(result: AbsolutePose) -> list[DoorDetection]:
 class AbsolutePoseNode:
     """The node's topics and service on an rclpy node: each callback converts its message and
     hands it to the scheduler (when to run) or the session (what a run computes), then
-    publishes what came out.
+    publishes what came out. Inputs and the service's requests go through the validation layer
+    (``input_validation``) first; when the inputs' time jumps back (a looped bag) the session
+    and the scheduler start over.
 
     Raises TrackerError for an unusable city database and RosError for an unknown screen
     orientation."""
@@ -168,16 +179,14 @@ class AbsolutePoseNode:
         from cityar_msgs.srv import EstimateAbsolutePose
 
         self._log = node.get_logger()
+        self._params = params
         self._fixed_frame = params.fixed_frame
-        candidates = DoorCandidates(params.db, params.door_radius_m, params.edge_radius_m)
-        r_imu_from_cam = t_cam_from_imu(params.screen_orientation)[:3, :3].T
-        orientations = OrientationBuffer(maxlen=HISTORY)
-        self.session = AbsolutePoseSession(params.session, candidates, orientations, r_imu_from_cam)
-        self.scheduler: FrameScheduler[Frame] = FrameScheduler(params.scheduler, orientations)
-        # The fused pose, the tracking prior: its messages, converted only when used.
-        self._fused: StampedQueue[PoseWithCovarianceStamped] = StampedQueue(HISTORY)
-        self._latest: Frame | None = None
+        self._candidates = DoorCandidates(params.db, params.door_radius_m, params.edge_radius_m)
+        self._r_imu_from_cam = t_cam_from_imu(params.screen_orientation)[:3, :3].T
         self._camera: CameraModel | None = None
+        self._start_over()
+        self.guard = InputGuard()
+        DiagnosticsPublisher(node, self.guard)
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self._pose_pub = node.create_publisher(
@@ -206,18 +215,57 @@ class AbsolutePoseNode:
             )
         node.create_service(EstimateAbsolutePose, topics.ESTIMATE_ABSOLUTE_POSE, self.on_request)
 
+    def _start_over(self) -> None:
+        """The session, scheduler and buffers of a fresh start (the camera stays known)."""
+        params = self._params
+        orientations = OrientationBuffer(maxlen=HISTORY)
+        self.session = AbsolutePoseSession(
+            params.session, self._candidates, orientations, self._r_imu_from_cam
+        )
+        self.scheduler: FrameScheduler[Frame] = FrameScheduler(params.scheduler, orientations)
+        self.scheduler.camera_known = self._camera is not None
+        # The fused pose, the tracking prior: its messages, converted only when used.
+        self._fused: StampedQueue[PoseWithCovarianceStamped] = StampedQueue(HISTORY)
+        self._latest: Frame | None = None
+
+    def _accept(self, stream: str, header: Any, problem: DropReason | None) -> bool:
+        if not self.guard.accept(stream, problem, stamp_to_ns(header.stamp)):
+            return False
+        if self.guard.take_restart():
+            self._start_over()
+            self._log.warning(f"{stream}: time jumped back; absolute pose restarted")
+        return True
+
+    def _size(self) -> tuple[int, int] | None:
+        """The calibration's image size (px), None before a camera_info."""
+        return None if self._camera is None else (self._camera.width, self._camera.height)
+
+    def _sensor_problem(
+        self, stream: str, header: Any, problem: DropReason | None
+    ) -> DropReason | None:
+        return problem or self.guard.frames.problem(stream, header.frame_id)
+
     def on_compressed(self, msg: Any) -> None:
-        self._on_image(("compressed", msg))
+        self._on_image(topics.CAMERA_IMAGE_COMPRESSED, ("compressed", msg))
 
     def on_raw(self, msg: Any) -> None:
-        self._on_image(("raw", msg))
+        self._on_image(topics.CAMERA_IMAGE, ("raw", msg))
 
-    def _on_image(self, frame: Frame) -> None:
+    def _on_image(self, stream: str, frame: Frame) -> None:
+        kind, msg = frame
+        problem = self._sensor_problem(stream, msg.header, image_problem(kind, msg, self._size()))
+        if not self._accept(stream, msg.header, problem):
+            return
         self._latest = frame
-        stamp_ns = stamp_to_ns(frame[1].header.stamp)
+        stamp_ns = stamp_to_ns(msg.header.stamp)
         self._run(self.scheduler.add_frame(frame, stamp_ns, time.monotonic()))
 
     def on_info(self, msg: Any) -> None:
+        stream = topics.CAMERA_INFO
+        if not self._accept(
+            stream, msg.header, self._sensor_problem(stream, msg.header, info_problem(msg))
+        ):
+            return
         try:
             self._camera = camera_from_info(msg)
         except RosError as err:
@@ -227,15 +275,28 @@ class AbsolutePoseNode:
 
     def on_imu(self, msg: Any) -> None:
         q = quat_msg_to_wxyz(msg.orientation)
-        if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
+        stream = topics.ORIENTATION
+        problem = self._sensor_problem(stream, msg.header, quaternion_problem(q))
+        if self._accept(stream, msg.header, problem):
             stamp_ns = stamp_to_ns(msg.header.stamp)
             self._run(self.scheduler.add_orientation(stamp_ns, q, time.monotonic()))
 
     def on_position(self, msg: PoseWithCovarianceStamped) -> None:
         p = msg.pose.pose.position
+        problem = finite_problem([p.x, p.y, p.z]) or frame_problem(
+            msg.header.frame_id, self._fixed_frame
+        )
+        if not self._accept(topics.POSITION, msg.header, problem):
+            return
         self.session.set_position(np.array([p.x, p.y, p.z]), position_sigma_m(msg.pose.covariance))
 
     def on_fused(self, msg: PoseWithCovarianceStamped) -> None:
+        if not self._accept(
+            topics.CAMERA_POSE_WITH_COVARIANCE,
+            msg.header,
+            pose_message_problem(msg, self._fixed_frame),
+        ):
+            return
         self._fused.add(stamp_to_ns(msg.header.stamp), msg)
         sigma_m = position_sigma_m(msg.pose.covariance)
         self._run(self.scheduler.fused_sigma(sigma_m, time.monotonic()))
@@ -251,20 +312,21 @@ class AbsolutePoseNode:
                 camera = self._camera
             else:
                 if request.compressed_image.data:
-                    image = image_from_compressed(request.compressed_image, "bgr")
-                    header = request.compressed_image.header
+                    kind, msg = "compressed", request.compressed_image
                 elif request.image.data:
-                    image = image_from_raw(request.image, "bgr")
-                    header = request.image.header
+                    kind, msg = "raw", request.image
                 else:
                     raise TrackerError("the request carries no image (set use_latest_image)")
-                camera = (
-                    camera_from_info(request.camera_info)
-                    if request.camera_info.k[0] > 0
-                    else self._camera
-                )
-                if camera is None:
-                    raise TrackerError("no camera_info in the request nor received")
+                given = any(request.camera_info.k)
+                problem = info_problem(request.camera_info) if given else None
+                if problem is None:
+                    camera = camera_from_info(request.camera_info) if given else self._camera
+                    if camera is None:
+                        raise TrackerError("no camera_info in the request nor received")
+                    problem = image_problem(kind, msg, (camera.width, camera.height))
+                if self.guard.drop(topics.ESTIMATE_ABSOLUTE_POSE, problem):
+                    raise TrackerError(f"request dropped: {problem}")
+                image, header = _decode(kind, msg), msg.header
             result = self._estimate(image, header, camera, request.door_id)
         except (TrackerError, RosError) as err:
             response.success = False

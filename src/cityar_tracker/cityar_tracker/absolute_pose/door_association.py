@@ -19,7 +19,6 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.spatial.transform import Rotation
 from shapely.geometry.base import BaseGeometry
 
 from cityar_tracker.absolute_pose.door_detector import Door
@@ -95,8 +94,9 @@ class CoarsePose:
 class Association:
     """The chosen detection (and which of its quadrilaterals: ``corners_px``) and model door,
     how the quadrilateral reads on the door (``opening``: which sides are the wall hole's), its
-    PnP pose, the cost terms (σ-normalised) and how far (m, °) the other readings of the
-    quadrilateral that fit as well put the camera (``rival_offset``)."""
+    PnP pose, the cost terms (σ-normalised) and the other readings of the quadrilateral that
+    fit its corners as well (``ties``: pose and reading each), which the corners cannot tell
+    from the chosen one."""
 
     detection_index: int
     corners_px: np.ndarray
@@ -105,7 +105,7 @@ class Association:
     solution: PnPSolution
     cost: float
     terms: dict[str, float]
-    rival_offset: tuple[float, float] = (0.0, 0.0)
+    ties: tuple[tuple[PnPSolution, OpeningObservation], ...] = ()
 
 
 # Cost weight of full neighbourhood support (support is in [0, 1]).
@@ -212,7 +212,7 @@ def associate(
             _, reason = _terms(solution, door, coarse, pixel_sigma_px, shape_gates=False)
             opening = door.observed_as(quad)
             if not reason:
-                solution, opening, rival = _best_reading(
+                solution, opening, ties = _best_reading(
                     solution, opening, k, dist, coarse, pixel_sigma_px
                 )
                 terms, reason = _terms(solution, door, coarse, pixel_sigma_px)
@@ -221,7 +221,7 @@ def associate(
                 continue
             if rank:
                 terms["alternative"] = ALTERNATIVE_PENALTY
-            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms, rival))
+            plausible.append(Association(index, quad, door, opening, solution, 0.0, terms, ties))
     if not plausible:
         why = ", ".join(f"{n}× {r}" for r, n in sorted(rejected.items()))
         raise TrackerError(f"no detection fits a candidate door ({why})")
@@ -242,10 +242,9 @@ def _best_reading(
     dist: np.ndarray | None,
     coarse: CoarsePose,
     pixel_sigma_px: float,
-) -> tuple[PnPSolution, OpeningObservation, tuple[float, float]]:
-    """The reading of the quadrilateral on the door whose corners fit best, with its pose and
-    how far (m, °) the readings that fit as well (χ² within ``READING_TIE_CHI2``) put the camera
-    from it.
+) -> tuple[PnPSolution, OpeningObservation, tuple[tuple[PnPSolution, OpeningObservation], ...]]:
+    """The reading of the quadrilateral on the door whose corners fit best, with its pose, and
+    the other readings that fit as well (χ² within ``READING_TIE_CHI2``) with theirs.
 
     A recessed door: the corner pose re-solved with the sides it shows from where it puts the
     camera, and re-read with the sides whose jamb shows ``MIN_JAMB_PX`` or more taken as the
@@ -280,7 +279,7 @@ def _best_reading(
         gain = _corners_chi2(solution.rms_px, pixel_sigma_px) - _corners_chi2(
             cased[0].rms_px, pixel_sigma_px
         )
-        return (*cased, (0.0, 0.0)) if gain >= CASING_MIN_GAIN else (solution, opening, (0.0, 0.0))
+        return (*cased, ()) if gain >= CASING_MIN_GAIN else (solution, opening, ())
     if opening.occluded_sides(solution.t_map_from_cam[:3, 3]).any():
         solution = solved(opening, solution.t_cam_from_map)
     jambs = np.flatnonzero(
@@ -292,17 +291,15 @@ def _best_reading(
     ]
     best = min(fits, key=lambda f: f[0].rms_px)
     # The readings the corners cannot tell from the best (from in front, with every jamb in
-    # view, the hole's outline is the door's moved by the reveal: an exact fit either way):
-    # how far they put the camera from it.
+    # view, the hole's outline is the door's moved by the reveal: an exact fit either way).
     best_chi2 = _corners_chi2(best[0].rms_px, pixel_sigma_px)
-    rival_m, rival_deg = 0.0, 0.0
-    for candidate, _ in fits:
-        if _corners_chi2(candidate.rms_px, pixel_sigma_px) - best_chi2 < READING_TIE_CHI2:
-            a, b = candidate.t_map_from_cam, best[0].t_map_from_cam
-            rival_m = max(rival_m, float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
-            turn = Rotation.from_matrix(a[:3, :3] @ b[:3, :3].T).magnitude()
-            rival_deg = max(rival_deg, float(np.degrees(turn)))
-    return best[0], best[1], (rival_m, rival_deg)
+    ties = tuple(
+        fit
+        for fit in fits
+        if fit is not best
+        and _corners_chi2(fit[0].rms_px, pixel_sigma_px) - best_chi2 < READING_TIE_CHI2
+    )
+    return best[0], best[1], ties
 
 
 def _corners_chi2(rms_px: float, pixel_sigma_px: float) -> float:

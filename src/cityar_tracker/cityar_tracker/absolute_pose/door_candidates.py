@@ -15,15 +15,23 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from cityar_store.city_store import CityStore, Door
+from cityar_store.city_store import Door, open_store
 from cityar_store.errors import StoreError
+from cityar_store.facade_edges import FacadeEdges
 from cityar_tracker.absolute_pose.door_association import SPACE_MARGIN_M, CandidateDoor
+from cityar_tracker.absolute_pose.facade_visibility import visible_facade_edges
 from cityar_tracker.errors import TrackerError
 
 # A coarse position nearer a door's plane than this many of its σ does not tell its faces apart.
 FACE_SIDE_SIGMAS = 2.0
 # How far in front of a door's face (past the doorway's slack, m) the side it faces is probed.
 FACE_PROBE_M = 0.5
+# Facade edges are read from the store for the buildings within FACADE_RADIUS_M (m) of where
+# the camera was, again once it has moved FACADE_REREAD_M (m) from there; which of them it sees
+# is worked out again when it has moved FACADE_VIEW_STEP_M (m).
+FACADE_RADIUS_M = 80.0
+FACADE_REREAD_M = 20.0
+FACADE_VIEW_STEP_M = 0.25
 
 
 class DoorCandidates:
@@ -36,7 +44,7 @@ class DoorCandidates:
 
     def __init__(self, db: str, radius_m: float, edge_radius_m: float | None = None) -> None:
         try:
-            self.store = CityStore(db)
+            self.store = open_store(db)
             # One physical door may be two model doors (a room's door referencing the
             # building's exterior door): keep one per place, the room's.
             self.doors: list[Door] = []
@@ -62,6 +70,8 @@ class DoorCandidates:
         }
         self._spaces = {d.gml_id: self._space(d) for d in self.doors}
         self._room_edge_cache: dict[str, np.ndarray] = {}
+        self._facades: tuple[np.ndarray, FacadeEdges] | None = None
+        self._facade_view: tuple[tuple[int, ...], np.ndarray | None] | None = None
 
     def _box_of(self, gml_id: str) -> np.ndarray | None:
         """The bounding box (2×3: min, max corner, map, m) of a store object, None if unknown."""
@@ -173,9 +183,30 @@ class DoorCandidates:
 
     def tracking_edges(self, position_map_m: np.ndarray) -> np.ndarray | None:
         """The model edges a camera at the position sees all around (S×2×3, map): the lines of
-        the room it stands in; None outside the rooms (a facade's edges are not all in view)."""
+        the room it stands in, else the facade edges in sight outside; None inside a building
+        modelled without rooms."""
         room = self.room_at(position_map_m)
-        return None if room is None else self._room_edges(room)
+        if room is not None:
+            return self._room_edges(room)
+        position = np.asarray(position_map_m, np.float64)
+        cell = tuple(np.floor(position / FACADE_VIEW_STEP_M).astype(int).tolist())
+        if self._facade_view is None or self._facade_view[0] != cell:
+            self._facade_view = (cell, self._facade_edges_at(position))
+        return self._facade_view[1]
+
+    def _facade_edges_at(self, position_map_m: np.ndarray) -> np.ndarray | None:
+        if self._facades is None or (
+            np.linalg.norm(self._facades[0][:2] - position_map_m[:2]) > FACADE_REREAD_M
+        ):
+            try:
+                edges = self.store.facade_edges(*position_map_m[:2], FACADE_RADIUS_M)
+            except StoreError as err:
+                raise TrackerError(f"city database: {err}") from None
+            self._facades = (position_map_m.copy(), edges)
+        edges = self._facades[1]
+        if any(shapely.contains_xy(plan, *position_map_m[:2]) for plan in edges.footprints_map):
+            return None
+        return visible_facade_edges(edges, position_map_m)
 
     def _room_edges(self, room_id: str) -> np.ndarray:
         if room_id not in self._room_edge_cache:

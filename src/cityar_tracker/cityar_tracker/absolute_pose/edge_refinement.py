@@ -185,16 +185,74 @@ def edge_support(
 ) -> float:
     """Share of the visible model-edge samples that find an image step within ``radius_px``
     (0 when none is visible): how well the pose's neighbourhood matches the image."""
+    visible, matched = edge_matches(
+        image, segments_map_m, t_cam_from_map, k, dist, radius_px, min_step
+    )
+    return matched / visible if visible else 0.0
+
+
+def edge_matches(
+    image: np.ndarray,
+    segments_map_m: np.ndarray,
+    t_cam_from_map: np.ndarray,
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    radius_px: float = 3.0,
+    min_step: float = 8.0,
+) -> tuple[int, int]:
+    """How many model-edge samples the pose puts in the image, and how many of them find an
+    image step within ``radius_px``."""
     points, directions = sample_segments(segments_map_m)
     if len(points) == 0:
-        return 0.0
+        return 0, 0
     _, uv, normals, _ = visible_samples(
         points, directions, t_cam_from_map, k, dist_coeffs(dist), image.shape[:2], radius_px + 2
     )
     if len(uv) == 0:
-        return 0.0
+        return 0, 0
     _, strength = normal_search(np.asarray(image, np.float32), uv, normals, radius_px, min_step)
-    return float(np.mean(strength >= min_step))
+    return len(uv), int(np.sum(strength >= min_step))
+
+
+def edges_chi2(
+    image: np.ndarray,
+    segments_map_m: np.ndarray,
+    poses_cam_from_map: list[np.ndarray],
+    k: np.ndarray,
+    dist: np.ndarray | None,
+    radius_px: float = 3.0,
+    min_step: float = 8.0,
+    edge_sigma_px: float = 1.0,
+    correlated_samples: float = 5.0,
+) -> np.ndarray:
+    """How well each pose (``t_cam_from_map``) lays the model edges on the image, comparably:
+    over the samples every pose sees, the normal distance to the nearest image step within
+    ``radius_px`` (``radius_px`` where none is), squared in ``edge_sigma_px`` and summed, one
+    independent measurement per ``correlated_samples`` neighbouring samples along a line (they
+    share its blur and texture). One χ² per pose; differences between them are
+    log-likelihood ratios (×2) of the poses."""
+    points, directions = sample_segments(segments_map_m)
+    d = dist_coeffs(dist)
+    h, w = image.shape[:2]
+    margin = radius_px + 2
+    seen = np.ones(len(points), bool)
+    for t in poses_cam_from_map:
+        uv, depth = _project(points, t, k, d)
+        seen &= (depth > 0.1) & np.all(np.isfinite(uv), axis=1)
+        seen &= (uv[:, 0] >= margin) & (uv[:, 0] < w - margin)
+        seen &= (uv[:, 1] >= margin) & (uv[:, 1] < h - margin)
+    out = np.zeros(len(poses_cam_from_map))
+    if not seen.any():
+        return out
+    image_f = np.asarray(image, np.float32)
+    for i, t in enumerate(poses_cam_from_map):
+        _, uv, normals, _ = visible_samples(
+            points[seen], directions[seen], t, k, d, image.shape[:2], 0.0
+        )
+        offset, strength = normal_search(image_f, uv, normals, radius_px, min_step)
+        distance = np.where(strength >= min_step, np.minimum(np.abs(offset), radius_px), radius_px)
+        out[i] = float(np.sum((distance / edge_sigma_px) ** 2)) / correlated_samples
+    return out
 
 
 def refine_with_edges(

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import base64
 import enum
-import io
 import json
 import math
 import re
@@ -44,8 +43,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
-from PIL import Image, UnidentifiedImageError
 
+from cityar_ros.input_validation import compressed_image_problem, image_header
 from cityar_ros.quaternion import multiply_wxyz
 from cityar_tracker.errors import TrackerError
 
@@ -227,16 +226,14 @@ def device_orientation_to_quaternion_wxyz(
 
 
 def jpeg_size(jpeg: bytes) -> tuple[int, int]:
-    """(width, height) in pixels of a JPEG, read from its header only."""
-    if not jpeg.startswith(b"\xff\xd8"):
-        raise TrackerError("image payload is not a JPEG (no SOI marker)")
-    try:
-        with Image.open(io.BytesIO(jpeg)) as image:
-            if image.format != "JPEG":
-                raise TrackerError(f"image payload is {image.format}, not JPEG")
-            return image.size
-    except (UnidentifiedImageError, OSError) as err:
-        raise TrackerError(f"unreadable JPEG: {err}") from None
+    """(width, height) in pixels of a JPEG, read from its header only by the nodes' validation
+    layer (``cityar_ros.input_validation``): an empty, cut-off or non-JPEG payload, or one over
+    the pixel budget (a decompression bomb), raises TrackerError naming the reason."""
+    problem = compressed_image_problem("jpeg", jpeg)
+    head = image_header(jpeg) if problem is None else None
+    if head is None or head.kind != "jpeg":
+        raise TrackerError(f"image payload is no usable JPEG: {problem or 'not a JPEG'}")
+    return head.width, head.height
 
 
 @dataclass

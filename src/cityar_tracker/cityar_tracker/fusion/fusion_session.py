@@ -26,6 +26,9 @@ MAX_BACKLOG_NS = 20_000_000
 MIN_PUBLISH_INTERVAL_NS = 50_000_000
 # |q| beyond 1 ± this is no attitude (a publisher's garbage, not rounding).
 UNIT_QUATERNION_TOLERANCE = 1e-3
+# Without a door fix or tracked pose for this long (s of data time) the fused pose is degraded:
+# the IMU alone carries it (its covariance grows with the time since the anchor meanwhile).
+NO_FIX_DEGRADED_S = 5.0
 
 
 # A rotation matrix whose RᵀR is this far from the identity is no rotation (rounding in a
@@ -82,6 +85,7 @@ class FusionSession:
         self._unpublished = False
         # Why the last anchor was dropped ("" when it was taken).
         self.last_drop = ""
+        self._orientation_seen = False
 
     def on_orientation(
         self,
@@ -97,6 +101,7 @@ class FusionSession:
         q = q_world_from_imu_wxyz
         if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > UNIT_QUATERNION_TOLERANCE:
             return None
+        self._orientation_seen = True
         force = specific_force_imu_m_s2
         # An all-zero reading is "not measured" (a publisher without an accelerometer).
         usable = bool(np.all(np.isfinite(force)) and np.any(force))
@@ -134,6 +139,16 @@ class FusionSession:
             return False
         self.last_drop = ""
         return True
+
+    def degraded(self, no_fix_s: float = NO_FIX_DEGRADED_S) -> str:
+        """Why the fused pose is degraded ("" when it is not): no anchor yet while orientation
+        comes in, or none for more than ``no_fix_s`` of data time."""
+        fused = self.fusion.current()
+        if fused is None:
+            return "no fix yet: no fused pose" if self._orientation_seen else ""
+        if fused.since_anchor_s > no_fix_s:
+            return f"no fix for {fused.since_anchor_s:.1f} s (IMU only)"
+        return ""
 
     def on_position(self, stamp_ns: int, position_map_m: np.ndarray) -> None:
         """The coarse position (map, m)."""

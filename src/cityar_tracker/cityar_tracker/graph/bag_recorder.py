@@ -129,7 +129,7 @@ class BagSink:
 def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
     from cityar_ros.ros_env import apply_to_current_process
@@ -160,11 +160,20 @@ def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
             best_effort = any(
                 i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos
             )
+            # Latched topics (/tf_static, the model markers) are taken transient local, so a
+            # recorder started later gets what was sent before, as rosbag2's recorder does; a
+            # transient-local reader matches no volatile writer, so only when all are latched.
+            latched = all(
+                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
+            )
             qos = QoSProfile(
                 depth=1000,
                 reliability=ReliabilityPolicy.BEST_EFFORT
                 if best_effort
                 else ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL
+                if latched
+                else DurabilityPolicy.VOLATILE,
             )
             sink.add_topic(topic, types[0])
             node.create_subscription(

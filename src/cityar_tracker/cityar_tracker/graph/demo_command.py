@@ -368,10 +368,18 @@ def report_markdown(
     for topic, counts in result["inputs"].items():
         reached = "–" if counts["recorded"] is None else str(counts["recorded"])
         lines.append(f"| `{topic}` | {counts['in_bag']} | {reached} |")
+    lines += ["", "## Inputs dropped at the nodes' edge (from `/diagnostics`)", ""]
+    dropped = {n: r for n, r in result.get("dropped", {}).items() if sum(r.values())}
+    if dropped:
+        lines += ["| node | reason | dropped |", "|---|---|---|"]
+        for node, reasons in dropped.items():
+            lines += [f"| {node} | {reason} | {n} |" for reason, n in reasons.items() if n]
+    else:
+        lines.append("None: every input the nodes got passed their validation.")
     lines += [
         "",
-        "The nodes publish no counts of the inputs they drop: why a frame got no fix or no pose",
-        "(no orientation near its stamp, no door found, too uncertain, …) is in their log lines.",
+        "Why a valid frame got no fix or no pose (no orientation near its stamp, no door found,",
+        "too uncertain, …) is in the nodes' log lines.",
         "",
         f"Open the recording: `{_rerun_command()} out/demo.rrd`.",
         "",

@@ -107,6 +107,18 @@ def _num(value: float | None, fmt: str, unit: str = "") -> str:
     return f"{value:{fmt}}{unit}"
 
 
+def dropped_line(dropped: dict[str, dict[str, int]]) -> str:
+    """The inputs the nodes' validation dropped, by node and reason, in one line."""
+    parts = [
+        f"{node} {sum(reasons.values())} ("
+        + ", ".join(f"{reason} {n}" for reason, n in reasons.items())
+        + ")"
+        for node, reasons in dropped.items()
+        if sum(reasons.values())
+    ]
+    return "; ".join(parts) if parts else "none"
+
+
 def summary_lines(result: dict) -> list[str]:
     """The scores as a few lines of text (what `cityar eval` prints without ``--json``)."""
     f, t = result["fixes"], result["tracking"]
@@ -125,6 +137,7 @@ def summary_lines(result: dict) -> list[str]:
         lines.append(
             f"{'augmented:':14} {_num(100 * augmented['share'], '.0f', ' %')} of the camera frames"
         )
+    lines.append(f"{'dropped:':14} {dropped_line(result.get('dropped', {}))}")
     if not result["ground_truth"]:
         lines.append(result["not_scored"])
         return lines

@@ -32,3 +32,8 @@ render:
   launch: {node: cityar_render.render_node}
   ros__parameters:
     rrd_path: out/live.rrd
+    publish_overlay_jpeg: true  # the augmented frame on /cityar/overlay/image_raw/compressed
+model_marker:                 # the selected model as latched markers for rviz2 / Foxglove
+  launch: {node: cityar_render.model_marker_node}
+  ros__parameters:
+    reselect_distance_m: 5.0

@@ -34,6 +34,8 @@ OUTPUT_TOPICS = (
     topics.DOORS,
     topics.ORIENTATION,
     topics.POSITION,
+    # Every node's dropped-input counts, for the report.
+    topics.DIAGNOSTICS,
 )
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from cityar_ros import topics
+from cityar_ros.input_validation import dropped_by_reason
 from cityar_ros.pose_covariance import position_sigma_m, rotation_sigma_rad
 from cityar_ros.rigid_transform import invert_rigid
 from cityar_tracker.absolute_pose.door_association import CASING_WIDTHS_M, MIN_JAMB_PX
@@ -180,7 +181,9 @@ class RunData:
     ``chosen``: by stamp, the detection each successful fix used; ``received``: per recorded
     topic, header stamp → the recorder's receive time (ns; the first of equal stamps);
     ``inputs_in_bag``: messages per graph input in the source bag (by published name);
-    ``augmented`` None when no .rrd was written."""
+    ``augmented`` None when no .rrd was written; ``dropped``: per node, the inputs its
+    validation layer dropped by reason (its last status on ``/diagnostics``: the counts are
+    totals), ``time_jumps_back`` likewise."""
 
     frames_ns: np.ndarray
     camera: Calibration | None
@@ -193,6 +196,8 @@ class RunData:
     received: dict[str, dict[int, int]] = field(default_factory=dict)
     inputs_in_bag: dict[str, int] = field(default_factory=dict)
     augmented: AugmentedLog | None = None
+    dropped: dict[str, dict[str, int]] = field(default_factory=dict)
+    time_jumps_back: dict[str, int] = field(default_factory=dict)
 
 
 # ---- the scores -----------------------------------------------------------------------------
@@ -424,6 +429,10 @@ def score(
     result["fused_coverage"] = float(ok_frames.mean()) if len(ok_frames) else 0.0
     result["latency"] = latencies_of(run.received)
     first_fix = int(absolute.stamps_ns[0]) if len(absolute) else None
+    result["dropped"] = {
+        node: dict(sorted(reasons.items())) for node, reasons in sorted(run.dropped.items())
+    }
+    result["time_jumps_back"] = dict(sorted(run.time_jumps_back.items()))
     result["first_fix_s"] = (
         None if first_fix is None or not len(frames) else float((first_fix - frames[0]) / 1e9)
     )
@@ -481,6 +490,22 @@ def _read_source(bag: Path, remap: TopicRemap, inputs: tuple[str, ...]):
                 truth[2].append(p)
     track = PoseTrack.from_lists(*truth) if truth[0] else None
     return np.array(frames, np.int64), camera, track, counts
+
+
+def read_diagnostics(recorded_bag: Path) -> tuple[dict[str, dict[str, int]], dict[str, int]]:
+    """Per node (the DiagnosticStatus name) its last status's dropped inputs by reason and its
+    time jumps back, from the ``/diagnostics`` a recording holds (none: empty)."""
+    dropped: dict[str, dict[str, int]] = {}
+    jumps: dict[str, int] = {}
+    with open_bag(recorded_bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topics.DIAGNOSTICS]
+        # No connections to read would read every message (rosbags reads all then).
+        for conn, _, raw in reader.messages(connections=conns) if conns else ():
+            for status in reader.deserialize(raw, conn.msgtype).status:
+                values = [(kv.key, kv.value) for kv in status.values]
+                dropped[status.name] = dropped_by_reason(values)
+                jumps[status.name] = int(dict(values).get("time_jumps_back", 0))
+    return dropped, jumps
 
 
 def _read_recorded(recorded_bag: Path):
@@ -556,6 +581,7 @@ def read_run(
     frames, camera, truth, counts = _read_source(source_bag, remap, inputs)
     absolute, tracked, fused, door_runs, chosen, received = _read_recorded(recorded_bag)
     augmented = read_augmented(rrd_path) if rrd_path is not None and rrd_path.exists() else None
+    dropped, jumps = read_diagnostics(recorded_bag)
     return RunData(
         frames_ns=frames,
         camera=camera,
@@ -568,6 +594,8 @@ def read_run(
         received=received,
         inputs_in_bag=counts,
         augmented=augmented,
+        dropped=dropped,
+        time_jumps_back=jumps,
     )
 
 

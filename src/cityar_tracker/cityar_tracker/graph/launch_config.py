@@ -20,7 +20,7 @@ standard ROS 2 parameter file.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import yaml
@@ -89,3 +89,9 @@ def _node_spec(path: Path, name: object, body: object) -> NodeSpec:
         max_restarts=int(launch.get("max_restarts", 5)),
         required=bool(launch.get("required", False)),
     )
+
+
+def with_sim_time(specs: list[NodeSpec]) -> list[NodeSpec]:
+    """Every node with the ROS parameter ``use_sim_time`` true: its ROS clock (``get_clock()``,
+    ``create_timer``) follows `/clock`, which ``cityar play --clock`` publishes from a bag."""
+    return [replace(s, parameters={**s.parameters, "use_sim_time": True}) for s in specs]

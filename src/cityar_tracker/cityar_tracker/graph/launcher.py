@@ -2,7 +2,10 @@
 
 The launcher prefixes every log line with its node's name, restarts a node that dies (with
 exponential backoff, up to the node's ``max_restarts``), stops everything on Ctrl-C / SIGTERM
-within 5 s, and exits non-zero when a node failed for good. Children get the project's FastDDS
+within 5 s, and exits non-zero when a node failed for good. A node that exits with
+``ros_env.EXIT_PERMANENT`` (78: bad parameters, a missing or damaged database) failed on
+something a restart cannot change: it is not restarted, the graph is stopped, and the
+launcher's last line names the node with its last log line (the reason). Children get the project's FastDDS
 profile (16 MB shared-memory segment) through ``ros_env.node_env``; a child that dies without
 closing them (SIGKILL, a crash) leaves its segments in /dev/shm, and the launcher removes those of
 its own children (``cityar_ros.shm_segments``). Config format:
@@ -20,16 +23,17 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from importlib.resources import files
 from pathlib import Path
 
 import yaml
 
-from cityar_ros.ros_env import node_env
+from cityar_ros.ros_env import EXIT_PERMANENT, node_env
 from cityar_ros.shm_segments import remove_dead_segments, segments_of
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.graph.launch_config import NodeSpec, load_config
+from cityar_tracker.graph.launch_config import NodeSpec, load_config, with_sim_time
 
 DEFAULT_CONFIG = Path(str(files("cityar_tracker.graph") / "graph.yaml"))
 BACKOFF_FIRST_S = 0.5
@@ -40,6 +44,8 @@ STOP_SIGINT_WAIT_S = 3.0
 STOP_SIGTERM_WAIT_S = 1.5
 # How often the running children's FastDDS segments are looked up (to remove them once dead).
 SEGMENT_SCAN_S = 0.5
+# A child's last log lines kept to say why it failed.
+LAST_LINES = 5
 
 
 @dataclass
@@ -51,6 +57,8 @@ class _Child:
     restart_at: float | None = None
     state: str = "starting"  # running | waiting | done | failed
     segments: set[Path] = field(default_factory=set)  # its FastDDS shared-memory segments
+    last_lines: deque[str] = field(default_factory=lambda: deque(maxlen=LAST_LINES))
+    pump: threading.Thread | None = None  # forwards its output to the log
 
 
 class Launcher:
@@ -71,6 +79,8 @@ class Launcher:
         self._tmp = tempfile.TemporaryDirectory(prefix="cityar-launch-")
         self._workdir = workdir
         self.failed: list[str] = []
+        # The nodes that exited with EXIT_PERMANENT, with their last log line (the reason).
+        self.permanent: dict[str, str] = {}
         self.interrupted_by: str | None = None
 
     def log(self, source: str, line: str) -> None:
@@ -119,14 +129,16 @@ class Launcher:
         self.log(
             "launch", f"started {child.spec.name} (pid {child.popen.pid}): {child.spec.module}"
         )
-        threading.Thread(
-            target=self._pump, args=(child.spec.name, child.popen), daemon=True
-        ).start()
+        child.last_lines.clear()
+        child.pump = threading.Thread(target=self._pump, args=(child, child.popen), daemon=True)
+        child.pump.start()
 
-    def _pump(self, name: str, popen: subprocess.Popen) -> None:
+    def _pump(self, child: _Child, popen: subprocess.Popen) -> None:
         assert popen.stdout is not None
         for line in popen.stdout:
-            self.log(name, line)
+            if line.strip():
+                child.last_lines.append(line.rstrip())
+            self.log(child.spec.name, line)
 
     def pid(self, name: str) -> int | None:
         """The pid of a running node (tests use it to kill one)."""
@@ -185,6 +197,8 @@ class Launcher:
                 break
         if self.failed:
             self.log("launch", f"failed for good: {', '.join(self.failed)}")
+            for name, reason in self.permanent.items():
+                self.log("launch", f"{name} cannot run (exit {EXIT_PERMANENT}): {reason}")
             return 1
         return exit_code
 
@@ -192,6 +206,20 @@ class Launcher:
         """Decide what a node's exit means; returns a non-zero launch exit code to remember."""
         self._remove_segments(child)
         spec = child.spec
+        if rc == EXIT_PERMANENT and not spec.required:
+            if child.pump is not None:
+                child.pump.join(timeout=1.0)  # its last line is the reason
+            reason = child.last_lines[-1] if child.last_lines else "no reason logged"
+            child.state = "failed"
+            self.failed.append(spec.name)
+            self.permanent[spec.name] = reason
+            self.log(
+                "launch",
+                f"{spec.name} exited with code {rc} (permanent: restarting cannot help): "
+                "not restarted; stopping all",
+            )
+            self._stop.set()
+            return 0
         if spec.required:
             self.log("launch", f"{spec.name} (required) exited with code {rc}; stopping all")
             child.state = "done" if rc == 0 else "failed"
@@ -289,6 +317,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="discovery on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE)",
     )
+    parser.add_argument(
+        "--use-sim-time",
+        action="store_true",
+        help="every node on /clock's time (use_sim_time), for a bag played with cityar play --clock",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the node commands and exit")
 
 
@@ -312,6 +345,8 @@ def apply_overrides(specs: list[NodeSpec], overrides: list[str]) -> list[NodeSpe
 def run(args: argparse.Namespace) -> int:
     try:
         specs = apply_overrides(load_config(args.config), args.set)
+        if args.use_sim_time:
+            specs = with_sim_time(specs)
     except TrackerError as err:
         print(f"cityar launch: {err}", file=sys.stderr)
         return 2

@@ -24,6 +24,7 @@ import datetime as dt
 import math
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 from geometry_msgs.msg import TransformStamped, Vector3
@@ -34,7 +35,10 @@ from tf2_msgs.msg import TFMessage
 
 from cityar_ros import topics
 from cityar_ros.adaptive_subscription import AdaptiveSubscription
+from cityar_ros.diagnostics_publisher import DiagnosticsPublisher
+from cityar_ros.input_validation import DropReason, InputGuard, finite_problem
 from cityar_ros.ros_conversions import stamp_to_ns
+from cityar_ros.wall_timer import create_wall_timer
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.orientation.imu_mag_pairing import (
     FilteredSample,
@@ -65,25 +69,28 @@ def _rate(fixed_hz: float | None, initial_hz: float) -> str:
     return f"{fixed_hz:.0f} Hz" if fixed_hz else f"the stamps' rate (from {initial_hz:.0f} Hz)"
 
 
+# A fresh pairing over a fresh filter: at the start and after the inputs' time jumped back.
+FilterFactory = Callable[[], tuple[ImuMagPairing[Imu], OrientationFilter]]
+
+
 class OrientationNode:
-    """Turns Imu / MagneticField messages into pairing calls and publishes what comes out."""
+    """Turns Imu / MagneticField messages into pairing calls and publishes what comes out.
+    Inputs go through the validation layer (``input_validation``) first; when their time jumps
+    back (a looped bag) the filter starts over from ``new_filter``."""
 
     def __init__(
-        self,
-        node: Node,
-        pairing: ImuMagPairing[Imu],
-        orientation_filter: OrientationFilter,
-        fixed_frame: str,
-        publish_tf: bool,
+        self, node: Node, new_filter: FilterFactory, fixed_frame: str, publish_tf: bool
     ) -> None:
         self._log = node.get_logger()
-        self._pairing = pairing
-        self._filter = orientation_filter
+        self._new_filter = new_filter
+        self._pairing, self._filter = new_filter()
         self._fixed_frame = fixed_frame
+        self.guard = InputGuard()
+        DiagnosticsPublisher(node, self.guard)
         reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         self._imu_pub = node.create_publisher(Imu, IMU_OUT, reliable)
         self._tf_pub = node.create_publisher(TFMessage, topics.TF, 100) if publish_tf else None
-        node.create_timer(STALL_CHECK_PERIOD_S, self.flush_stalled)
+        create_wall_timer(node, STALL_CHECK_PERIOD_S, self.flush_stalled)
         # Phone apps and drivers publish best-effort or reliable: take either.
         self._inputs = (
             AdaptiveSubscription(node, Imu, IMU_IN, self.on_imu, depth=200),
@@ -93,12 +100,28 @@ class OrientationNode:
     def on_imu(self, msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         gyro, accel = _vector(msg.angular_velocity), _vector(msg.linear_acceleration)
+        if not self._accept(IMU_IN, msg, finite_problem(gyro, accel), stamp_ns):
+            return
         self._publish(self._pairing.add_imu(stamp_ns, gyro, accel, msg, time.monotonic_ns()))
 
     def on_mag(self, msg: MagneticField) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
         field_t = _vector(msg.magnetic_field)
+        if not self._accept(MAG_IN, msg, finite_problem(field_t), stamp_ns):
+            return
         self._publish(self._pairing.add_mag(stamp_ns, field_t, time.monotonic_ns()))
+
+    def _accept(
+        self, stream: str, msg: Imu | MagneticField, problem: DropReason | None, stamp_ns: int
+    ) -> bool:
+        problem = problem or self.guard.frames.problem(stream, msg.header.frame_id)
+        if not self.guard.accept(stream, problem, stamp_ns):
+            return False
+        if self.guard.take_restart():
+            # What waits belongs to the old time line; the filter starts over as at start-up.
+            self._pairing, self._filter = self._new_filter()
+            self._log.warning(f"{stream}: time jumped back; orientation filter restarted")
+        return True
 
     def flush_stalled(self) -> None:
         self._publish(self._pairing.flush_if_stalled(time.monotonic_ns()))
@@ -180,11 +203,15 @@ def main(argv: list[str] | None = None) -> int:
         )
     except (TrackerError, ValueError) as err:
         return exit_at_start(node, f"orientation: {err}")
-    orientation_filter = OrientationFilter(config)
-    pairing: ImuMagPairing[Imu] = ImuMagPairing(
-        orientation_filter, ImuMagPairingConfig(sync_mag=sync_mag)
-    )
-    OrientationNode(node, pairing, orientation_filter, fixed_frame, publish_tf)
+
+    def new_filter() -> tuple[ImuMagPairing[Imu], OrientationFilter]:
+        orientation_filter = OrientationFilter(config)
+        pairing: ImuMagPairing[Imu] = ImuMagPairing(
+            orientation_filter, ImuMagPairingConfig(sync_mag=sync_mag)
+        )
+        return pairing, orientation_filter
+
+    OrientationNode(node, new_filter, fixed_frame, publish_tf)
     log.info(
         f"orientation {config.mode} at {_rate(config.rate_hz, INITIAL_RATE_HZ)} into "
         f"{fixed_frame}, magnetometer at {_rate(config.mag_rate_hz, INITIAL_MAG_RATE_HZ)}: "

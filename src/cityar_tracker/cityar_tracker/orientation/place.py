@@ -39,11 +39,11 @@ def place_from_parameters(db: str, latitude: float, longitude: float, crs: str) 
     ``latitude``/``longitude`` (deg, NaN: unset; height 0) with ``crs``; None when neither says.
     TrackerError for an unreadable DB or one without a CRS."""
     if db:
-        from cityar_store.city_store import CityStore
+        from cityar_store.city_store import open_store
         from cityar_store.errors import StoreError
 
         try:
-            with CityStore(db) as store:
+            with open_store(db) as store:
                 origin, srid = store.origin_model_m, store.srid
         except StoreError as err:
             raise TrackerError(str(err)) from None

@@ -7,7 +7,9 @@ user walks, each fix in the average is carried forward by the dead-reckoned disp
 it was taken, so averaging does not lag. Android's location strategies decide whether a new fix
 replaces the current best (significantly newer wins; else more accurate, or newer and not much
 less accurate). Height: terrain height from the store + the body height (GNSS heights are
-poor). Indoors/outdoors: the position against the buildings' footprints.
+poor); without a terrain model, the fixes' heights averaged like their positions, converted
+from ellipsoidal (what receivers report) to the model's heights through the geoid
+(``cityar_import.geoid_heights``, ~2 m for German heights). Indoors/outdoors: the position against the buildings' footprints.
 
 When GNSS fixes stop (``gnss_timeout_s``) or the position enters a footprint, the particle filter
 of ``pedestrian_dead_reckoning`` starts at the last good GNSS position, replays the steps walked
@@ -29,6 +31,8 @@ import pyproj
 import shapely
 from shapely.geometry.base import BaseGeometry
 
+from cityar_import.errors import CityImportError
+from cityar_import.geoid_heights import ModelHeights, model_heights
 from cityar_import.srs import transformer
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.position.pedestrian_dead_reckoning import (
@@ -46,7 +50,7 @@ TerrainHeight = Callable[[float, float], float]
 
 @dataclass(frozen=True)
 class GnssFix:
-    """One receiver fix: WGS84 degrees, altitude (m), reported horizontal 1-sigma (m, NaN when
+    """One receiver fix: WGS84 degrees, altitude (m above the WGS84 ellipsoid), reported horizontal 1-sigma (m, NaN when
     unknown), satellites (None when the source does not say) and whether its status is a fix."""
 
     stamp_ns: int
@@ -92,6 +96,15 @@ class PositionEstimate:
         return self.building_id is not None
 
 
+def gnss_heights(vertical_srid: int) -> ModelHeights:
+    """GNSS ellipsoidal heights -> the model's heights in EPSG:``vertical_srid`` (0: not stated);
+    TrackerError when the geoid grid is missing."""
+    try:
+        return model_heights(vertical_srid)
+    except CityImportError as err:
+        raise TrackerError(f"position: {err}") from None
+
+
 def is_better_location(
     new: GnssFix,
     new_std_m: float,
@@ -116,13 +129,14 @@ def is_better_location(
 
 class PositionEstimator:
     """Feed ``on_fix`` with GNSS fixes and ``on_imu`` with IMU samples (stamp order per stream);
-    each returns a new estimate or None."""
+    each returns a new estimate or None. ``terrain_height`` None: no terrain model, the height
+    is the GNSS height converted by ``heights`` (required then)."""
 
     def __init__(
         self,
         crs: pyproj.CRS | str | int,
         origin_crs_m: Sequence[float],
-        terrain_height: TerrainHeight,
+        terrain_height: TerrainHeight | None,
         footprints: Sequence[tuple[str, BaseGeometry]],
         walls_xy_m: np.ndarray,
         room_at: RoomAt | None = None,
@@ -130,8 +144,14 @@ class PositionEstimator:
         rng: np.random.Generator | None = None,
         step_config: StepDetectorConfig | None = None,
         particle_config: ParticleFilterConfig | None = None,
+        heights: ModelHeights | None = None,
     ) -> None:
         self.c = config or PositionConfig()
+        if terrain_height is None and heights is None:
+            raise TrackerError("position: without a terrain model the GNSS heights need a geoid")
+        self._heights = heights
+        # Map z (m) of the fixes in the average window: the height where there is no terrain.
+        self._window_z: deque[float] = deque(maxlen=self.c.average_fixes)
         try:
             self._to_crs = transformer("EPSG:4326", crs)
         except pyproj.exceptions.CRSError as err:
@@ -221,7 +241,12 @@ class PositionEstimator:
                 return None
             self._pdr = False
             self._window.clear()
+            self._window_z.clear()
         self._window.append((xy - self._displacement, std * std))
+        if self._terrain is None and math.isfinite(fix.alt_m):
+            assert self._heights is not None  # checked in __init__
+            model_m = self._heights.model_height_m(fix.lat_deg, fix.lon_deg, fix.alt_m)
+            self._window_z.append(float(model_m) - float(self._origin[2]))
         self._last_fix_ns = fix.stamp_ns
         self._steps_since_fix.clear()
         self._walked_since_fix_m = 0.0
@@ -289,7 +314,11 @@ class PositionEstimator:
         return np.where(self._inside_mask(xy), 1.0, self.c.outside_weight_without_gnss)
 
     def _height(self, xy: np.ndarray) -> float:
-        return float(self._terrain(float(xy[0]), float(xy[1]))) + self.c.body_height_m
+        if self._terrain is not None:
+            return float(self._terrain(float(xy[0]), float(xy[1]))) + self.c.body_height_m
+        if self._window_z:
+            return float(np.mean(self._window_z))  # the receiver's own height, no body height
+        return self.c.body_height_m
 
     def _gnss_estimate(self, stamp_ns: int) -> PositionEstimate:
         assert self._gnss_xy is not None

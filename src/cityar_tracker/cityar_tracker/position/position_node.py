@@ -10,7 +10,8 @@ wall segments with the doors cut out, and the room at a point); what goes out wh
 only converts messages and parameters.
 
 Parameters: ``db`` (path; without it ``crs`` and ``origin`` [x, y, z] in the CRS give the frame,
-terrain height 0, no buildings), ``body_height`` (m), ``min_satellites``, ``skip_first_fixes``,
+no buildings, and the height is the fixes' ellipsoidal height in the model's heights, EPSG
+``vertical_srid``, 0 not stated: through the geoid), ``body_height`` (m), ``min_satellites``, ``skip_first_fixes``,
 ``average_fixes``, ``gnss_timeout`` (s), ``fixed_frame``, ``seed`` (particle filter).
 """
 
@@ -18,19 +19,34 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, NavSatFix, NavSatStatus
-from std_msgs.msg import String, UInt8
+from std_msgs.msg import Header, String, UInt8
 
 from cityar_ros import topics
 from cityar_ros.adaptive_subscription import AdaptiveSubscription
+from cityar_ros.diagnostics_publisher import DiagnosticsPublisher
+from cityar_ros.input_validation import (
+    DropReason,
+    InputGuard,
+    covariance_problem,
+    finite_problem,
+    fix_problem,
+    quaternion_problem,
+)
 from cityar_ros.ros_conversions import ns_to_stamp, quat_msg_to_wxyz, stamp_to_ns
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.position.position_estimator import GnssFix, PositionConfig, PositionEstimator
+from cityar_tracker.position.position_estimator import (
+    GnssFix,
+    PositionConfig,
+    PositionEstimator,
+    gnss_heights,
+)
 from cityar_tracker.position.position_tracker import (
     PositionTracker,
     PublishedPosition,
@@ -46,12 +62,19 @@ ROOM_OUT = topics.POSITION_ROOM
 
 
 class PositionNode:
-    """Turns NavSatFix / UInt8 / Imu messages into tracker calls and publishes what comes out."""
+    """Turns NavSatFix / UInt8 / Imu messages into tracker calls and publishes what comes out.
+    Inputs go through the validation layer (``input_validation``) first; when their time jumps
+    back (a looped bag) the tracker starts over from ``new_tracker``."""
 
-    def __init__(self, node: Node, tracker: PositionTracker, fixed_frame: str) -> None:
+    def __init__(
+        self, node: Node, new_tracker: Callable[[], PositionTracker], fixed_frame: str
+    ) -> None:
         self._log = node.get_logger()
-        self._tracker = tracker
+        self._new_tracker = new_tracker
+        self._tracker = new_tracker()
         self._fixed_frame = fixed_frame
+        self.guard = InputGuard()
+        DiagnosticsPublisher(node, self.guard)
         reliable = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         self._pub = node.create_publisher(PoseWithCovarianceStamped, POSITION_OUT, reliable)
         self._room_pub = node.create_publisher(String, ROOM_OUT, reliable)
@@ -62,7 +85,18 @@ class PositionNode:
         )
         node.create_subscription(Imu, IMU_IN, self.on_imu, reliable)
 
+    def _accept(self, stream: str, header: Header, problem: DropReason | None) -> bool:
+        problem = problem or self.guard.frames.problem(stream, header.frame_id)
+        if not self.guard.accept(stream, problem, stamp_to_ns(header.stamp)):
+            return False
+        if self.guard.take_restart():
+            self._tracker = self._new_tracker()
+            self._log.warning(f"{stream}: time jumped back; position tracking restarted")
+        return True
+
     def on_fix(self, msg: NavSatFix) -> None:
+        if not self._accept(FIX_IN, msg.header, fix_problem(msg.latitude, msg.longitude)):
+            return
         known = msg.position_covariance_type != NavSatFix.COVARIANCE_TYPE_UNKNOWN
         fix = GnssFix(
             stamp_to_ns(msg.header.stamp),
@@ -80,6 +114,14 @@ class PositionNode:
 
     def on_imu(self, msg: Imu) -> None:
         a = msg.linear_acceleration
+        o = msg.orientation
+        problem = (
+            quaternion_problem([o.x, o.y, o.z, o.w])
+            or finite_problem([a.x, a.y, a.z])
+            or covariance_problem(msg.orientation_covariance, 3)
+        )
+        if not self._accept(IMU_IN, msg.header, problem):
+            return
         self._publish(
             self._tracker.on_orientation(
                 stamp_to_ns(msg.header.stamp),
@@ -125,26 +167,42 @@ def main(argv: list[str] | None = None) -> int:
     store = None
     try:
         if db:
-            from cityar_store.city_store import CityStore
+            from cityar_store.city_store import open_store
             from cityar_store.errors import StoreError
 
             try:
-                store = CityStore(db, body_height_m=config.body_height_m)
+                store = open_store(db, body_height_m=config.body_height_m)
                 estimator, n_fp, n_walls, n_doors = estimator_from_store(store, config, rng)
             except StoreError as err:
                 raise TrackerError(str(err)) from None
             log.info(f"{db}: {n_fp} buildings, {n_walls} wall segments, {n_doors} doors")
+            opened = store
+
+            def new_estimator() -> PositionEstimator:
+                return estimator_from_store(opened, config, rng)[0]
         else:
             crs = p("crs", "").value
             origin = list(p("origin", [0.0, 0.0, 0.0]).value)
             if not crs or len(origin) != 3:
                 raise TrackerError("set db (the city DB), or crs and origin [x, y, z]")
-            estimator = PositionEstimator(
-                crs, origin, lambda x, y: 0.0, [], np.zeros((0, 2, 2)), None, config, rng
-            )
+            heights = gnss_heights(p("vertical_srid", 0).value)
+            log.info(f"no terrain: heights from GNSS, {heights.description}")
+
+            def new_estimator() -> PositionEstimator:
+                return PositionEstimator(
+                    crs, origin, None, [], np.zeros((0, 2, 2)), None, config, rng, heights=heights
+                )
+
+            estimator = new_estimator()
     except TrackerError as err:
         return exit_at_start(node, f"position: {err}")
-    PositionNode(node, PositionTracker(estimator), fixed_frame)
+    # The first tracker takes the estimator built (and checked) above; a restart builds anew.
+    first = [estimator]
+
+    def new_tracker() -> PositionTracker:
+        return PositionTracker(first.pop() if first else new_estimator())
+
+    PositionNode(node, new_tracker, fixed_frame)
     try:
         spin_until_shutdown(node)
     finally:
