@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from cityar_ros.wall_timer import create_wall_timer
 
@@ -29,6 +29,22 @@ def reliability_for(publishers: Iterable[ReliabilityPolicy]) -> ReliabilityPolic
     if all(p == ReliabilityPolicy.RELIABLE for p in policies):
         return ReliabilityPolicy.RELIABLE
     return ReliabilityPolicy.BEST_EFFORT
+
+
+def qos_matching(publishers_info: Iterable[Any], depth: int) -> QoSProfile:
+    """A reader's QoS that matches every one of a topic's publishers (rclpy's
+    ``get_publishers_info_by_topic``, at least one): best effort when any writes best effort (a
+    reliable reader matches no best-effort writer), transient local when all are latched
+    (``/tf_static``, the model markers: a reader started later still gets what was sent; a
+    transient-local reader matches no volatile writer), ``depth`` messages kept."""
+    infos = list(publishers_info)
+    latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+    return QoSProfile(
+        depth=depth,
+        reliability=reliability_for(i.qos_profile.reliability for i in infos)
+        or ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 class AdaptiveSubscription:

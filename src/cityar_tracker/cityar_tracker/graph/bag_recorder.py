@@ -129,9 +129,9 @@ class BagSink:
 def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
+    from cityar_ros.adaptive_subscription import qos_matching
     from cityar_ros.ros_env import apply_to_current_process
     from cityar_ros.ros_types import message_class
 
@@ -157,24 +157,9 @@ def _record(args: argparse.Namespace, ros_args: list[str] | None) -> int:
             infos = node.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
-            best_effort = any(
-                i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos
-            )
             # Latched topics (/tf_static, the model markers) are taken transient local, so a
-            # recorder started later gets what was sent before, as rosbag2's recorder does; a
-            # transient-local reader matches no volatile writer, so only when all are latched.
-            latched = all(
-                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
-            )
-            qos = QoSProfile(
-                depth=1000,
-                reliability=ReliabilityPolicy.BEST_EFFORT
-                if best_effort
-                else ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL
-                if latched
-                else DurabilityPolicy.VOLATILE,
-            )
+            # recorder started later gets what was sent before, as rosbag2's recorder does.
+            qos = qos_matching(infos, depth=1000)
             sink.add_topic(topic, types[0])
             node.create_subscription(
                 message_class(types[0]),

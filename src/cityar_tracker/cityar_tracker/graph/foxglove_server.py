@@ -118,9 +118,9 @@ def _serve(args: argparse.Namespace, ros_args: list[str] | None) -> int:
     import foxglove
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
+    from cityar_ros.adaptive_subscription import qos_matching
     from cityar_ros.ros_env import apply_to_current_process
     from cityar_ros.ros_types import message_class
 
@@ -179,21 +179,7 @@ def _serve(args: argparse.Namespace, ros_args: list[str] | None) -> int:
             infos = node.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
-            best_effort = any(
-                i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos
-            )
-            all_latched = all(
-                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
-            )
-            qos = QoSProfile(
-                depth=100,
-                reliability=ReliabilityPolicy.BEST_EFFORT
-                if best_effort
-                else ReliabilityPolicy.RELIABLE,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL
-                if all_latched
-                else DurabilityPolicy.VOLATILE,
-            )
+            qos = qos_matching(infos, depth=100)
             node.create_subscription(
                 message_class(types[0]),
                 topic,
