@@ -28,9 +28,11 @@ bench: setup
 bags: setup
 	rm -rf bags/door_approach_lod4 && mkdir -p build && $(VENV)/bin/cityar import data/citygml/lod4_building_v2.gml --db build/bags_lod4.sqlite --replace && $(VENV)/bin/cityar simulate build/bags_lod4.sqlite --scenario door-approach --out bags/door_approach_lod4 --seed 7 --width 640 --height 480 --fps 10 --light good
 
-# The learned door stage's weights (src/.../absolute_pose/door_net.onnx), retrained from the labelled
-# photos in $(CITYAR_DOOR_PHOTOS) and the simulator's door images of the two shipped models with
-# doors; also leaves the held-out fold models in build/door_net for bench_real_door_photos.
+# The learned door stage's weights (src/.../absolute_pose/door_net.onnx): a head trained from the
+# labelled photos in $(CITYAR_DOOR_PHOTOS) and the simulator's door images of the two shipped models
+# with doors, on EfficientNet-Lite0's ImageNet backbone (its weights ship inside a package of
+# scripts/door_net_requirements.txt); also leaves the held-out fold models in build/door_net for
+# bench_real_door_photos.
 TRAIN_VENV ?= $(CURDIR)/build/train-venv
 # model:seed of the simulated door-image sets (door-images, 640×480, 120 doors + 80 door-free each).
 DOOR_SIM_SETS := lod4:101 lod3:102 lod4:103 lod3:104 lod4:105 lod3:106

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cityar_testing.door_scenes import render_scene
 from cityar_tracker.absolute_pose.door_detector import Door, _with_regions
 from cityar_tracker.absolute_pose.door_net import (
     INPUT_PX,
@@ -15,6 +16,7 @@ from cityar_tracker.absolute_pose.door_net import (
     DoorNet,
     DoorNetConfig,
     DoorRegion,
+    box_iou,
     decode,
     letterbox,
 )
@@ -122,3 +124,17 @@ def test_the_shipped_network_runs_on_any_image(shape):
     for region in DoorNet().regions(image):
         x0, y0, x1, y1 = region.box_px
         assert 0 <= x0 < x1 <= shape[1] and 0 <= y0 < y1 <= shape[0]
+
+
+def test_the_shipped_network_marks_the_door_of_a_synthetic_photo():
+    # A seed the training's scenes do not draw from (they use 1021).
+    scene = render_scene(np.random.default_rng(5), kind="wood", distance_m=4.0, angle_deg=15.0)
+    truth = np.array([*scene.corners_px.min(axis=0), *scene.corners_px.max(axis=0)]) + 0.5
+    regions = DoorNet().regions(scene.image)
+    assert regions, "the shipped network sees no door in a plain synthetic door photo"
+    assert box_iou(truth, np.array([regions[0].box_px]))[0] >= 0.5
+
+
+def test_the_shipped_network_sees_no_door_on_a_door_free_wall():
+    scene = render_scene(np.random.default_rng(6), kind=None, distance_m=4.0)
+    assert all(r.score < 0.5 for r in DoorNet().regions(scene.image))

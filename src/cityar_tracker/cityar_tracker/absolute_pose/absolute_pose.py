@@ -40,12 +40,19 @@ IMAGE_BORDER_PX = 2.0
 EDGE_TIE_MARGIN = 4.0
 # A fix whose model neighbourhood (the other openings, the room's lines: not the door's own
 # outline, which any pose from its corners fits) puts at least MIN_NEIGHBOURHOOD_SAMPLES edge
-# samples in the image must find an image edge within 3 px for this share of them. Measured on
-# five generated and shipped recordings (320×240): right fixes 0.27 at their 1st percentile,
-# 0.43 at the 5th; a door read 66° off its true pose (its quadrilateral's corners misplaced into
-# a trapezoid that fits them at 0.65 px) 0.14 — a brick facade's texture alone gives that much.
-MIN_NEIGHBOURHOOD_SUPPORT = 0.25
+# samples in the image must lay them on image edges: at least MIN_NEIGHBOURHOOD_SHARE of them
+# find an edge within 3 px, or, on a facade that shows its openings faintly, more than chance
+# does — by MIN_NEIGHBOURHOOD_GAIN of them over the samples moved NEIGHBOURHOOD_CHANCE_PX to
+# either side along their normals (what the texture alone gives). Measured: a door read 66°
+# off its pose (a trapezoid of misplaced corners that fits them at 0.65 px) laid 0.14 of its
+# neighbourhood on edges, as much as the brick texture beside; right fixes 0.27 at their 1st
+# percentile on five development recordings, but the share alone cost 27 of 185 right fixes on
+# held-out models with faint facades; chance alone refuses a right pose whose floor line lies
+# in a textured floor (21 of 56 on, 24 beside).
 MIN_NEIGHBOURHOOD_SAMPLES = 20
+MIN_NEIGHBOURHOOD_SHARE = 0.25
+MIN_NEIGHBOURHOOD_GAIN = 0.1
+NEIGHBOURHOOD_CHANCE_PX = 6.0
 
 
 @dataclass(frozen=True)
@@ -332,16 +339,24 @@ class AbsolutePoseEstimator:
             )
         if segments is not None and len(segments):
             around = _without_outline(segments, chosen.door.corners_map_m)
-            visible, matched = edge_matches(
-                image_f, around, t_cam_from_map, camera.k, camera.dist_coeffs
+            visible, (on, *beside) = edge_matches(
+                image_f,
+                around,
+                t_cam_from_map,
+                camera.k,
+                camera.dist_coeffs,
+                offsets_px=(0.0, -NEIGHBOURHOOD_CHANCE_PX, NEIGHBOURHOOD_CHANCE_PX),
             )
+            chance = max(beside)
             if (
                 visible >= MIN_NEIGHBOURHOOD_SAMPLES
-                and matched < MIN_NEIGHBOURHOOD_SUPPORT * visible
+                and on < MIN_NEIGHBOURHOOD_SHARE * visible
+                and on - chance < MIN_NEIGHBOURHOOD_GAIN * visible
             ):
                 return refused(
                     f"{message}: not a fix, the model around the door does not lie on the "
-                    f"image ({matched} of {visible} edge samples found an edge)",
+                    f"image ({on} of {visible} edge samples found an edge, {chance} beside "
+                    "them)",
                     rms,
                 )
         if (cfg.max_position_sigma_m > 0 and sigma_position_m > cfg.max_position_sigma_m) or (

@@ -146,15 +146,13 @@ class DoorDetectorConfig:
     floor_line_min_inside: float = 0.5
     floor_line_samples: int = 24
     # The learned stage (door_net): a door found by its edges is kept where the network also
-    # sees a door (a region of any score its config returns, 0.25 up, whose box overlaps the
+    # sees a door (a region of any score its config returns, 0.3 up, whose box overlaps the
     # door's by ``door_net_confirm_iou``); a region the edges do not outline is returned as
-    # the network's box (``Door.from_edges`` False) only where the network is nearly certain
-    # (``door_net_box_min_score``): at 0.6 the boxes found twice the real photos' doors the
-    # edges do (29 % against 14 % TP on two held-out folds) but fired on 16 of the simulator's
-    # 80 door-free images; at 0.9 the detector beats the edges alone on both (the 300 real
-    # photos, each by the model that never saw it: TP 19.0 % / TN 88.0 % against 14.5 % /
-    # 78.0 %; the simulator's door images TN 93.8 % against 92.5 %, same TP), docs/RESULTS.md.
-    # Chosen among 0.6-1.0 on those held-out figures.
+    # the network's box (``Door.from_edges`` False) from ``door_net_box_min_score``. On the
+    # 300 real photos, each scored by the fold model that never saw it: TP 31.0 % / TN 90.0 %
+    # (the edges alone 14.5 % / 78 %); a box alone from 0.7 and a confirmation from IoU 0.5
+    # gave 37.0 % / 91.0 % there, but fired on the simulator's cupboards (its door images'
+    # TN 87.5 % against 92.5 % now; docs/RESULTS.md).
     door_net: bool = True
     door_net_config: DoorNetConfig = field(default_factory=DoorNetConfig)
     door_net_confirm_iou: float = 0.3
@@ -254,6 +252,11 @@ class DoorDetector:
         working_size = (max(1, round(width * scale)), max(1, round(height * scale)))
         if min(working_size) < MIN_WORKING_SIDE_PX:
             return DetectionResult(doors=[], ms=(time.perf_counter() - start) * 1000.0)
+        # Only a door some region confirms is returned: where the network sees none, the
+        # edges' work would be thrown away (most of a door-free photo's time).
+        regions = self._net.regions(image) if self._net is not None else None
+        if regions == []:
+            return DetectionResult(doors=[], ms=(time.perf_counter() - start) * 1000.0)
         small = (
             cv2.resize(image, working_size, interpolation=cv2.INTER_AREA) if scale < 1.0 else image
         )
@@ -291,10 +294,10 @@ class DoorDetector:
                 if group:
                     doors.append(Door(group[0], float(score), tuple(group[1:])))
                 n += count
-        if self._net is not None:
+        if regions is not None:
             doors = _with_regions(
                 doors,
-                self._net.regions(image),
+                regions,
                 cfg.door_net_confirm_iou,
                 cfg.door_net_box_min_score,
             )

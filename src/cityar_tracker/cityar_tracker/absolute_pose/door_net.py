@@ -1,12 +1,15 @@
 """The learned door stage (issue #21): where the room doors are in a photo, by a small fully
 convolutional network run with OpenCV's DNN module (no other run-time dependency, no download).
 
-The weights (``door_net.onnx`` beside this module) are trained by ``make train-door-net``
-(``scripts/train_door_net.py``) on labelled real photographs and, optionally, the simulator's
-door images; the classical detector (:mod:`cityar_tracker.absolute_pose.door_detector`) finds
-doors by their edges, which real photos often do not show whole (a door cut by the image, open,
-double, glazed, in clutter), and cannot tell a cupboard's edges from a door's. The network looks
-at the whole image instead.
+The network is EfficientNet-Lite0's first eleven blocks (to 1/16 of the input, ImageNet
+weights, Apache-2.0), frozen, under a head trained by ``make train-door-net``
+(``scripts/train_door_net.py``) on labelled real photographs and the simulator's door images;
+both are one graph in ``door_net.onnx`` beside this module (about 3 MB): trained from scratch
+on a few hundred photos, a network learned next to nothing (docs/RESULTS.md). The classical
+detector (:mod:`cityar_tracker.absolute_pose.door_detector`) finds doors by their edges, which
+real photos often do not show whole (a door cut by the image, open, double, glazed, in
+clutter), and cannot tell a cupboard's edges from a door's. The network looks at the whole
+image instead.
 
 Contract (what the training script must produce):
 - input ``1×3×INPUT_PX×INPUT_PX`` float32, BGR in [0, 1]: the image scaled to fit, keeping its
@@ -37,7 +40,7 @@ import numpy as np
 from cityar_tracker.errors import TrackerError
 
 INPUT_PX = 192
-STRIDE = 8
+STRIDE = 16
 DEFAULT_WEIGHTS = Path(__file__).with_name("door_net.onnx")
 
 
@@ -49,8 +52,8 @@ class DoorNetConfig:
     region's score is enough for (``DoorDetectorConfig.door_net_box_min_score``)."""
 
     weights: Path = DEFAULT_WEIGHTS
-    cell_threshold: float = 0.25
-    min_score: float = 0.25
+    cell_threshold: float = 0.3
+    min_score: float = 0.3
     nms_iou: float = 0.4
     merge_iou: float = 0.55
     max_regions: int = 4
@@ -139,8 +142,10 @@ def decode(
     if not len(rows):
         return []
     score = prob[rows, cols]
-    cx = (cols + 0.5) * STRIDE
-    cy = (rows + 0.5) * STRIDE
+    # The grid's own stride: weights of another grid (an older training) still decode right.
+    stride = INPUT_PX / out.shape[-1]
+    cx = (cols + 0.5) * stride
+    cy = (rows + 0.5) * stride
     dist = out[2:, rows, cols] * INPUT_PX
     boxes = np.stack([cx - dist[0], cy - dist[1], cx + dist[2], cy + dist[3]], axis=1)
     order = np.argsort(-score)

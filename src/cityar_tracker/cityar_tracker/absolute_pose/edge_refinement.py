@@ -185,7 +185,7 @@ def edge_support(
 ) -> float:
     """Share of the visible model-edge samples that find an image step within ``radius_px``
     (0 when none is visible): how well the pose's neighbourhood matches the image."""
-    visible, matched = edge_matches(
+    visible, (matched,) = edge_matches(
         image, segments_map_m, t_cam_from_map, k, dist, radius_px, min_step
     )
     return matched / visible if visible else 0.0
@@ -199,19 +199,26 @@ def edge_matches(
     dist: np.ndarray | None,
     radius_px: float = 3.0,
     min_step: float = 8.0,
-) -> tuple[int, int]:
-    """How many model-edge samples the pose puts in the image, and how many of them find an
-    image step within ``radius_px``."""
+    offsets_px: tuple[float, ...] = (0.0,),
+) -> tuple[int, list[int]]:
+    """How many model-edge samples the pose puts in the image, and for each of ``offsets_px``
+    how many of them find an image step within ``radius_px`` of their place moved that far
+    along their normal (0: where the pose puts them; a few px: what texture alone finds)."""
     points, directions = sample_segments(segments_map_m)
     if len(points) == 0:
-        return 0, 0
+        return 0, [0] * len(offsets_px)
+    margin = radius_px + 2 + max(abs(o) for o in offsets_px)
     _, uv, normals, _ = visible_samples(
-        points, directions, t_cam_from_map, k, dist_coeffs(dist), image.shape[:2], radius_px + 2
+        points, directions, t_cam_from_map, k, dist_coeffs(dist), image.shape[:2], margin
     )
     if len(uv) == 0:
-        return 0, 0
-    _, strength = normal_search(np.asarray(image, np.float32), uv, normals, radius_px, min_step)
-    return len(uv), int(np.sum(strength >= min_step))
+        return 0, [0] * len(offsets_px)
+    image_f = np.asarray(image, np.float32)
+    matched = []
+    for offset in offsets_px:
+        _, strength = normal_search(image_f, uv + offset * normals, normals, radius_px, min_step)
+        matched.append(int(np.sum(strength >= min_step)))
+    return len(uv), matched
 
 
 def edges_chi2(
