@@ -306,15 +306,24 @@ class AbsolutePoseEstimator:
         # twice the σ limits) leave the pose undecided — unless the model's edges around the
         # door, each reading refined on them, tell them apart.
         rivals = []
+
+        def too_far(apart: tuple[float, float]) -> bool:
+            return (cfg.max_position_sigma_m > 0 and apart[0] > 2 * cfg.max_position_sigma_m) or (
+                cfg.max_rotation_sigma_deg > 0 and apart[1] > 2 * cfg.max_rotation_sigma_deg
+            )
+
         for tie_solution, tie_reading in chosen.ties:
             t_tie = tie_solution.t_cam_from_map
+            # A reading already as near as a fix may be off needs no refinement to be no rival
+            # (refined on the same edges it only comes nearer); refining the others is the
+            # estimate's dearest step.
+            if not too_far(_apart(t_tie, t_cam_from_map)):
+                continue
             if edges:
                 t_tie, _, _ = refine(t_tie, tie_reading)
-            apart_m, apart_deg = _apart(t_tie, t_cam_from_map)
-            if (cfg.max_position_sigma_m > 0 and apart_m > 2 * cfg.max_position_sigma_m) or (
-                cfg.max_rotation_sigma_deg > 0 and apart_deg > 2 * cfg.max_rotation_sigma_deg
-            ):
-                rivals.append((t_tie, apart_m, apart_deg))
+            apart = _apart(t_tie, t_cam_from_map)
+            if too_far(apart):
+                rivals.append((t_tie, *apart))
         if rivals and edges and n_points > 4:
             chi2 = edges_chi2(
                 image_f,
