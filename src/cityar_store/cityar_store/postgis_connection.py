@@ -6,16 +6,15 @@ take, as :class:`~cityar_store.store_connection.StoreConnection` keeps SQLite's.
 
 from __future__ import annotations
 
-import queue
 import re
-import threading
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
+from contextlib import AbstractContextManager
 from typing import Any
 
 import psycopg
 
 from cityar_import.postgis_schema import SCHEMA, public_url
+from cityar_store.connection_pool import ConnectionPool
 from cityar_store.errors import StoreError
 from cityar_store.store_backend import SqlDatabase
 
@@ -37,9 +36,9 @@ class PostgisConnection(SqlDatabase):
     def __init__(self, url: str) -> None:
         self.url = url
         self.path = public_url(url)
-        self._idle: queue.SimpleQueue[psycopg.Connection] = queue.SimpleQueue()
-        self._all_connections: list[psycopg.Connection] = []
-        self._lock = threading.Lock()
+        self._pool: ConnectionPool[psycopg.Connection] = ConnectionPool(
+            self._connect, lambda conn: conn.closed or conn.broken
+        )
         self._srid: int | None = None
 
     def _connect(self) -> psycopg.Connection:
@@ -63,29 +62,11 @@ class PostgisConnection(SqlDatabase):
 
     def close(self) -> None:
         """Close every connection."""
-        with self._lock:
-            for conn in self._all_connections:
-                conn.close()
-            self._all_connections.clear()
-            self._idle = queue.SimpleQueue()
+        self._pool.close()
 
-    @contextmanager
-    def connection(self) -> Iterator[psycopg.Connection]:
+    def connection(self) -> AbstractContextManager[psycopg.Connection]:
         """An idle connection for the duration of the block; one the server closed is dropped."""
-        try:
-            conn = self._idle.get_nowait()
-        except queue.Empty:
-            conn = self._connect()
-            with self._lock:
-                self._all_connections.append(conn)
-        try:
-            yield conn
-        finally:
-            if conn.closed or conn.broken:
-                with self._lock:
-                    self._all_connections.remove(conn)
-            else:
-                self._idle.put(conn)
+        return self._pool.connection()
 
     def _execute(self, sql: str, params: Sequence[Any]) -> tuple[list[str], list[tuple]]:
         try:

@@ -6,16 +6,15 @@ between queries for any thread to take.
 from __future__ import annotations
 
 import json
-import queue
 import sqlite3
-import threading
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
 from cityar_import.errors import CityImportError
 from cityar_import.spatialite import connect_spatialite
+from cityar_store.connection_pool import ConnectionPool
 from cityar_store.damaged_database import is_damage, sqlite_failure
 from cityar_store.errors import StoreError
 from cityar_store.store_backend import SqlDatabase
@@ -55,31 +54,17 @@ class StoreConnection(SqlDatabase):
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._idle: queue.SimpleQueue[sqlite3.Connection] = queue.SimpleQueue()
-        self._all_connections: list[sqlite3.Connection] = []
-        self._lock = threading.Lock()
+        self._pool: ConnectionPool[sqlite3.Connection] = ConnectionPool(
+            lambda: connect_read_only(self.path)
+        )
 
     def close(self) -> None:
         """Close every connection."""
-        with self._lock:
-            for conn in self._all_connections:
-                conn.close()
-            self._all_connections.clear()
-            self._idle = queue.SimpleQueue()
+        self._pool.close()
 
-    @contextmanager
-    def connection(self) -> Iterator[sqlite3.Connection]:
+    def connection(self) -> AbstractContextManager[sqlite3.Connection]:
         """An idle connection for the duration of the block (sqlite3 errors pass through)."""
-        try:
-            conn = self._idle.get_nowait()
-        except queue.Empty:
-            conn = connect_read_only(self.path)
-            with self._lock:
-                self._all_connections.append(conn)
-        try:
-            yield conn
-        finally:
-            self._idle.put(conn)
+        return self._pool.connection()
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
         """All rows of ``sql`` as tuples."""
