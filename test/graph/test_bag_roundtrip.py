@@ -3,10 +3,6 @@ cityar_msgs type), and the recorder stopped with Ctrl-C leaves a complete bag.""
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -14,6 +10,7 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from cityar_testing.bag_fixtures import write_test_bag
+from cityar_testing.bag_replay import play_while_recording
 
 pytestmark = pytest.mark.graph
 
@@ -24,31 +21,10 @@ def test_play_record_round_trip(tmp_path: Path, ros_env: dict[str, str]) -> None
     source = tmp_path / "source"
     sent = write_test_bag(source, seconds=1.0)
     recorded = tmp_path / "recorded"
-    cityar = [sys.executable, "-m", "cityar_tracker.cli"]
-    recorder = subprocess.Popen(
-        [*cityar, "record", str(recorded), "--topics", *TOPICS],
-        env=ros_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+    play = play_while_recording(
+        source, recorded, TOPICS, ["--wait-subscribers", "20", "--quiet"], ros_env
     )
-    try:
-        play = subprocess.run(
-            [*cityar, "play", str(source), "--wait-subscribers", "20", "--quiet"],
-            env=ros_env,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert play.returncode == 0, play.stderr
-        time.sleep(1.0)
-        recorder.send_signal(signal.SIGINT)
-        out, _ = recorder.communicate(timeout=10)
-        assert recorder.returncode == 0, out
-    finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.wait()
+    assert play.returncode == 0, play.stderr
 
     got: dict[str, list[bytes]] = {t: [] for t in TOPICS}
     with AnyReader([recorded]) as reader:

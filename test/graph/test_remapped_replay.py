@@ -5,10 +5,6 @@ it gives the fixes it gives there."""
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from cityar_ros import topics
 from cityar_testing.bag_fixtures import copy_bag
+from cityar_testing.bag_replay import play_while_recording
 
 pytestmark = pytest.mark.graph
 
@@ -52,39 +49,23 @@ def test_a_renamed_sqlite3_recording_plays_as_the_original(
     rules = tmp_path / "remap.yaml"
     rules.write_text("/android/mag: /phone/imu/mag\n/cam/image/compressed: /wrong/in/the/file\n")
     recorded = tmp_path / "recorded"
-    cityar = [sys.executable, "-m", "cityar_tracker.cli"]
-    recorder = subprocess.Popen(
-        [*cityar, "record", str(recorded), "--topics", *CONTRACT],
-        env=ros_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        play = subprocess.run(
-            [
-                *cityar, "play", str(source), "--rate", "4", "--wait-subscribers", "20",
-                "--remap", "/android/imu:=/phone/imu/data_raw", "--remap-file", str(rules),
-                # The command line wins over the file.
-                "--remap", "/cam/image/compressed:=/phone/camera/image_raw/compressed",
-            ],
-            env=ros_env,
-            capture_output=True,
-            text=True,
-            timeout=90,
-        )  # fmt: skip
-        assert play.returncode == 0, play.stderr
-        assert "remapped /android/mag -> /phone/imu/mag" in play.stderr
-        # rcl never saw the rules as its own (deprecated) remap arguments.
-        assert "deprecated" not in play.stderr
-        time.sleep(1.0)
-        recorder.send_signal(signal.SIGINT)
-        out, _ = recorder.communicate(timeout=15)
-        assert recorder.returncode == 0, out
-    finally:
-        if recorder.poll() is None:
-            recorder.kill()
-            recorder.wait()
+    play = play_while_recording(
+        source,
+        recorded,
+        CONTRACT,
+        [
+            "--rate", "4", "--wait-subscribers", "20",
+            "--remap", "/android/imu:=/phone/imu/data_raw", "--remap-file", str(rules),
+            # The command line wins over the file.
+            "--remap", "/cam/image/compressed:=/phone/camera/image_raw/compressed",
+        ],
+        ros_env,
+        timeout_s=90,
+    )  # fmt: skip
+    assert play.returncode == 0, play.stderr
+    assert "remapped /android/mag -> /phone/imu/mag" in play.stderr
+    # rcl never saw the rules as its own (deprecated) remap arguments.
+    assert "deprecated" not in play.stderr
     sent = _messages(BAG, CONTRACT)
     got = _messages(recorded, CONTRACT)
     for topic in CONTRACT:

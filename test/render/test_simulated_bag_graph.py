@@ -3,10 +3,6 @@ and comes back from `cityar record` message for message, truth and custom types 
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -14,6 +10,7 @@ from rosbags.highlevel import AnyReader
 
 from cityar_sim.sim_world import box_room_world
 from cityar_sim.simulate import SimulationRequest, simulate_bag
+from cityar_testing.bag_replay import play_while_recording
 
 pytestmark = pytest.mark.graph
 
@@ -42,35 +39,10 @@ def test_simulated_bag_plays_into_the_graph(tmp_path: Path, ros_env: dict[str, s
     )
     sent = raw_by_topic(bag)
     recorded = tmp_path / "recorded"
-    cityar = [sys.executable, "-m", "cityar_tracker.cli"]
-    recorder = subprocess.Popen(
-        [*cityar, "record", str(recorded), "--topics", *TOPICS],
-        env=ros_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+    play = play_while_recording(
+        bag, recorded, TOPICS, ["--topics", *TOPICS, "--wait-subscribers", "20", "--quiet"], ros_env
     )
-    try:
-        play = subprocess.run(
-            [*cityar, "play", str(bag), "--topics", *TOPICS, "--wait-subscribers", "20", "--quiet"],
-            env=ros_env,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert play.returncode == 0, play.stderr
-        time.sleep(1.0)
-        recorder.send_signal(signal.SIGINT)
-        out, _ = recorder.communicate(timeout=10)
-        assert recorder.returncode == 0, out
-    finally:
-        if recorder.poll() is None:
-            recorder.terminate()
-            try:
-                recorder.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                recorder.kill()
-                recorder.wait()
+    assert play.returncode == 0, play.stderr
     got = raw_by_topic(recorded)
     for topic in TOPICS:
         back = got.get(topic, [])
