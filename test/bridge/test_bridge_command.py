@@ -25,6 +25,7 @@ def test_loopback_is_always_bound_and_wildcards_never():
         (["--host", "127.0.0.1", "--cert", "c.pem"], "--cert and --key together"),
         (["--host", "127.0.0.1", "--cert", "c.pem", "--key", "k.pem"], "cannot load certificate"),
         (["--host", "127.0.0.1", "--camera-info", "missing.yaml"], "cannot read missing.yaml"),
+        (["--host", "127.0.0.1", "--max-image-mpx", "0"], "--max-image-mpx must be above 0"),
     ],
 )
 def test_user_errors_exit_1_with_a_message(argv, message, tmp_path, monkeypatch, capsys):

@@ -17,6 +17,7 @@ from cityar_tracker.bridge.bridge_protocol import (
     BrowserSession,
     ClockOffsetFilter,
     FixSample,
+    ImageRefusedError,
     ImageSample,
     ImuSample,
     MagSample,
@@ -354,3 +355,71 @@ def test_default_calibration_centres_the_principal_point():
     fx, _, cx, _, fy, cy = calibration.k[:6]
     assert (cx, cy) == (319.5, 239.5) and fx == fy
     assert 2 * math.degrees(math.atan(320 / fx)) == pytest.approx(66.0)
+
+
+def _with_size(jpeg: bytes, width: int, height: int) -> bytes:
+    sof = jpeg.index(b"\xff\xc0")
+    return jpeg[: sof + 5] + np.array([height, width], ">u2").tobytes() + jpeg[sof + 9 :]
+
+
+@pytest.mark.parametrize(
+    ("jpeg", "reason"),
+    [
+        (_with_size(_jpeg(8, 8), 65000, 65000), "pixel_budget"),
+        (_with_size(_jpeg(8, 8), 7680, 4320), "pixel_budget"),
+        (_jpeg()[:-40], "truncated_image"),
+        (_with_size(_jpeg(8, 8), 8, 0), "empty_image"),
+        (b"\xff\xd8" + bytes(40), "undecodable"),
+    ],
+)
+def test_refused_images_name_their_reason_from_the_header(jpeg: bytes, reason: str):
+    session = _session()
+    frame = JPEG_MAGIC + np.array([T0_MS], "<f8").tobytes() + jpeg
+    with pytest.raises(ImageRefusedError) as refused:
+        session.handle_binary(frame, RECV_NS)
+    assert refused.value.reason == reason
+    session.counters.drop_error(refused.value)
+    assert session.counters.dropped == {f"image {reason}": 1}
+
+
+def test_the_bridge_pixel_budget_is_a_session_setting():
+    frame = JPEG_MAGIC + np.array([T0_MS], "<f8").tobytes() + _with_size(_jpeg(8, 8), 7680, 4320)
+    (image,) = BrowserSession(pixel_budget=40_000_000).handle_binary(frame, RECV_NS)
+    assert (image.width_px, image.height_px) == (7680, 4320)
+
+
+def test_sensorlogger_counts_a_refused_camera_image_by_reason():
+    t = int(T0_MS * 1e6)
+    bomb = base64.b64encode(_with_size(_jpeg(8, 8), 65000, 65000)).decode()
+    _device, payload = parse_sensorlogger_body(
+        _push([{"name": "camera", "time": t, "values": {"image": bomb}}])
+    )
+    session = SensorLoggerSession()
+    assert session.handle_payload(payload, RECV_NS) == []
+    assert session.counters.dropped == {"image pixel_budget": 1}
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        # Found by the fuzz bench: json.loads raises ValueError past 4300 digits, and float()
+        # OverflowError for an integer beyond its range; both escaped as other errors.
+        '{"type": "mag", "t": ' + "9" * 5000 + ', "v": [1, 2, 3]}',
+        "1" * 5000,
+        '{"type": "mag", "t": 1765000000000, "v": [' + "1" * 400 + ", 0, 0]}",
+        '{"type": "fix", "t": ' + "1" * 400 + ', "lat": 1, "lon": 2, "acc": 3}',
+    ],
+)
+def test_huge_integers_are_malformed_not_a_crash(text: str):
+    with pytest.raises(TrackerError):
+        _session().handle_text(text, RECV_NS)
+
+
+def test_a_push_with_a_huge_integer_is_malformed_not_a_crash():
+    with pytest.raises(TrackerError, match="not JSON"):
+        parse_sensorlogger_body(b'{"payload": [], "n": ' + b"7" * 5000 + b"}")
+    t = int(T0_MS * 1e6)
+    entry = {"name": "magnetometer", "time": t, "values": {"x": 10**400, "y": 0, "z": 0}}
+    session = SensorLoggerSession()
+    assert session.handle_payload([entry], RECV_NS) == []
+    assert session.counters.dropped == {"malformed": 1}

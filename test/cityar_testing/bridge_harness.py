@@ -25,6 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cityar_testing.y4m_video import write_y4m
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 _URL_LINE = re.compile(r"cityar bridge: open (https://\S+?):(\d+)/\?token=(\S+)")
 
@@ -233,18 +235,17 @@ def stamp_ns(msg) -> int:
 
 def write_door_clip(path: Path, width: int = 640, height: int = 480, frames: int = 20) -> None:
     """A short Y4M clip of a drawn door on a facade, the door sliding a little per frame."""
-    header = f"YUV4MPEG2 W{width} H{height} F15:1 Ip A1:1 C420jpeg\n".encode()
-    with path.open("wb") as f:
-        f.write(header)
-        for i in range(frames):
-            image = np.full((height, width, 3), (170, 190, 205), np.uint8)  # plaster, BGR
-            x0 = width // 2 - width // 10 + 2 * i
-            y0 = height // 4
-            cv2.rectangle(image, (x0, y0), (x0 + width // 5, height - 10), (40, 60, 110), -1)
-            cv2.rectangle(image, (x0, y0), (x0 + width // 5, height - 10), (20, 20, 20), 4)
-            cv2.circle(image, (x0 + width // 5 - 15, (y0 + height) // 2), 6, (30, 200, 230), -1)
-            f.write(b"FRAME\n")
-            f.write(cv2.cvtColor(image, cv2.COLOR_BGR2YUV_I420).tobytes())
+
+    def drawn(i: int) -> np.ndarray:
+        image = np.full((height, width, 3), (170, 190, 205), np.uint8)  # plaster, BGR
+        x0 = width // 2 - width // 10 + 2 * i
+        y0 = height // 4
+        cv2.rectangle(image, (x0, y0), (x0 + width // 5, height - 10), (40, 60, 110), -1)
+        cv2.rectangle(image, (x0, y0), (x0 + width // 5, height - 10), (20, 20, 20), 4)
+        cv2.circle(image, (x0 + width // 5 - 15, (y0 + height) // 2), 6, (30, 200, 230), -1)
+        return image
+
+    write_y4m(path, (drawn(i) for i in range(frames)), fps=15.0)
 
 
 class Chromium:

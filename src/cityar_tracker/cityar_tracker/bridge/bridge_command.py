@@ -19,7 +19,11 @@ import sys
 import threading
 from pathlib import Path
 
-from cityar_tracker.bridge.bridge_protocol import MotionConvention, load_calibration_yaml
+from cityar_tracker.bridge.bridge_protocol import (
+    BRIDGE_PIXEL_BUDGET,
+    MotionConvention,
+    load_calibration_yaml,
+)
 from cityar_tracker.errors import TrackerError
 
 NODE_NAME = "phone_bridge"
@@ -58,6 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-connections", type=int, default=16, help="concurrent page connections"
+    )
+    parser.add_argument(
+        "--max-image-mpx",
+        type=float,
+        default=BRIDGE_PIXEL_BUDGET / 1e6,
+        help="largest camera frame passed on, megapixels (read from the JPEG header; "
+        "default 4K UHD)",
     )
     parser.add_argument("--no-qr", action="store_true", help="print the URL only")
 
@@ -125,6 +136,8 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
     from cityar_tracker.bridge.bridge_publisher import PhonePublisher
     from cityar_tracker.bridge.bridge_server import BridgeServer, BridgeSettings
 
+    if not args.max_image_mpx > 0:
+        raise TrackerError(f"--max-image-mpx must be above 0, got {args.max_image_mpx}")
     hosts = bind_hosts(args.host)
     context = _ssl_context(args, hosts)
     calibration = None
@@ -146,6 +159,7 @@ async def _serve(args: argparse.Namespace, ros_args: list[str]) -> int:
         motion_convention=convention,
         sensorlogger_ios=args.sensorlogger_ios,
         max_connections=args.max_connections,
+        max_image_pixels=int(args.max_image_mpx * 1e6),
     )
     apply_to_current_process()
     # asyncio owns SIGINT/SIGTERM: rclpy's own handler would leave the server running.

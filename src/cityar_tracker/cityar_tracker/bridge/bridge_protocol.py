@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-from cityar_ros.input_validation import compressed_image_problem, image_header
+from cityar_ros.input_validation import DropReason, compressed_image_problem, image_header
 from cityar_ros.quaternion import multiply_wxyz
 from cityar_tracker.errors import TrackerError
 
@@ -176,9 +176,15 @@ class TokenBucket:
 
 def _number(obj: dict, key: str) -> float:
     value = obj.get(key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise TrackerError(f"field {key!r} must be a finite number, got {value!r}")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TrackerError(f"field {key!r} must be a finite number, got {value!r:.40}")
+    try:
+        number = float(value)
+    except OverflowError:  # a JSON integer beyond float's range
+        number = math.inf
+    if not math.isfinite(number):
+        raise TrackerError(f"field {key!r} must be a finite number, got {value!r:.40}")
+    return number
 
 
 def _optional_number(obj: dict, key: str) -> float | None:
@@ -225,14 +231,38 @@ def device_orientation_to_quaternion_wxyz(
     return _unit_quaternion_wxyz(*q)
 
 
-def jpeg_size(jpeg: bytes) -> tuple[int, int]:
+# Largest frame the bridge passes on (4K UHD): every camera node decodes each frame, so one phone
+# must not make them decode the validation layer's 50 Mpx at its message rate.
+BRIDGE_PIXEL_BUDGET = 3840 * 2160
+# A whole JPEG ends with EOI; encoders may pad a few bytes after it.
+_JPEG_EOI = b"\xff\xd9"
+_JPEG_TAIL_BYTES = 16
+
+
+class ImageRefusedError(TrackerError):
+    """A JPEG whose header says it must not be passed on: ``reason`` is the validation layer's
+    (``pixel_budget``, ``truncated_image``, ``empty_image``, ``undecodable``)."""
+
+    def __init__(self, reason: DropReason) -> None:
+        super().__init__(f"image refused: {reason}")
+        self.reason = reason
+
+
+def jpeg_size(jpeg: bytes, pixel_budget: int = BRIDGE_PIXEL_BUDGET) -> tuple[int, int]:
     """(width, height) in pixels of a JPEG, read from its header only by the nodes' validation
-    layer (``cityar_ros.input_validation``): an empty, cut-off or non-JPEG payload, or one over
-    the pixel budget (a decompression bomb), raises TrackerError naming the reason."""
-    problem = compressed_image_problem("jpeg", jpeg)
-    head = image_header(jpeg) if problem is None else None
-    if head is None or head.kind != "jpeg":
-        raise TrackerError(f"image payload is no usable JPEG: {problem or 'not a JPEG'}")
+    layer (``cityar_ros.input_validation``), never decoded. A payload that is no JPEG at all
+    raises TrackerError; a JPEG that is empty, cut off (its header, or no end-of-image marker) or
+    over ``pixel_budget`` (px; a decompression bomb) raises :class:`ImageRefusedError`."""
+    problem = compressed_image_problem("jpeg", jpeg, pixel_budget)
+    if problem is DropReason.UNKNOWN_ENCODING or not jpeg.startswith(b"\xff\xd8"):
+        raise TrackerError("image payload is not a JPEG")
+    if problem is not None:
+        raise ImageRefusedError(problem)
+    if _JPEG_EOI not in jpeg[-_JPEG_TAIL_BYTES:]:
+        raise ImageRefusedError(DropReason.TRUNCATED_IMAGE)
+    head = image_header(jpeg)
+    if head is None:
+        raise ImageRefusedError(DropReason.UNDECODABLE)
     return head.width, head.height
 
 
@@ -268,12 +298,17 @@ class SessionCounters:
     def drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
+    def drop_error(self, error: TrackerError) -> None:
+        """Count a message the protocol refused: an image by its reason, else ``malformed``."""
+        self.drop(f"image {error.reason}" if isinstance(error, ImageRefusedError) else "malformed")
+
 
 class BrowserSession:
     """State of one page connection: clock offset, motion convention, sensor pairing.
 
     When the Generic Sensor API streams an accelerometer, DeviceMotion duplicates it at another
     rate: the session then drops DeviceMotion for ``generic_hold_s`` after each generic sample.
+    Camera frames over ``pixel_budget`` (px) are refused (:func:`jpeg_size`).
     """
 
     def __init__(
@@ -281,7 +316,9 @@ class BrowserSession:
         convention: MotionConvention | None = None,
         clock: ClockOffsetFilter | None = None,
         generic_hold_s: float = 1.0,
+        pixel_budget: int = BRIDGE_PIXEL_BUDGET,
     ) -> None:
+        self.pixel_budget = pixel_budget
         self.convention_override = convention
         self.convention = convention or MotionConvention.W3C
         self.clock = clock or ClockOffsetFilter()
@@ -299,7 +336,8 @@ class BrowserSession:
         """Samples of one JSON text frame; raises TrackerError for a malformed one."""
         try:
             msg = json.loads(text)
-        except (json.JSONDecodeError, RecursionError):
+        except (ValueError, RecursionError):
+            # ValueError: JSONDecodeError, and an integer past Python's 4300-digit limit.
             raise TrackerError("not JSON") from None
         if not isinstance(msg, dict):
             raise TrackerError("message must be a JSON object")
@@ -317,7 +355,7 @@ class BrowserSession:
         if not math.isfinite(phone_ms):
             raise TrackerError("binary frame with a non-finite time")
         jpeg = bytes(data[_BINARY_HEADER_BYTES:])
-        width_px, height_px = jpeg_size(jpeg)
+        width_px, height_px = jpeg_size(jpeg, self.pixel_budget)
         return [ImageSample(self._stamp(float(phone_ms), recv_ns), jpeg, width_px, height_px)]
 
     def _hello(self, msg: dict, recv_ns: int) -> list[Sample]:
@@ -435,7 +473,8 @@ def parse_sensorlogger_body(body: bytes) -> tuple[str, list]:
     """(deviceId, payload entries) of one Sensor Logger HTTP push; raises for a malformed body."""
     try:
         batch = json.loads(body)
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+    except (ValueError, RecursionError):
+        # ValueError: JSONDecodeError, UnicodeDecodeError, an integer past 4300 digits.
         raise TrackerError("Sensor Logger body is not JSON") from None
     payload = batch.get("payload") if isinstance(batch, dict) else None
     if not isinstance(payload, list):
@@ -451,8 +490,14 @@ class SensorLoggerSession:
     gravity are then negated relative to Android (awesome-sensor-logger COORDINATES.md).
     """
 
-    def __init__(self, ios: bool = False, clock: ClockOffsetFilter | None = None) -> None:
+    def __init__(
+        self,
+        ios: bool = False,
+        clock: ClockOffsetFilter | None = None,
+        pixel_budget: int = BRIDGE_PIXEL_BUDGET,
+    ) -> None:
         self.ios = ios
+        self.pixel_budget = pixel_budget
         self.clock = clock or ClockOffsetFilter()
         self._imu = _ImuAssembler()
         self._user_accel: tuple[int, tuple[float, float, float]] | None = None
@@ -470,8 +515,8 @@ class SensorLoggerSession:
         for entry in entries:
             try:
                 samples += self._entry(entry, recv_ns)
-            except TrackerError:
-                self.counters.drop("malformed")
+            except TrackerError as err:
+                self.counters.drop_error(err)
         self.counters.count_samples(samples)
         return samples
 
@@ -519,7 +564,7 @@ class SensorLoggerSession:
                 jpeg = base64.b64decode(values["image"], validate=True)
             except ValueError:
                 raise TrackerError("camera: image is not base64") from None
-            width_px, height_px = jpeg_size(jpeg)
+            width_px, height_px = jpeg_size(jpeg, self.pixel_budget)
             return [ImageSample(stamp_ns, jpeg, width_px, height_px)]
         # Not used: battery, barometer, ... and "orientation", whose reference frame is
         # x-north (not ENU) with yaw conventions that differ between iOS and Android.

@@ -2,9 +2,15 @@
 
 aiohttp, no ROS: received messages become samples (``bridge_protocol``) handed to a
 :class:`SampleSink` (the ROS publisher in production). Security at the door: every data endpoint
-wants the pairing token (missing → 401, wrong → 403, before any WebSocket upgrade), a browser's
-``Origin`` must be the bridge itself, messages have a size cap and clients a rate limit, and only
-the addresses given are bound. A bad message is dropped and counted, never fatal.
+wants the pairing token (missing → 401, wrong → 403, before any WebSocket upgrade; an address
+that keeps guessing waits, 429: ``pairing_backoff``), a browser's ``Origin`` must be the bridge
+itself, messages have a size cap (checked on the frame's or request's declared length, before its
+payload is read) and clients a rate limit, and only the addresses given are bound. A bad message
+is dropped and counted, never fatal; an image is refused on its header (never decoded here) and
+counted by the validation layer's reason. A client that does not read its reports is not sent
+more while its backlog is over ``report_backlog_bytes``, and is cut off after
+``slow_client_close_s`` of that; connection slots are taken before the upgrade, so a storm of
+concurrent connects cannot pass ``max_connections``.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ import asyncio
 import contextlib
 import hmac
 import itertools
+import math
+import socket
 import ssl
 import time
 from collections.abc import Sequence
@@ -25,6 +33,7 @@ from urllib.parse import urlsplit
 from aiohttp import WebSocketError, WSCloseCode, WSMsgType, web
 
 from cityar_tracker.bridge.bridge_protocol import (
+    BRIDGE_PIXEL_BUDGET,
     BrowserSession,
     MotionConvention,
     Sample,
@@ -33,6 +42,7 @@ from cityar_tracker.bridge.bridge_protocol import (
     TokenBucket,
     parse_sensorlogger_body,
 )
+from cityar_tracker.bridge.pairing_backoff import PairingBackoff
 from cityar_tracker.errors import TrackerError
 
 WEB_DIR = Path(str(files("cityar_tracker.bridge") / "web"))
@@ -70,6 +80,21 @@ class BridgeSettings:
     sensorlogger_ios: bool = False
     stats_interval_s: float = 1.0
     max_connections: int = 16
+    # Largest camera frame passed on, px (bridge_protocol.BRIDGE_PIXEL_BUDGET: 4K UHD).
+    max_image_pixels: int = BRIDGE_PIXEL_BUDGET
+    heartbeat_s: float = 15.0
+    # Unsent bytes (TLS and transport buffers) past which a client gets no report.
+    report_backlog_bytes: int = 64 * 1024
+    # The kernel's send buffer per WebSocket: a page only gets reports, and autotuning would let
+    # a page that never reads hold megabytes of them in the kernel.
+    socket_send_buffer_bytes: int = 64 * 1024
+    # A client over that backlog this long is no reader: it is cut off and its slot freed.
+    slow_client_close_s: float = 10.0
+    # Wrong pairing tokens per address before the back-off (pairing_backoff), its first wait
+    # and its ceiling.
+    free_token_failures: int = 5
+    token_backoff_base_s: float = 1.0
+    token_backoff_max_s: float = 60.0
 
 
 @dataclass
@@ -80,6 +105,10 @@ class _Client:
     connected_ns: int = field(default_factory=time.time_ns)
     clock_offset_ns: int | None = None
     open: bool = True
+    reports_sent: int = 0
+    reports_skipped: int = 0
+    # The largest unsent backlog seen right after a report was queued, bytes.
+    backlog_max_bytes: int = 0
 
     def as_json(self) -> dict:
         return {
@@ -89,7 +118,16 @@ class _Client:
             "samples": dict(self.counters.samples),
             "dropped": dict(self.counters.dropped),
             "clock_offset_ns": self.clock_offset_ns,
+            "reports_sent": self.reports_sent,
+            "reports_skipped": self.reports_skipped,
+            "backlog_max_bytes": self.backlog_max_bytes,
         }
+
+
+def _unsent_bytes(transport: asyncio.Transport) -> int:
+    """Bytes written to ``transport`` and not yet handed to the kernel (TLS included); 0 once it
+    is closing (a closed TLS transport has no buffer left to ask)."""
+    return 0 if transport.is_closing() else transport.get_write_buffer_size()
 
 
 class BridgeServer:
@@ -104,6 +142,11 @@ class BridgeServer:
         self._sensorlogger: dict[str, tuple[SensorLoggerSession, int]] = {}
         self._push_buckets: dict[str, TokenBucket] = {}
         self._refused: dict[str, int] = {}
+        self._backoff = PairingBackoff(
+            free_failures=settings.free_token_failures,
+            base_s=settings.token_backoff_base_s,
+            max_s=settings.token_backoff_max_s,
+        )
         self._runner: web.AppRunner | None = None
         self.app = web.Application(client_max_size=settings.max_push_bytes)
         self.app.router.add_get("/", self._static)
@@ -141,24 +184,43 @@ class BridgeServer:
             self._runner = None
 
     def stats(self) -> dict:
-        """Counters of every client seen, and of refused requests by reason."""
+        """Counters of every client seen, of refused requests by reason, and of what is held now
+        (open WebSockets, addresses in the token back-off)."""
         return {
             "clients": {str(cid): c.as_json() for cid, c in self._clients.items()},
             "refused": dict(self._refused),
+            "open_sockets": len(self._sockets),
+            "backoff_remotes": self._backoff.remotes,
         }
 
     def _refuse(
-        self, reason: str, error: type[web.HTTPException], detail: str = ""
+        self,
+        reason: str,
+        error: type[web.HTTPException],
+        detail: str = "",
+        headers: dict[str, str] | None = None,
     ) -> web.HTTPException:
         self._refused[reason] = self._refused.get(reason, 0) + 1
-        return error(text=f"{reason}{': ' + detail if detail else ''}\n")
+        return error(text=f"{reason}{': ' + detail if detail else ''}\n", headers=headers)
 
     def _authorize(self, request: web.Request) -> None:
+        remote = str(request.remote)
+        now_ns = time.monotonic_ns()
+        wait_s = self._backoff.retry_after_s(remote, now_ns)
+        if wait_s > 0:
+            raise self._refuse(
+                "token back-off",
+                web.HTTPTooManyRequests,
+                f"too many wrong pairing tokens, retry in {wait_s:.1f} s",
+                {"Retry-After": str(math.ceil(wait_s))},
+            )
         token = request.query.get("token")
         if not token:
             raise self._refuse("missing token", web.HTTPUnauthorized)
         if not hmac.compare_digest(token.encode(), self.settings.token.encode()):
+            self._backoff.failed(remote, now_ns)
             raise self._refuse("wrong token", web.HTTPForbidden)
+        self._backoff.succeeded(remote)
         origin = request.headers.get("Origin")
         if origin is not None and urlsplit(origin).netloc != request.host:
             raise self._refuse("foreign origin", web.HTTPForbidden)
@@ -189,21 +251,39 @@ class BridgeServer:
         if len(self._sockets) >= self.settings.max_connections:
             raise self._refuse("too many connections", web.HTTPServiceUnavailable)
         ws = web.WebSocketResponse(
-            max_msg_size=self.settings.max_message_bytes, heartbeat=15.0, compress=False
+            max_msg_size=self.settings.max_message_bytes,
+            heartbeat=self.settings.heartbeat_s,
+            compress=False,
         )
-        await ws.prepare(request)
-        session = BrowserSession(convention=self.settings.motion_convention)
-        client = self._register("browser", request, session.counters)
-        bucket = TokenBucket(self.settings.rate_hz, self.settings.burst)
+        # The slot is taken before the handshake's await: concurrent connects see it taken.
         self._sockets.add(ws)
-        reporter = asyncio.create_task(self._report(ws, client))
         try:
-            await self._receive(ws, session, client, bucket)
+            await ws.prepare(request)
+            self._limit_send_buffer(request.transport)
+            session = BrowserSession(
+                convention=self.settings.motion_convention,
+                pixel_budget=self.settings.max_image_pixels,
+            )
+            client = self._register("browser", request, session.counters)
+            bucket = TokenBucket(self.settings.rate_hz, self.settings.burst)
+            reporter = asyncio.create_task(self._report(ws, client, request.transport))
+            try:
+                await self._receive(ws, session, client, bucket)
+            finally:
+                reporter.cancel()
+                client.open = False
+                with contextlib.suppress(asyncio.CancelledError):
+                    await reporter
         finally:
-            reporter.cancel()
-            client.open = False
             self._sockets.discard(ws)
         return ws
+
+    def _limit_send_buffer(self, transport: asyncio.Transport | None) -> None:
+        sock = None if transport is None else transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(
+                socket.SOL_SOCKET, socket.SO_SNDBUF, self.settings.socket_send_buffer_bytes
+            )
 
     async def _receive(
         self,
@@ -238,29 +318,53 @@ class BridgeServer:
                     samples = session.handle_binary(msg.data, recv_ns)
                 else:
                     continue
-            except TrackerError:
-                counters.drop("malformed")
+            except TrackerError as err:
+                counters.drop_error(err)
                 continue
             client.clock_offset_ns = session.clock.offset_ns
             counters.count_samples(samples)
             if samples:
                 self.sink.publish(samples)
 
-    async def _report(self, ws: web.WebSocketResponse, client: _Client) -> None:
-        """Tell the page what arrived, so it can show the bridge's side of the rates."""
+    async def _report(
+        self, ws: web.WebSocketResponse, client: _Client, transport: asyncio.Transport | None
+    ) -> None:
+        """Tell the page what arrived, so it can show the bridge's side of the rates; a page that
+        does not read gets no more until its backlog drains, and is cut off if it never does."""
+        settings = self.settings
+        stuck_since: float | None = None
         while not ws.closed:
-            await asyncio.sleep(self.settings.stats_interval_s)
-            if ws.closed:
+            await asyncio.sleep(settings.stats_interval_s)
+            if ws.closed or transport is None or transport.is_closing():
                 return
+            if _unsent_bytes(transport) > settings.report_backlog_bytes:
+                client.reports_skipped += 1
+                now = time.monotonic()
+                stuck_since = now if stuck_since is None else stuck_since
+                if now - stuck_since > settings.slow_client_close_s:
+                    client.counters.drop("slow client")
+                    transport.abort()
+                    return
+                continue
+            stuck_since = None
             report = client.as_json()
-            with contextlib.suppress(ConnectionError):
-                await ws.send_json(
-                    {"type": "stats", "samples": report["samples"], "dropped": report["dropped"]}
-                )
+            message = {"type": "stats", "samples": report["samples"], "dropped": report["dropped"]}
+            try:
+                # Under the backlog cap the send only waits for a drain that a reader allows.
+                await asyncio.wait_for(ws.send_json(message), settings.slow_client_close_s)
+            except ConnectionError:
+                return  # closed meanwhile (by the page, or the heartbeat): nothing to report to
+            except TimeoutError:
+                client.counters.drop("slow client")
+                transport.abort()
+                return
+            client.reports_sent += 1
+            client.backlog_max_bytes = max(client.backlog_max_bytes, _unsent_bytes(transport))
 
     async def _close_sockets(self, _app: web.Application) -> None:
         for ws in list(self._sockets):
-            await ws.close(code=WSCloseCode.GOING_AWAY, message=b"bridge stopping")
+            if ws.prepared:  # a slot taken by a handshake still under way has nothing to close
+                await ws.close(code=WSCloseCode.GOING_AWAY, message=b"bridge stopping")
 
     async def _sensorlogger_push(self, request: web.Request) -> web.StreamResponse:
         self._authorize(request)
@@ -270,11 +374,14 @@ class BridgeServer:
         )
         if not bucket.allow(time.time_ns()):
             raise self._refuse("push rate limit", web.HTTPTooManyRequests)
+        declared = request.content_length
+        if declared is not None and declared > self.settings.max_push_bytes:
+            # Refused on the declared length: not a byte of the body is buffered.
+            raise self._oversize_push(declared)
         try:
             body = await request.read()
         except web.HTTPRequestEntityTooLarge:
-            self._refused["oversize push"] = self._refused.get("oversize push", 0) + 1
-            raise
+            raise self._oversize_push(None) from None
         recv_ns = time.time_ns()
         try:
             device_id, payload = parse_sensorlogger_body(body)
@@ -287,13 +394,24 @@ class BridgeServer:
             self.sink.publish(samples)
         return web.json_response({"accepted": len(samples)})
 
+    def _oversize_push(self, declared_bytes: int | None) -> web.HTTPException:
+        self._refused["oversize push"] = self._refused.get("oversize push", 0) + 1
+        return web.HTTPRequestEntityTooLarge(
+            max_size=self.settings.max_push_bytes,
+            actual_size=declared_bytes or self.settings.max_push_bytes + 1,
+            # The unread body stays on the wire: the connection cannot carry another request.
+            headers={"Connection": "close"},
+        )
+
     def _sensorlogger_session(
         self, device: str, request: web.Request
     ) -> tuple[SensorLoggerSession, int]:
         if device not in self._sensorlogger:
             if len(self._sensorlogger) >= _MAX_SENSORLOGGER_DEVICES:
                 raise self._refuse("too many push devices", web.HTTPTooManyRequests)
-            session = SensorLoggerSession(ios=self.settings.sensorlogger_ios)
+            session = SensorLoggerSession(
+                ios=self.settings.sensorlogger_ios, pixel_budget=self.settings.max_image_pixels
+            )
             self._register("sensorlogger", request, session.counters)
             self._sensorlogger[device] = (session, max(self._clients))
         return self._sensorlogger[device]
