@@ -22,8 +22,15 @@ import numpy as np
 import psutil
 import pytest
 
-from cityar_render.overlay import OverlayRenderer, OverlayStyle
-from cityar_render.renderer import Lighting
+from cityar_render.overlay import (
+    XRAY_OCCLUDER_CLASSES,
+    OverlayRenderer,
+    OverlayStyle,
+    composite_edges,
+    composite_shaded,
+    composite_xray,
+)
+from cityar_render.renderer import Frame, Lighting, depth_from_window
 from cityar_ros.camera_model import CameraModel
 from cityar_store.scene import MeshBatch, Scene
 from cityar_testing.overlay_scenes import scene_of_batches
@@ -192,17 +199,106 @@ def test_bench_overlay() -> None:
         f"{FRAMES} frames each, load average {psutil.getloadavg()[0]:.1f}"
     )
     print(
-        f"{'scene, size':>20} {'pipeline':>16} {'fps':>6} {'mean ms':>8} {'p95 ms':>7} "
-        f"{'best ms':>7} {'CPU ms':>7} {'covered':>7} {'RSS MiB':>8}"
+        f"{'scene, size':>20} {'pipeline':>16} {'fps':>6} {'mean ms':>8} {'median':>7} "
+        f"{'p95 ms':>7} {'best ms':>7} {'CPU ms':>7} {'covered':>7} {'RSS MiB':>8}"
     )
     for row in rows:
         size, name, wall, cpu, cov = row[:5]
         memory = f"{row[6]:8.0f}" if len(row) > 5 else ""
         print(
             f"{size:>20} {name:>16} {1.0 / wall.mean():>6.1f} {1e3 * wall.mean():>8.1f} "
-            f"{1e3 * np.percentile(wall, 95):>7.1f} {1e3 * wall.min():>7.1f} "
+            f"{1e3 * np.median(wall):>7.1f} {1e3 * np.percentile(wall, 95):>7.1f} "
+            f"{1e3 * wall.min():>7.1f} "
             f"{1e3 * cpu.mean():>7.1f} {cov:>7.0%} {memory}"
         )
+
+
+@pytest.mark.timeout(1200)
+def test_bench_overlay_stages() -> None:
+    """Where a 1280×720 overlay frame's time goes, per scene (median ms over the same poses):
+    the rendering with its read-back (the read waits for llvmpipe's rasterizer, so this is
+    vertex work, rasterisation and the copies together), the depth buffer turned into metres,
+    the x-ray's second rendering (the non-hull objects), and each style's compositing alone."""
+    light = Lighting(to_light_map=(0.3, -0.5, 0.8))
+    width, height = 1280, 720
+    camera_rgb = np.random.default_rng(1).integers(0, 255, (height, width, 3), np.uint8)
+    print(f"\noverlay stages at {width}x{height}, median ms over {FRAMES} frames")
+    print(
+        f"{'scene':>9} {'render+read':>11} {'depth_m':>7} {'inner render':>12} "
+        f"{'shaded':>6} {'edges':>6} {'xray':>6} {'load':>5}"
+    )
+    for scene_name, scene in (("canyon", _canyon_scene()), ("scattered", _scattered_scene())):
+        ms = _stage_ms(scene, camera_rgb, light)
+        print(
+            f"{scene_name:>9} {ms['render']:>11.1f} {ms['depth']:>7.1f} {ms['inner']:>12.1f} "
+            f"{ms['shaded']:>6.1f} {ms['edges']:>6.1f} {ms['xray']:>6.1f} "
+            f"{psutil.getloadavg()[0]:>5.1f}"
+        )
+
+
+def _stage_ms(scene: Scene, camera_rgb: np.ndarray, light: Lighting) -> dict[str, float]:
+    """Median ms of each stage of :func:`test_bench_overlay_stages` for one scene."""
+    height, width = camera_rgb.shape[:2]
+    hull = np.array([c in XRAY_OCCLUDER_CLASSES for c in scene.object_classes], bool)
+    with (
+        OverlayRenderer(_camera(width, height)) as overlay,
+        OverlayRenderer(_camera(width, height)) as inner_overlay,
+    ):
+        overlay.set_scene(scene)
+        has_inner = not hull.all()
+        if has_inner:
+            inner_overlay.set_scene(_keep_objects(scene, ~hull))
+        frames = [overlay.render(_pose(i), light) for i in range(FRAMES)]
+        inners = [
+            inner_overlay.render(_pose(i), light) if has_inner else None for i in range(FRAMES)
+        ]
+        times = {
+            "render": _timed(lambda i: overlay.render(_pose(i), light), FRAMES)[0],
+            "depth": _timed(lambda i: depth_from_window_of(frames[i % FRAMES]), FRAMES)[0],
+            "inner": _timed(lambda i: inner_overlay.render(_pose(i), light), FRAMES)[0]
+            if has_inner
+            else np.zeros(1),
+        }
+        # Frame.depth_m is cached: computed here, so the compositing below is timed alone.
+        for frame in frames + [f for f in inners if f is not None]:
+            assert frame.depth_m.shape == (height, width)
+        p = overlay.params
+        times["shaded"] = _timed(
+            lambda i: composite_shaded(camera_rgb, frames[i % FRAMES], p), FRAMES
+        )[0]
+        times["edges"] = _timed(
+            lambda i: composite_edges(camera_rgb, frames[i % FRAMES], p), FRAMES
+        )[0]
+        times["xray"] = _timed(
+            lambda i: composite_xray(camera_rgb, frames[i % FRAMES], inners[i % FRAMES], hull, p),
+            FRAMES,
+        )[0]
+    return {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+
+
+def depth_from_window_of(frame: Frame) -> np.ndarray:
+    """The frame's depth in metres computed afresh (``Frame.depth_m`` caches it)."""
+    return depth_from_window(frame.window_depth, frame.ids, frame.near_m, frame.far_m)
+
+
+def _keep_objects(scene: Scene, keep_object: np.ndarray) -> Scene:
+    """``scene`` with only the triangles of the kept objects (what x-ray renders a second time)."""
+    meshes = []
+    for mesh in scene.batches:
+        kept = keep_object[np.asarray(mesh.triangle_object_index, np.int64)]
+        meshes.append(
+            dataclasses.replace(
+                mesh,
+                vertices_map_m=np.asarray(mesh.vertices_map_m)
+                .reshape(-1, 3, 3)[kept]
+                .reshape(-1, 3),
+                triangle_object_index=np.asarray(mesh.triangle_object_index)[kept],
+                st=None
+                if mesh.st is None
+                else np.asarray(mesh.st).reshape(-1, 3, 2)[kept].reshape(-1, 2),
+            )
+        )
+    return dataclasses.replace(scene, batches=meshes)
 
 
 @pytest.mark.timeout(1200)

@@ -146,7 +146,7 @@ def test_dangling_surface_data_reference_is_a_warning(tmp_path: Path) -> None:
     assert conn.execute("SELECT count(*) FROM appearances").fetchone() == (0,)
 
 
-def test_tex_coord_gen_is_counted_not_silently_dropped(tmp_path: Path) -> None:
+def test_tex_coord_gen_is_kept_and_generated(tmp_path: Path) -> None:
     texture = (
         "<app:surfaceDataMember><app:ParameterizedTexture><app:imageURI>wall.png</app:imageURI>"
         '<app:target uri="#p1"><app:TexCoordGen><app:worldToTexture>1 0 0 0 0 1 0 0 0 0 0 1'
@@ -156,7 +156,11 @@ def test_tex_coord_gen_is_counted_not_silently_dropped(tmp_path: Path) -> None:
     src = tmp_path / "gen.gml"
     src.write_text(_doc(_appearance("t", texture)))
     summary = import_files([src], tmp_path / "g.sqlite", progress=False)
-    assert any("TexCoordGen" in k for k in summary.files[0].skipped)
+    assert not any("TexCoordGen" in k for k in summary.files[0].skipped)
+    with sqlite3.connect(tmp_path / "g.sqlite") as conn:
+        (generators,) = conn.execute("SELECT count(*) FROM texture_coord_generators").fetchone()
+        (textured,) = conn.execute("SELECT count(*) FROM render_texture_coords").fetchone()
+    assert (generators, textured) == (1, 1)
 
 
 NS3 = (

@@ -26,12 +26,23 @@ from cityar_import.spatialite import connect_spatialite
 from cityar_tracker.cli import main
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "cityjson"
-STORED_TYPES = {"Building", "BuildingPart", "BuildingInstallation", "BuildingRoom", "TINRelief"}
+STORED_TYPES = {
+    "Building", "BuildingPart", "BuildingInstallation", "BuildingConstructiveElement",
+    "BuildingFurniture", "BuildingRoom", "TINRelief", "Bridge", "BridgePart",
+    "BridgeInstallation", "BridgeConstructiveElement", "BridgeRoom", "BridgeFurniture", "Tunnel",
+    "TunnelPart", "TunnelInstallation", "TunnelConstructiveElement", "TunnelHollowSpace",
+    "TunnelFurniture", "Road", "Railway", "Waterway", "TransportSquare", "PlantCover",
+    "SolitaryVegetationObject", "CityFurniture", "WaterBody", "LandUse", "GenericCityObject",
+    "OtherConstruction", "CityObjectGroup",
+}  # fmt: skip
 SEMANTIC_CLASSES = {
     "RoofSurface", "WallSurface", "GroundSurface", "ClosureSurface", "CeilingSurface",
     "InteriorWallSurface", "FloorSurface", "OuterCeilingSurface", "OuterFloorSurface", "Door",
-    "Window",
+    "Window", "TrafficArea", "AuxiliaryTrafficArea", "TransportationMarking",
+    "TransportationHole", "WaterSurface", "WaterGroundSurface", "WaterClosureSurface",
 }  # fmt: skip
+# CityJSON semantic surface types stored under their CityGML 3.0 names.
+STORED_AS = {"TransportationMarking": "Marking", "TransportationHole": "HoleSurface"}
 LEVELS = {
     "MultiSurface": 1,
     "CompositeSurface": 1,
@@ -83,20 +94,29 @@ SAMPLES: dict[str, dict[str, dict[str, int]]] = {
         "appearances": {"ParameterizedTexture": 74},
     },
     "dummy.json": {
-        "objects": {"CityModel": 1, "Building": 1},
-        "polygons": {"Building": 16},
+        "objects": {"CityModel": 1, "Building": 1, "SolitaryVegetationObject": 1},
+        "polygons": {"Building": 16, "SolitaryVegetationObject": 3},
         "appearances": {"X3DMaterial": 3, "ParameterizedTexture": 2},
-        "skipped": {"SolitaryVegetationObject": 1},
     },
     "corpus_cityjson_fake_complete.city.json": {
-        "objects": {"CityModel": 1, "BuildingPart": 1, "RoofSurface": 1, "Address": 1},
+        "objects": {
+            "CityModel": 1,
+            "BuildingPart": 1,
+            "RoofSurface": 1,
+            "Address": 1,
+            "SolitaryVegetationObject": 1,
+            "CityObjectGroup": 1,
+        },
         # The +PatioDoor surface (not stored) leaves its polygon with its parent RoofSurface.
-        "polygons": {"BuildingPart": 2, "RoofSurface": 3},
+        "polygons": {
+            "BuildingPart": 2,
+            "RoofSurface": 3,
+            "SolitaryVegetationObject": 3,
+            "CityObjectGroup": 1,
+        },
         "appearances": {"X3DMaterial": 2, "ParameterizedTexture": 1},
         "skipped": {
             "+NoiseBuilding": 1,
-            "SolitaryVegetationObject": 1,
-            "CityObjectGroup": 1,
             "semantic surface +PatioDoor (its polygons kept on its parent)": 1,
             "location of Address": 1,
         },
@@ -113,16 +133,67 @@ SAMPLES: dict[str, dict[str, dict[str, int]]] = {
         "skipped": {"+GenericCityObject": 1},
     },
     "multisurface_with_material.json": {
-        "objects": {"CityModel": 1},
-        "polygons": {},
-        "appearances": {},
-        "skipped": {"CityFurniture": 1},
+        "objects": {"CityModel": 1, "CityFurniture": 1},
+        "polygons": {"CityFurniture": 193},
+        "appearances": {"X3DMaterial": 5},
+        # Its material values index past the material list.
+        "skipped": {"material reference out of range": 193},
     },
     "corpus_geometry_instance.city.json": {
-        "objects": {"CityModel": 1},
+        "objects": {"CityModel": 1, "GenericCityObject": 1},
         "polygons": {},
         "appearances": {},
-        "skipped": {"GenericCityObject": 1},
+        "skipped": {"non-surface geometry template of a GeometryInstance": 2},
+    },
+    "all_feature_classes.city.json": {
+        "objects": {
+            "CityModel": 1,
+            "Bridge": 1,
+            "BridgePart": 1,
+            "BridgeConstructiveElement": 1,
+            "BridgeRoom": 1,
+            "GroundSurface": 1,
+            "RoofSurface": 1,
+            "WallSurface": 1,
+            "Tunnel": 1,
+            "HollowSpace": 1,
+            "Road": 1,
+            "TrafficArea": 1,
+            "AuxiliaryTrafficArea": 1,
+            "Marking": 1,
+            "Square": 1,
+            "WaterBody": 1,
+            "WaterSurface": 1,
+            "WaterGroundSurface": 1,
+            "PlantCover": 1,
+            "LandUse": 1,
+            "CityFurniture": 1,
+            "OtherConstruction": 1,
+            "CityObjectGroup": 1,
+        },
+        # The bridge's LOD1 solid is its own, its LOD2 surfaces its semantic surfaces'.
+        "polygons": {
+            "Bridge": 6,
+            "GroundSurface": 1,
+            "RoofSurface": 1,
+            "WallSurface": 4,
+            "BridgePart": 6,
+            "BridgeConstructiveElement": 1,
+            "BridgeRoom": 6,
+            "Tunnel": 6,
+            "HollowSpace": 6,
+            "TrafficArea": 1,
+            "AuxiliaryTrafficArea": 2,
+            "Marking": 1,
+            "Square": 1,
+            "WaterSurface": 1,
+            "WaterGroundSurface": 1,
+            "PlantCover": 1,
+            "LandUse": 1,
+            "CityFurniture": 6,
+            "OtherConstruction": 6,
+        },
+        "appearances": {},
     },
 }
 
@@ -140,8 +211,8 @@ def counted(batches: list[FeatureBatch]) -> tuple[Counter[str], Counter[str], Co
 
 
 def independent_counts(doc: dict) -> tuple[int, Counter[str]]:
-    """Surfaces of the stored object types, and their stored semantic surfaces by type, counted
-    from the JSON (no GeometryInstance in these samples' stored objects)."""
+    """Surfaces of the stored object types (a GeometryInstance: its template's), and their
+    stored semantic surfaces by type, counted from the JSON."""
     n_surfaces = 0
     semantic: Counter[str] = Counter()
 
@@ -152,11 +223,13 @@ def independent_counts(doc: dict) -> tuple[int, Counter[str]]:
         if obj["type"] not in STORED_TYPES:  # (a stored object under a skipped one is kept)
             continue
         for geom in obj.get("geometry", []):
+            if geom["type"] == "GeometryInstance":
+                geom = doc["geometry-templates"]["templates"][geom["template"]]
             if geom["type"] in LEVELS:
                 n_surfaces += surfaces(geom["boundaries"], LEVELS[geom["type"]])
                 for s in geom.get("semantics", {}).get("surfaces", []):
                     if s["type"] in SEMANTIC_CLASSES:
-                        semantic[s["type"]] += 1
+                        semantic[STORED_AS.get(s["type"], s["type"])] += 1
     return n_surfaces, semantic
 
 
@@ -173,7 +246,8 @@ def test_sample_counts(name: str) -> None:
     doc = json.loads((DATA / name).read_text())
     n_surfaces, semantic = independent_counts(doc)
     assert sum(polygons.values()) == n_surfaces
-    assert Counter({c: n for c, n in objects.items() if c in SEMANTIC_CLASSES}) == semantic
+    stored_semantic = SEMANTIC_CLASSES | set(STORED_AS.values())
+    assert Counter({c: n for c, n in objects.items() if c in stored_semantic}) == semantic
     assert reader.version == f"CityJSON {doc['version']}"
 
 
@@ -396,7 +470,11 @@ def test_hierarchy_openings_and_template_in_the_database(tmp_path: Path) -> None
     messages = dict(
         conn.execute("SELECT kind, count FROM import_messages WHERE kind LIKE 'skipped %'")
     )
-    assert messages == {"skipped SolitaryVegetationObject": 1}
+    assert messages == {}
+    tree = conn.execute(
+        "SELECT class, building_id = id FROM solitary_vegetation_objects"
+    ).fetchall()
+    assert tree == [("SolitaryVegetationObject", 1)]
 
 
 @pytest.mark.parametrize(

@@ -192,13 +192,13 @@ def test_empty_xlink_is_counted_dangling(tmp_path: Path) -> None:
 def test_unknown_elements_are_skipped_and_counted(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    odd = "<core:cityObjectMember><core:Tunnel gml:id='t'/></core:cityObjectMember>"
+    odd = "<core:cityObjectMember><core:NoSuchFeature gml:id='t'/></core:cityObjectMember>"
     src = tmp_path / "odd.gml"
     src.write_text(HEAD + odd + building("b1", SQUARE) + TAIL)
     db = tmp_path / "odd.sqlite"
     code, _ = _run(capsys, "import", str(src), "--db", str(db), "--no-progress")
     assert code == 0
-    assert ("skipped Tunnel", 1, None) in database_messages(db)
+    assert ("skipped NoSuchFeature", 1, None) in database_messages(db)
 
 
 def test_command_line_reports_position_without_traceback(tmp_path: Path) -> None:

@@ -2,7 +2,7 @@
 
 The expected counts are computed here, independently of the importer, by streaming each file with
 lxml and counting elements by namespace-agnostic local name (skipping the subtrees of top-level
-features the importer does not handle, e.g. a Bridge, whose polygons it rightly leaves out).
+features the importer does not handle, whose polygons it rightly leaves out).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ SAMPLES = [
     "b1_lod2_cs_w_sem.gml",
     "berlin_open_data_sample_data.citygml",
     "lod4_building_v2.gml",
+    "all_feature_classes_v2.gml",
 ]
 EXPECTED_SRID = {
     "LoD2_32_280_5657_1_NW.gml": 25832,

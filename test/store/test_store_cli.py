@@ -21,8 +21,9 @@ def test_select_json_contract(lod4_db: Path) -> None:
     out = json.loads(done.stdout)
     assert set(out) == {
         "case", "city_model", "building", "room", "objects", "polygons", "triangles",
-        "materials", "ms",
+        "materials", "features", "lod", "lods_drawn", "ms",
     }  # fmt: skip
+    assert out["lod"] == "highest" and out["lods_drawn"] == [4, 4]
     assert out["case"] == "in_room" and out["building"] == BUILDING and out["room"]
     assert out["polygons"] == 977 and out["triangles"] > out["polygons"]
 

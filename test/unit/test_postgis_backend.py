@@ -1,7 +1,7 @@
-"""The PostGIS backend through the command line and at its boundaries: ``cityar import`` and
-``cityar query`` with a ``postgresql://`` URL, a refused append leaving the database as it was,
-backends chosen by URL scheme, unreachable servers and foreign databases as StoreError, and
-``cityar db-server`` starting and stopping a server of its own."""
+"""The PostGIS backend through the command line and at its boundaries: ``cityar import``,
+``cityar query`` and ``cityar info`` with a ``postgresql://`` URL, a refused append leaving the
+database as it was, backends chosen by URL scheme, unreachable servers and foreign databases as
+StoreError, and ``cityar db-server`` starting and stopping a server of its own."""
 
 from __future__ import annotations
 
@@ -48,7 +48,8 @@ def test_import_and_query_through_the_command_line(postgis: PostgisCluster) -> N
     assert public_url(url) in done.stdout and url not in done.stdout  # no password printed
     buildings = _q1(url)
     assert [b[0] for b in buildings] == ["GML_7b1a5a6f-ddad-4c3d-a507-3eb9ee0a8e68"]
-    # Appending is not supported yet: refused, and the database keeps what it had.
+    # Appending the LOD3 model of the same building (its gml:ids are there already) is refused,
+    # and the database keeps what it had.
     again = _cityar("import", str(LOD3), "--db", url, "--no-progress")
     assert again.returncode == 1
     assert "--replace" in again.stderr and url not in again.stderr
@@ -56,6 +57,19 @@ def test_import_and_query_through_the_command_line(postgis: PostgisCluster) -> N
     replaced = _cityar("import", str(LOD3), "--db", url, "--no-progress", "--replace")
     assert replaced.returncode == 0, replaced.stderr
     assert _q1(url) != buildings
+
+
+def test_info_on_a_postgis_url_as_on_spatialite(lod4_db: Path, postgis: PostgisCluster) -> None:
+    url = postgis.new_database("info")
+    assert _cityar("import", str(LOD4), "--db", url, "--no-progress").returncode == 0
+    lite, pg = _cityar("info", str(lod4_db), "--json"), _cityar("info", url, "--json")
+    assert lite.returncode == 0 and pg.returncode == 0, pg.stderr
+    assert json.loads(pg.stdout) == json.loads(lite.stdout)
+    text = _cityar("info", url)
+    assert text.returncode == 0 and text.stdout.startswith(public_url(url))
+    assert url not in text.stdout and "note:" in text.stdout
+    empty = _cityar("info", postgis.new_database("info_empty"))
+    assert empty.returncode == 1 and "not a city database" in empty.stderr
 
 
 def test_backends_by_url_scheme(lod4_db: Path, postgis: PostgisCluster) -> None:

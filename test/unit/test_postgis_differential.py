@@ -251,3 +251,38 @@ def test_postgis_answers_as_spatialite_with_terrain_points(
         assert lite.terrain_height(0.0, 0.0).method in ("tin", "nearest_points")
         assert len(lite.select(lite.to_model([0.0, 0.0, 1.0]), 30.0).terrain_points_map_m) > 0
         _compare(lite, pg)
+
+
+# Two files of one CRS (EPSG:25832) and no ties between them: the NRW tile, then the LOD4
+# building (rooms, doors), appended.
+APPEND_FIRST = REPO / "data" / "citygml" / "LoD2_32_280_5657_1_NW.gml"
+
+
+def _pg_counts(url: str) -> dict[str, int]:
+    import psycopg
+
+    with psycopg.connect(url) as conn:
+        return {
+            t: conn.execute(f"SELECT count(*) FROM cityar.{t}").fetchone()[0]
+            for t in ("objects", "geometries", "render_triangles", "object_bbox_rtree")
+        }
+
+
+def test_postgis_append_answers_as_importing_all_at_once(
+    postgis_url: str, tmp_path: Path, terrain_grid: Path
+) -> None:
+    """PostGIS: the tile, then the LOD4 building and a terrain grid appended; SpatiaLite: all at
+    once. Every answer (ids included) the same; appending the tile again is refused (its gml:ids
+    are there already) and changes nothing."""
+    db = tmp_path / "city.sqlite"
+    import_files([APPEND_FIRST, LOD4], db, terrain=[terrain_grid], progress=False)
+    import_into_postgis([APPEND_FIRST], postgis_url, replace=True, progress=False)
+    import_into_postgis([LOD4], postgis_url, terrain=[terrain_grid], progress=False)
+    with open_store(db) as lite, open_store(postgis_url) as pg:
+        door_map_m = lite.doors()[0].corners.corners_map_m.mean(axis=0)
+        assert lite.terrain_height(*door_map_m[:2]).method in ("tin", "nearest_points")
+        _compare(lite, pg)
+    before = _pg_counts(postgis_url)
+    with pytest.raises(CityImportError, match="is in the database already"):
+        import_into_postgis([APPEND_FIRST], postgis_url, progress=False)
+    assert _pg_counts(postgis_url) == before

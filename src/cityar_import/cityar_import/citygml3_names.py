@@ -53,6 +53,23 @@ FEATURE_PROPERTIES = frozenset(
         "storey",
         "address",
         "reliefComponent",
+        "bridgePart",
+        "bridgeRoom",
+        "bridgeInstallation",
+        "bridgeConstructiveElement",
+        "bridgeFurniture",
+        "tunnelPart",
+        "hollowSpace",
+        "tunnelInstallation",
+        "tunnelConstructiveElement",
+        "tunnelFurniture",
+        "section",
+        "intersection",
+        "trafficSpace",
+        "auxiliaryTrafficSpace",
+        "clearanceSpace",
+        "hole",
+        "marking",
     }
 )
 SKIPPED_PROPERTIES = frozenset({"dynamizer", "pointCloud"})

@@ -58,6 +58,8 @@ class CityObjectRecord:
     refs: list[GeometryRef] = field(default_factory=list)
     address: dict[str, str] = field(default_factory=dict)
     lod: int | None = None
+    # A CityObjectGroup's members: (gml:id without '#', role or None).
+    members: list[tuple[str, str | None]] = field(default_factory=list)
     # Filled by the writer.
     id: int = 0
     context: tuple[int | None, int | None, int | None, int | None] = (None, None, None, None)
@@ -81,3 +83,5 @@ class AppearanceRecord:
     fields: dict[str, object]
     # (target gml:id without '#', ring gml:id or None, (K, 2) float32 texture coordinates or None)
     targets: list[tuple[str, str | None, np.ndarray | None]] = field(default_factory=list)
+    # TexCoordGen targets: (target gml:id without '#', (3, 4) float64 worldToTexture, model CRS).
+    generators: list[tuple[str, np.ndarray]] = field(default_factory=list)

@@ -58,8 +58,24 @@ _FEATURE_PROPERTIES = {
     "opening",
     "address",
     "reliefComponent",
+    # Bridges, tunnels, transportation (CityGML 1.0/2.0 names).
+    "consistsOfBridgePart",
+    "outerBridgeConstruction",
+    "outerBridgeInstallation",
+    "interiorBridgeInstallation",
+    "interiorBridgeRoom",
+    "bridgeRoomInstallation",
+    "consistsOfTunnelPart",
+    "outerTunnelInstallation",
+    "interiorTunnelInstallation",
+    "interiorHollowSpace",
+    "hollowSpaceInstallation",
+    "trafficArea",
+    "auxiliaryTrafficArea",
 }
-_CURVE_PROPERTIES = {"MultiCurve", "TerrainIntersection"}
+_CURVE_PROPERTIES = {"MultiCurve", "TerrainIntersection", "Network"}
+# Relief components that are points, lines or a grid: the component is stored, these counted.
+_NON_SURFACE_RELIEF = frozenset({"reliefPoints", "ridgeOrValleyLines", "breaklines", "grid"})
 _LOD_PROPERTY = re.compile(r"^lod([0-4])(\w+)$")
 _MEMBER_TAGS = (
     "{*}cityObjectMember",
@@ -98,7 +114,7 @@ _ATTRIBUTE_SETS = frozenset({"genericAttributeSet", "GenericAttributeSet"})
 _XAL3 = f"{{{citygml3.XAL3_NAMESPACE}}}"
 
 # What a child element of a city object is, decided once per distinct tag.
-_GML, _GEOMETRY, _FEATURES, _APPEARANCE, _GENERIC, _XAL, _TIN, _SKIP, _ATTRIBUTE = range(9)
+_GML, _GEOMETRY, _FEATURES, _APPEARANCE, _GENERIC, _XAL, _TIN, _SKIP, _ATTRIBUTE, _GROUP = range(10)
 _TAG_KINDS: dict[str, tuple[int, str, int | None]] = {}
 
 
@@ -121,7 +137,13 @@ def _classify(tag: str) -> tuple[int, str, int | None]:
         kind = (_XAL, name, None)
     elif name == "tin":
         kind = (_TIN, name, None)
-    elif name in ("multiPoint", "extent") or (v3 and name in citygml3.SKIPPED_PROPERTIES):
+    elif name == "groupMember" and "/cityobjectgroup/" in ns:
+        kind = (_GROUP, name, None)
+    elif (
+        name in ("multiPoint", "extent")
+        or name in _NON_SURFACE_RELIEF
+        or (v3 and name in citygml3.SKIPPED_PROPERTIES)
+    ):
         kind = (_SKIP, name, None)
     else:
         kind = (_ATTRIBUTE, name, None)
@@ -543,8 +565,42 @@ class CityGMLReader:
                 self._xal(child, obj)
             elif kind == _TIN:
                 self._geometry_property(child, obj, obj.lod, "tin")
+            elif kind == _GROUP:
+                self._group_member(child, obj, batch)
             else:
                 self.skipped[f"{name} of {cls}"] += 1
+
+    def _group_member(
+        self, prop: etree._Element, group: CityObjectRecord, batch: FeatureBatch
+    ) -> None:
+        """A CityObjectGroup's ``grp:groupMember``: an xlink:href (2.0, its role the ``role``
+        attribute), a 3.0 ``grp:Role`` (``grp:role`` and a ``grp:groupMember`` xlink:href), or
+        the member feature inline (stored under the group as well)."""
+        href = prop.get(XLINK_HREF)
+        if href is not None:
+            group.members.append((href_id(href), prop.get("role")))
+            return
+        for sub in prop:
+            if type(sub.tag) is not str:
+                continue
+            if local_name(sub.tag) != "Role":
+                before = len(batch.objects)
+                self._child_feature(sub, local_name(sub.tag), group, batch)
+                if len(batch.objects) > before:
+                    member = batch.objects[before]
+                    if member.gml_id:
+                        group.members.append((member.gml_id, prop.get("role")))
+                continue
+            role: str | None = None
+            targets: list[str] = []
+            for part in sub:
+                if type(part.tag) is not str:
+                    continue
+                if local_name(part.tag) == "role":
+                    role = _text(part) or None
+                elif part.get(XLINK_HREF) is not None:
+                    targets.append(href_id(part.get(XLINK_HREF, "")))
+            group.members.extend((target, role) for target in targets)
 
     def _children(
         self, prop: etree._Element, obj: CityObjectRecord | None, batch: FeatureBatch
@@ -730,8 +786,7 @@ class CityGMLReader:
                     record.targets.append((href_id(uri), href_id(ring) if ring else None, st))
                     found = True
                 if not found:
-                    if any(True for _ in child.iter("{*}TexCoordGen")):
-                        self.skipped["app:TexCoordGen (texture coordinates not generated)"] += 1
+                    self._texture_generator(child, href_id(uri), record)
                     record.targets.append((href_id(uri), None, None))
             elif name == "textureParameterization":  # 3.0: target and coordinates together
                 self._texture_association(child, record)
@@ -769,4 +824,21 @@ class CityGMLReader:
                     st = None
                 record.targets.append((target, rings[k] if k < len(rings) else None, st))
             if not coordinates:
+                self._texture_generator(association, target, record)
                 record.targets.append((target, None, None))
+
+    def _texture_generator(
+        self, target_el: etree._Element, target: str, record: AppearanceRecord
+    ) -> None:
+        """A ``app:TexCoordGen``'s ``app:worldToTexture`` (3×4, row by row, model CRS to
+        homogeneous (s, t, q)) under ``target_el``; the finish generates the coordinates."""
+        for matrix_el in target_el.iter("{*}worldToTexture"):
+            try:
+                matrix = np.array(_text(matrix_el).split(), np.float64).reshape(3, 4)
+            except ValueError:
+                self.skipped["app:worldToTexture (not 12 numbers)"] += 1
+                continue
+            if not np.all(np.isfinite(matrix)):
+                self.skipped["app:worldToTexture (not 12 numbers)"] += 1
+                continue
+            record.generators.append((target, matrix))

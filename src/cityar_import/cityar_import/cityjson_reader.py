@@ -12,12 +12,14 @@ triangulation, the finish) is shared.
   feature. A value spread over several lines (a pretty-printed feature) is gathered until its
   brackets close. A sequence without its header line is read with untransformed vertices and no
   CRS (and says so in ``skipped``).
-- **Objects.** ``CityObjects`` of the classes the schema stores (schema.TABLE_OF_CLASS;
-  ``BuildingRoom`` is CityGML's ``Room``) become CityObjectRecords, their ``gml_id`` the
-  CityJSON id, their parent the first ``parents`` entry that is not a ``CityObjectGroup``
-  (groups are memberships, not composition), the roots under the CityModel. An object of any
-  other type (Bridge, Road, vegetation, CityObjectGroup, ``+Extension`` types, …) is skipped
-  and counted; its stored children hang on its nearest stored ancestor.
+- **Objects.** ``CityObjects`` of the classes the schema stores (schema.TABLE_OF_CLASS: every
+  CityJSON type; ``BuildingRoom`` is CityGML's ``Room``, ``TunnelHollowSpace`` its
+  ``HollowSpace``, ``TransportSquare`` its ``Square``) become CityObjectRecords, their
+  ``gml_id`` the CityJSON id, their parent the first ``parents`` entry that is not a
+  ``CityObjectGroup`` (groups are memberships, not composition: a group's ``children``, in 1.x
+  its ``members``, with ``children_roles``, are its group_members rows), the roots under the
+  CityModel. An object of any other type (``+Extension`` types) is skipped and counted; its
+  stored children hang on its nearest stored ancestor.
 - **Attributes.** The CityGML thematic names (``measuredHeight``, ``roofType``, ``function``,
   ``yearOfConstruction``, …) go to ``attributes`` (and so to the typed columns), every other
   attribute, and every unknown member of a CityObject (extension properties), to
@@ -28,7 +30,9 @@ triangulation, the finish) is shared.
   ``transform.scale`` + ``transform.translate``. ``lod`` ``"2.2"`` is LOD 2 in the records; the
   exact LOD stays in the property, ``lod2.2Solid``. Each ``semantics.surfaces`` entry of a stored
   boundary-surface or opening class (WallSurface, RoofSurface, …, Door, Window) becomes a child
-  object holding the polygons whose ``semantics.values`` name it (CityGML's boundedBy), an
+  object holding the polygons whose ``semantics.values`` name it (CityGML's boundedBy; also a
+  road's TrafficArea, AuxiliaryTrafficArea, ``TransportationMarking`` as ``Marking``,
+  ``TransportationHole`` as ``HoleSurface``, a water body's WaterSurface, …), an
   opening with a ``parent`` the child of that surface; a surface of any other type leaves its
   polygons with its parent surface or the object (counted). In a TINRelief a surface of three
   vertices is a Triangle (terrain_triangles). MultiPoint and MultiLineString are counted, not
@@ -78,16 +82,18 @@ _SURFACE_LEVELS = {
 }
 _NON_SURFACES = {"MultiPoint", "MultiLineString"}
 # CityJSON type -> schema class where the names differ.
-_RENAMED = {"BuildingRoom": "Room"}
-_OBJECT_TABLES = {
-    "buildings",
-    "building_parts",
-    "building_installations",
-    "building_furniture",
-    "rooms",
-    "relief_features",
+_RENAMED = {
+    "BuildingRoom": "Room",
+    "TunnelHollowSpace": "HollowSpace",
+    "TransportSquare": "Square",
+    "TransportationMarking": "Marking",
+    "TransportationHole": "HoleSurface",
 }
-_SEMANTIC_TABLES = {"boundary_surfaces", "openings"}
+_SEMANTIC_TABLES = {"boundary_surfaces", "openings", "traffic_areas", "water_surfaces"}
+# Every other table of the schema holds CityObjects of their own.
+_OBJECT_TABLES = (
+    frozenset(TABLE_OF_CLASS.values()) - _SEMANTIC_TABLES - {"city_models", "addresses"}
+)
 # Attribute names CityGML defines for the classes stored (the rest are generic attributes there).
 _THEMATIC = frozenset(
     {
@@ -106,6 +112,14 @@ _THEMATIC = frozenset(
         "terminationDate",
         "relativeToTerrain",
         "relativeToWater",
+        # Bridges, transportation, vegetation, water (the typed columns of their tables).
+        "isMovable",
+        "surfaceMaterial",
+        "species",
+        "trunkDiameter",
+        "crownDiameter",
+        "averageHeight",
+        "waterLevel",
     }
 )
 # Members of a CityObject read here; any other (an extension's) is kept as a generic attribute.
@@ -119,6 +133,7 @@ _OBJECT_KEYS = frozenset(
         "geographicalExtent",
         "address",
         "children_roles",
+        "members",
     }
 )
 # Members of the CityJSON object read here; any other is a generic attribute of the CityModel.
@@ -723,6 +738,15 @@ class CityJSONReader:
             self._geometry(geom, record, oid, gi, out)
         if "address" in obj:
             self._addresses(obj["address"], record, oid, out)
+        if cls == "CityObjectGroup":
+            # CityJSON 2.0 lists a group's members as its children, 1.x as its members.
+            members = obj.get("children") or obj.get("members") or []
+            roles = obj.get("children_roles")
+            if type(members) is not list or any(type(m) is not str for m in members):
+                self._fail(f"{where}.children", f"expected CityObject ids, got {_short(members)}")
+            for k, member in enumerate(members):
+                role = roles[k] if type(roles) is list and k < len(roles) else None
+                record.members.append((member, role if type(role) is str else None))
         return record
 
     def _addresses(
@@ -1011,7 +1035,7 @@ class CityJSONReader:
             above = owners[k] if k is not None and owners[k] is not None else record
             for k in reversed(chain_):
                 s = surfaces[k]
-                cls = s["type"]
+                cls = _RENAMED.get(s["type"], s["type"])
                 if TABLE_OF_CLASS.get(cls) in _SEMANTIC_TABLES:
                     child = CityObjectRecord(
                         cls=cls,

@@ -13,11 +13,13 @@ import sqlite3
 from collections import Counter
 
 import numpy as np
+import shapely
 
 from cityar_import import schema
 from cityar_import.citygml_model import SURFACE_DATA_REFERENCE
 from cityar_import.errors import CityImportError
 from cityar_import.object_bboxes import union
+from cityar_import.texture_coordinates import generated_st, ring_st_pairs, vertex_st
 
 # What a surfaceDataMember xlink:href copies from the surface data it names.
 _SURFACE_DATA_COLUMNS = (
@@ -230,14 +232,106 @@ def _resolve_appearances(conn: sqlite3.Connection, wanted: str | None) -> str | 
             (kind_theme, kind_theme),
         )
         conn.execute("CREATE INDEX temp.idx_pa ON polygon_appearance(geometry_id)")
+        # Only the rows whose appearance changes: an append in place (importer.py) would
+        # otherwise rewrite, and journal, every textured row of the database again.
         for table, key in (("geometries", "id"), ("render_triangles", "geometry_id")):
             conn.execute(
                 f"UPDATE {table} SET {column} = (SELECT appearance_id FROM polygon_appearance p "
                 f"WHERE p.geometry_id = {table}.{key}) "
-                f"WHERE {key} IN (SELECT geometry_id FROM polygon_appearance)"
+                f"WHERE {key} IN (SELECT geometry_id FROM polygon_appearance) AND {column} IS NOT "
+                f"(SELECT appearance_id FROM polygon_appearance p WHERE p.geometry_id = "
+                f"{table}.{key})"
             )
         conn.execute("DROP TABLE temp.polygon_appearance")
     return theme
+
+
+def _polygon_rings(wkb: bytes | None, reversed_: int) -> list[np.ndarray]:
+    """The rings (K, 3) of a stored polygon (model CRS) in the file's point order: a reversed
+    polygon is stored flipped, its texture coordinates are not."""
+    if wkb is None:
+        return []
+    polygon = shapely.from_wkb(wkb)
+    rings = [polygon.exterior, *polygon.interiors]
+    points = [np.asarray(r.coords, np.float64).reshape(-1, 3) for r in rings]
+    return [p[::-1] for p in points] if reversed_ else points
+
+
+def _generate_texture_coordinates(conn: sqlite3.Connection) -> None:
+    """Each TexCoordGen naming a polygon becomes that polygon's per-ring coordinates in
+    appearance_targets, as a TexCoordList would have given them (the placeholder target row
+    without coordinates replaced); one naming an aggregate is applied per vertex later."""
+    generators = conn.execute(
+        "SELECT k.rowid, k.appearance_id, k.target_gml_id, k.world_to_texture "
+        "FROM texture_coord_generators k WHERE EXISTS (SELECT 1 FROM appearance_targets t "
+        "WHERE t.appearance_id = k.appearance_id AND t.target_gml_id = k.target_gml_id "
+        "AND t.tex_coords IS NULL) AND EXISTS (SELECT 1 FROM geometries g "
+        "WHERE g.gml_id = k.target_gml_id AND g.copy_of IS NULL)"
+    ).fetchall()
+    for _, appearance_id, target, blob in generators:
+        matrix = np.frombuffer(blob, "<f8").reshape(3, 4)
+        wkb, reversed_ = conn.execute(
+            "SELECT AsBinary(geom), reversed FROM geometries WHERE gml_id = ? AND copy_of IS NULL",
+            (target,),
+        ).fetchone()
+        conn.execute(
+            "DELETE FROM appearance_targets WHERE appearance_id = ? AND target_gml_id = ? "
+            "AND tex_coords IS NULL",
+            (appearance_id, target),
+        )
+        conn.executemany(
+            "INSERT INTO appearance_targets VALUES (?, ?, NULL, ?)",
+            [
+                (appearance_id, target, generated_st(matrix, ring).astype("<f4").tobytes())
+                for ring in _polygon_rings(wkb, reversed_)
+            ],
+        )
+
+
+def _render_texture_coords(conn: sqlite3.Connection) -> int:
+    """Per-vertex (s, t) of every textured polygon's render triangles into
+    render_texture_coords (those not done by an earlier import); returns how many textured
+    polygons have no usable coordinates (drawn in their material's colour)."""
+    origin = np.asarray(schema.get_metadata(conn, "origin", [0.0, 0.0, 0.0]), np.float64)
+    rows = conn.execute(
+        "SELECT r.geometry_id, r.texture_id, r.vertices_map, g.gml_id, g.reversed, "
+        "AsBinary(g.geom) FROM render_triangles r JOIN geometries g ON g.id = r.geometry_id "
+        "WHERE r.texture_id IS NOT NULL AND r.n_triangles > 0 AND NOT EXISTS (SELECT 1 FROM "
+        "render_texture_coords c WHERE c.geometry_id = r.geometry_id "
+        "AND c.texture_id = r.texture_id)"
+    ).fetchall()
+    missing = 0
+    for geometry_id, texture_id, blob, gml_id, reversed_, wkb in rows:
+        vertices_model_m = np.frombuffer(blob, "<f4").reshape(-1, 3) + origin
+        st = None
+        lists = [
+            np.frombuffer(c[0], "<f4").reshape(-1, 2)
+            for c in conn.execute(
+                "SELECT tex_coords FROM appearance_targets WHERE appearance_id = ? AND "
+                "target_gml_id = ? AND tex_coords IS NOT NULL ORDER BY rowid",
+                (texture_id, gml_id),
+            )
+        ]
+        pairs = ring_st_pairs(_polygon_rings(wkb, reversed_), lists) if lists else None
+        if pairs is not None:
+            st = vertex_st(vertices_model_m, *pairs)
+        else:
+            generator = conn.execute(
+                "SELECT world_to_texture FROM texture_coord_generators WHERE appearance_id = ? "
+                "AND (target_gml_id = ? OR target_gml_id IN (SELECT aggregate_gml_id FROM "
+                "geometry_members WHERE geometry_id = ?)) LIMIT 1",
+                (texture_id, gml_id, geometry_id),
+            ).fetchone()
+            if generator is not None:
+                st = generated_st(np.frombuffer(generator[0], "<f8"), vertices_model_m)
+        if st is None or not np.all(np.isfinite(st)):
+            missing += 1
+            continue
+        conn.execute(
+            "INSERT OR REPLACE INTO render_texture_coords VALUES (?, ?, ?)",
+            (geometry_id, texture_id, st.astype("<f4").tobytes()),
+        )
+    return missing
 
 
 def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
@@ -338,6 +432,13 @@ def finish_database(
     theme = _resolve_appearances(conn, theme)
     if theme is not None:
         schema.set_metadata(conn, "appearance_theme", theme)
+    _generate_texture_coordinates(conn)
+    untextured = _render_texture_coords(conn)
+    if untextured:
+        warnings[
+            f"{untextured} textured polygon(s) without usable texture coordinates, drawn in "
+            "their material's colour"
+        ] += 1
     # After the appearances, so the copies inherit their source polygon's material.
     copies = _materialise_refs(conn) > 0
     if copies:

@@ -44,12 +44,50 @@ _BUILDING_TYPED = {
     "storeyHeightsBelowGround": ("storey_heights_below_ground_m", str),
 }
 _CODED_TYPED = {k: _BUILDING_TYPED[k] for k in ("class", "function", "usage")}
+_DATED_TYPED = {
+    **_CODED_TYPED,
+    **{k: _BUILDING_TYPED[k] for k in ("yearOfConstruction", "yearOfDemolition")},
+}
+_BRIDGE_TYPED = {**_DATED_TYPED, "isMovable": ("is_movable", bool)}
+# Tables whose typed columns are just class, function and usage.
+_CODED_TABLES = (
+    "building_installations",
+    "building_furniture",
+    "rooms",
+    "bridge_installations",
+    "bridge_construction_elements",
+    "bridge_furniture",
+    "bridge_rooms",
+    "tunnel_installations",
+    "tunnel_furniture",
+    "hollow_spaces",
+    "transportation_complexes",
+    "transportation_spaces",
+    "city_furniture",
+    "water_bodies",
+    "land_uses",
+    "generic_city_objects",
+    "other_constructions",
+    "city_object_groups",
+)
 _TYPED_BY_TABLE = {
     "buildings": _BUILDING_TYPED,
     "building_parts": _BUILDING_TYPED,
-    "building_installations": _CODED_TYPED,
-    "building_furniture": _CODED_TYPED,
-    "rooms": _CODED_TYPED,
+    **dict.fromkeys(_CODED_TABLES, _CODED_TYPED),
+    "bridges": _BRIDGE_TYPED,
+    "bridge_parts": _BRIDGE_TYPED,
+    "tunnels": _DATED_TYPED,
+    "tunnel_parts": _DATED_TYPED,
+    "traffic_areas": {**_CODED_TYPED, "surfaceMaterial": ("surface_material", str)},
+    "solitary_vegetation_objects": {
+        **_CODED_TYPED,
+        "species": ("species", str),
+        "height": ("height_m", float),
+        "trunkDiameter": ("trunk_diameter_m", float),
+        "crownDiameter": ("crown_diameter_m", float),
+    },
+    "plant_covers": {**_CODED_TYPED, "averageHeight": ("average_height_m", float)},
+    "water_surfaces": {"waterLevel": ("water_level", str)},
 }
 # json.dumps(value, ensure_ascii=False), made once: JSONEncoder.encode builds a new C encoder (and
 # a closure) on every call, which costs twice what encoding a small attribute dict does. No
@@ -107,7 +145,12 @@ def _typed(table: str, obj: CityObjectRecord) -> dict[str, object]:
             out[column] = " | ".join(_plain(v) for v in values)
             continue
         try:
-            out[column] = kind(float(_plain(values[0]))) if kind is int else kind(_plain(values[0]))
+            if kind is bool:
+                out[column] = int(_plain(values[0]).strip().lower() in ("1", "true"))
+            elif kind is int:
+                out[column] = int(float(_plain(values[0])))
+            else:
+                out[column] = kind(_plain(values[0]))
         except ValueError:
             out[column] = None
     if table == "addresses":
@@ -137,11 +180,11 @@ def _context(obj: CityObjectRecord) -> tuple[int | None, int | None, int | None,
     cls = obj.cls
     if cls == "CityModel":
         model = obj.id
-    elif cls == "Building" and building is None:
+    elif cls in schema.FEATURE_ROOT_CLASSES and building is None:
         building = obj.id
-    elif cls == "BuildingPart":
+    elif cls in schema.PART_CLASSES:
         part = obj.id
-    elif cls == "Room":
+    elif cls in schema.ROOM_CLASSES:
         room = obj.id
     return model, building, part, room
 
@@ -224,6 +267,7 @@ class DatabaseWriter:
         self._n_pending_polygons = 0
         self._app_rows: list[tuple] = []
         self._target_rows: list[tuple] = []
+        self._generator_rows: list[tuple] = []
 
     # -- objects -------------------------------------------------------------------------------
 
@@ -276,6 +320,9 @@ class DatabaseWriter:
             for target, ring, st in app.targets:
                 blob = None if st is None else np.ascontiguousarray(st, "<f4").tobytes()
                 self._target_rows.append((aid, target, ring, blob))
+            for target, matrix in app.generators:
+                blob = np.ascontiguousarray(matrix, "<f8").tobytes()
+                self._generator_rows.append((aid, target, blob))
             self.classes[app.cls] += 1
 
     # -- flushing ------------------------------------------------------------------------------
@@ -295,6 +342,11 @@ class DatabaseWriter:
         if self._target_rows:
             self._sink("INSERT INTO appearance_targets VALUES (?, ?, ?, ?)", self._target_rows)
             self._target_rows = []
+        if self._generator_rows:
+            self._sink(
+                "INSERT INTO texture_coord_generators VALUES (?, ?, ?)", self._generator_rows
+            )
+            self._generator_rows = []
 
     def _write_objects(self, objects: list[CityObjectRecord]) -> None:
         # One tuple a polygon (see PolygonBatch); its owner's ids are in the owner's row.
@@ -380,6 +432,9 @@ class DatabaseWriter:
             for obj in objects
             for ref in obj.refs
         ]
+        member_rows = [(obj.id, member, role) for obj in objects for member, role in obj.members]
+        if member_rows:
+            self._sink("INSERT INTO group_members VALUES (?, ?, ?)", member_rows)
         if ref_rows:
             self._sink(
                 "INSERT INTO geometry_refs(object_id, lod, property, target_gml_id, reversed) "

@@ -1,9 +1,12 @@
 """Import CityGML / CityJSON files and terrain points into a city database, atomically.
 
-The import writes into a temporary file beside the target (a copy of it when appending) and moves
-it over the target with ``os.replace`` only when everything succeeded, so a failed or interrupted
-import leaves the target byte-identical. The geometries R*Tree's entries wait in a second scratch
-file beside it during the load (rtree_pack.py), deleted either way.
+A new database (or ``replace``) is written into a temporary file beside the target and moved over
+it with ``os.replace`` only when everything succeeded. An append writes into the target itself,
+in one SQLite transaction with a rollback journal: the file is never copied (an append costs what
+it adds, not the database's size), and a failed or interrupted (killed) append is rolled back, by
+this process or by the next one that opens the file, to the target byte-identical as before. The
+geometries R*Tree's entries wait in a scratch file beside it during the load (rtree_pack.py),
+deleted either way.
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ import gc
 import hashlib
 import json
 import os
-import shutil
 import sqlite3
 import sys
 import threading
@@ -32,7 +34,7 @@ from tqdm import tqdm
 from cityar_import import schema
 from cityar_import.cityjson_reader import is_cityjson
 from cityar_import.database_finish import analyze, finish_database
-from cityar_import.database_writer import first_free_ids, point_wkb
+from cityar_import.database_writer import FirstIds, first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
 from cityar_import.polygon_rows import PolygonBatch, PolygonStats, PolygonWriter
 from cityar_import.row_stream import (
@@ -107,9 +109,15 @@ class _Session:
     """One import run over an open temporary database."""
 
     def __init__(
-        self, conn: sqlite3.Connection, summary: ImportSummary, progress: bool, scratch: Path
+        self,
+        conn: sqlite3.Connection,
+        summary: ImportSummary,
+        progress: bool,
+        scratch: Path,
+        id_floor: FirstIds | None = None,
     ) -> None:
         self.conn = conn
+        self.id_floor = id_floor
         self.summary = summary
         self.progress = progress
         self.srid: int | None = schema.get_metadata(conn, "srid")  # type: ignore[assignment]
@@ -125,6 +133,8 @@ class _Session:
         # By city model id, the union of the bboxes of the objects loaded (database_finish.py).
         self._model_content: dict[int, tuple[float, ...]] = {}
         if self.srid is not None:
+            # An append: tables this importer has and the database (an older one) lacks.
+            schema.create_tables(conn, self.srid)
             self._tables_ready()
 
     def _tables_ready(self) -> None:
@@ -254,7 +264,18 @@ class _Session:
             srid=srid,
             origin=self.origin,
             source_file_id=self._source_file(path, fs.kind),
-            first_ids=first_free_ids(self.conn),
+            first_ids=self._first_ids(),
+        )
+
+    def _first_ids(self) -> FirstIds:
+        free = first_free_ids(self.conn)
+        if self.id_floor is None:
+            return free
+        floor = self.id_floor
+        return FirstIds(
+            max(free.object, floor.object),
+            max(free.geometry, floor.geometry),
+            max(free.appearance, floor.appearance),
         )
 
     def _checksum(self, file_id: int, path: Path) -> None:
@@ -371,6 +392,7 @@ def import_files(
     on_file: Callable[[FileSummary], None] | None = None,
     worker: bool | None = None,
     theme: str | None = None,
+    id_floor: FirstIds | None = None,
 ) -> ImportSummary:
     """Import ``citygml`` files (and ``terrain`` point files) into ``db``; atomic.
 
@@ -378,7 +400,9 @@ def import_files(
     database is rebuilt from these files. Raises CityImportError (the target is then unchanged).
     ``worker``: read CityGML in a worker process (None: files of at least WORKER_MIN_BYTES); the
     database comes out the same either way. ``theme``: the appearance theme that becomes the
-    polygons' materials and textures (None: the first in the files).
+    polygons' materials and textures (None: the first in the files). ``id_floor``: the
+    object, polygon and appearance ids start at least there (a staging database of rows to be
+    appended elsewhere: postgis_import.py).
     """
     terrain = terrain or []
     for path in [*citygml, *terrain]:
@@ -390,24 +414,26 @@ def import_files(
     if not db.parent.is_dir():
         raise CityImportError(f"{db}: the folder {db.parent} does not exist")
     start = time.perf_counter()
+    append = db.exists() and not replace
     tmp = db.with_name(f".{db.name}.{os.getpid()}.importing")
+    target = db if append else tmp
     summary = ImportSummary(db=db)
     gc_threshold = gc.get_threshold()
     gc.set_threshold(IMPORT_GC_THRESHOLD, *gc_threshold[1:])
     try:
-        if db.exists() and not replace:
-            shutil.copyfile(db, tmp)
-        conn = connect_spatialite(tmp)
+        conn = connect_spatialite(target)
         try:
-            # The temporary file is thrown away on any failure, so it needs neither a rollback
-            # journal (which, in memory, grew with the pages an append changes) nor syncing.
-            conn.execute("PRAGMA synchronous = OFF")
-            conn.execute("PRAGMA journal_mode = OFF")
+            if append:
+                _begin_append(conn, db)
+            else:
+                # The temporary file is thrown away on any failure, so it needs neither a
+                # rollback journal nor syncing.
+                conn.execute("PRAGMA synchronous = OFF")
+                conn.execute("PRAGMA journal_mode = OFF")
             conn.execute("PRAGMA cache_size = -8000")
-            if db.exists() and not replace:
-                _check_existing(conn, db)
             scratch = db.with_name(f".{db.name}.{os.getpid()}.rtree")
-            with contextlib.closing(_Session(conn, summary, progress, scratch)) as session:
+            session = _Session(conn, summary, progress, scratch, id_floor)
+            with contextlib.closing(session):
                 for path in citygml:
                     use_worker = (
                         path.stat().st_size >= WORKER_MIN_BYTES if worker is None else worker
@@ -432,19 +458,18 @@ def import_files(
                 ]
             conn.commit()
         finally:
+            # An append not committed is rolled back here (or, killed, by the next opener).
             conn.close()
-        os.replace(tmp, db)
+        if not append:
+            os.replace(tmp, db)
     except sqlite3.Error as err:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        _discard(tmp, append)
         raise CityImportError(f"{db}: database error during the import: {err}") from None
     except OSError as err:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        _discard(tmp, append)
         raise CityImportError(f"{db}: {err.strerror or err} during the import") from None
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        _discard(tmp, append)
         raise
     finally:
         gc.set_threshold(*gc_threshold)
@@ -452,8 +477,28 @@ def import_files(
     return summary
 
 
-def _check_existing(conn: sqlite3.Connection, db: Path) -> None:
+# How long an append waits for readers of the database (store nodes) to let go of it (ms).
+APPEND_BUSY_TIMEOUT_MS = 60_000
+
+
+def _begin_append(conn: sqlite3.Connection, db: Path) -> None:
+    """Open the append's one transaction on the target itself (see the module docstring)."""
+    mode = conn.execute("PRAGMA journal_mode").fetchone()[0].lower()
+    if mode in ("off", "memory"):
+        # A journal off would leave a killed append half-written.
+        conn.execute("PRAGMA journal_mode = DELETE")
+    conn.execute(f"PRAGMA busy_timeout = {APPEND_BUSY_TIMEOUT_MS}")
+    # Explicit: sqlite3 opens no transaction before DDL, and the append drops and recreates the
+    # geometry triggers, which must roll back with the rows.
+    conn.execute("BEGIN IMMEDIATE")
     if schema.get_metadata(conn, "schema_version") is None:
         raise CityImportError(
             f"{db} exists but is not a city database; use --replace to overwrite it"
         )
+
+
+def _discard(tmp: Path, append: bool) -> None:
+    """Remove the temporary file of a failed new import (an append has none)."""
+    if not append:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()

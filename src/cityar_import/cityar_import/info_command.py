@@ -9,10 +9,21 @@ from pathlib import Path
 
 from cityar_import.database_info import database_info, database_messages
 from cityar_import.errors import CityImportError
+from cityar_import.postgis_import import is_postgres_url
+from cityar_import.postgis_schema import public_url
+
+
+def _database(text: str) -> Path | str:
+    """A SpatiaLite path, or a ``postgresql://`` URL kept as text (a Path folds its ``//``)."""
+    return text if is_postgres_url(text) else Path(text)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("db", type=Path, help="city database (SpatiaLite) written by cityar import")
+    parser.add_argument(
+        "db",
+        type=_database,
+        help="city database written by cityar import: a SpatiaLite file or a postgresql:// URL",
+    )
     parser.add_argument("--json", action="store_true", help="print the contract JSON object only")
 
 
@@ -25,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info))
         return 0
-    print(f"{args.db}: SRID {info['srid']}, origin {info['origin']}")
+    name = public_url(args.db) if isinstance(args.db, str) else args.db
+    print(f"{name}: SRID {info['srid']}, origin {info['origin']}")
     print(f"bbox {info['bbox']}")
     if info["vertical_srid"]:
         print(f"heights EPSG:{info['vertical_srid']}")

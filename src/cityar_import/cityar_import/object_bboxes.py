@@ -16,10 +16,13 @@ import numpy as np
 
 from cityar_import import schema, segments
 
-# Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially. Surfaces,
-# openings and furniture are reached through their building / room ids instead (an R*Tree insert
-# costs ~20 µs, as much as the rest of an object's row).
-RTREE_CLASSES = frozenset({"CityModel", "Building", "BuildingPart", "Room", "ReliefFeature"})
+# Classes whose bboxes go into object_bbox_rtree: what the selection searches spatially (every
+# top-level feature: bridges, roads, trees, …, as buildings). Surfaces, openings and furniture
+# are reached through their building / room ids instead (an R*Tree insert costs ~20 µs, as much
+# as the rest of an object's row).
+RTREE_CLASSES = frozenset(
+    {"CityModel", "BuildingPart", "Room", "ReliefFeature"} | schema.FEATURE_ROOT_CLASSES
+)
 _COLUMNS = [name for name, _ in schema.COMMON_COLUMNS]
 # Where min_x .. max_z, bbox_source go in an object table's row.
 _BBOX_AT = _COLUMNS.index("min_x")

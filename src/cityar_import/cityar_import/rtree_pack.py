@@ -7,7 +7,7 @@ two cores the import shares. Here an entry costs a plain insert during the load;
 in a thread beside the finish (database_finish.py, SQLite lets go of the GIL), on the core the
 finish leaves idle, reading and writing only the scratch file, with SQLite's sorter for the x
 order and one vertical slice (~√n entries) in memory at a time for the y order, so memory stays
-flat; the main connection then copies the three shadow tables over (~0.3 µs an entry). The tree
+flat; the main connection then copies the three shadow tables over. The tree
 holds exactly the entries SQLite's inserts would make (the float32 bounds rounded outwards as
 rtree.c rounds them; ``rtreecheck`` passes); only the node layout differs, and SQLite reads and
 updates any valid layout.
@@ -219,8 +219,9 @@ class PackedRTree:
 
     def install(self, conn: sqlite3.Connection) -> None:
         """Put the gathered entries into the tree: the packed tree in place of the old one, or
-        (into a tree holding more) one insert each. Commits ``conn`` (needed to attach the
-        scratch database; the import's atomicity is its temporary file, not a transaction)."""
+        (into a tree holding more) one insert each. Inside ``conn``'s open transaction (an append
+        is one transaction: rtree.c's shadow tables roll back with the rows); the rows go through
+        here, as an attached scratch database cannot be detached before that transaction ends."""
         if self._n_new == 0:
             return
         if self._thread is not None:
@@ -228,18 +229,19 @@ class PackedRTree:
             if self._error is not None:
                 raise self._error
         self._conn.commit()
-        conn.commit()
-        conn.execute("ATTACH DATABASE ? AS rtree_pack", (str(self.scratch),))
         if self._thread is not None:  # packed: it replaces the tree
             for table in ("node", "rowid", "parent"):
                 conn.execute(f'DELETE FROM "{self.name}_{table}"')
-                conn.execute(
-                    f'INSERT INTO "{self.name}_{table}" SELECT * FROM rtree_pack.tree_{table}'
-                )
+                self._transfer(conn, f"tree_{table}", f'"{self.name}_{table}"', 2)
         else:
-            conn.execute(f'INSERT INTO "{self.name}" SELECT * FROM rtree_pack.entries')
-        conn.commit()
-        conn.execute("DETACH DATABASE rtree_pack")
+            self._transfer(conn, "entries", f'"{self.name}"', 5)
+
+    def _transfer(self, conn: sqlite3.Connection, source: str, target: str, width: int) -> None:
+        """Every row of the scratch table ``source`` into ``target`` of ``conn``, in chunks."""
+        rows = self._conn.execute(f"SELECT * FROM {source}")
+        marks = ", ".join("?" * width)
+        while chunk := rows.fetchmany(50_000):
+            conn.executemany(f"INSERT INTO {target} VALUES ({marks})", chunk)
 
     def close(self) -> None:
         """Close and delete the scratch database (stopping a packing thread still running)."""

@@ -6,7 +6,9 @@ counter, registered in ``objects``) so a triangle's object id resolves to its ta
 one lookup. Coordinates are in the model CRS (SRID in ``metadata``) except columns and BLOBs whose
 name says ``map``: those are the model CRS minus the per-database origin (float64 in ``metadata``).
 
-History: version 1 — first schema (CityGML 1.0/2.0 buildings, appearance, relief, terrain).
+History: version 1 — first schema (CityGML 1.0/2.0 buildings, appearance, relief, terrain);
+its tables for every other feature class (bridges, tunnels, transportation, vegetation, city
+furniture, water bodies, land use, generic objects, groups) were added without changing a column.
 """
 
 from __future__ import annotations
@@ -43,7 +45,92 @@ TABLE_OF_CLASS: dict[str, str] = {
     "Address": "addresses",
     "ReliefFeature": "relief_features",
     "TINRelief": "relief_features",
+    "MassPointRelief": "relief_features",
+    "BreaklineRelief": "relief_features",
+    "RasterRelief": "relief_features",
+    # Bridges (CityGML brid); boundary surfaces and openings share the building's tables.
+    "Bridge": "bridges",
+    "BridgePart": "bridge_parts",
+    "BridgeInstallation": "bridge_installations",
+    "IntBridgeInstallation": "bridge_installations",
+    "BridgeConstructionElement": "bridge_construction_elements",
+    "BridgeConstructiveElement": "bridge_construction_elements",  # CityGML 3.0, CityJSON 2.0
+    "BridgeFurniture": "bridge_furniture",
+    "BridgeRoom": "bridge_rooms",
+    # Tunnels (tun).
+    "Tunnel": "tunnels",
+    "TunnelPart": "tunnel_parts",
+    "TunnelInstallation": "tunnel_installations",
+    "IntTunnelInstallation": "tunnel_installations",
+    "TunnelConstructiveElement": "tunnel_installations",  # CityGML 3.0, CityJSON 2.0
+    "TunnelFurniture": "tunnel_furniture",
+    "HollowSpace": "hollow_spaces",
+    # Transportation (tran): complexes and 3.0's spaces, then their surfaces.
+    "TransportationComplex": "transportation_complexes",
+    "Road": "transportation_complexes",
+    "Railway": "transportation_complexes",
+    "Track": "transportation_complexes",
+    "Square": "transportation_complexes",
+    "Waterway": "transportation_complexes",  # CityGML 3.0, CityJSON
+    "Section": "transportation_spaces",  # CityGML 3.0 from here
+    "Intersection": "transportation_spaces",
+    "TrafficSpace": "transportation_spaces",
+    "AuxiliaryTrafficSpace": "transportation_spaces",
+    "ClearanceSpace": "transportation_spaces",
+    "Hole": "transportation_spaces",
+    "TrafficArea": "traffic_areas",
+    "AuxiliaryTrafficArea": "traffic_areas",
+    "HoleSurface": "traffic_areas",  # CityGML 3.0, CityJSON's TransportationHole
+    "Marking": "traffic_areas",  # CityGML 3.0, CityJSON's TransportationMarking
+    # Vegetation (veg), city furniture (frn), water bodies (wtr), land use (luse).
+    "SolitaryVegetationObject": "solitary_vegetation_objects",
+    "PlantCover": "plant_covers",
+    "CityFurniture": "city_furniture",
+    "WaterBody": "water_bodies",
+    "WaterSurface": "water_surfaces",
+    "WaterGroundSurface": "water_surfaces",
+    "WaterClosureSurface": "water_surfaces",
+    "LandUse": "land_uses",
+    # Generic objects (gen; 3.0 splits them into spaces and a surface), other constructions (con).
+    "GenericCityObject": "generic_city_objects",
+    "GenericOccupiedSpace": "generic_city_objects",
+    "GenericUnoccupiedSpace": "generic_city_objects",
+    "GenericLogicalSpace": "generic_city_objects",
+    "GenericThematicSurface": "generic_city_objects",
+    "OtherConstruction": "other_constructions",
+    # Groups (grp): the members in group_members.
+    "CityObjectGroup": "city_object_groups",
 }
+
+# Top-level features of their own: the ``building_id`` of every object below one (and of
+# itself) is its id, so a bridge, a road or a tree is selected and drawn as a building is.
+FEATURE_ROOT_CLASSES: frozenset[str] = frozenset(
+    {
+        "Building",
+        "Bridge",
+        "Tunnel",
+        "TransportationComplex",
+        "Road",
+        "Railway",
+        "Track",
+        "Square",
+        "Waterway",
+        "SolitaryVegetationObject",
+        "PlantCover",
+        "CityFurniture",
+        "WaterBody",
+        "LandUse",
+        "GenericCityObject",
+        "GenericOccupiedSpace",
+        "GenericUnoccupiedSpace",
+        "GenericLogicalSpace",
+        "GenericThematicSurface",
+        "OtherConstruction",
+    }
+)
+# The parts (``building_part_id``) and rooms (``room_id``) of the other features.
+PART_CLASSES: frozenset[str] = frozenset({"BuildingPart", "BridgePart", "TunnelPart"})
+ROOM_CLASSES: frozenset[str] = frozenset({"Room", "BridgeRoom", "HollowSpace"})
 
 OBJECT_TABLES: tuple[str, ...] = tuple(dict.fromkeys(TABLE_OF_CLASS.values()))
 
@@ -91,6 +178,12 @@ _CODED_COLUMNS: tuple[tuple[str, str], ...] = (
     ("function", "TEXT"),
     ("usage", "TEXT"),
 )
+_DATED_COLUMNS: tuple[tuple[str, str], ...] = (
+    *_CODED_COLUMNS,
+    ("year_of_construction", "INTEGER"),
+    ("year_of_demolition", "INTEGER"),
+)
+_BRIDGE_COLUMNS: tuple[tuple[str, str], ...] = (*_DATED_COLUMNS, ("is_movable", "INTEGER"))
 
 # Table -> its columns beyond COMMON_COLUMNS.
 EXTRA_COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -111,6 +204,35 @@ EXTRA_COLUMNS: dict[str, tuple[tuple[str, str], ...]] = {
         ("formatted", "TEXT"),
     ),
     "relief_features": (),
+    "bridges": _BRIDGE_COLUMNS,
+    "bridge_parts": _BRIDGE_COLUMNS,
+    "bridge_installations": _CODED_COLUMNS,
+    "bridge_construction_elements": _CODED_COLUMNS,
+    "bridge_furniture": _CODED_COLUMNS,
+    "bridge_rooms": _CODED_COLUMNS,
+    "tunnels": _DATED_COLUMNS,
+    "tunnel_parts": _DATED_COLUMNS,
+    "tunnel_installations": _CODED_COLUMNS,
+    "tunnel_furniture": _CODED_COLUMNS,
+    "hollow_spaces": _CODED_COLUMNS,
+    "transportation_complexes": _CODED_COLUMNS,
+    "transportation_spaces": _CODED_COLUMNS,
+    "traffic_areas": (*_CODED_COLUMNS, ("surface_material", "TEXT")),
+    "solitary_vegetation_objects": (
+        *_CODED_COLUMNS,
+        ("species", "TEXT"),
+        ("height_m", "REAL"),
+        ("trunk_diameter_m", "REAL"),
+        ("crown_diameter_m", "REAL"),
+    ),
+    "plant_covers": (*_CODED_COLUMNS, ("average_height_m", "REAL")),
+    "city_furniture": _CODED_COLUMNS,
+    "water_bodies": _CODED_COLUMNS,
+    "water_surfaces": (("water_level", "TEXT"),),
+    "land_uses": _CODED_COLUMNS,
+    "generic_city_objects": _CODED_COLUMNS,
+    "other_constructions": _CODED_COLUMNS,
+    "city_object_groups": _CODED_COLUMNS,
 }
 
 
@@ -229,6 +351,16 @@ _PLAIN_DDL: tuple[str, ...] = (
   ring_gml_id TEXT,
   tex_coords BLOB
 )""",
+    """CREATE TABLE IF NOT EXISTS texture_coord_generators (
+  appearance_id INTEGER NOT NULL,
+  target_gml_id TEXT NOT NULL,
+  world_to_texture BLOB NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS render_texture_coords (
+  geometry_id INTEGER PRIMARY KEY,
+  texture_id INTEGER NOT NULL,
+  st BLOB NOT NULL
+)""",
     """CREATE TABLE IF NOT EXISTS terrain_points (
   id INTEGER PRIMARY KEY,
   source_file_id INTEGER,
@@ -243,6 +375,11 @@ _PLAIN_DDL: tuple[str, ...] = (
   x0_map_m REAL NOT NULL, y0_map_m REAL NOT NULL, z0_map_m REAL NOT NULL,
   x1_map_m REAL NOT NULL, y1_map_m REAL NOT NULL, z1_map_m REAL NOT NULL,
   x2_map_m REAL NOT NULL, y2_map_m REAL NOT NULL, z2_map_m REAL NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS group_members (
+  group_id INTEGER NOT NULL,
+  member_gml_id TEXT NOT NULL,
+  role TEXT
 )""",
     """CREATE TABLE IF NOT EXISTS import_messages (
   source_file_id INTEGER,
@@ -288,6 +425,8 @@ _PLAIN_INDICES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("appearance_targets", ("target_gml_id",)),
     ("appearance_targets", ("appearance_id",)),
     ("terrain_triangles", ("relief_id",)),
+    ("group_members", ("group_id",)),
+    ("group_members", ("member_gml_id",)),
 )
 
 

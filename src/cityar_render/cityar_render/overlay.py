@@ -32,6 +32,7 @@ import numpy as np
 from cityar_render.errors import RenderError
 from cityar_render.renderer import Batch, Frame, Lighting, Renderer
 from cityar_render.renderer import Scene as UploadedScene
+from cityar_render.texture_images import TextureImages
 from cityar_ros.camera_model import CameraModel
 from cityar_store.scene import MeshBatch, Scene
 
@@ -86,10 +87,14 @@ class OverlayParams:
     occlusion_tol_m: float = 0.05
 
 
-def batches_per_material(scene: Scene, keep_object: np.ndarray | None = None) -> list[Batch]:
+def batches_per_material(
+    scene: Scene, keep_object: np.ndarray | None = None, textures: TextureImages | None = None
+) -> list[Batch]:
     """One :class:`Batch` per material (one draw call each), object ids = indices into
     ``scene.object_ids``. ``keep_object`` (bool per object) drops the other objects' triangles.
-    Triangles and batches are ordered near to far from ``scene.selected_at_map_m``."""
+    Triangles and batches are ordered near to far from ``scene.selected_at_map_m``. With
+    ``textures``, a textured mesh whose image is read is drawn with it (its colour white, the
+    material's alpha); without, or where the image is missing, in its colour."""
     n_objects = len(scene.object_ids)
     grouped: dict[str, list[MeshBatch]] = {}
     nearest: list[float] = []
@@ -99,6 +104,10 @@ def batches_per_material(scene: Scene, keep_object: np.ndarray | None = None) ->
     for material_id, meshes in grouped.items():
         positions = []
         ids = []
+        st = []
+        image = None
+        if textures is not None and all(m.st is not None for m in meshes):
+            image = textures.rgb(meshes[0].texture_path)
         for mesh in meshes:
             index = np.asarray(mesh.triangle_object_index, np.int64).ravel()
             vertices = np.asarray(mesh.vertices_map_m, np.float32).reshape(-1, 3, 3)
@@ -112,11 +121,15 @@ def batches_per_material(scene: Scene, keep_object: np.ndarray | None = None) ->
                     f"material {material_id!r}: object index {int(index.max())} outside the "
                     f"scene's {n_objects} objects"
                 )
+            mesh_st = None if image is None else np.asarray(mesh.st, np.float32).reshape(-1, 3, 2)
             if keep_object is not None:
                 kept = keep_object[index]
                 vertices, index = vertices[kept], index[kept]
+                mesh_st = None if mesh_st is None else mesh_st[kept]
             positions.append(vertices.reshape(-1, 3))
             ids.append(index)
+            if mesh_st is not None:
+                st.append(mesh_st)
         all_ids = np.concatenate(ids)
         if all_ids.size == 0:
             continue
@@ -125,12 +138,20 @@ def batches_per_material(scene: Scene, keep_object: np.ndarray | None = None) ->
         # test then rejects hidden fragments before shading them (less overdraw on llvmpipe).
         distance = np.linalg.norm(vertices.mean(axis=1) - scene.selected_at_map_m, axis=1)
         order = np.argsort(distance, kind="stable")
+        colour = tuple(float(c) for c in meshes[0].diffuse_rgba)
+        uv = None
+        if image is not None:
+            uv = np.concatenate(st)[order].reshape(-1, 2)
+            colour = (1.0, 1.0, 1.0, colour[3])
         batches.append(
             Batch(
                 positions_map_m=vertices[order].reshape(-1, 3),
                 object_ids=all_ids[order].astype(np.int32),
-                colour_rgba=tuple(float(c) for c in meshes[0].diffuse_rgba),
+                colour_rgba=colour,
+                uv=uv,
+                texture_rgb=image,
                 name=material_id,
+                texture_key="" if image is None else str(meshes[0].texture_path),
             )
         )
         nearest.append(float(distance.min()))
@@ -200,11 +221,11 @@ def _crease_edges(
     d2_kernel = _D2_U.T if vertical else _D2_U
     d2 = cv2.absdiff(cv2.filter2D(inv, -1, d2_kernel, borderType=cv2.BORDER_REPLICATE), 0.0)
     s = _CREASE_SPAN_PX
-    same = np.zeros(ids.shape, bool)
+    same = _same_id_at_span(ids, s * ids.shape[1] if vertical else s)
     if vertical:
-        same[s:-s] = (ids[: -2 * s] == ids[s:-s]) & (ids[2 * s :] == ids[s:-s])
+        same[:s] = same[-s:] = False
     else:
-        same[:, s:-s] = (ids[:, : -2 * s] == ids[:, s:-s]) & (ids[:, 2 * s :] == ids[:, s:-s])
+        same[:, :s] = same[:, -s:] = False
     same &= d2 > threshold
     np.multiply(d2, same, out=d2)
     window = np.ones((2 * s + 1, 1) if vertical else (1, 2 * s + 1), np.uint8)
@@ -218,20 +239,42 @@ def _gradient_span(inv: np.ndarray) -> np.ndarray:
     return cv2.absdiff(du, 0.0) + cv2.absdiff(dv, 0.0)
 
 
+def _same_id_at_span(ids: np.ndarray, step: int) -> np.ndarray:
+    """Where the flat (row-major) neighbours ``step`` elements before and after a pixel carry its
+    id (H×W bool; False in the first and last ``step`` elements, the caller clears the wrapped
+    rows or columns). Compared on the flat array: numpy's column-sliced 2D comparison is ~6×
+    slower at 720p."""
+    flat = np.ascontiguousarray(ids).ravel()
+    same = np.zeros(flat.size, bool)
+    if flat.size > 2 * step:
+        centre = flat[step:-step]
+        inner = same[step:-step]
+        np.equal(flat[: -2 * step], centre, out=inner)
+        inner &= flat[2 * step :] == centre
+    return same.reshape(ids.shape)
+
+
 def _object_boundaries(ids: np.ndarray, background: np.ndarray) -> np.ndarray:
     """Where the id changes to the right or below: the first pixel of the pair, or the second
     where the first is background (the caller keeps model pixels only). A boundary is so drawn
-    one pixel wide, on the first object or on the model side of the silhouette."""
-    edges = np.zeros(ids.shape, bool)
-    change = ids[:, :-1] != ids[:, 1:]
-    edges[:, :-1] = change
-    change &= background[:, :-1]
-    edges[:, 1:] |= change
-    change = ids[:-1, :] != ids[1:, :]
-    edges[:-1, :] |= change
-    change &= background[:-1, :]
-    edges[1:, :] |= change
-    return edges
+    one pixel wide, on the first object or on the model side of the silhouette.
+
+    Computed on the flat (row-major) arrays, the last column's wrap to the next row cleared:
+    numpy compares column-sliced 2D views several times slower."""
+    h, w = ids.shape
+    flat = np.ascontiguousarray(ids).ravel()
+    on_background = np.ascontiguousarray(background).ravel()
+    edges = np.zeros(flat.size, bool)
+    for step, along_rows in ((1, True), (w, False)):
+        if flat.size <= step:
+            continue
+        change = np.not_equal(flat[:-step], flat[step:])
+        if along_rows:
+            change[w - 1 :: w] = False
+        edges[:-step] |= change
+        change &= on_background[:-step]
+        edges[step:] |= change
+    return edges.reshape(h, w)
 
 
 def edge_mask(
@@ -373,7 +416,9 @@ class OverlayRenderer:
     output focal length: a quarter of the fragment work of the renderer's own default (2 with
     distortion) for silhouettes within a pixel (measured: 0.4 differing pixels per silhouette
     pixel against a 4× render, 0.12 at 2×); None takes the renderer's default.
-    Owns an EGL context: create, use and release it on one thread.
+    ``draw_textures``: draw the scene's textures whose images are found (each read and uploaded
+    once, mipmapped; ``textures.missing`` names those not found); False: every mesh in its
+    colour. Owns an EGL context: create, use and release it on one thread.
     """
 
     def __init__(
@@ -381,9 +426,11 @@ class OverlayRenderer:
         camera: CameraModel,
         params: OverlayParams = OverlayParams(),
         supersample: float | None = 1.0,
+        draw_textures: bool = True,
     ) -> None:
         self.camera = camera
         self.params = params
+        self.textures = TextureImages() if draw_textures else None
         self._renderer = Renderer(camera, supersample=supersample)
         self.scene: Scene | None = None
         self._full: UploadedScene | None = None
@@ -411,13 +458,15 @@ class OverlayRenderer:
         self._hull_object = np.array(
             [c in XRAY_OCCLUDER_CLASSES for c in scene.object_classes], bool
         )
-        self._full = self._renderer.upload(batches_per_material(scene))
+        self._full = self._renderer.upload(batches_per_material(scene, textures=self.textures))
 
     def _inner_scene(self) -> UploadedScene | None:
         """The non-hull objects on the GPU (uploaded on first use), None when there are none."""
         if self._inner is None and self.scene is not None and not self._hull_object.all():
             self._inner = self._renderer.upload(
-                batches_per_material(self.scene, keep_object=~self._hull_object)
+                batches_per_material(
+                    self.scene, keep_object=~self._hull_object, textures=self.textures
+                )
             )
         return self._inner
 

@@ -9,7 +9,9 @@ camera_optical in map), ``/cityar/doors`` (DoorDetections) and, for the uncertai
 Asks ``/cityar/store/select_scene`` for the scene around the camera at the first pose and again
 whenever the camera moved more than ``reselect_distance_m`` from where the scene was selected
 (``reselect_distance_indoor_m`` inside a building, so a change of room is noticed); an answer
-with the same objects keeps the uploaded scene.
+with the same objects keeps the uploaded scene. Textured batches are drawn with their image,
+read from the path the store node sends (the two nodes run on one machine); an image this node
+cannot read leaves its polygons in their material's colour and is named once in the log.
 Each camera frame waits for the pose stream to reach its stamp (at most ``max_frame_wait_s``),
 then is composited with the pose nearest in time (at most ``max_pose_dt_s`` away) and logged (camera frame, augmented frame, pinhole + pose, model mesh, doors, timelines); with
 ``publish_overlay`` the augmented frame goes out on ``/cityar/overlay/image_raw`` (rgb8), with
@@ -185,6 +187,7 @@ class OverlaySession:
         self._lighting_ns = 0
         self._pose_logged_ns = 0
         self.sun_note = ""
+        self._missing_textures_named: set[str] = set()
 
     def set_camera(self, camera: CameraModel) -> bool:
         """Use ``camera`` from now on; True when it differs from the current one."""
@@ -248,6 +251,15 @@ class OverlaySession:
             self._overlay.set_scene(scene)
         self.logger.log_model((m.vertices_map_m, m.diffuse_rgba) for m in scene.batches)
         return True
+
+    def missing_textures(self) -> list[str]:
+        """Texture images of the scene that cannot be read on this machine and were not named
+        before (each is named once per session; its batches are drawn in their colour)."""
+        if self._overlay is None or self._overlay.textures is None:
+            return []
+        new = sorted(self._overlay.textures.missing - self._missing_textures_named)
+        self._missing_textures_named.update(new)
+        return new
 
     def start_over(self) -> None:
         """Forget the poses (their time line ended: a looped bag); camera and scene stay."""
@@ -336,16 +348,12 @@ class OverlaySession:
 def scene_from_response(response: Any, selected_at_map_m: np.ndarray) -> Scene:
     """A SelectScene response as the store's :class:`~cityar_store.scene.Scene`, selected at
     ``selected_at_map_m`` (map, m); arrays viewed, not copied; no terrain points (the response
-    carries none)."""
-    batches = [
-        MeshBatch(
-            material_id=b.material_id,
-            diffuse_rgba=tuple(float(c) for c in b.diffuse_rgba),
-            vertices_map_m=np.frombuffer(b.vertices_map_m, np.float32).reshape(-1, 3),
-            triangle_object_index=np.frombuffer(b.triangle_object_index, np.uint32),
-        )
-        for b in response.batches
-    ]
+    carries none). A textured batch keeps its texture coordinates and image path (read by the
+    overlay; an image not on this machine is drawn in the batch's colour). RosError when a
+    batch's arrays do not fit together."""
+    from cityar_ros.ros_conversions import mesh_batch_from_msg
+
+    batches = [MeshBatch(**mesh_batch_from_msg(b)._asdict()) for b in response.batches]
     return Scene(
         case=response.selection_case,
         city_model_id=response.city_model_id,
@@ -565,11 +573,24 @@ class RenderNode:
         except (RenderError, RosError) as err:
             self.log.error(f"scene from the store is unusable: {err}")
             return
+        textured = sum(b.st is not None for b in scene.batches)
         self.log.info(
             f"scene: {scene.case}, {len(scene.object_ids)} objects, "
             f"{scene.triangle_count} triangles, {len({b.material_id for b in scene.batches})} "
-            f"materials ({scene.query_ms:.0f} ms in the store)"
+            f"materials, {textured} textured batches ({scene.query_ms:.0f} ms in the store; "
+            f"{response.message})"
         )
+        self.name_missing_textures()
+
+    def name_missing_textures(self) -> None:
+        """Log, once each, the scene's texture images this machine cannot read."""
+        missing = self.session.missing_textures()
+        if missing:
+            self.log.warning(
+                f"{len(missing)} texture image(s) not readable on this machine, their polygons "
+                f"drawn in their material's colour (the store node's paths; both nodes must "
+                f"run on one machine): {', '.join(missing)}"
+            )
 
     def _accept(self, stream: str, msg: Any, problem: DropReason | None) -> bool:
         """The validation layer (``input_validation``) on one input; after the inputs' time
@@ -604,6 +625,7 @@ class RenderNode:
                 self.log.info(
                     f"camera {msg.width}x{msg.height}, renderer {self.session.gl_renderer}"
                 )
+                self.name_missing_textures()
         except (RenderError, RosError) as err:
             self.warn_once("camera_info", f"camera_info unusable: {err}")
 

@@ -200,6 +200,9 @@ class Batch:
     uv: np.ndarray | None = None
     texture_rgb: np.ndarray | None = None
     name: str = ""
+    # Names the texture (its image file): batches with one key share one GL texture, kept by
+    # the renderer across uploads. "": the batch's own, freed with its scene.
+    texture_key: str = ""
 
     def __post_init__(self) -> None:
         pos = np.asarray(self.positions_map_m, dtype=np.float32).reshape(-1, 3)
@@ -362,6 +365,7 @@ class _GpuBatch:
     texture: moderngl.Texture | None
     colour_rgba: tuple[float, float, float, float]
     surfaces: np.ndarray
+    owns_texture: bool = True
 
 
 @dataclass
@@ -388,7 +392,7 @@ class Scene:
                     b.culled.vao.release()
                 for buffer in b.buffers:
                     buffer.release()
-                if b.texture is not None:
+                if b.texture is not None and b.owns_texture:
                     b.texture.release()
         self.batches.clear()
 
@@ -443,6 +447,8 @@ class Renderer:
             raise RenderError(f"supersample must be >= 1, got {supersample}")
         self.camera = camera
         self._anisotropy = float(anisotropy)
+        # GL textures by Batch.texture_key: one upload (and mipmap build) per image.
+        self._textures: dict[str, moderngl.Texture] = {}
         keep_freed_frames()
         try:
             self._ctx = moderngl.create_standalone_context(backend="egl")
@@ -581,14 +587,37 @@ class Renderer:
                     *vertex_array(out), out, triangle_planes(vertices["p"][out])
                 )
         texture = None
+        shared = bool(batch.texture_key)
         if batch.texture_rgb is not None:
-            th, tw = batch.texture_rgb.shape[:2]
-            texture = self._ctx.texture((tw, th), 3, batch.texture_rgb.tobytes())
-            texture.repeat_x = texture.repeat_y = True
-            texture.build_mipmaps()
-            texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-            texture.anisotropy = self._anisotropy
-        return _GpuBatch(vao, culled, tuple(buffers), texture, tuple(batch.colour_rgba), surfaces)
+            texture = self._textures.get(batch.texture_key) if shared else None
+            if texture is None:
+                texture = self._texture(batch.texture_rgb)
+                if shared:
+                    self._textures[batch.texture_key] = texture
+        return _GpuBatch(
+            vao,
+            culled,
+            tuple(buffers),
+            texture,
+            tuple(batch.colour_rgba),
+            surfaces,
+            owns_texture=not shared,
+        )
+
+    def _texture(self, rgb: np.ndarray) -> moderngl.Texture:
+        """An RGB uint8 image as a repeated, mipmapped GL texture (its first row at t = 0)."""
+        th, tw = rgb.shape[:2]
+        texture = self._ctx.texture((tw, th), 3, rgb.tobytes())
+        texture.repeat_x = texture.repeat_y = True
+        texture.build_mipmaps()
+        texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        texture.anisotropy = self._anisotropy
+        return texture
+
+    @property
+    def texture_count(self) -> int:
+        """GL textures kept by key (one per image)."""
+        return len(self._textures)
 
     def render(
         self,

@@ -153,6 +153,7 @@ class CityStore:
         position: Sequence[float],
         radius_m: float = DEFAULT_RADIUS_M,
         in_map_frame: bool = False,
+        max_lod: int | None = None,
     ) -> Scene:
         """The thesis's selection around ``position`` (model CRS, or map when ``in_map_frame``).
 
@@ -160,7 +161,9 @@ class CityStore:
         (also for a position in no city model: then possibly none). In a building without a
         room: that building's hull. In a room: the room's own polygons, surfaces, furniture,
         interior installations and openings. Always: terrain triangles and points in the
-        radius. A position that is not finite raises StoreError; ``radius_m`` ≤ 0 is the
+        radius. Each object (part) at its highest LOD, or with ``max_lod`` (0-4) at its
+        highest LOD up to that one (``Scene.lod_range`` says what was drawn). A position that
+        is not finite, or a negative ``max_lod``, raises StoreError; ``radius_m`` ≤ 0 is the
         default radius.
         """
         t0 = time.perf_counter()
@@ -174,6 +177,7 @@ class CityStore:
             origin_model_m=self.origin_model_m,
             srid=self.srid,
             utf8=self._utf8,
+            max_lod=max_lod,
         )
         return replace(
             scene,
@@ -225,6 +229,11 @@ class CityStore:
         """Every opening of ``classes`` (Door; add Window for windows) with its corners; with
         ``near_map_m`` only those whose corners' centre is within ``radius_m`` (3D, map)."""
         return openings.doors(self._db, self.origin_model_m, classes, near_map_m, radius_m)
+
+    @reports_damage
+    def opening_count(self, classes: Sequence[str] = ("Door",)) -> int:
+        """How many openings of ``classes`` (Door; add Window for windows) the database holds."""
+        return openings.opening_count(self._db, classes)
 
     # ---- terrain (thesis 4.3.1) ---------------------------------------------------------------
     @reports_damage
@@ -290,14 +299,15 @@ class CityStore:
 
     @reports_damage
     def surface_polygons_of_buildings_with_height(
-        self, height_m: float, tolerance_m: float = 0.005
+        self, height_m: float, tolerance_m: float = 0.005, max_lod: int | None = None
     ) -> list[tuple[int, str | None, str, str]]:
         """Q4: polygons of the boundary surfaces (their parts' included) of the buildings whose
         measured height is ``height_m`` (± ``tolerance_m``): (geometry id, polygon gml_id,
-        surface gml_id, surface class), by geometry id. A BuildingPart's own measured height is
-        not searched: the schema indexes the height of buildings only."""
+        surface gml_id, surface class), by geometry id; each building (part) at its highest LOD,
+        or with ``max_lod`` (0-4) at its highest up to that one. A BuildingPart's own measured
+        height is not searched: the schema indexes the height of buildings only."""
         return typical_queries.surface_polygons_of_buildings_with_height(
-            self._db, height_m, tolerance_m
+            self._db, height_m, tolerance_m, max_lod
         )
 
     @reports_damage

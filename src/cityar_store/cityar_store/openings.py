@@ -119,6 +119,14 @@ def doors(
     return out
 
 
+def opening_count(db: StoreDatabase, classes: Sequence[str]) -> int:
+    """How many openings of ``classes`` the database holds (one indexless count, no rows)."""
+    marks = ",".join("?" * len(classes))
+    return int(
+        db.query(f"SELECT count(*) FROM openings WHERE class IN ({marks})", tuple(classes))[0][0]
+    )
+
+
 def _opening_key(db: StoreDatabase, gml_id: str) -> int:
     """Row id of a door or window; StoreError for an unknown gml:id or another class."""
     key, object_class, _ = db.object_row(gml_id)

@@ -11,6 +11,7 @@ import numpy as np
 import shapely
 
 from cityar_store.render_triangles import (
+    DRAWN_FEATURE_CLASSES,
     RenderSet,
     hull_render_set,
     mesh_batches,
@@ -37,21 +38,29 @@ def select_scene(
     origin_model_m: np.ndarray,
     srid: int,
     utf8: bool,
+    max_lod: int | None = None,
 ) -> Scene:
     """What the selection around ``p_model`` (model CRS, m) within ``radius_m`` (m, > 0) shows.
 
     Outside (also outside every city model): the hulls and exterior installations of the
-    buildings within the radius, possibly none. In a building without a room: that building's
-    hull. In a room: everything of the room (its own polygons, surfaces, furniture, interior
-    installations, openings). Always: terrain triangles and points in the radius.
-    ``origin_model_m``, ``srid`` and ``utf8`` are the database's metadata.
+    buildings within the radius, possibly none, and of the other top-level features there that
+    are drawn (bridges, tunnels, roads, vegetation, city furniture, generic objects:
+    DRAWN_FEATURE_CLASSES). In a building without a room: that building's hull. In a room:
+    everything of the room (its own polygons, surfaces, furniture, interior installations,
+    openings). Always: terrain triangles and points in the radius. Each object (part) at its
+    highest LOD, or with ``max_lod`` at its highest LOD up to that one. ``origin_model_m``,
+    ``srid`` and ``utf8`` are the database's metadata.
     """
     d = decide_position(db, p_model, radius_m)
+    features: list[Candidate] = []
     if d.case == IN_ROOM:
-        rows = room_render_set(db, d.room.key, utf8)  # type: ignore[union-attr]
+        rows = room_render_set(db, d.room.key, utf8, max_lod)  # type: ignore[union-attr]
+    elif d.case == OUTSIDE:
+        features = SqlSelectionSource(db).features_near(*map(float, p_model[:2]), radius_m)
+        keys = [b.key for b in d.near] + [f.key for f in features]
+        rows = hull_render_set(db, keys, utf8, max_lod)
     else:
-        keys = [b.key for b in d.near] if d.case == OUTSIDE else [d.building.key]  # type: ignore[union-attr]
-        rows = hull_render_set(db, keys, utf8)
+        rows = hull_render_set(db, [d.building.key], utf8, max_lod)  # type: ignore[union-attr]
     terrain_rows = terrain_triangle_rows(db, p_model, radius_m)
     terrain_points = terrain_points_near(db, origin_model_m, p_model, radius_m)
     object_ids, object_classes, batches = _batches_with_terrain(db, rows, terrain_rows)
@@ -68,6 +77,9 @@ def select_scene(
         polygon_count=len(rows.object_keys),
         terrain_points_map_m=terrain_points,
         buildings_in_radius=list(d.buildings_in_radius),
+        max_lod=max_lod,
+        lod_range=rows.lod_range,
+        features_in_radius=[f.gml_id for f in features],
     )
 
 
@@ -124,6 +136,19 @@ class SqlSelectionSource:
         dy = np.maximum.reduce([box[:, 1] - y, np.zeros(len(box)), y - box[:, 4]])
         keep = np.flatnonzero(np.hypot(dx, dy) <= radius_m).tolist()
         return [Candidate(rows[i][1], Box._make(rows[i][2:]), rows[i][0]) for i in keep]
+
+    def features_near(self, x: float, y: float, radius_m: float) -> list[Candidate]:
+        """Top-level features of DRAWN_FEATURE_CLASSES whose box is within ``radius_m`` of
+        (x, y), through the R*Tree (which holds every top-level feature's box)."""
+        marks = ",".join("?" * len(DRAWN_FEATURE_CLASSES))
+        rows = self._db.query(
+            "SELECT o.id, o.gml_id, r.min_x, r.min_y, r.min_z, r.max_x, r.max_y, r.max_z "
+            "FROM object_bbox_rtree r JOIN objects o ON o.id = r.id "
+            f"WHERE {self._db.bbox_window('r')} AND o.class IN ({marks}) ORDER BY o.id",
+            (x - radius_m, y - radius_m, x + radius_m, y + radius_m, *DRAWN_FEATURE_CLASSES),
+        )
+        found = [Candidate(r[1], Box._make(r[2:8]), r[0]) for r in rows]
+        return [c for c in found if c.box.distance_xy(x, y) <= radius_m]
 
     def rooms_of(self, building: Candidate) -> list[Candidate]:
         rows = self._db.query(

@@ -1,4 +1,4 @@
-"""`cityar select DB --at X Y Z [--radius R] --json`: the thesis's selection (Fig 4.5)."""
+"""`cityar select DB --at X Y Z [--radius R] [--lod N] --json`: the thesis's selection (Fig 4.5)."""
 
 from __future__ import annotations
 
@@ -22,13 +22,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--radius", type=float, default=DEFAULT_RADIUS_M, help="radius (m)")
     parser.add_argument("--map", action="store_true", help="--at is in the map frame")
+    parser.add_argument(
+        "--lod",
+        type=int,
+        choices=range(5),
+        default=None,
+        metavar="N",
+        help="draw each object at its highest LOD up to N (0-4; default: its highest)",
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         with open_store(args.db) as store:
-            scene = store.select(args.at, radius_m=args.radius, in_map_frame=args.map)
+            scene = store.select(
+                args.at, radius_m=args.radius, in_map_frame=args.map, max_lod=args.lod
+            )
             b, srid = store.bbox_model_m, store.srid
     except StoreError as err:
         print(f"cityar select: {err}", file=sys.stderr)
@@ -51,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
         "polygons": scene.polygon_count,
         "triangles": scene.triangle_count,
         "materials": len(scene.batches),
+        "features": len(scene.features_in_radius),
+        "lod": "highest" if scene.max_lod is None else scene.max_lod,
+        "lods_drawn": None if scene.lod_range is None else list(scene.lod_range),
         "ms": round(scene.query_ms, 3),
     }
     if args.json:

@@ -5,7 +5,9 @@ between queries for any thread to take.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sqlite3
 from collections.abc import Sequence
 from contextlib import AbstractContextManager
@@ -31,6 +33,7 @@ def connect_read_only(path: str | Path) -> sqlite3.Connection:
         raise StoreError(
             f"no city database at {db} (create one with `cityar import FILE --db {db}`)"
         )
+    _roll_back_killed_append(db)
     try:
         # Each connection is used by one thread only; close() may run on another. Wide
         # selections read tens of MB of rows: memory-mapped reads skip a copy per page.
@@ -42,6 +45,18 @@ def connect_read_only(path: str | Path) -> sqlite3.Connection:
             f"could not open city database {db}: {err.__cause__} "
             "(is libsqlite3-mod-spatialite installed?)"
         ) from None
+
+
+def _roll_back_killed_append(db: Path) -> None:
+    """A killed append (importer.py) leaves a hot rollback journal, which a read-only
+    connection cannot roll back (SQLite answers every read "attempt to write a readonly
+    database"): one read-write open lets SQLite restore the database as it was before the
+    append. An append still running holds its lock, so SQLite leaves its journal alone."""
+    journal = db.with_name(f"{db.name}-journal")
+    if not (journal.is_file() and journal.stat().st_size and os.access(db, os.W_OK)):
+        return
+    with contextlib.suppress(sqlite3.Error), contextlib.closing(sqlite3.connect(db)) as conn:
+        conn.execute("PRAGMA schema_version").fetchone()
 
 
 class StoreConnection(SqlDatabase):

@@ -1,7 +1,9 @@
 """ROS 2 shell of the city store: four services over one read-only database.
 
 Run: ``python -m cityar_store.store_node --ros-args -p db:=PATH [-p body_height_m:=1.6]
-[-p default_radius_m:=100.0]``. Services (cityar_msgs/srv): ``/cityar/store/select_scene``
+[-p default_radius_m:=100.0] [-p lod:=-1]`` (``lod`` 0-4: every selection draws each object at
+its highest LOD up to that one; -1, the default: at its highest; the answer's message names the
+LODs drawn). Services (cityar_msgs/srv): ``/cityar/store/select_scene``
 (SelectScene), ``/cityar/store/object_info`` (ObjectInfo), ``/cityar/store/opening_corners``
 (OpeningCorners), ``/cityar/store/terrain_height`` (TerrainHeight). Calls run concurrently
 (multi-threaded executor, reentrant group; the store keeps one SQLite connection per thread).
@@ -13,8 +15,8 @@ other (case ``outside``, what lies within the radius), decided by the core.
 
 from __future__ import annotations
 
-import array
 import json
+import os
 import sys
 import threading
 import traceback
@@ -31,13 +33,17 @@ from cityar_store.terrain_height import BODY_HEIGHT_M
 
 
 def fill_select_response(scene: Scene, response: Any) -> Any:
-    """Copy a Scene into a SelectScene.Response (float32/uint32 arrays as array.array: fast)."""
-    from cityar_msgs.msg import MeshBatch
+    """Copy a Scene into a SelectScene.Response (float32/uint32 arrays as array.array: fast).
+    A textured batch carries its texture coordinates and its image's absolute path on this
+    machine (the render node reads the file: both run on one machine)."""
+    from cityar_ros.ros_conversions import MeshFields, mesh_batch_to_msg
 
     response.success = True
+    lods = "none" if scene.lod_range is None else "..".join(map(str, sorted(set(scene.lod_range))))
     response.message = (
         f"{scene.case}: {len(scene.object_ids)} objects, {scene.polygon_count} polygons, "
-        f"{scene.triangle_count} triangles"
+        f"{scene.triangle_count} triangles; LOD "
+        f"{'highest' if scene.max_lod is None else f'<= {scene.max_lod}'}, drawn {lods}"
     )
     response.selection_case = scene.case
     response.city_model_id = scene.city_model_id
@@ -47,19 +53,21 @@ def fill_select_response(scene: Scene, response: Any) -> Any:
     response.srid = scene.srid
     response.object_ids = list(scene.object_ids)
     response.object_classes = list(scene.object_classes)
-    batches = []
-    for b in scene.batches:
-        msg = MeshBatch()
-        msg.material_id = b.material_id
-        msg.diffuse_rgba = np.asarray(b.diffuse_rgba, dtype=np.float32)
-        vertices = array.array("f")
-        vertices.frombytes(np.ascontiguousarray(b.vertices_map_m, dtype=np.float32).tobytes())
-        msg.vertices_map_m = vertices
-        index = array.array("I")
-        index.frombytes(np.ascontiguousarray(b.triangle_object_index, dtype=np.uint32).tobytes())
-        msg.triangle_object_index = index
-        batches.append(msg)
-    response.batches = batches
+    response.batches = [
+        mesh_batch_to_msg(
+            MeshFields(
+                b.material_id,
+                b.diffuse_rgba,
+                b.vertices_map_m,
+                b.triangle_object_index,
+                b.st,
+                # A relative path is relative to this node's working directory; the render
+                # node may run in another.
+                None if b.texture_path is None else os.path.abspath(b.texture_path),
+            )
+        )
+        for b in scene.batches
+    ]
     response.polygon_count = scene.polygon_count
     response.query_ms = scene.query_ms
     return response
@@ -68,7 +76,17 @@ def fill_select_response(scene: Scene, response: Any) -> Any:
 class StoreService:
     """Opens the store on first use and turns each request into a core call."""
 
-    def __init__(self, db_path: str, body_height_m: float, default_radius_m: float, log: Any):
+    def __init__(
+        self,
+        db_path: str,
+        body_height_m: float,
+        default_radius_m: float,
+        log: Any,
+        max_lod: int | None = None,
+    ):
+        if max_lod is not None and not 0 <= max_lod <= 4:
+            raise StoreError(f"parameter 'lod' is {max_lod}: 0-4, or -1 for each object's highest")
+        self._max_lod = max_lod
         self._db_path = db_path
         self._body_height_m = body_height_m
         self._default_radius_m = default_radius_m
@@ -100,7 +118,10 @@ class StoreService:
             p = request.position
             radius = request.radius_m if request.radius_m > 0 else self._default_radius_m
             scene = self.store().select(
-                (p.x, p.y, p.z), radius_m=radius, in_map_frame=request.in_map_frame
+                (p.x, p.y, p.z),
+                radius_m=radius,
+                in_map_frame=request.in_map_frame,
+                max_lod=self._max_lod,
             )
         except StoreError as err:
             return self._fail("select_scene", response, err)
@@ -177,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
     from cityar_msgs.srv import ObjectInfo, OpeningCorners, SelectScene, TerrainHeight
-    from cityar_ros.ros_env import apply_to_current_process
+    from cityar_ros.ros_env import EXIT_PERMANENT, apply_to_current_process
 
     apply_to_current_process()
     rclpy.init(args=sys.argv if argv is None else argv)
@@ -187,7 +208,16 @@ def main(argv: list[str] | None = None) -> int:
         db = node.declare_parameter("db", "").value
         body = node.declare_parameter("body_height_m", BODY_HEIGHT_M).value
         radius = node.declare_parameter("default_radius_m", DEFAULT_RADIUS_M).value
-        service = StoreService(db, float(body), float(radius), node.get_logger())
+        lod = int(node.declare_parameter("lod", -1).value)
+        if not -1 <= lod <= 4:
+            # Fatal and EXIT_PERMANENT (the finally ends the node): a restart cannot fix it.
+            node.get_logger().fatal(
+                f"parameter 'lod' is {lod}: 0-4, or -1 for each object's highest"
+            )
+            return EXIT_PERMANENT
+        service = StoreService(
+            db, float(body), float(radius), node.get_logger(), None if lod == -1 else lod
+        )
         try:
             store = service.store()
             node.get_logger().info(f"serving {db} (srid {store.srid}) under {topics.STORE_PREFIX}/")

@@ -33,19 +33,35 @@ def openings_of_building(db: StoreDatabase, name: str) -> list[tuple[str, str, s
 
 
 def surface_polygons_of_buildings_with_height(
-    db: StoreDatabase, height_m: float, tolerance_m: float
+    db: StoreDatabase, height_m: float, tolerance_m: float, max_lod: int | None = None
 ) -> list[tuple[int, str | None, str, str]]:
     """Q4: polygons of the boundary surfaces (their parts' included) of the buildings whose
     measured height is ``height_m`` (± ``tolerance_m``): (geometry id, polygon gml_id,
-    surface gml_id, surface class), by geometry id. A BuildingPart's own measured height is
-    not searched: the schema indexes the height of buildings only."""
-    return db.query(
-        "SELECT g.id, g.gml_id, g.object_gml_id, g.object_class FROM buildings b "
+    surface gml_id, surface class), by geometry id. Each building (part) at its highest LOD, or
+    with ``max_lod`` (0-4) at its highest up to that one, as the selection draws it. A
+    BuildingPart's own measured height is not searched: the schema indexes the height of
+    buildings only."""
+    if max_lod is not None and not 0 <= max_lod <= 4:
+        raise StoreError(f"LOD {max_lod}: 0-4, or none for each object's highest")
+    rows = db.query(
+        "SELECT g.id, g.gml_id, g.object_gml_id, g.object_class, g.building_id, "
+        "g.building_part_id, g.lod FROM buildings b "
         "JOIN geometries g ON g.building_id = b.id "
         "JOIN boundary_surfaces s ON s.id = g.object_id "
         "WHERE b.measured_height_m BETWEEN ? AND ? ORDER BY g.id",
         (height_m - tolerance_m, height_m + tolerance_m),
     )
+    # Geometry without an LOD (-1) is drawn only where its building (part) has no other.
+    lod = [-1 if r[6] is None else int(r[6]) for r in rows]
+    best: dict[tuple, int] = {}
+    for r, n in zip(rows, lod, strict=True):
+        if (max_lod is None or n <= max_lod) and n > best.get((r[4], r[5]), -2):
+            best[(r[4], r[5])] = n
+    return [
+        tuple(r[:4])  # type: ignore[misc]
+        for r, n in zip(rows, lod, strict=True)
+        if best.get((r[4], r[5]), -2) == n
+    ]
 
 
 def buildings_in_radius(

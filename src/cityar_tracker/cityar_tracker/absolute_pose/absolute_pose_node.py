@@ -438,8 +438,11 @@ def main(argv: list[str] | None = None) -> int:
         shell = AbsolutePoseNode(node, params)
     except (TrackerError, RosError) as err:
         return exit_at_start(node, str(err))
+    candidates = shell.session.candidates
     node.get_logger().info(
-        f"absolute pose from {len(shell.session.candidates.doors)} model doors in {params.db}"
+        f"absolute pose from the {candidates.n_doors} model doors in {params.db}, read within "
+        f"{candidates.area_radius_m:.0f} m of the position (again past "
+        f"{candidates.refill_margin_m:.0f} m)"
     )
     spin_until_shutdown(node)
     return 0

@@ -1,7 +1,14 @@
-"""The model doors an absolute pose run may see: read once from the city store, deduplicated,
-each face (the side a camera stands on) built on first use with its corners, reveal, free space
-(room box or building footprint) and the model edges around it. ROS-free: the node shell builds
-one at start-up.
+"""The model doors an absolute pose run may see: read from the city store by area, around the
+position the camera is at, deduplicated, each face (the side a camera stands on) built on first
+use with its corners, reveal, free space (room box or building footprint) and the model edges
+around it. ROS-free: the node shell builds one at start-up.
+
+By area: the doors and openings within ``radius_m + edge_radius_m + refill_margin_m`` of a
+position are read when the camera first has one, and read again around the new position once it
+has moved more than ``refill_margin_m`` from there. Whatever a query at a position within the
+margin asks for (doors within ``radius_m``, openings within ``edge_radius_m`` of them) lies in
+the area read, so the answers are those of reading every door of the database, at the cost of
+the doors nearby (a city's doors never all in memory, nor read at start).
 
 Everything is in ``map`` (m): the store's model CRS minus the database's origin.
 """
@@ -32,6 +39,11 @@ FACE_PROBE_M = 0.5
 FACADE_RADIUS_M = 80.0
 FACADE_REREAD_M = 20.0
 FACADE_VIEW_STEP_M = 0.25
+# How far (m) the camera moves from where the doors were read before they are read again.
+REFILL_MARGIN_M = 50.0
+# Asked for doors before any position is known, a database with at most this many doors gives
+# them all (each side a candidate); a larger one gives none until a position comes.
+MAX_DOORS_UNPLACED = 500
 
 
 class DoorCandidates:
@@ -40,38 +52,123 @@ class DoorCandidates:
 
     ``radius_m`` (m): a door whose centre is farther from the coarse position is no candidate.
     ``edge_radius_m`` (m): the other openings within it, in walls parallel to the door, join the
-    door's outline as its edges."""
+    door's outline as its edges. ``refill_margin_m`` (m): see the module docstring. A room is
+    known by its doors: one whose doors are all over ``radius_m + edge_radius_m`` from a
+    position inside it is not found there. ``n_doors``: the database's doors (counted at start;
+    an unreadable database raises TrackerError here)."""
 
-    def __init__(self, db: str, radius_m: float, edge_radius_m: float | None = None) -> None:
+    def __init__(
+        self,
+        db: str,
+        radius_m: float,
+        edge_radius_m: float | None = None,
+        *,
+        refill_margin_m: float = REFILL_MARGIN_M,
+        max_doors_unplaced: int = MAX_DOORS_UNPLACED,
+    ) -> None:
+        if not (radius_m > 0 and refill_margin_m > 0):
+            raise TrackerError(
+                f"door radius ({radius_m} m) and refill margin ({refill_margin_m} m) must be > 0"
+            )
+        self._db = db
         try:
             self.store = open_store(db)
-            # One physical door may be two model doors (a room's door referencing the
-            # building's exterior door): keep one per place, the room's.
-            self.doors: list[Door] = []
-            for door in sorted(self.store.doors(), key=lambda d: d.room_id is None):
-                centre = door.corners.corners_map_m.mean(axis=0)
-                if all(
-                    np.linalg.norm(centre - kept.corners.corners_map_m.mean(axis=0)) > 0.05
-                    for kept in self.doors
-                ):
-                    self.doors.append(door)
-            openings = self.store.doors(("Door", "Window"))
+            # Read at start, so an unreadable openings table stops the node there.
+            self.n_doors = self.store.opening_count()
         except StoreError as err:
             raise TrackerError(f"city database {db}: {err}") from None
         self.radius_m = radius_m
         self.edge_radius_m = edge_radius_m
-        self.openings = openings
+        self.refill_margin_m = refill_margin_m
+        self.max_doors_unplaced = max_doors_unplaced
+        # The area read: its centre (map, m; None: every door of the database) and radius.
+        self.area_centre_map_m: np.ndarray | None = None
+        self.area_radius_m = radius_m + (edge_radius_m or 0.0) + refill_margin_m
+        self._loaded = False
+        self._doors: list[Door] = []
+        self._openings: list[Door] = []
         self._cache: dict[tuple[str, int], CandidateDoor] = {}
-        self._rooms = {d.gml_id: d.room_id for d in self.doors if d.room_id}
-        self._room_boxes = {
-            door_id: box
-            for door_id, room in self._rooms.items()
-            if (box := self._box_of(room)) is not None
-        }
-        self._spaces = {d.gml_id: self._space(d) for d in self.doors}
+        self._rooms: dict[str, str] = {}
+        self._room_boxes: dict[str, np.ndarray] = {}
+        self._spaces: dict[str, BaseGeometry | None] = {}
         self._room_edge_cache: dict[str, np.ndarray] = {}
         self._facades: tuple[np.ndarray, FacadeEdges] | None = None
         self._facade_view: tuple[tuple[int, ...], np.ndarray | None] | None = None
+
+    @property
+    def doors(self) -> list[Door]:
+        """The doors read (deduplicated): those of the area around the last position, or,
+        before any, every door of a database with at most ``max_doors_unplaced``."""
+        if not self._loaded:
+            self._read_unplaced()
+        return self._doors
+
+    @property
+    def openings(self) -> list[Door]:
+        """The doors and windows read with :attr:`doors` (not deduplicated)."""
+        if not self._loaded:
+            self._read_unplaced()
+        return self._openings
+
+    def _read_unplaced(self) -> None:
+        if self.n_doors <= self.max_doors_unplaced:
+            self._read(None)
+
+    def _ensure_area(self, position_map_m: np.ndarray) -> None:
+        """Read the doors around the position unless those read cover it (module docstring)."""
+        if self._loaded and self.area_centre_map_m is None:
+            return  # every door of the database is read
+        if (
+            self.area_centre_map_m is None
+            or float(np.linalg.norm(position_map_m - self.area_centre_map_m)) > self.refill_margin_m
+        ):
+            self._read(np.asarray(position_map_m, np.float64).copy())
+
+    def _read(self, centre_map_m: np.ndarray | None) -> None:
+        """Read the doors and openings within ``area_radius_m`` of the centre (None: all);
+        what was built for doors still in the area is kept, the rest dropped."""
+        near = None if centre_map_m is None else centre_map_m.tolist()
+        try:
+            # One physical door may be two model doors (a room's door referencing the
+            # building's exterior door): keep one per place, the room's.
+            doors: list[Door] = []
+            found = self.store.doors(("Door",), near, self.area_radius_m)
+            for door in sorted(found, key=lambda d: d.room_id is None):
+                centre = door.corners.corners_map_m.mean(axis=0)
+                if all(
+                    np.linalg.norm(centre - kept.corners.corners_map_m.mean(axis=0)) > 0.05
+                    for kept in doors
+                ):
+                    doors.append(door)
+            openings = self.store.doors(("Door", "Window"), near, self.area_radius_m)
+            ids = {d.gml_id for d in doors}
+            rooms = {d.gml_id: d.room_id for d in doors if d.room_id}
+            room_boxes = {
+                door_id: box
+                for door_id, room in rooms.items()
+                if (
+                    box := (
+                        self._room_boxes[door_id]
+                        if door_id in self._room_boxes
+                        else self._box_of(room)
+                    )
+                )
+                is not None
+            }
+            self._rooms, self._room_boxes = rooms, room_boxes
+            self._spaces = {
+                d.gml_id: self._spaces[d.gml_id] if d.gml_id in self._spaces else self._space(d)
+                for d in doors
+            }
+        except StoreError as err:
+            raise TrackerError(f"city database {self._db}: {err}") from None
+        self._doors, self._openings = doors, openings
+        self._cache = {k: v for k, v in self._cache.items() if k[0] in ids}
+        self._room_edge_cache = {
+            k: v for k, v in self._room_edge_cache.items() if k in set(rooms.values())
+        }
+        self.area_centre_map_m = centre_map_m
+        self._loaded = True
 
     def _box_of(self, gml_id: str) -> np.ndarray | None:
         """The bounding box (2×3: min, max corner, map, m) of a store object, None if unknown."""
@@ -106,7 +203,11 @@ class DoorCandidates:
         unknown without a coarse position, and also where the position is within
         ``FACE_SIDE_SIGMAS`` of its σ (``position_sigma_m``, m) of the door's plane (a camera at
         a grazing angle, a GNSS fix off by metres): then both faces of the door are candidates
-        (a door is seen from either side, mirrored) and the association decides."""
+        (a door is seen from either side, mirrored) and the association decides. Without a
+        position: the doors read last (see :attr:`doors`)."""
+        if position_map_m is not None:
+            position_map_m = np.asarray(position_map_m, np.float64)
+            self._ensure_area(position_map_m)
         out = []
         for door in self.doors:
             centre = door.corners.corners_map_m.mean(axis=0)
@@ -151,7 +252,16 @@ class DoorCandidates:
         same side."""
         centre = door.corners_map_m.mean(axis=0)
         outlines = [door.corners_map_m]
-        for opening in self.openings:
+        openings = self.openings
+        if self.area_centre_map_m is not None and (
+            float(np.linalg.norm(centre - self.area_centre_map_m)) + radius_m > self.area_radius_m
+        ):
+            # Reaching past the area read: asked of the store.
+            try:
+                openings = self.store.doors(("Door", "Window"), centre.tolist(), radius_m)
+            except StoreError as err:
+                raise TrackerError(f"city database {self._db}: {err}") from None
+        for opening in openings:
             c = opening.corners.corners_map_m
             if opening.gml_id == door.door_id or np.allclose(c.mean(axis=0), centre, atol=0.05):
                 continue
@@ -171,6 +281,8 @@ class DoorCandidates:
     def room_at(self, position_map_m: np.ndarray) -> str | None:
         """The room (of a door's) whose bounding box holds the position, the smallest if several
         do; None outside every room."""
+        position_map_m = np.asarray(position_map_m, np.float64)
+        self._ensure_area(position_map_m)
         best, best_volume = None, math.inf
         for door_id, room in self._rooms.items():
             box = self._room_boxes.get(door_id)

@@ -10,7 +10,8 @@
    fixes, their residuals and σ, tracking, coverage, latencies, inputs — and, when the bag has the
    simulator's ground truth, the accuracy against it and the thesis's numbers; without truth the
    report says the errors are not scored), ``out/scores.json`` and ``out/augmented.png`` (one
-   augmented frame).
+   augmented frame). The store draws each object at its highest LOD (``--lod N``: up to N); the
+   report names the choice and the LODs the augmented frame's selection drew.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 from cityar_ros import topics
 from cityar_ros.rigid_transform import invert_rigid, rigid_from_rt
 from cityar_tracker.errors import TrackerError
+from cityar_tracker.graph.eval_command import add_lod_argument
 from cityar_tracker.graph.topic_remap import TopicRemap, add_remap_arguments, remap_from_arguments
 
 REPO = Path(__file__).resolve().parents[4]
@@ -51,6 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=DEMO_MODEL, help="CityGML model of the bag")
     parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph")
+    add_lod_argument(parser)
     add_remap_arguments(parser, (*topics.SENSOR_INPUTS, topics.TRUTH_CAMERA_POSE))
 
 
@@ -109,11 +112,14 @@ def run(args: argparse.Namespace) -> int:
             rrd_path=rrd.resolve(),
             domain_id=args.domain_id,
             remap=remap,
+            max_lod=args.lod,
         )
         png = out / "augmented.png"
         png.unlink(missing_ok=True)
         try:
-            frame_note = write_augmented_png(bag, db, run_dir / "recorded", png, remap)
+            frame_note, result["lods_drawn"] = write_augmented_png(
+                bag, db, run_dir / "recorded", png, remap, args.lod
+            )
             picture: Path | None = png
         except TrackerError as err:
             # No augmented frame to draw is a finding of the run, not a failure of the demo.
@@ -157,10 +163,17 @@ def _summary(result: dict) -> list[str]:
 
 
 def write_augmented_png(
-    bag: Path, db: Path, recorded: Path, png: Path, remap: TopicRemap | None = None
-) -> str:
+    bag: Path,
+    db: Path,
+    recorded: Path,
+    png: Path,
+    remap: TopicRemap | None = None,
+    max_lod: int | None = None,
+) -> tuple[str, list[int] | None]:
     """Render the model over the camera frame nearest the middle of the fused track with the fused
-    pose (the overlay style the render node uses) and save it; returns a one-line description.
+    pose (the overlay style the render node uses; the store's selection at LOD choice ``max_lod``)
+    and save it; returns a one-line description and the lowest and highest LOD drawn (None:
+    nothing drawn).
     The bag's camera topics are read as ``remap`` publishes them (compressed images, else raw);
     TrackerError when there is no fused pose or no camera frame to draw."""
     import cv2
@@ -210,7 +223,7 @@ def write_augmented_png(
     r, p = pose.r_map_from_cam[0], pose.p_map_cam_m[0]
     t_cam_from_map = invert_rigid(rigid_from_rt(r, p))
     with CityStore(db) as store:
-        sel = store.select(p, in_map_frame=True)
+        sel = store.select(p, in_map_frame=True, max_lod=max_lod)
     scene = dataclasses.replace(sel, selected_at_map_m=p)
     camera = CameraModel(k=k, width=width, height=height, dist=dist)
     with OverlayRenderer(camera) as renderer:
@@ -219,7 +232,21 @@ def write_augmented_png(
     side_by_side = np.hstack([frame, augmented])
     cv2.imwrite(str(png), cv2.cvtColor(side_by_side, cv2.COLOR_RGB2BGR))
     t_rel = (stamp_ns - int(fused.stamps_ns[0])) / 1e9
-    return f"camera frame at {t_rel:.2f} s after the first fused pose, {sel.case} selection, x-ray style"
+    drawn = None if sel.lod_range is None else list(sel.lod_range)
+    return (
+        f"camera frame at {t_rel:.2f} s after the first fused pose, {sel.case} selection, "
+        f"{lod_text(max_lod, drawn)}, x-ray style",
+        drawn,
+    )
+
+
+def lod_text(asked: int | str | None, drawn: list[int] | None) -> str:
+    """The LOD choice and what was drawn, in words: "LOD highest, drawn 2..3"."""
+    choice = "highest" if asked is None or asked == "highest" else f"<= {asked}"
+    if drawn is None:
+        return f"LOD {choice}, nothing drawn"
+    lods = "..".join(dict.fromkeys(str(n) for n in sorted(drawn)))
+    return f"LOD {choice}, drawn {lods}"
 
 
 def _fmt(value: float | None, scale: float = 1.0, digits: int = 2) -> str:
@@ -264,6 +291,15 @@ def _measured_without_truth(result: dict) -> list[str]:
             f"({augmented['n']}) |"
         )
     lines.append(f"| IMU samples with an orientation | {_share(result['orientation_coverage'])} |")
+    if "lod" in result:
+        where = (
+            " (the augmented frame's selection)"
+            if "lods_drawn" in result
+            else " (no augmented frame: what was drawn is not known)"
+        )
+        lines.append(
+            f"| city model's LOD | {lod_text(result['lod'], result.get('lods_drawn'))}{where} |"
+        )
     return lines
 
 

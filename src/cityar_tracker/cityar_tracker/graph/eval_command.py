@@ -54,7 +54,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="no model-edge tracking between door fixes: the IMU alone carries the pose",
     )
+    add_lod_argument(parser)
     add_remap_arguments(parser, (*topics.SENSOR_INPUTS, topics.TRUTH_CAMERA_POSE))
+
+
+def add_lod_argument(parser: argparse.ArgumentParser) -> None:
+    """``--lod N``: the LOD choice handed to the graph's store node."""
+    parser.add_argument(
+        "--lod",
+        type=int,
+        choices=range(5),
+        default=None,
+        metavar="N",
+        help="the store draws each object at its highest LOD up to N (0-4; default: its highest)",
+    )
 
 
 def evaluate(
@@ -67,9 +80,11 @@ def evaluate(
     max_fixes: int = 0,
     edge_tracking: bool = True,
     remap: TopicRemap | None = None,
+    max_lod: int | None = None,
 ) -> dict:
-    """Run the graph on ``bag`` (its topics renamed by ``remap``; outputs recorded under
-    ``workdir``) and score it."""
+    """Run the graph on ``bag`` (its topics renamed by ``remap``, the store's LOD choice
+    ``max_lod``; outputs recorded under ``workdir``) and score it; ``result["lod"]`` is the
+    choice ("highest" or 0-4)."""
     from cityar_tracker.graph.graph_run import phone_topics, run_graph_on_bag
     from cityar_tracker.graph.graph_scoring import score_run
 
@@ -91,11 +106,13 @@ def evaluate(
         max_fixes=max_fixes,
         edge_tracking=edge_tracking,
         remap=remap,
+        max_lod=max_lod,
     )
     if not recorded.exists():
         raise TrackerError("the graph run recorded nothing (see the node logs above)")
     result = score_run(bag, recorded, db, remap, rrd_path)
     result["launch_exit_code"] = code
+    result["lod"] = "highest" if max_lod is None else max_lod
     return result
 
 
@@ -138,6 +155,7 @@ def summary_lines(result: dict) -> list[str]:
             f"{'augmented:':14} {_num(100 * augmented['share'], '.0f', ' %')} of the camera frames"
         )
     lines.append(f"{'dropped:':14} {dropped_line(result.get('dropped', {}))}")
+    lines.append(f"{'model LOD:':14} {result.get('lod', 'highest')} (the store's choice)")
     if not result["ground_truth"]:
         lines.append(result["not_scored"])
         return lines
@@ -180,6 +198,7 @@ def run(args: argparse.Namespace) -> int:
             max_fixes=args.fixes,
             edge_tracking=not args.no_tracking,
             remap=remap,
+            max_lod=args.lod,
         )
     except TrackerError as err:
         print(f"cityar eval: {err}", file=sys.stderr)

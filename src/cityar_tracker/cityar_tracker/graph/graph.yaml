@@ -5,6 +5,7 @@ store:
   launch: {node: cityar_store.store_node}
   ros__parameters:
     db: out/demo.sqlite
+    lod: -1                   # each object at its highest LOD; 0-4: up to that (cityar launch --lod N)
 orientation:
   launch: {node: cityar_tracker.orientation.orientation_node}
   ros__parameters:

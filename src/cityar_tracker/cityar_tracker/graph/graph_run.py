@@ -13,7 +13,7 @@ from pathlib import Path
 from cityar_ros import topics
 from cityar_ros.ros_env import node_env
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.graph.launch_config import NodeSpec, load_config
+from cityar_tracker.graph.launch_config import NodeSpec, load_config, with_store_lod
 from cityar_tracker.graph.launcher import DEFAULT_CONFIG, Launcher
 from cityar_tracker.graph.topic_remap import TopicRemap
 
@@ -83,17 +83,19 @@ def graph_specs(
     max_fixes: int = 0,
     edge_tracking: bool = True,
     remap: TopicRemap | None = None,
+    max_lod: int | None = None,
 ) -> list[NodeSpec]:
     """The graph's nodes with ``db`` set, the renderer only when an .rrd is wanted, the absolute
     pose limited to ``max_fixes`` automatic door fixes (0: no limit) and tracking the model's
-    edges between them unless ``edge_tracking`` is off, plus the player (publishing the bag's
+    edges between them unless ``edge_tracking`` is off, the store drawing each object at its
+    highest LOD up to ``max_lod`` (None: its highest), plus the player (publishing the bag's
     topics as ``remap`` names them) and the recorder."""
     remap = remap or TopicRemap()
     played = phone_topics(bag, remap)
     # Rules for topics the graph does not read (the truth's) stay off the player.
     player_remap = TopicRemap({s: t for s, t in remap.rules.items() if s in played})
     specs = []
-    for spec in load_config(DEFAULT_CONFIG):
+    for spec in with_store_lod(load_config(DEFAULT_CONFIG), max_lod):
         if spec.name == "render" and rrd_path is None:
             continue
         params = dict(spec.parameters)
@@ -152,14 +154,16 @@ def run_graph_on_bag(
     max_fixes: int = 0,
     edge_tracking: bool = True,
     remap: TopicRemap | None = None,
+    max_lod: int | None = None,
 ) -> int:
-    """Play ``bag`` through the graph (its topics renamed by ``remap``); the outputs land in the
+    """Play ``bag`` through the graph (its topics renamed by ``remap``, the store's LOD choice
+    ``max_lod``); the outputs land in the
     rosbag2 directory ``recorded``.
     Returns the launcher's exit code; raises TrackerError when SIGINT or SIGTERM stopped it
     (the graph is stopped first)."""
     if recorded.exists():
         raise TrackerError(f"{recorded} exists; remove it or choose another output directory")
-    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking, remap)
+    specs = graph_specs(bag, db, recorded, rrd_path, rate, max_fixes, edge_tracking, remap, max_lod)
     env = node_env(domain_id=domain_id, localhost_only=True)
     launcher = Launcher(specs, env, log=log)
     code = launcher.run()

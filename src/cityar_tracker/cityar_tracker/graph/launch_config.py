@@ -95,3 +95,24 @@ def with_sim_time(specs: list[NodeSpec]) -> list[NodeSpec]:
     """Every node with the ROS parameter ``use_sim_time`` true: its ROS clock (``get_clock()``,
     ``create_timer``) follows `/clock`, which ``cityar play --clock`` publishes from a bag."""
     return [replace(s, parameters={**s.parameters, "use_sim_time": True}) for s in specs]
+
+
+# The module of the node whose ``lod`` parameter is the graph's LOD choice.
+STORE_NODE_MODULE = "cityar_store.store_node"
+
+
+def with_store_lod(specs: list[NodeSpec], max_lod: int | None) -> list[NodeSpec]:
+    """Every store node with the LOD choice ``max_lod`` (0-4: each object at its highest LOD up
+    to it; None: at its highest, the store node's ``lod`` -1). TrackerError for an LOD outside
+    0-4, or an LOD asked of a graph without a store node."""
+    if max_lod is not None and not 0 <= max_lod <= 4:
+        raise TrackerError(f"LOD {max_lod}: 0-4, or none for each object's highest")
+    if max_lod is not None and not any(s.module == STORE_NODE_MODULE for s in specs):
+        raise TrackerError(
+            f"an LOD was asked for, but no node of the graph runs {STORE_NODE_MODULE}"
+        )
+    lod = -1 if max_lod is None else max_lod
+    return [
+        replace(s, parameters={**s.parameters, "lod": lod}) if s.module == STORE_NODE_MODULE else s
+        for s in specs
+    ]

@@ -33,7 +33,12 @@ import yaml
 from cityar_ros.ros_env import EXIT_PERMANENT, node_env
 from cityar_ros.shm_segments import remove_dead_segments, segments_of
 from cityar_tracker.errors import TrackerError
-from cityar_tracker.graph.launch_config import NodeSpec, load_config, with_sim_time
+from cityar_tracker.graph.launch_config import (
+    NodeSpec,
+    load_config,
+    with_sim_time,
+    with_store_lod,
+)
 
 DEFAULT_CONFIG = Path(str(files("cityar_tracker.graph") / "graph.yaml"))
 BACKOFF_FIRST_S = 0.5
@@ -322,6 +327,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="every node on /clock's time (use_sim_time), for a bag played with cityar play --clock",
     )
+    parser.add_argument(
+        "--lod",
+        type=int,
+        choices=range(5),
+        default=None,
+        metavar="N",
+        help="the store node draws each object at its highest LOD up to N (0-4; default: its "
+        "highest)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the node commands and exit")
 
 
@@ -342,11 +356,16 @@ def apply_overrides(specs: list[NodeSpec], overrides: list[str]) -> list[NodeSpe
     return [by_name[s.name] for s in specs]
 
 
+def specs_from_arguments(args: argparse.Namespace) -> list[NodeSpec]:
+    """The nodes `cityar launch` starts: the config with the LOD choice, then the overrides
+    (``--set store.lod=N`` wins over ``--lod``), then sim time; TrackerError on bad input."""
+    specs = apply_overrides(with_store_lod(load_config(args.config), args.lod), args.set)
+    return with_sim_time(specs) if args.use_sim_time else specs
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        specs = apply_overrides(load_config(args.config), args.set)
-        if args.use_sim_time:
-            specs = with_sim_time(specs)
+        specs = specs_from_arguments(args)
     except TrackerError as err:
         print(f"cityar launch: {err}", file=sys.stderr)
         return 2
