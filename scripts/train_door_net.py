@@ -22,6 +22,13 @@ Outputs, in ``--out`` (default ``build/door_net``):
   model that never saw it, so the figure it prints is a held-out one;
 - ``door_net.onnx`` trained on everything, which ``--install`` copies into the package.
 
+Experiment options (each measured held out on the three folds, none better than the default
+recipe; docs/RESULTS.md): ``--top`` (the backbone's 1280 top features as a third tap),
+``--mosaic-views`` (four same-fold photos in one view), ``--iou-weight`` (an IoU loss on the
+boxes); ``--views-cache`` keeps the backbone's views so that heads can be compared on the same
+views, ``--folds-only`` skips the all-photo model. Each fold's line ends with the network-alone
+TP / TN at the threshold chosen on the other folds.
+
 The network's contract (input and output layout) is :mod:`cityar_tracker.absolute_pose.door_net`'s
 docstring; its INPUT_PX, STRIDE and letterbox are imported from there.
 """
@@ -34,6 +41,7 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,6 +80,10 @@ LABEL_CLASSES = {0: DOOR, 2: OTHER, 3: OTHER}
 # out). Pooled and fed to a linear probe, the 1/32 features told the dev photos with a door
 # from those without at AUC 0.87 held out, the 1/16 ones at 0.79.
 TAP_BLOCKS = (11, 15)
+# The network's top (block 16 and its 1280-channel 1×1 convolution, ImageNet's classification
+# features) as a third tap at 1/32: ImageNet names sliding doors, wardrobes and refrigerators,
+# so these features hold what tells a room door from a cupboard's (``--top``).
+TOP_CHANNELS = 1280
 
 
 @dataclass
@@ -175,12 +187,61 @@ def augment(sample: Sample, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
     """A random crop (40–100 % of each side, doors cut by it stay doors: photos cut doors too),
     flip, colour, grey, blur and noise; returns the letterboxed input and its boxes in input
     pixels (N×5)."""
-    image, boxes = sample.image, sample.boxes.copy()
-    h, w = image.shape[:2]
+    h, w = sample.image.shape[:2]
     cw = int(w * rng.uniform(0.5, 1.0)) if rng.random() < 0.7 else w
     ch = int(h * rng.uniform(0.5, 1.0)) if rng.random() < 0.7 else h
     x0 = int(rng.integers(0, w - cw + 1))
     y0 = int(rng.integers(0, h - ch + 1))
+    crop, boxes = _crop(sample, x0, y0, cw, ch, flip=rng.random() < 0.5)
+    boxed, scale, ox, oy = letterbox(_photometric(crop, rng))
+    boxed = _noisy(boxed, rng)
+    boxes[:, 1:] = boxes[:, 1:] * scale + (ox, oy, ox, oy)
+    return boxed, boxes
+
+
+def mosaic(
+    samples: list[Sample], anchor: int, partners: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Four photos in the quadrants of one input split at a random point (the anchor's place
+    random, the other three drawn from ``partners``), each a random window of its photo with
+    its quadrant's aspect: doors at half the size and less (the photos' small doors), several
+    in a view, cut at a quadrant's side. Returns the input (INPUT_PX², no letterbox) and its
+    boxes in input pixels (N×5)."""
+    split_x, split_y = (int(v) for v in rng.uniform(0.3, 0.7, 2) * INPUT_PX)
+    cells = [
+        (0, 0, split_x, split_y),
+        (split_x, 0, INPUT_PX, split_y),
+        (0, split_y, split_x, INPUT_PX),
+        (split_x, split_y, INPUT_PX, INPUT_PX),
+    ]
+    picks = [anchor, *rng.choice(partners, 3)]
+    rng.shuffle(picks)
+    canvas = np.zeros((INPUT_PX, INPUT_PX, 3), np.uint8)
+    rows = []
+    for (u0, v0, u1, v1), i in zip(cells, picks, strict=True):
+        h, w = samples[i].image.shape[:2]
+        aspect = (u1 - u0) / (v1 - v0)
+        # The largest window of the cell's aspect, then 60–100 % of it.
+        fit = min(w / aspect, h) * rng.uniform(0.6, 1.0)
+        cw, ch = max(1, int(fit * aspect)), max(1, int(fit))
+        x0 = int(rng.integers(0, w - cw + 1))
+        y0 = int(rng.integers(0, h - ch + 1))
+        crop, boxes = _crop(samples[i], x0, y0, cw, ch, flip=rng.random() < 0.5)
+        canvas[v0:v1, u0:u1] = cv2.resize(crop, (u1 - u0, v1 - v0), interpolation=cv2.INTER_AREA)
+        sx, sy = (u1 - u0) / cw, (v1 - v0) / ch
+        boxes[:, 1:] = boxes[:, 1:] * (sx, sy, sx, sy) + (u0, v0, u0, v0)
+        rows.append(boxes)
+    return _noisy(_photometric(canvas, rng), rng), np.concatenate(rows)
+
+
+def _crop(
+    sample: Sample, x0: int, y0: int, cw: int, ch: int, flip: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``cw``×``ch`` window at (``x0``, ``y0``) of the sample's image, mirrored where
+    ``flip``, and its boxes in the window's pixels (N×5); a door the window cuts to a sliver
+    is dropped (doors cut by it stay doors: photos cut doors too)."""
+    image, boxes = sample.image, sample.boxes
+    h, w = image.shape[:2]
     crop = image[y0 : y0 + ch, x0 : x0 + cw]
     px = boxes[:, 1:] * (w, h, w, h) - (x0, y0, x0, y0)
     px = np.clip(px, 0, (cw, ch, cw, ch))
@@ -188,26 +249,33 @@ def augment(sample: Sample, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
     full_area = (boxes[:, 3] - boxes[:, 1]) * (boxes[:, 4] - boxes[:, 2]) * w * h
     # A door cropped to a sliver is neither shown nor hidden: dropped from the targets.
     kept = keep_area > 0.25 * np.maximum(full_area, 1e-6)
-    boxes = np.concatenate([boxes[kept, :1], px[kept]], axis=1)
-    if rng.random() < 0.5:
+    out = np.concatenate([boxes[kept, :1], px[kept]], axis=1)
+    if flip:
         crop = crop[:, ::-1]
-        boxes[:, [1, 3]] = cw - boxes[:, [3, 1]]
-    crop = np.ascontiguousarray(crop)
-    hsv = cv2.cvtColor(crop, cv2.COLOR_BGR2HSV).astype(np.float32)
+        out[:, [1, 3]] = cw - out[:, [3, 1]]
+    return np.ascontiguousarray(crop), out
+
+
+def _photometric(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Hue, saturation and brightness jitter; a fifth grey, a fifth blurred."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(np.float32)
     hsv[..., 0] = (hsv[..., 0] + rng.uniform(-10, 10)) % 180
     hsv[..., 1] *= rng.uniform(0.6, 1.4)
     hsv[..., 2] = hsv[..., 2] * rng.uniform(0.5, 1.5) + rng.uniform(-30, 30)
-    crop = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2BGR)
+    image = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2BGR)
     if rng.random() < 0.2:
-        crop = cv2.cvtColor(cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+        image = cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
     if rng.random() < 0.2:
-        crop = cv2.GaussianBlur(crop, (0, 0), rng.uniform(0.5, 1.5))
-    boxed, scale, ox, oy = letterbox(crop)
+        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.5, 1.5))
+    return image
+
+
+def _noisy(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Sensor noise on three views in ten."""
     if rng.random() < 0.3:
-        noise = rng.normal(0, rng.uniform(2, 8), boxed.shape)
-        boxed = np.clip(boxed + noise, 0, 255).astype(np.uint8)
-    boxes[:, 1:] = boxes[:, 1:] * scale + (ox, oy, ox, oy)
-    return boxed, boxes
+        noise = rng.normal(0, rng.uniform(2, 8), image.shape)
+        image = np.clip(image + noise, 0, 255).astype(np.uint8)
+    return image
 
 
 def targets(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,9 +321,10 @@ def pretrained_trunk() -> nn.Module:
 class Backbone(nn.Module):
     """The frozen part: BGR [0, 1] (door_net's input) to the network's own input (RGB,
     (255 x - 127) / 128) as one fixed 1×1 convolution, the stem and the MBConv blocks up to
-    the last of TAP_BLOCKS; returns the output of each of TAP_BLOCKS' blocks."""
+    the last of TAP_BLOCKS; returns the output of each of TAP_BLOCKS' blocks, and with ``top``
+    the network's top features (TOP_CHANNELS at 1/32) after them."""
 
-    def __init__(self, trunk: nn.Module) -> None:
+    def __init__(self, trunk: nn.Module, top: bool) -> None:
         super().__init__()
         self.to_rgb = nn.Conv2d(3, 3, 1)
         with torch.no_grad():
@@ -265,6 +334,11 @@ class Backbone(nn.Module):
             self.to_rgb.bias.fill_(-127.0 / 128.0)
         self.stem = nn.Sequential(trunk._conv_stem, trunk._bn0, nn.ReLU6())
         self.blocks = trunk._blocks[: TAP_BLOCKS[-1]]
+        self.top = (
+            nn.Sequential(trunk._blocks[TAP_BLOCKS[-1]], trunk._conv_head, trunk._bn1, trunk._swish)
+            if top
+            else None
+        )
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = self.stem(self.to_rgb(x))
@@ -273,6 +347,8 @@ class Backbone(nn.Module):
             x = block(x)
             if i + 1 in TAP_BLOCKS:
                 taps.append(x)
+        if self.top is not None:
+            taps.append(self.top(x))
         return taps
 
 
@@ -280,12 +356,13 @@ class Head(nn.Module):
     """The trained part: the 1/32 features (semantics: the door-presence decision) upsampled
     onto the 1/16 grid and added to the 1/16 features (where the door's sides are), each
     through a 1×1 projection; then two 3×3 convolutions (the second dilated: a door spans many
-    cells) and the 6 outputs (2 class logits, 4 box distances)."""
+    cells) and the 6 outputs (2 class logits, 4 box distances). ``channels``: the 1/16 tap's,
+    then each 1/32 tap's."""
 
-    def __init__(self, channels: tuple[int, int], width: int) -> None:
+    def __init__(self, channels: tuple[int, ...], width: int) -> None:
         super().__init__()
         self.fine = nn.Conv2d(channels[0], width, 1)
-        self.coarse = nn.Conv2d(channels[1], width, 1)
+        self.coarse = nn.ModuleList(nn.Conv2d(c, width, 1) for c in channels[1:])
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
         self.context = nn.Sequential(
             nn.ReLU6(),
@@ -299,8 +376,8 @@ class Head(nn.Module):
         self.out = nn.Conv2d(width, 6, 1)
 
     def forward(self, taps: list[torch.Tensor]) -> torch.Tensor:
-        fine, coarse = taps
-        out = self.out(self.context(self.fine(fine) + self.up(self.coarse(coarse))))
+        coarse = sum(p(t) for p, t in zip(self.coarse, taps[1:], strict=True))
+        out = self.out(self.context(self.fine(taps[0]) + self.up(coarse)))
         # Logits for the classes, distances in [0, 1] of INPUT_PX for the box.
         return torch.cat([out[:, :2], torch.sigmoid(out[:, 2:])], dim=1)
 
@@ -335,21 +412,29 @@ class Views:
 
 
 def compute_views(
-    samples: list[Sample], repeats: list[int], backbone: Backbone, seed: int
+    samples: list[Sample],
+    repeats: list[int],
+    mosaics: list[tuple[int, np.ndarray]],
+    backbone: Backbone,
+    seed: int,
 ) -> Views:
-    """``repeats[i]`` views of sample i (the first one plain, the others augmented), each
-    passed once through the frozen backbone: the head trains on these features, so the
-    backbone's cost is paid once, not every epoch."""
+    """``repeats[i]`` views of sample i (the first one plain, the others augmented) and a
+    :func:`mosaic` for each (anchor, partners) of ``mosaics``, each passed once through the
+    frozen backbone: the head trains on these features, so the backbone's cost is paid once,
+    not every epoch."""
     rng = np.random.default_rng(seed)
     jobs = [(i, r) for i, n in enumerate(repeats) for r in range(n)]
-    taps: list[list[np.ndarray]] = [[] for _ in TAP_BLOCKS]
+    jobs += [(anchor, -1 - m) for m, (anchor, _) in enumerate(mosaics)]
+    taps: list[list[np.ndarray]] = []
     masks, dists = [], []
     start = time.time()
     batch = 32
     for b in range(0, len(jobs), batch):
         images = []
         for i, r in jobs[b : b + batch]:
-            if r == 0:
+            if r < 0:
+                image, boxes = mosaic(samples, i, mosaics[-1 - r][1], rng)
+            elif r == 0:
                 image, scale, ox, oy = letterbox(samples[i].image)
                 h, w = samples[i].image.shape[:2]
                 boxes = samples[i].boxes.copy()
@@ -361,8 +446,10 @@ def compute_views(
             masks.append(m)
             dists.append(d)
         with torch.no_grad():
-            for kept, tap in zip(taps, backbone(to_tensor(images)), strict=True):
-                kept.append(tap.numpy().astype(np.float16))
+            outputs = backbone(to_tensor(images))
+        taps = taps or [[] for _ in outputs]
+        for kept, tap in zip(taps, outputs, strict=True):
+            kept.append(tap.numpy().astype(np.float16))
         if (b // batch) % 50 == 49:
             print(f"  {b + batch} views ({time.time() - start:.0f} s)", flush=True)
     print(f"{len(jobs)} views through the backbone ({time.time() - start:.0f} s)", flush=True)
@@ -374,11 +461,44 @@ def compute_views(
     )
 
 
+def cached_views(path: Path | None, key: str, compute: Callable[[], Views]) -> Views:
+    """The views from ``path`` where it was written for the same ``key`` (the arguments and
+    samples that decide them), else computed and, with a ``path``, written there: experiments
+    on the head then skip the backbone's pass."""
+    if path is not None and path.is_file():
+        with np.load(path) as saved:
+            if str(saved["key"]) == key:
+                print(f"views from {path}", flush=True)
+                count = int(saved["taps"])
+                return Views(
+                    [saved[f"tap{i}"] for i in range(count)],
+                    saved["masks"],
+                    saved["dists"],
+                    saved["source"],
+                )
+        print(f"{path} holds other views: recomputed", flush=True)
+    views = compute()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        taps = {f"tap{i}": t for i, t in enumerate(views.taps)}
+        np.savez(
+            path,
+            key=key,
+            taps=len(views.taps),
+            masks=views.masks,
+            dists=views.dists,
+            source=views.source,
+            **taps,
+        )
+    return views
+
+
 def train_head(views: Views, chosen: np.ndarray, args: argparse.Namespace, label: str) -> Head:
     """A head trained on the views whose sample is ``chosen`` (bool per sample)."""
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    head = Head((views.taps[0].shape[1], views.taps[1].shape[1]), args.head_width)
+    taps = views.taps[: len(TAP_BLOCKS) + args.top]
+    head = Head(tuple(t.shape[1] for t in taps), args.head_width)
     opt = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=1e-3)
     index = np.nonzero(chosen[views.source])[0]
     batch = 32
@@ -398,15 +518,17 @@ def train_head(views: Views, chosen: np.ndarray, args: argparse.Namespace, label
                 nn.functional.dropout2d(
                     torch.from_numpy(t[sel].astype(np.float32)), args.feature_dropout
                 )
-                for t in views.taps
+                for t in taps
             ]
             m = torch.from_numpy(views.masks[sel])
             d = torch.from_numpy(views.dists[sel])
             out = head(x)
             cls_loss = nn.functional.binary_cross_entropy_with_logits(out[:, :2], m)
             pos = m[:, :1]
-            box_loss = (torch.abs(out[:, 2:] - d) * pos).sum() / pos.sum().clamp(min=1.0)
-            loss = cls_loss + args.box_weight * box_loss
+            count = pos.sum().clamp(min=1.0)
+            box_loss = (torch.abs(out[:, 2:] - d) * pos).sum() / count
+            iou_loss = ((1.0 - box_overlap(out[:, 2:], d)) * pos[:, 0]).sum() / count
+            loss = cls_loss + args.box_weight * box_loss + args.iou_weight * iou_loss
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -421,12 +543,47 @@ def train_head(views: Views, chosen: np.ndarray, args: argparse.Namespace, label
     return head.eval()
 
 
+@dataclass(frozen=True)
+class Counts:
+    """The network alone on held-out photos at one score threshold: door photos with a region
+    of IoU ≥ 0.5 with a door box (``tp`` of ``doors``), door-free photos with no region
+    (``tn`` of ``free``): issue #21's TP and TN for the learned boxes alone."""
+
+    threshold: float
+    tp: int
+    doors: int
+    tn: int
+    free: int
+
+    def __add__(self, other: Counts) -> Counts:
+        return Counts(
+            self.threshold,
+            self.tp + other.tp,
+            self.doors + other.doors,
+            self.tn + other.tn,
+            self.free + other.free,
+        )
+
+    def rates(self) -> str:
+        return f"{self.tp / max(self.doors, 1):.0%}/{self.tn / max(self.free, 1):.0%}"
+
+
+def box_overlap(dist: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """IoU of the boxes two distance maps (N×4×G×G: left, top, right, bottom from a cell's
+    centre) give each cell: the bench's hit rule is a box's IoU, which an L1 loss on the
+    sides weighs the same for a small door as for a large one."""
+    inter_w = torch.minimum(dist[:, 0], truth[:, 0]) + torch.minimum(dist[:, 2], truth[:, 2])
+    inter_h = torch.minimum(dist[:, 1], truth[:, 1]) + torch.minimum(dist[:, 3], truth[:, 3])
+    inter = inter_w * inter_h
+    area = (dist[:, 0] + dist[:, 2]) * (dist[:, 1] + dist[:, 3])
+    area_truth = (truth[:, 0] + truth[:, 2]) * (truth[:, 1] + truth[:, 3])
+    return inter / (area + area_truth - inter).clamp(min=1e-6)
+
+
 def held_out_rates(
     net: DoorNet, photos: list[Sample], thresholds: tuple[float, ...]
-) -> list[tuple[float, float, float]]:
-    """The network alone on ``photos`` it never saw, by a region's score threshold: (threshold,
-    share of the door photos with a region of IoU ≥ 0.5 with a door box, share of the door-free
-    photos with no region): issue #21's TP and TN for the learned boxes alone."""
+) -> list[Counts]:
+    """The network alone on ``photos`` it never saw, at each score threshold."""
     outputs = []
     with torch.no_grad():
         for photo in photos:
@@ -446,8 +603,31 @@ def held_out_rates(
             else:
                 free += 1
                 tn += not regions
-        rates.append((t, tp / max(doors, 1), tn / max(free, 1)))
+        rates.append(Counts(t, tp, doors, tn, free))
     return rates
+
+
+def cross_fold_choice(per_fold: list[list[Counts]], min_tn: float) -> None:
+    """Prints each fold scored at the threshold chosen on the other folds (the highest TP
+    whose pooled TN reaches ``min_tn``, else the best TN), and the three pooled: a threshold
+    choice that never saw the photos it is scored on."""
+    chosen = []
+    for k, own in enumerate(per_fold):
+        others = [
+            sum((f[i] for j, f in enumerate(per_fold) if j != k), Counts(c.threshold, 0, 0, 0, 0))
+            for i, c in enumerate(own)
+        ]
+        passing = [c for c in others if c.tn >= min_tn * c.free]
+        best = (
+            max(passing, key=lambda c: (c.tp, c.tn))
+            if passing
+            else max(others, key=lambda c: (c.tn, c.tp))
+        )
+        i = others.index(best)
+        chosen.append(own[i])
+        print(f"fold {k} at {best.threshold:.2f} (chosen on the others): {own[i].rates()}")
+    pooled = sum(chosen[1:], chosen[0])
+    print(f"pooled, thresholds chosen on the other folds (TN ≥ {min_tn:.0%}): {pooled.rates()}")
 
 
 def export(net: DoorNet, path: Path) -> None:
@@ -490,6 +670,12 @@ def main() -> int:
         "--photo-views", type=int, default=8, help="views of each photo (default 8)"
     )
     parser.add_argument(
+        "--mosaic-views",
+        type=int,
+        default=0,
+        help="mosaics of four photos anchored on each photo (default 0)",
+    )
+    parser.add_argument(
         "--sim-views", type=int, default=1, help="views of each simulated image (default 1)"
     )
     parser.add_argument("--out", type=Path, default=Path("build/door_net"))
@@ -499,12 +685,35 @@ def main() -> int:
     parser.add_argument("--head-width", type=int, default=64)
     parser.add_argument("--feature-dropout", type=float, default=0.1)
     parser.add_argument("--box-weight", type=float, default=2.0)
+    parser.add_argument(
+        "--iou-weight", type=float, default=0.0, help="weight of the boxes' IoU loss"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: on a shared machine a second one waits for its peer "
+        "and made a step 6× slower)",
+    )
     parser.add_argument("--seed", type=int, default=21)
+    parser.add_argument(
+        "--top",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="the head reads the backbone's top features too (default off: held out, no "
+        "better; docs/RESULTS.md)",
+    )
+    parser.add_argument(
+        "--views-cache", type=Path, help="keep the backbone's views in this .npz (experiments)"
+    )
+    parser.add_argument(
+        "--folds-only", action="store_true", help="train the fold models only (experiments)"
+    )
     parser.add_argument(
         "--install", action="store_true", help="copy door_net.onnx into the package"
     )
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     cv2.setNumThreads(1)
     if not (args.photos / "images").is_dir():
         print(f"{args.photos} has no images/ folder", file=sys.stderr)
@@ -525,11 +734,42 @@ def main() -> int:
     print(f"{len(photos)} photos, {len(simulated)} simulated and synthetic images", flush=True)
     samples = photos + simulated
     repeats = [args.photo_views] * len(photos) + [args.sim_views] * len(simulated)
-    backbone = Backbone(pretrained_trunk()).eval()
-    views = compute_views(samples, repeats, backbone, args.seed)
-    args.out.mkdir(parents=True, exist_ok=True)
     folds = {p.stem: fold_of(p.stem, args.folds) for p in photos} if args.folds else {}
-    thresholds = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    # A mosaic's photos share a fold: a fold's model must never see its photos in one.
+    same_fold = {
+        k: np.array([i for i, p in enumerate(photos) if folds.get(p.stem, 0) == k])
+        for k in set(folds.values()) | {0}
+    }
+    mosaics = [
+        (i, same_fold[folds.get(p.stem, 0)])
+        for _ in range(args.mosaic_views)
+        for i, p in enumerate(photos)
+    ]
+    trunk = pretrained_trunk()
+    backbone = Backbone(trunk, top=args.top).eval()
+    # Cached views hold the top's features whether or not this head reads them: one cache
+    # serves heads with and without.
+    views_top = args.top or args.views_cache is not None
+    key = json.dumps(
+        [
+            args.seed,
+            args.photo_views,
+            args.sim_views,
+            args.mosaic_views,
+            args.scenes,
+            [s.stem for s in samples],
+        ]
+    )
+    views = cached_views(
+        args.views_cache,
+        key,
+        lambda: compute_views(
+            samples, repeats, mosaics, Backbone(trunk, top=views_top).eval(), args.seed
+        ),
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    thresholds = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+    per_fold: list[list[Counts]] = []
     for k in range(args.folds):
         chosen = np.array([folds.get(s.stem, -1) != k for s in samples])
         net = DoorNet(backbone, train_head(views, chosen, args, f"fold {k}")).eval()
@@ -537,11 +777,16 @@ def main() -> int:
         rates = held_out_rates(net, held_out, thresholds)
         print(
             f"fold {k} held out ({len(held_out)} photos), the network alone, TP/TN by score: "
-            + ", ".join(f"{t:.1f}: {tp:.0%}/{tn:.0%}" for t, tp, tn in rates),
+            + ", ".join(f"{c.threshold:.2f}: {c.rates()}" for c in rates),
             flush=True,
         )
+        per_fold.append(rates)
         export(net, args.out / f"fold{k}.onnx")
     (args.out / "folds.json").write_text(json.dumps(folds, indent=0, sort_keys=True))
+    if per_fold:
+        cross_fold_choice(per_fold, 0.9)
+    if args.folds_only:
+        return 0
     every = np.ones(len(samples), bool)
     export(DoorNet(backbone, train_head(views, every, args, "all")), args.out / "door_net.onnx")
     if args.install:

@@ -86,10 +86,14 @@ def test_absolute_pose_offline(shipped_model_db: Path) -> None:
         doors = candidates.near(None)
         inputs_ms = (time.perf_counter() - t1) * 1000.0
         cpu0 = time.thread_time()
-        result = estimator.estimate(image, camera, doors, coarse)
+        result = estimator.estimate(
+            image, camera, doors, coarse, edges_at=candidates.tracking_edges
+        )
         cpu_ms = (time.thread_time() - cpu0) * 1000.0
         if len(rows) % 4 == 0:
-            profile.runcall(estimator.estimate, image, camera, doors, coarse)
+            profile.runcall(
+                estimator.estimate, image, camera, doors, coarse, None, candidates.tracking_edges
+            )
         distance_m = float(np.min(np.linalg.norm(door_centres - p_map_cam_m, axis=1)))
         pos_err = rot_err = float("nan")
         if result.success:

@@ -8,7 +8,8 @@ simulator's defaults for that seed (`cityar simulate DB --scenario door-approach
 goes through `AbsolutePoseEstimator.estimate` with what the node would have as a prior: gravity
 from the orientation filter (the truth's, tilted by 0.5°), a heading off by a constant
 magnetometer bias of 15° (σ 0.6 rad, the graph's) and a coarse position off by a constant 2 m
-per horizontal axis (σ 3 m, GNSS-like). One thread (``cv2.setNumThreads(1)``), as the node runs.
+per horizontal axis (σ 3 m, GNSS-like), and, as the node has them, the model edges in sight
+(``DoorCandidates.tracking_edges``). One thread (``cv2.setNumThreads(1)``), as the node runs.
 Each recording runs twice: without and with the fix's uncertainty limits
 (``AbsolutePoseConfig.max_position_sigma_m`` / ``max_rotation_sigma_deg``), and the fixes' own
 σ (the root of their covariance's position and rotation trace) and corner RMS without the limits
@@ -150,7 +151,9 @@ def _run(db: Path, bag: Path, config: AbsolutePoseConfig, detector: DoorDetector
         image = cv2.imdecode(frame.jpeg, cv2.IMREAD_COLOR)
         coarse = _coarse(frame, rng)
         doors = candidates.near(coarse.position_map_m, coarse.position_sigma_m)
-        result = estimator.estimate(image, camera, doors, coarse)
+        result = estimator.estimate(
+            image, camera, doors, coarse, edges_at=candidates.tracking_edges
+        )
         ms.append(result.latency_ms)
         if result.success:
             pos_err.append(float(np.linalg.norm(result.t_map_from_cam[:3, 3] - frame.p_map_cam_m)))

@@ -50,7 +50,13 @@ from cityar_testing.door_photos import (
     parse_yolo_labels,
     score_photo,
 )
-from cityar_tracker.absolute_pose.door_detector import DoorDetector, DoorDetectorConfig
+from cityar_tracker.absolute_pose.door_detector import (
+    Door,
+    DoorDetector,
+    DoorDetectorConfig,
+    _with_regions,
+)
+from cityar_tracker.absolute_pose.door_net import DoorNet, DoorRegion
 
 # Longer side of each row, px; None: the original photo.
 SIDES: tuple[int | None, ...] = (480, 640, 1024, None)
@@ -63,6 +69,8 @@ TARGETS = "issue #21 targets: TP ≥ 90 %, TN ≥ 90 %, ≤ 20 ms per 1024-px ph
 CUT = 0.02
 FOLDS_ENV = "CITYAR_DOOR_NET_FOLDS"
 DEFAULT_FOLDS = Path(__file__).resolve().parents[2] / "build" / "door_net"
+# The combination's threshold for the network's box alone, swept on the held-out photos.
+BOX_ALONE_SCORES = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.01)
 
 
 def _held_out_detectors(config: DoorDetectorConfig) -> tuple[dict[str, DoorDetector], Path]:
@@ -341,6 +349,58 @@ def _print_categories(photos: list[Photo], runs: list[Run], sizes: dict) -> None
         print(f"{tag:<66} | {len(fp):>3} | {sum(fp):>4} | {_pct(sum(fp), len(fp))}")
 
 
+def _print_box_alone_sweep(
+    inputs: list[tuple[Photo, list[Door], list[DoorRegion], tuple[int, int]]],
+    folds: dict[str, int],
+    confirm_iou: float,
+) -> None:
+    """Held-out TP / TN per fold by the combination's box-alone threshold, and each fold at
+    the threshold chosen on the other folds (the highest TP whose TN there reaches 90 %):
+    a choice that never saw the photos it is scored on."""
+    # (fold, threshold) -> [tp, doors, tn, free]
+    counts: dict[tuple[int, float], list[int]] = {}
+    for photo, edge_doors, regions, (w, h) in inputs:
+        fold = folds[photo.stem]
+        for t in BOX_ALONE_SCORES:
+            doors = _with_regions(edge_doors, regions, confirm_iou, t)
+            outcome = score_photo(photo.doors, [d.corners_px for d in doors], w, h).outcome
+            c = counts.setdefault((fold, t), [0, 0, 0, 0])
+            c[0] += outcome == "TP"
+            c[1] += bool(len(photo.doors))
+            c[2] += outcome == "TN"
+            c[3] += not len(photo.doors)
+    fold_ids = sorted({f for f, _ in counts})
+    print(f"\nheld out, by the box-alone threshold (door_net_box_min_score; confirm {confirm_iou})")
+    print("threshold | " + " | ".join(f"fold {k} TP / TN   " for k in fold_ids) + " | all")
+    for t in BOX_ALONE_SCORES:
+        cells = [counts[(k, t)] for k in fold_ids]
+        every = np.sum(cells, axis=0)
+        print(
+            f"{t:9.2f} | "
+            + " | ".join(f"{_pct(c[0], c[1])} / {_pct(c[2], c[3])}" for c in cells)
+            + f" | {_pct(every[0], every[1])} / {_pct(every[2], every[3])}"
+        )
+    chosen = np.zeros(4, int)
+    for k in fold_ids:
+        others = {
+            t: np.sum([counts[(j, t)] for j in fold_ids if j != k], axis=0)
+            for t in BOX_ALONE_SCORES
+        }
+        passing = [t for t, c in others.items() if c[2] >= 0.9 * c[3]] or [
+            max(others, key=lambda t: others[t][2])
+        ]
+        best = max(passing, key=lambda t: (others[t][0], others[t][2]))
+        c = counts[(k, best)]
+        chosen += c
+        print(
+            f"fold {k} at {best:.2f} (chosen on the others): {_pct(c[0], c[1])} / {_pct(c[2], c[3])}"
+        )
+    print(
+        f"the three folds, each at the threshold chosen on the others: "
+        f"{_pct(chosen[0], chosen[1])} / {_pct(chosen[2], chosen[3])}"
+    )
+
+
 def test_real_door_photos_bench() -> None:
     folder = find_photo_folder()
     if folder is None:
@@ -404,6 +464,15 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
     variant_detectors = {name: DoorDetector(cfg) for name, cfg in variants.items()}
     held_out, folds_folder = _held_out_detectors(config)
     held_out_runs: list[Run] = []
+    # What the sweep needs per held-out photo: the edges' doors (before any region's say), the
+    # fold network's regions, the photo's fold and size.
+    edge_detector = DoorDetector(classical)
+    nets = {
+        weights: DoorNet(dataclasses.replace(config.door_net_config, weights=weights))
+        for weights in {d.config.door_net_config.weights for d in held_out.values()}
+    }
+    fold_nets = {stem: nets[d.config.door_net_config.weights] for stem, d in held_out.items()}
+    sweep_inputs: list[tuple[Photo, list[Door], list[DoorRegion], tuple[int, int]]] = []
     sizes: dict[str, tuple[int, int]] = {}
     started = time.perf_counter()
     warmed = False
@@ -426,6 +495,14 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
                     variant_runs[name].append(_detect(variant, scaled, photo.doors))
                 if photo.stem in held_out:
                     held_out_runs.append(_detect(held_out[photo.stem], scaled, photo.doors))
+                    sweep_inputs.append(
+                        (
+                            photo,
+                            edge_detector.detect(scaled).doors,
+                            fold_nets[photo.stem].regions(scaled),
+                            (scaled.shape[1], scaled.shape[0]),
+                        )
+                    )
     elapsed = time.perf_counter() - started
 
     _print_label_stats(photos, sizes)
@@ -471,6 +548,11 @@ def _run(folder: Path, photos: list[Photo], missing: list[str]) -> None:
         print(HEADER)
         print(_row("held out", photos, held_out_runs))
         _print_categories(photos, held_out_runs, sizes)
+        _print_box_alone_sweep(
+            sweep_inputs,
+            json.loads((folds_folder / "folds.json").read_text()),
+            config.door_net_confirm_iou,
+        )
     else:
         print(
             f"\nno held-out figure: {folds_folder} has fold models for {len(scored)} of "

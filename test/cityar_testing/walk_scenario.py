@@ -47,7 +47,10 @@ def run_walk(
     start_pause_s: float = 15.0,
     origin_crs_m: np.ndarray = ORIGIN_CRS_M,
     lat_lon_deg: tuple[float, float] = (AACHEN_LAT_DEG, AACHEN_LON_DEG),
+    estimator: PositionEstimator | None = None,
 ) -> WalkResult:
+    """The walk's sensors (indoors within ``footprints``) into ``estimator``, by default one on
+    ``footprints``, ``walls`` and ``room_at`` seeded with ``seed + 1``."""
     traj, _ = walk(np.asarray(waypoints_xy_m, float), start_pause_s=start_pause_s)
     polygons = [g for _, g in footprints]
 
@@ -68,7 +71,7 @@ def run_walk(
             mag_reference=magnetic_reference(*lat_lon_deg, float(origin_crs_m[2]), DAY),
         )
     track = estimate_orientation(imu.stamp_ns, imu.gyro_radps, imu.accel_mps2, mag_rows, config)
-    est = PositionEstimator(
+    est = estimator or PositionEstimator(
         CRS,
         origin_crs_m,
         lambda x, y: 0.0,

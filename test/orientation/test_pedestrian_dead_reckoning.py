@@ -127,8 +127,7 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, sample_citygml):
     import pyproj
 
     from cityar_store.city_store import CityStore
-    from cityar_tracker.position.position_estimator import PositionConfig
-    from cityar_tracker.position.store_estimator import estimator_from_store
+    from cityar_tracker.position.store_estimator import read_floor_plan
 
     db = tmp_path / "lod4.sqlite"
     cityar = Path(sys.executable).parent / "cityar"
@@ -140,7 +139,8 @@ def test_pdr_room_on_the_lod4_building_from_the_store(tmp_path, sample_citygml):
     )
     assert done.returncode == 0, done.stderr
     with CityStore(db) as store:
-        _, n_fp, n_walls, n_doors = estimator_from_store(store, PositionConfig(), None)
+        plan = read_floor_plan(store, np.array([12.0, 9.5]), 100.0)
+        n_fp, n_walls, n_doors = len(plan.footprints), len(plan.walls_xy_m), plan.n_doors
         assert (n_fp, n_doors) == (1, 2) and n_walls > 20
         footprints = [(f.building_id, f.polygon_map) for f in store.footprints()]
         from cityar_tracker.position.pedestrian_dead_reckoning import cut_openings

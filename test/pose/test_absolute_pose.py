@@ -275,3 +275,44 @@ def test_a_quadrilateral_cut_by_the_image_border_is_no_pnp_target():
     edge = whole + np.array([539.0, 0.0])  # right posts at u = 719 > 639 - 2
     assert within_image(Door(edge, 0.9), (480, 640)) is None
     assert within_image(Door(whole, 0.9), (480, 640)) is not None
+
+
+def _wall_rectangles(xs_m: tuple[float, ...]) -> np.ndarray:
+    """Outlines (S×2×3, map) of 0.8 × 1.0 m rectangles on the wall (y = 0) at 0.9–1.9 m high."""
+    rectangles = [
+        np.array([[x, 0.0, 1.9], [x + 0.8, 0.0, 1.9], [x + 0.8, 0.0, 0.9], [x, 0.0, 0.9]])
+        for x in xs_m
+    ]
+    return np.concatenate([_outline(r) for r in rectangles])
+
+
+def test_the_edges_in_sight_join_the_neighbourhood_a_fix_must_lay_on_the_image(scene):
+    """Openings the model has beside the door where the image shows plain wall refuse the fix;
+    the door's own outline offered again changes nothing; the callback is asked where the fix
+    puts the camera."""
+    truth = scene.t_cam_from_map
+    camera = CameraModel(k=scene.k, width=640, height=480)
+    coarse = CoarsePose(gravity_down_cam=down_in_camera(truth))
+    doors = [replace(DOOR_A, edges_map_m=_scene_edges())]
+    estimator = AbsolutePoseEstimator(
+        config=AbsolutePoseConfig(max_position_sigma_m=0.0, max_rotation_sigma_deg=0.0)
+    )
+    alone = estimator.estimate(scene.image, camera, doors, coarse)
+    assert alone.success, alone.message
+
+    asked: list[np.ndarray] = []
+
+    def phantom_windows(camera_map_m: np.ndarray) -> np.ndarray:
+        asked.append(np.asarray(camera_map_m))
+        return _wall_rectangles((-2.6, -1.7, 0.9, 1.8))
+
+    refused = estimator.estimate(scene.image, camera, doors, coarse, edges_at=phantom_windows)
+    assert not refused.success
+    assert "does not lie on the image" in refused.message
+    assert asked and min(np.linalg.norm(a - invert_rigid(truth)[:3, 3]) for a in asked) < 0.5
+
+    own = estimator.estimate(
+        scene.image, camera, doors, coarse, edges_at=lambda _: _outline(door_corners_map_m())
+    )
+    assert own.success, own.message
+    np.testing.assert_allclose(own.t_map_from_cam, alone.t_map_from_cam, atol=1e-9)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lxml import etree
 
 from cityar_import.importer import import_files
+from cityar_testing.shifted_citygml import shifted_copy
 from cityar_tracker.absolute_pose.door_candidates import DoorCandidates
 
 LOD4 = "lod4_building_v2.gml"
@@ -17,35 +17,12 @@ SHIFT_X_M = 1000.0
 RADIUS_M = 30.0
 EDGE_RADIUS_M = 6.0
 MARGIN_M = 20.0
-_COORDINATES = {"posList", "pos", "lowerCorner", "upperCorner"}
-_GML_ID = "{http://www.opengis.net/gml}id"
-_HREF = "{http://www.w3.org/1999/xlink}href"
-
-
-def _shifted_copy(source: Path, target: Path) -> Path:
-    """The building moved SHIFT_X_M east (every coordinate triple's x), its gml:ids (and the
-    xlink:hrefs to them) prefixed: another building, not a duplicate."""
-    tree = etree.parse(str(source))
-    for el in tree.iter():
-        for attribute in (_GML_ID, _HREF):
-            value = el.get(attribute)
-            if value is not None:
-                el.set(
-                    attribute, value.replace("#", "#far_") if value[0] == "#" else f"far_{value}"
-                )
-        if isinstance(el.tag, str) and etree.QName(el).localname in _COORDINATES and el.text:
-            values = el.text.split()
-            assert len(values) % 3 == 0, "the sample is 3D throughout"
-            values[0::3] = [repr(float(v) + SHIFT_X_M) for v in values[0::3]]
-            el.text = " ".join(values)
-    tree.write(str(target))
-    return target
 
 
 @pytest.fixture(scope="module")
 def two_buildings_db(tmp_path_factory: pytest.TempPathFactory, sample_citygml: Path) -> str:
     folder = tmp_path_factory.mktemp("by_area")
-    far = _shifted_copy(sample_citygml / LOD4, folder / "far.gml")
+    far = shifted_copy(sample_citygml / LOD4, folder / "far.gml", SHIFT_X_M)
     db = folder / "city.sqlite"
     import_files([sample_citygml / LOD4, far], db, progress=False)
     return str(db)

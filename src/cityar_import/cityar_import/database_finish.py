@@ -5,12 +5,21 @@ name (0 = dangling), polygons get their X3DMaterial / texture from appearance ta
 through an aggregate's gml:id), city models' bboxes are widened to their features' (gathered
 during the load), the dense plain indices are built (schema.create_indices: not kept up during
 the load), and the database bbox goes into metadata.
+
+An append's finish (``NewRows``) reads only the rows it added, where that gives the answer a pass
+over the whole database gives: the database's earlier rows were settled by its earlier finishes
+(no duplicate gml:id among them, their references counted and copied, their texture coordinates
+made). So the duplicate gml:ids are those a new row shares, the references counted and copied
+are the new ones, the texture coordinates made are those of the new polygons and of the polygons
+whose texture this append changed. Warnings count what the append found (a dangling reference of
+an earlier file was reported by its import).
 """
 
 from __future__ import annotations
 
 import sqlite3
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -43,9 +52,39 @@ _GEOMETRY_COPY_COLUMNS = (
 )
 
 
-def _rename_duplicates(conn: sqlite3.Connection) -> list[str]:
-    # The gml:ids first, their ids after: group_concat over every gml:id cost twice the scan.
-    dups = conn.execute("SELECT gml_id FROM objects GROUP BY gml_id HAVING count(*) > 1").fetchall()
+@dataclass(frozen=True)
+class NewRows:
+    """Where an append's rows start: the first object, polygon (geometries) and appearance id
+    and the first ``geometry_refs`` rowid past the database's before it."""
+
+    object_id: int
+    geometry_id: int
+    appearance_id: int
+    ref_id: int
+
+
+def new_rows_from(conn: sqlite3.Connection) -> NewRows:
+    """Where the rows written to ``conn``'s database from now on start."""
+    return NewRows(
+        *(
+            conn.execute(f"SELECT coalesce(max(id), 0) + 1 FROM {table}").fetchone()[0]
+            for table in ("objects", "geometries", "appearances", "geometry_refs")
+        )
+    )
+
+
+def _rename_duplicates(conn: sqlite3.Connection, new: NewRows | None) -> list[str]:
+    if new is None:
+        # The gml:ids first, their ids after: group_concat over every gml:id cost twice the scan.
+        dups = conn.execute(
+            "SELECT gml_id FROM objects GROUP BY gml_id HAVING count(*) > 1"
+        ).fetchall()
+    else:
+        dups = conn.execute(
+            "SELECT DISTINCT n.gml_id FROM objects n WHERE n.id >= ? AND EXISTS (SELECT 1 FROM "
+            "objects o WHERE o.gml_id = n.gml_id AND o.id != n.id) ORDER BY n.gml_id",
+            (new.object_id,),
+        ).fetchall()
     renamed: list[str] = []
     for (gml_id,) in dups:
         ids = conn.execute("SELECT id FROM objects WHERE gml_id = ? ORDER BY id", (gml_id,))
@@ -68,7 +107,7 @@ def _rename_duplicates(conn: sqlite3.Connection) -> list[str]:
     return renamed
 
 
-def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
+def _resolve_refs(conn: sqlite3.Connection, new: NewRows | None) -> list[str]:
     # Copies (_materialise_refs) carry no gml:id of their own, so the polygons a gml:id names are
     # counted from the gml:id index alone, unless a copy with a gml:id exists: reading each
     # polygon's row for copy_of was a fifth of this step (x150 tiles: 0.77 -> 0.61 s).
@@ -77,15 +116,31 @@ def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
         "WHERE copy_of IS NOT NULL AND gml_id IS NOT NULL LIMIT 1"
     ).fetchone()
     originals = " AND g.copy_of IS NULL" if copies_named else ""
+    count = (
+        "SET n_polygons = (SELECT count(*) FROM geometries g "
+        f"WHERE g.gml_id = geometry_refs.target_gml_id{originals}) + "
+        "(SELECT count(*) FROM geometry_members m "
+        " WHERE m.aggregate_gml_id = geometry_refs.target_gml_id) "
+    )
+    if new is not None:
+        # An append's references are the rowids past the database's: walking the whole target
+        # index for them read every reference of the city.
+        conn.execute(
+            f"UPDATE geometry_refs {count}WHERE id >= ? AND n_polygons IS NULL", (new.ref_id,)
+        )
+        return [
+            r[0]
+            for r in conn.execute(
+                "SELECT DISTINCT target_gml_id FROM geometry_refs WHERE id >= ? "
+                "AND n_polygons = 0 ORDER BY target_gml_id",
+                (new.ref_id,),
+            )
+        ]
     # The references in the order of their targets (their index), so that the lookups walk the
     # two gml:id indices in order, not at random: the page cache holds what they need next
     # (x150 tiles: 0.39 -> 0.29 s).
     conn.execute(
-        "UPDATE geometry_refs INDEXED BY idx_geometry_refs_target_gml_id SET n_polygons = "
-        "(SELECT count(*) FROM geometries g WHERE g.gml_id = geometry_refs.target_gml_id"
-        f"{originals}) + "
-        "(SELECT count(*) FROM geometry_members m "
-        " WHERE m.aggregate_gml_id = geometry_refs.target_gml_id) "
+        f"UPDATE geometry_refs INDEXED BY idx_geometry_refs_target_gml_id {count}"
         "WHERE n_polygons IS NULL AND target_gml_id >= ''"
     )
     # A scan of the table, not of the target index (the planner's choice for DISTINCT), which
@@ -99,12 +154,14 @@ def _resolve_refs(conn: sqlite3.Connection) -> list[str]:
     ]
 
 
-def _materialise_refs(conn: sqlite3.Connection) -> int:
+def _materialise_refs(conn: sqlite3.Connection, new: NewRows | None) -> int:
     marks = ", ".join("?" * len(_MATERIALISED))
+    # An earlier finish copied the earlier references' polygons.
+    since = "" if new is None else f" AND r.id >= {int(new.ref_id)}"
     refs = conn.execute(
         "SELECT r.object_id, r.lod, r.property, r.reversed, r.target_gml_id, o.table_name "
         "FROM geometry_refs r JOIN objects o ON o.id = r.object_id "
-        f"WHERE o.class IN ({marks}) AND r.n_polygons > 0",
+        f"WHERE o.class IN ({marks}) AND r.n_polygons > 0{since}",
         _MATERIALISED,
     ).fetchall()
     copies = 0
@@ -159,7 +216,7 @@ def _materialise_refs(conn: sqlite3.Connection) -> int:
 def _resolve_surface_data_references(conn: sqlite3.Connection) -> list[str]:
     """Fill each ``surfaceDataMember xlink:href`` row (theme and owner its own) with the
     surface data it names, the first of that gml:id, and its targets; the ids of those naming
-    none are returned (and the rows deleted)."""
+    none are returned (and the rows deleted: an append meets only its own)."""
     source = "(SELECT min(d.id) FROM appearances d WHERE d.gml_id = r.gml_id AND d.class != :ref)"
     conn.execute(
         "INSERT INTO appearance_targets(appearance_id, target_gml_id, ring_gml_id, tex_coords) "
@@ -191,7 +248,11 @@ def appearance_themes(conn: sqlite3.Connection) -> list[str | None]:
     return [row[0] for row in rows]
 
 
-def _resolve_appearances(conn: sqlite3.Connection, wanted: str | None) -> str | None:
+def _resolve_appearances(
+    conn: sqlite3.Connection, wanted: str | None, new: NewRows | None
+) -> str | None:
+    """The polygons' materials and textures from the theme ``wanted`` (None: the first); with
+    ``new``, the polygons whose texture changes are noted in ``temp.retextured``."""
     themes = appearance_themes(conn)
     if wanted is not None and wanted not in themes:
         found = ", ".join(repr(t) for t in themes) or "none"
@@ -232,6 +293,12 @@ def _resolve_appearances(conn: sqlite3.Connection, wanted: str | None) -> str | 
             (kind_theme, kind_theme),
         )
         conn.execute("CREATE INDEX temp.idx_pa ON polygon_appearance(geometry_id)")
+        if new is not None and column == "texture_id":
+            conn.execute(
+                "INSERT OR IGNORE INTO temp.retextured SELECT p.geometry_id FROM "
+                "polygon_appearance p JOIN render_triangles r ON r.geometry_id = p.geometry_id "
+                "WHERE r.texture_id IS NOT p.appearance_id"
+            )
         # Only the rows whose appearance changes: an append in place (importer.py) would
         # otherwise rewrite, and journal, every textured row of the database again.
         for table, key in (("geometries", "id"), ("render_triangles", "geometry_id")):
@@ -288,17 +355,25 @@ def _generate_texture_coordinates(conn: sqlite3.Connection) -> None:
         )
 
 
-def _render_texture_coords(conn: sqlite3.Connection) -> int:
+def _render_texture_coords(conn: sqlite3.Connection, new: NewRows | None) -> int:
     """Per-vertex (s, t) of every textured polygon's render triangles into
-    render_texture_coords (those not done by an earlier import); returns how many textured
-    polygons have no usable coordinates (drawn in their material's colour)."""
+    render_texture_coords (those not done by an earlier import; with ``new`` only the new
+    polygons and those in ``temp.retextured`` are looked at: render_triangles has no index on
+    its texture, and scanning it read every triangle of the city); returns how many of them
+    have no usable coordinates (drawn in their material's colour)."""
     origin = np.asarray(schema.get_metadata(conn, "origin", [0.0, 0.0, 0.0]), np.float64)
+    since = (
+        ""
+        if new is None
+        else f" AND (r.geometry_id >= {int(new.geometry_id)} OR r.geometry_id IN "
+        "(SELECT geometry_id FROM temp.retextured))"
+    )
     rows = conn.execute(
         "SELECT r.geometry_id, r.texture_id, r.vertices_map, g.gml_id, g.reversed, "
         "AsBinary(g.geom) FROM render_triangles r JOIN geometries g ON g.id = r.geometry_id "
         "WHERE r.texture_id IS NOT NULL AND r.n_triangles > 0 AND NOT EXISTS (SELECT 1 FROM "
         "render_texture_coords c WHERE c.geometry_id = r.geometry_id "
-        "AND c.texture_id = r.texture_id)"
+        f"AND c.texture_id = r.texture_id){since}"
     ).fetchall()
     missing = 0
     for geometry_id, texture_id, blob, gml_id, reversed_, wkb in rows:
@@ -334,10 +409,18 @@ def _render_texture_coords(conn: sqlite3.Connection) -> int:
     return missing
 
 
-def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
-    """Objects whose only geometry came by xlink:href get their bbox from the copied polygons."""
+def _copies_since(new: NewRows | None) -> str:
+    """The polygons copied by xlink:href (by this finish, with ``new``), as a subquery of
+    their objects' ids."""
     # "copy_of > 0", not "IS NOT NULL": that the planner answered with a scan of every polygon,
     # once a table (LOD4 x120: 0.15 s -> 0.006 s).
+    since = "" if new is None else f" AND id >= {int(new.geometry_id)}"
+    return f"SELECT object_id FROM geometries WHERE copy_of > 0{since}"
+
+
+def _bboxes_from_copies(conn: sqlite3.Connection, new: NewRows | None) -> None:
+    """Objects whose only geometry came by xlink:href get their bbox from the copied polygons
+    (those of an earlier import got theirs then)."""
     for table in schema.OBJECT_TABLES:
         if table == "city_models":
             continue
@@ -346,12 +429,16 @@ def _bboxes_from_copies(conn: sqlite3.Connection) -> None:
             "(SELECT min(MbrMinX(geom)), min(MbrMinY(geom)), min(ST_MinZ(geom)), "
             " max(MbrMaxX(geom)), max(MbrMaxY(geom)), max(ST_MaxZ(geom)), 'computed' "
             f" FROM geometries g WHERE g.object_id = {table}.id) "
-            f"WHERE min_x IS NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of > 0)"
+            f"WHERE min_x IS NULL AND id IN ({_copies_since(new)})"
         )
 
 
 def _city_model_bboxes(
-    conn: sqlite3.Connection, loaded: dict[int, tuple[float, ...]], *, copies: bool
+    conn: sqlite3.Connection,
+    loaded: dict[int, tuple[float, ...]],
+    *,
+    copies: bool,
+    new: NewRows | None,
 ) -> None:
     """Widen the city models' bboxes to their objects': ``loaded`` by model id (the union of the
     bboxes of the objects this import loaded, as the importer made them), and, with ``copies``,
@@ -362,7 +449,7 @@ def _city_model_bboxes(
     if copies:
         parts = " UNION ALL ".join(
             f"SELECT city_model_id, min_x, min_y, min_z, max_x, max_y, max_z FROM {t} "
-            "WHERE min_x IS NOT NULL AND id IN (SELECT object_id FROM geometries WHERE copy_of > 0)"
+            f"WHERE min_x IS NOT NULL AND id IN ({_copies_since(new)})"
             for t in schema.OBJECT_TABLES
             if t != "city_models"
         )
@@ -405,20 +492,25 @@ def finish_database(
     conn: sqlite3.Connection,
     model_content: dict[int, tuple[float, ...]],
     theme: str | None = None,
+    new: NewRows | None = None,
 ) -> Counter[str]:
     """Settle the whole-database steps; returns warnings by kind (with counts).
     ``model_content``: by city model id, the union of the bboxes of the objects loaded;
     ``theme``: the appearance theme that becomes the polygons' materials and textures (None:
-    the first in the files; CityImportError for one no file has)."""
+    the first in the files; CityImportError for one no file has); ``new``: where an append's
+    rows start (the module docstring; None: a new database, every row is new)."""
     warnings: Counter[str] = Counter()
     schema.create_indices(conn)
-    duplicates = _rename_duplicates(conn)
+    if new is not None:
+        conn.execute("CREATE TEMP TABLE IF NOT EXISTS retextured(geometry_id INTEGER PRIMARY KEY)")
+        conn.execute("DELETE FROM temp.retextured")
+    duplicates = _rename_duplicates(conn, new)
     if duplicates:
         warnings[
             f"{len(duplicates)} duplicate gml:id(s) renamed with a ~dupN suffix, "
             f"e.g. {duplicates[0]!r}"
         ] += 1
-    dangling = _resolve_refs(conn)
+    dangling = _resolve_refs(conn, new)
     if dangling:
         warnings[
             f"dangling xlink:href to {len(dangling)} unknown gml:id(s), e.g. #{dangling[0]}"
@@ -429,21 +521,21 @@ def finish_database(
             f"dangling surfaceDataMember xlink:href to {len(unresolved)} unknown surface "
             f"data, e.g. #{unresolved[0]}"
         ] += 1
-    theme = _resolve_appearances(conn, theme)
+    theme = _resolve_appearances(conn, theme, new)
     if theme is not None:
         schema.set_metadata(conn, "appearance_theme", theme)
     _generate_texture_coordinates(conn)
-    untextured = _render_texture_coords(conn)
+    untextured = _render_texture_coords(conn, new)
     if untextured:
         warnings[
             f"{untextured} textured polygon(s) without usable texture coordinates, drawn in "
             "their material's colour"
         ] += 1
     # After the appearances, so the copies inherit their source polygon's material.
-    copies = _materialise_refs(conn) > 0
+    copies = _materialise_refs(conn, new) > 0
     if copies:
-        _bboxes_from_copies(conn)
-    _city_model_bboxes(conn, model_content, copies=copies)
+        _bboxes_from_copies(conn, new)
+    _city_model_bboxes(conn, model_content, copies=copies, new=new)
     bbox = conn.execute(
         "SELECT min(min_x), min(min_y), min(min_z), max(max_x), max(max_y), max(max_z) "
         "FROM city_models"

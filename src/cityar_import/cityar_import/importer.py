@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from cityar_import import schema
 from cityar_import.cityjson_reader import is_cityjson
-from cityar_import.database_finish import analyze, finish_database
+from cityar_import.database_finish import NewRows, analyze, finish_database, new_rows_from
 from cityar_import.database_writer import FirstIds, first_free_ids, point_wkb
 from cityar_import.errors import CityImportError
 from cityar_import.polygon_rows import PolygonBatch, PolygonStats, PolygonWriter
@@ -132,7 +132,10 @@ class _Session:
         self._checksums: list[tuple[int, concurrent.futures.Future[str]]] = []
         # By city model id, the union of the bboxes of the objects loaded (database_finish.py).
         self._model_content: dict[int, tuple[float, ...]] = {}
+        # An append's finish reads only the rows past these (database_finish.py).
+        self.new_rows: NewRows | None = None
         if self.srid is not None:
+            self.new_rows = new_rows_from(conn)
             # An append: tables this importer has and the database (an older one) lacks.
             schema.create_tables(conn, self.srid)
             self._tables_ready()
@@ -296,7 +299,7 @@ class _Session:
         self.spatial_index.start(conn)
         rtree_trigger = self.suspended_triggers.pop(schema.GEOMETRIES_RTREE_TRIGGER, None)
         schema.restore_triggers(conn, self.suspended_triggers.values())
-        warnings = finish_database(conn, self._model_content, theme)
+        warnings = finish_database(conn, self._model_content, theme, self.new_rows)
         self.spatial_index.install(conn)
         # The polygons the finish copied (xlink:href), indexed as SpatiaLite's trigger does.
         conn.execute(

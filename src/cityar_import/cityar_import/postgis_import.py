@@ -226,11 +226,34 @@ def append_into_postgis(
                     f"{name}: {conflict}; a PostGIS append cannot resolve that: import all its "
                     "files at once with --replace"
                 )
-            for table in [*tables, OBJECT_BBOX_TABLE]:
+            for table in _tables_to_analyze(cur, counts):
                 cur.execute(f"ANALYZE {table}")
         return counts
     finally:
         lite.close()
+
+
+# An append that adds more than this fraction of a table's rows analyzes it (autovacuum's
+# default analyze_scale_factor); a smaller one leaves its statistics to autovacuum: ANALYZE
+# samples 30 000 rows of every table, at random across a city's, whatever the append adds.
+ANALYZE_FRACTION = 0.1
+
+
+def _tables_to_analyze(cur: psycopg.Cursor, appended: dict[str, int]) -> list[str]:
+    """The tables whose statistics an append of ``appended`` rows (by table) changes: those it
+    adds over ``ANALYZE_FRACTION`` of their rows to, and those never analyzed."""
+    estimated = dict(
+        cur.execute(
+            "SELECT c.relname, c.reltuples FROM pg_class c JOIN pg_namespace n "
+            "ON n.oid = c.relnamespace WHERE n.nspname = %s AND c.relkind = 'r'",
+            (SCHEMA,),
+        ).fetchall()
+    )
+    return [
+        table
+        for table, rows in appended.items()
+        if rows > 0 and (estimated.get(table, -1) < 0 or rows > ANALYZE_FRACTION * estimated[table])
+    ]
 
 
 def _cross_file_conflict(cur: psycopg.Cursor, first: FirstIds) -> str | None:
@@ -249,10 +272,18 @@ def _cross_file_conflict(cur: psycopg.Cursor, first: FirstIds) -> str | None:
             "m.aggregate_gml_id = r.target_gml_id)) LIMIT 1",
             "an xlink:href of the files names {!r}, a geometry already in the database",
         ),
+        # An appearance across the two, one side at a time: from the appended rows, not a
+        # join of every target with every polygon of the city.
         (
             "SELECT t.target_gml_id FROM appearance_targets t JOIN geometries g "
-            "ON g.gml_id = t.target_gml_id WHERE (t.appearance_id >= %(app)s) != "
-            "(g.id >= %(geo)s) LIMIT 1",
+            "ON g.gml_id = t.target_gml_id WHERE t.appearance_id >= %(app)s "
+            "AND g.id < %(geo)s LIMIT 1",
+            "an appearance targets {!r} across the database and the files",
+        ),
+        (
+            "SELECT g.gml_id FROM geometries g JOIN appearance_targets t "
+            "ON t.target_gml_id = g.gml_id WHERE g.id >= %(geo)s AND g.gml_id IS NOT NULL "
+            "AND t.appearance_id < %(app)s LIMIT 1",
             "an appearance targets {!r} across the database and the files",
         ),
     )

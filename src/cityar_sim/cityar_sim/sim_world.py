@@ -260,8 +260,9 @@ def box_room_world(
     )
 
 
-def load_sim_world(db_path: Path) -> SimWorld:
-    """The simulator's view of a city database (read through ``cityar_store``).
+def load_sim_world(db: str | Path) -> SimWorld:
+    """The simulator's view of a city database (read through ``cityar_store``): a SpatiaLite
+    file's path or a PostGIS ``postgresql://`` URL (``cityar_store.store_backend``).
 
     Object ids are the indices of ``CityStore.all_triangles().object_ids``. Repeated triangles
     (xlinked geometry copied to several objects) are kept once, under the first object. A door
@@ -269,39 +270,40 @@ def load_sim_world(db_path: Path) -> SimWorld:
     to it — is one physical door here: its triangles belong to the first, and the other's
     gml:id becomes ``back_gml_id``, reported when the door is seen from its back (the room).
     """
-    from cityar_store.city_store import CityStore, connect_read_only
+    from cityar_store.city_store import open_store
     from cityar_store.errors import StoreError
+    from cityar_store.store_backend import open_database
 
-    db = Path(db_path)
     try:
-        with CityStore(db) as store:
+        with open_store(db) as store:
             triangles = store.all_triangles()
             store_doors = store.doors()
             store_footprints = store.footprints()
             origin = np.asarray(store.origin_model_m, np.float64)
             srid = int(store.srid)
             vertical_srid = int(store.vertical_srid)
-        conn = connect_read_only(db)
+            name = _database_name(store.path)
+        tables = open_database(db)
         try:
-            room_rows = conn.execute(
+            room_rows = tables.query(
                 "SELECT id, gml_id, min_x, min_y, min_z, max_x, max_y, max_z FROM rooms "
                 "WHERE min_x IS NOT NULL ORDER BY id"
-            ).fetchall()
-            building_rows = conn.execute(
+            )
+            building_rows = tables.query(
                 "SELECT min_x, min_y, min_z, max_x, max_y, max_z FROM buildings "
                 "WHERE min_x IS NOT NULL AND parent_id IN (SELECT id FROM city_models) "
                 "ORDER BY id"
-            ).fetchall()
+            )
             heights = {
                 str(r[0]): (r[1], r[2])
-                for r in conn.execute("SELECT gml_id, min_z, max_z FROM buildings").fetchall()
+                for r in tables.query("SELECT gml_id, min_z, max_z FROM buildings")
             }
         finally:
-            conn.close()
+            tables.close()
     except StoreError as err:
         raise SimulationError(f"cannot read the city database: {err}") from None
     if triangles.vertices_map_m.shape[0] == 0:
-        raise SimulationError(f"{db} has no render triangles; import a CityGML model first")
+        raise SimulationError(f"{name} has no render triangles; import a CityGML model first")
     keep = _first_of_duplicates(triangles.vertices_map_m)
     object_ids = triangles.triangle_object_index[keep].astype(np.int64)
     present = set(np.unique(object_ids).tolist())
@@ -336,9 +338,14 @@ def load_sim_world(db_path: Path) -> SimWorld:
         footprints=footprints,
         srid=srid,
         origin_crs_m=origin,
-        name=db.stem,
+        name=Path(name).stem,
         vertical_srid=vertical_srid,
     )
+
+
+def _database_name(path: Path | str) -> str:
+    """A database's name as the store gives it: a file's path, a URL's database."""
+    return str(path) if isinstance(path, Path) else str(path).split("?")[0].rsplit("/", 1)[-1]
 
 
 def _height_range_m(

@@ -20,7 +20,9 @@ from cityar_sim.simulate import SCENARIOS, SimulationRequest
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The command's arguments."""
-    parser.add_argument("db", type=Path, help="city database (from `cityar import`)")
+    parser.add_argument(
+        "db", help="city database (from `cityar import`): a SpatiaLite file or a postgresql:// URL"
+    )
     parser.add_argument("--scenario", required=True, choices=list(SCENARIOS))
     parser.add_argument("--out", required=True, type=Path, help="bag directory to create")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same bag)")

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cityar_store import (
+    buildings_near,
     facade_edges,
     floor_plan,
     object_info,
@@ -260,6 +261,15 @@ class CityStore:
         """Ground outlines (map xy) of buildings: the union of their GroundSurface polygons,
         else the 2D hull of their render triangles."""
         return floor_plan.footprints(self._db, self.origin_model_m, building_ids)
+
+    @reports_damage
+    def buildings_near(self, x_map_m: float, y_map_m: float, radius_m: float) -> list[str]:
+        """The gml:ids of the buildings whose bbox meets the square of half-side ``radius_m``
+        (m) around the map position: every building within ``radius_m`` horizontally (and
+        possibly a few more), for reading the city by area."""
+        return buildings_near.buildings_near(
+            self._db, self.origin_model_m, x_map_m, y_map_m, radius_m
+        )
 
     @reports_damage
     def room_edges(self, room_id: str, classes: Sequence[str] = ROOM_EDGE_CLASSES) -> np.ndarray:

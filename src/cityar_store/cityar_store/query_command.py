@@ -18,6 +18,7 @@ from typing import Any
 
 from cityar_store.city_store import CityStore, open_store
 from cityar_store.errors import StoreError
+from cityar_store.lod_choice import add_lod_argument
 
 # query -> (argument names, call with the store, the arguments and the LOD choice)
 QUERIES: dict[str, tuple[tuple[str, ...], Callable[[CityStore, list[str], int | None], Any]]] = {
@@ -41,15 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("db", help="city database (from `cityar import`)")
     parser.add_argument("query", choices=sorted(QUERIES), help="which query")
     parser.add_argument("args", nargs="*", help="the query's arguments (see the module help)")
-    parser.add_argument(
-        "--lod",
-        type=int,
-        choices=range(5),
-        default=None,
-        metavar="N",
-        help=f"{'/'.join(GEOMETRY_QUERIES)}: each building (part) at its highest LOD up to N "
-        "(0-4; default: its highest)",
-    )
+    add_lod_argument(parser, f"{'/'.join(GEOMETRY_QUERIES)}: each building (part)")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 

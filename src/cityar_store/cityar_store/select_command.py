@@ -8,6 +8,7 @@ import sys
 
 from cityar_store.city_store import DEFAULT_RADIUS_M, open_store
 from cityar_store.errors import StoreError
+from cityar_store.lod_choice import add_lod_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,14 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--radius", type=float, default=DEFAULT_RADIUS_M, help="radius (m)")
     parser.add_argument("--map", action="store_true", help="--at is in the map frame")
-    parser.add_argument(
-        "--lod",
-        type=int,
-        choices=range(5),
-        default=None,
-        metavar="N",
-        help="draw each object at its highest LOD up to N (0-4; default: its highest)",
-    )
+    add_lod_argument(parser, "draw each object")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 

@@ -8,6 +8,7 @@ Pure core: numpy/OpenCV; the node shell (absolute_pose_node) feeds it messages a
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -29,6 +30,7 @@ from cityar_tracker.absolute_pose.edge_refinement import (
     edges_chi2,
     refine_with_edges,
 )
+from cityar_tracker.absolute_pose.facade_visibility import distinct_segments
 from cityar_tracker.absolute_pose.recessed_opening import OpeningObservation
 from cityar_tracker.errors import TrackerError
 
@@ -38,17 +40,22 @@ IMAGE_BORDER_PX = 2.0
 # chosen one's by this much χ² (edge_refinement.edges_chi2) is no rival: the likelihood-ratio
 # test's 95 % point for one parameter, as for the casing's width (door_association).
 EDGE_TIE_MARGIN = 4.0
-# A fix whose model neighbourhood (the other openings, the room's lines: not the door's own
-# outline, which any pose from its corners fits) puts at least MIN_NEIGHBOURHOOD_SAMPLES edge
-# samples in the image must lay them on image edges: at least MIN_NEIGHBOURHOOD_SHARE of them
-# find an edge within 3 px, or, on a facade that shows its openings faintly, more than chance
-# does — by MIN_NEIGHBOURHOOD_GAIN of them over the samples moved NEIGHBOURHOOD_CHANCE_PX to
-# either side along their normals (what the texture alone gives). Measured: a door read 66°
-# off its pose (a trapezoid of misplaced corners that fits them at 0.65 px) laid 0.14 of its
-# neighbourhood on edges, as much as the brick texture beside; right fixes 0.27 at their 1st
-# percentile on five development recordings, but the share alone cost 27 of 185 right fixes on
-# held-out models with faint facades; chance alone refuses a right pose whose floor line lies
-# in a textured floor (21 of 56 on, 24 beside).
+# The model's edges within this much (m) of a door's corner beyond its reveal — its outline, the
+# wall hole's and the jambs' — are the door's own: its reading places them, the surroundings not.
+DOOR_OWN_EDGE_M = 0.05
+# A fix whose model neighbourhood (the other openings, the room's lines, the facades in sight:
+# not the door's own outline, which any pose from its corners fits) puts at least
+# MIN_NEIGHBOURHOOD_SAMPLES edge samples in the image must lay them on image edges: at least
+# MIN_NEIGHBOURHOOD_SHARE of them find an edge within 3 px, or, on a facade that shows its
+# openings faintly, more than chance does — by MIN_NEIGHBOURHOOD_GAIN of them over the samples
+# moved NEIGHBOURHOOD_CHANCE_PX to either side along their normals (what the texture alone
+# gives). Measured: a door read 66° off its pose (a trapezoid of misplaced corners that fits
+# them at 0.65 px) laid 0.14 of its neighbourhood on edges, as much as the brick texture beside;
+# right fixes 0.27 at their 1st percentile on five development recordings, but the share alone
+# cost 27 of 185 right fixes on held-out models with faint facades; chance alone refuses a right
+# pose whose floor line lies in a textured floor (21 of 56 on, 24 beside). With the facades in
+# sight every fix outside has 116 or more samples: a window read as the door (1.7 m / 12° off)
+# lays 80 of 615 on edges, 83 beside.
 MIN_NEIGHBOURHOOD_SAMPLES = 20
 MIN_NEIGHBOURHOOD_SHARE = 0.25
 MIN_NEIGHBOURHOOD_GAIN = 0.1
@@ -162,12 +169,18 @@ class AbsolutePoseEstimator:
         doors: list[CandidateDoor],
         coarse: CoarsePose | None = None,
         door_id: str | None = None,
+        edges_at: Callable[[np.ndarray], np.ndarray | None] | None = None,
     ) -> AbsolutePose:
         """Pose from ``image`` (BGR or grey uint8, distorted as ``camera`` says).
 
         ``doors`` are the candidate model doors (the store's selection), ``coarse`` the sensor
         prior, ``door_id`` an explicit door (a tap); each door's ``edges_map_m`` (its visible
         model neighbourhood) serves the association's support and the edge refinement.
+        ``edges_at`` gives the model edges a camera at a map position (m) sees around it (the
+        facades in sight, or its room's lines: ``DoorCandidates.tracking_edges``): they join the
+        edge refinement and the neighbourhood a fix must lay on the image — the building's
+        corners, roof line and the openings of the other walls pin the yaw a door's outline
+        leaves loose and expose a window read as the door.
         """
         start = time.perf_counter()
         coarse = coarse or CoarsePose()
@@ -240,13 +253,21 @@ class AbsolutePoseEstimator:
         message = f"door {chosen.door.door_id} from detection {chosen.detection_index}"
         edges = cfg.refine_edges and segments is not None and len(segments) > 0
 
+        def surroundings(own: np.ndarray, camera_map_m: np.ndarray) -> np.ndarray:
+            """``own`` (S×2×3) with the edges in sight from the camera, less the door's."""
+            extra = edges_at(camera_map_m) if edges_at is not None else None
+            if extra is None or not len(extra):
+                return own
+            # A room's lines come both with a door seen from inside it and as the room's.
+            return distinct_segments(np.concatenate([own, _away_from_door(extra, chosen.door)]))
+
         def refine(
             t_start: np.ndarray, reading: OpeningObservation
         ) -> tuple[np.ndarray, int, np.ndarray]:
             """The pose refined on the door's edges as ``reading`` has them and the model
             edges around, the edge samples that carried it, and the edges used."""
             camera_map_m = invert_rigid(t_start)[:3, 3]
-            seen = reading.edges_seen_with(segments, camera_map_m)
+            seen = surroundings(reading.edges_seen_with(segments, camera_map_m), camera_map_m)
             refined = refine_with_edges(
                 image_f,
                 camera.k,
@@ -347,7 +368,10 @@ class AbsolutePoseEstimator:
                 rms,
             )
         if segments is not None and len(segments):
-            around = _without_outline(segments, chosen.door.corners_map_m)
+            around = surroundings(
+                _without_outline(segments, chosen.door.corners_map_m),
+                invert_rigid(t_cam_from_map)[:3, 3],
+            )
             visible, (on, *beside) = edge_matches(
                 image_f,
                 around,
@@ -403,3 +427,12 @@ def _without_outline(segments_map_m: np.ndarray, corners_map_m: np.ndarray) -> n
     ends = segments_map_m.reshape(-1, 1, 3)
     on_corner = np.any(np.linalg.norm(ends - corners_map_m[None], axis=2) < 1e-3, axis=1)
     return segments_map_m[~on_corner.reshape(-1, 2).all(axis=1)]
+
+
+def _away_from_door(segments_map_m: np.ndarray, door: CandidateDoor) -> np.ndarray:
+    """The segments (S×2×3, map) not both of whose ends lie within the door's reveal (plus
+    ``DOOR_OWN_EDGE_M``) of one of its corners."""
+    ends = segments_map_m.reshape(-1, 1, 3)
+    reach_m = door.reveal_m + DOOR_OWN_EDGE_M
+    near = np.any(np.linalg.norm(ends - door.corners_map_m[None], axis=2) < reach_m, axis=1)
+    return segments_map_m[~near.reshape(-1, 2).all(axis=1)]

@@ -1,11 +1,12 @@
 """The learned door stage (issue #21): where the room doors are in a photo, by a small fully
 convolutional network run with OpenCV's DNN module (no other run-time dependency, no download).
 
-The network is EfficientNet-Lite0's first eleven blocks (to 1/16 of the input, ImageNet
-weights, Apache-2.0), frozen, under a head trained by ``make train-door-net``
-(``scripts/train_door_net.py``) on labelled real photographs and the simulator's door images;
-both are one graph in ``door_net.onnx`` beside this module (about 3 MB): trained from scratch
-on a few hundred photos, a network learned next to nothing (docs/RESULTS.md). The classical
+The network is EfficientNet-Lite0's stem and first fifteen blocks (ImageNet weights,
+Apache-2.0), frozen, read at 1/16 and 1/32 of the input, under a head trained by ``make
+train-door-net`` (``scripts/train_door_net.py``) on labelled real photographs and the
+simulator's door images; both are one graph in ``door_net.onnx`` beside this module (about
+10 MB): trained from scratch on a few hundred photos, a network learned next to nothing
+(docs/RESULTS.md). The classical
 detector (:mod:`cityar_tracker.absolute_pose.door_detector`) finds doors by their edges, which
 real photos often do not show whole (a door cut by the image, open, double, glazed, in
 clutter), and cannot tell a cupboard's edges from a door's. The network looks at the whole

@@ -29,7 +29,7 @@ def visible_facade_edges(edges: FacadeEdges, position_map_m: np.ndarray) -> np.n
     facing = np.einsum("ij,ij->i", camera - edges.points_map_m, edges.normals_map) > MIN_FACING_M
     segments = edges.segments_map_m[facing]
     if not len(segments) or not edges.footprints_map:
-        return _distinct(segments)
+        return distinct_segments(segments)
     probes = np.concatenate([segments[:, 0], segments.mean(axis=1), segments[:, 1]])[:, :2]
     away = probes - camera[:2]
     distance = np.linalg.norm(away, axis=1)
@@ -41,11 +41,12 @@ def visible_facade_edges(edges: FacadeEdges, position_map_m: np.ndarray) -> np.n
     plan = shapely.union_all(edges.footprints_map)
     shapely.prepare(plan)
     hidden = shapely.intersects(plan, lines).reshape(3, -1).any(axis=0)
-    return _distinct(segments[~hidden])
+    return distinct_segments(segments[~hidden])
 
 
-def _distinct(segments: np.ndarray) -> np.ndarray:
-    """Segments without repeats (either direction, to the millimetre), in their first order."""
+def distinct_segments(segments: np.ndarray) -> np.ndarray:
+    """Segments (S×2×3) without repeats (either direction, to the millimetre), in their first
+    order."""
     if not len(segments):
         return segments.reshape(0, 2, 3)
     _, first = np.unique(segment_keys(segments), axis=0, return_index=True)

@@ -132,7 +132,14 @@ class AbsolutePoseSession:
         among the doors around the coarse position, or on ``door_id`` alone when given."""
         coarse = self.coarse_pose(stamp_ns)
         doors = self.candidates.near(coarse.position_map_m, coarse.position_sigma_m)
-        return self.estimator.estimate(image_bgr, camera, doors, coarse, door_id or None)
+        return self.estimator.estimate(
+            image_bgr,
+            camera,
+            doors,
+            coarse,
+            door_id or None,
+            edges_at=self.candidates.tracking_edges,
+        )
 
     def track(
         self,

@@ -19,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 from cityar_ros import topics
+from cityar_store import lod_choice
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.graph.topic_remap import TopicRemap, add_remap_arguments, remap_from_arguments
 
@@ -60,14 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_lod_argument(parser: argparse.ArgumentParser) -> None:
     """``--lod N``: the LOD choice handed to the graph's store node."""
-    parser.add_argument(
-        "--lod",
-        type=int,
-        choices=range(5),
-        default=None,
-        metavar="N",
-        help="the store draws each object at its highest LOD up to N (0-4; default: its highest)",
-    )
+    lod_choice.add_lod_argument(parser, "the store draws each object")
 
 
 def evaluate(

@@ -32,6 +32,7 @@ import yaml
 
 from cityar_ros.ros_env import EXIT_PERMANENT, node_env
 from cityar_ros.shm_segments import remove_dead_segments, segments_of
+from cityar_store.lod_choice import add_lod_argument
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.graph.launch_config import (
     NodeSpec,
@@ -327,15 +328,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="every node on /clock's time (use_sim_time), for a bag played with cityar play --clock",
     )
-    parser.add_argument(
-        "--lod",
-        type=int,
-        choices=range(5),
-        default=None,
-        metavar="N",
-        help="the store node draws each object at its highest LOD up to N (0-4; default: its "
-        "highest)",
-    )
+    add_lod_argument(parser, "the store node draws each object")
     parser.add_argument("--dry-run", action="store_true", help="print the node commands and exit")
 
 

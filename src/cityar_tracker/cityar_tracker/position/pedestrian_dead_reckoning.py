@@ -191,14 +191,18 @@ class WallParticleFilter:
         room_at: RoomAt | None = None,
     ) -> None:
         self.c = config or ParticleFilterConfig()
-        w = np.asarray(walls_xy_m, np.float64).reshape(-1, 2, 2)
-        self._a, self._b = w[:, 0, :], w[:, 1, :]
+        self.replace_walls(walls_xy_m)
         self.rng = rng
         self.room_at = room_at
         self.xy = np.zeros((0, 2))
         self.weights = np.zeros(0)
         self.reseeds = 0
         self._room_cache: dict[tuple[int, int], str | None] = {}
+
+    def replace_walls(self, walls_xy_m: np.ndarray) -> None:
+        """The walls (S, 2, 2, map xy, m) the particles die in from now on; they keep walking."""
+        w = np.asarray(walls_xy_m, np.float64).reshape(-1, 2, 2)
+        self._a, self._b = w[:, 0, :], w[:, 1, :]
 
     def start(
         self,

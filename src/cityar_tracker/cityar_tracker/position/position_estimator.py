@@ -158,9 +158,7 @@ class PositionEstimator:
             raise TrackerError(f"position: unknown model CRS {crs!r}: {err}") from None
         self._origin = np.asarray(origin_crs_m, np.float64)
         self._terrain = terrain_height
-        self._footprint_ids = [fid for fid, _ in footprints]
-        self._footprints = np.array([shapely.force_2d(g) for _, g in footprints], dtype=object)
-        shapely.prepare(self._footprints)
+        self._set_footprints(footprints)
         self._steps = StepDetector(step_config)
         self._pf = WallParticleFilter(
             walls_xy_m, rng or np.random.default_rng(0), particle_config, room_at
@@ -180,6 +178,19 @@ class PositionEstimator:
         self._pdr = False
         self._outside_fixes = 0
         self._heading: float | None = None
+
+    def _set_footprints(self, footprints: Sequence[tuple[str, BaseGeometry]]) -> None:
+        self._footprint_ids = [fid for fid, _ in footprints]
+        self._footprints = np.array([shapely.force_2d(g) for _, g in footprints], dtype=object)
+        shapely.prepare(self._footprints)
+
+    def replace_plan(
+        self, footprints: Sequence[tuple[str, BaseGeometry]], walls_xy_m: np.ndarray
+    ) -> None:
+        """The footprints and walls (map xy, m) from now on, for a plan read by area as the
+        user moves (store_estimator.py); the estimate and its particles carry on."""
+        self._set_footprints(footprints)
+        self._pf.replace_walls(walls_xy_m)
 
     @property
     def mode(self) -> str:

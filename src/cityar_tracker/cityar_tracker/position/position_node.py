@@ -4,7 +4,8 @@ PoseWithCovarianceStamped in ``fixed_frame`` (``map``): the coarse position (GNS
 indoors) with its covariance, and the orientation filter's latest orientation with its
 covariance in the rotation block. The algorithm is ``position_estimator.PositionEstimator`` on
 the city DB (``db``; ``store_estimator``: origin and CRS, terrain height, building footprints,
-wall segments with the doors cut out, and the room at a point); what goes out when is
+wall segments with the doors cut out, and the room at a point; the footprints and walls read by
+area around the user, never the city's at start); what goes out when is
 ``position_tracker.PositionTracker``. With every position it publishes the room the user is in on
 `/cityar/position/room` (std_msgs/String, the room's gml:id; empty when in no room). This shell
 only converts messages and parameters.
@@ -12,7 +13,9 @@ only converts messages and parameters.
 Parameters: ``db`` (path; without it ``crs`` and ``origin`` [x, y, z] in the CRS give the frame,
 no buildings, and the height is the fixes' ellipsoidal height in the model's heights, EPSG
 ``vertical_srid``, 0 not stated: through the geoid), ``body_height`` (m), ``min_satellites``, ``skip_first_fixes``,
-``average_fixes``, ``gnss_timeout`` (s), ``fixed_frame``, ``seed`` (particle filter).
+``average_fixes``, ``gnss_timeout`` (s), ``fixed_frame``, ``seed`` (particle filter),
+``plan_radius``, ``plan_margin`` (m: the buildings within their sum of the user are read, again
+once the user has moved ``plan_margin``; ``store_estimator``).
 """
 
 from __future__ import annotations
@@ -52,7 +55,12 @@ from cityar_tracker.position.position_tracker import (
     PublishedPosition,
     fix_horizontal_std_m,
 )
-from cityar_tracker.position.store_estimator import estimator_from_store
+from cityar_tracker.position.store_estimator import (
+    PLAN_MARGIN_M,
+    PLAN_RADIUS_M,
+    FloorPlan,
+    estimator_from_store,
+)
 
 FIX_IN = topics.FIX
 SATELLITES_IN = topics.FIX_SATELLITES
@@ -164,22 +172,38 @@ def main(argv: list[str] | None = None) -> int:
     )
     rng = np.random.default_rng(p("seed", 0).value)
     db = p("db", "").value
+    plan_radius_m = float(p("plan_radius", PLAN_RADIUS_M).value)
+    plan_margin_m = float(p("plan_margin", PLAN_MARGIN_M).value)
     store = None
     try:
         if db:
             from cityar_store.city_store import open_store
             from cityar_store.errors import StoreError
 
+            def log_plan(plan: FloorPlan) -> None:
+                x_m, y_m = plan.centre_map_m
+                log.info(
+                    f"{len(plan.footprints)} buildings, {len(plan.walls_xy_m)} wall segments, "
+                    f"{plan.n_doors} doors within {plan.reach_m:.0f} m of ({x_m:.0f}, {y_m:.0f})"
+                )
+
             try:
                 store = open_store(db, body_height_m=config.body_height_m)
-                estimator, n_fp, n_walls, n_doors = estimator_from_store(store, config, rng)
+                estimator = estimator_from_store(
+                    store, config, rng, plan_radius_m, plan_margin_m, log_plan
+                )
             except StoreError as err:
                 raise TrackerError(str(err)) from None
-            log.info(f"{db}: {n_fp} buildings, {n_walls} wall segments, {n_doors} doors")
+            log.info(
+                f"{db}: buildings, walls and doors read within {plan_radius_m + plan_margin_m} m"
+                f" of the user, again after {plan_margin_m} m"
+            )
             opened = store
 
             def new_estimator() -> PositionEstimator:
-                return estimator_from_store(opened, config, rng)[0]
+                return estimator_from_store(
+                    opened, config, rng, plan_radius_m, plan_margin_m, log_plan
+                )
         else:
             crs = p("crs", "").value
             origin = list(p("origin", [0.0, 0.0, 0.0]).value)
