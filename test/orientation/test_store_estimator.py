@@ -12,10 +12,10 @@ from cityar_store.errors import StoreError
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.position.position_estimator import PositionConfig
 from cityar_tracker.position.store_estimator import (
+    PositionEstimatorByArea,
     RoomFromStore,
     TerrainFromStore,
     door_sills_xy,
-    estimator_from_store,
 )
 
 
@@ -77,4 +77,4 @@ def test_a_db_without_a_crs_is_a_tracker_error_that_names_it():
     store = StandInStore()
     store.srid = 0
     with pytest.raises(TrackerError, match=r"stand-in\.sqlite has no CRS"):
-        estimator_from_store(store, PositionConfig(), None)
+        PositionEstimatorByArea(store, PositionConfig(), None)

@@ -25,7 +25,7 @@ from cityar_tracker.absolute_pose.door_candidates import DoorCandidates
 from cityar_tracker.errors import TrackerError
 from cityar_tracker.orientation.place import place_from_parameters
 from cityar_tracker.position.position_estimator import PositionConfig
-from cityar_tracker.position.store_estimator import estimator_from_store
+from cityar_tracker.position.store_estimator import PositionEstimatorByArea
 
 IN_ROOM = (458880.0, 5438352.5, 113.6)
 EAST_OF_BUILDING = (458890.0, 5438352.5, 113.6)
@@ -208,7 +208,7 @@ def test_store_node_answers_a_damaged_database_with_failures(damaged: Path) -> N
 def test_tracker_nodes_start_up_with_a_clean_error(damaged: Path) -> None:
     def position_start_up() -> None:  # what the position node does, StoreError → TrackerError
         with CityStore(damaged) as store:
-            estimator_from_store(store, PositionConfig(), np.random.default_rng(0))
+            PositionEstimatorByArea(store, PositionConfig(), np.random.default_rng(0))
 
     for start_up in (
         lambda: place_from_parameters(str(damaged), math.nan, math.nan, ""),

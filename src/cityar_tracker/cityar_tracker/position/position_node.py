@@ -59,7 +59,7 @@ from cityar_tracker.position.store_estimator import (
     PLAN_MARGIN_M,
     PLAN_RADIUS_M,
     FloorPlan,
-    estimator_from_store,
+    PositionEstimatorByArea,
 )
 
 FIX_IN = topics.FIX
@@ -189,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
 
             try:
                 store = open_store(db, body_height_m=config.body_height_m)
-                estimator = estimator_from_store(
+                estimator = PositionEstimatorByArea(
                     store, config, rng, plan_radius_m, plan_margin_m, log_plan
                 )
             except StoreError as err:
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             opened = store
 
             def new_estimator() -> PositionEstimator:
-                return estimator_from_store(
+                return PositionEstimatorByArea(
                     opened, config, rng, plan_radius_m, plan_margin_m, log_plan
                 )
         else:

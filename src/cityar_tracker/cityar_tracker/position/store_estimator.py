@@ -205,17 +205,3 @@ class PositionEstimatorByArea(PositionEstimator):
         self.plan = plan
         if self._on_read is not None:
             self._on_read(plan)
-
-
-def estimator_from_store(
-    store: CityStore,
-    config: PositionConfig,
-    rng: np.random.Generator | None,
-    radius_m: float = PLAN_RADIUS_M,
-    margin_m: float = PLAN_MARGIN_M,
-    on_read: Callable[[FloorPlan], None] | None = None,
-) -> PositionEstimatorByArea:
-    """A PositionEstimator on a CityStore, reading its plan by area (``radius_m``,
-    ``margin_m``: the module docstring; ``on_read`` sees each plan read). TrackerError for a
-    DB without a CRS."""
-    return PositionEstimatorByArea(store, config, rng, radius_m, margin_m, on_read)
